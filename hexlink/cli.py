@@ -1,0 +1,123 @@
+"""``hexlink`` command line: check, inspect, run, demo, plot, config-doc.
+
+Exit codes: 0 success, 1 runtime failure, 2 bad usage or bad configuration (one line on
+stderr naming the file, the field and what is wrong).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from hexlink.errors import HexlinkError
+
+EXIT_OK = 0
+EXIT_FAILURE = 1
+EXIT_CONFIG = 2
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    from hexlink.config import load_config
+    from hexlink.decoupler import build_decoupler
+
+    cfg = load_config(args.file)
+    try:
+        build_decoupler(cfg.vehicle, cfg.decoupler)
+    except HexlinkError as exc:
+        raise _config_error(args.file, exc) from None
+    print(f"{args.file}: ok")
+    return EXIT_OK
+
+
+def _config_error(path: str, exc: HexlinkError) -> HexlinkError:
+    from hexlink.errors import ConfigError, GeometryError
+
+    if isinstance(exc, GeometryError):
+        return ConfigError(path, exc.field, exc.problem)
+    return exc
+
+
+def _cmd_inspect(args: argparse.Namespace) -> int:
+    from hexlink.config import load_config
+    from hexlink.report import run_inspect
+
+    cfg = load_config(args.file)
+    try:
+        return run_inspect(cfg, as_json=args.json, out=sys.stdout)
+    except HexlinkError as exc:
+        raise _config_error(args.file, exc) from None
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from hexlink.daemon import run_from_args
+
+    return run_from_args(args)
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from hexlink.demo import run_demo
+
+    return run_demo(args)
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from hexlink.plot import run_plot
+
+    return run_plot(args)
+
+
+def _cmd_config_doc(args: argparse.Namespace) -> int:
+    from hexlink.configdoc import render_markdown
+
+    sys.stdout.write(render_markdown())
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hexlink", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("check", help="validate a config file (exit 0 good, 2 bad)")
+    s.add_argument("file")
+    s.set_defaults(func=_cmd_check)
+
+    s = sub.add_parser("inspect", help="frame report: B, M_rel, M_co, Map, ξ̂, hover, margins")
+    s.add_argument("file")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.set_defaults(func=_cmd_inspect)
+
+    s = sub.add_parser("run", help="the companion-computer daemon")
+    s.add_argument("--config", required=True)
+    s.add_argument("--vehicle", help="vehicle link URL (udpout:HOST:PORT or udpin:HOST:PORT)")
+    s.add_argument("--gcs", help="ground-station link URL")
+    s.add_argument("--log-format", choices=["text", "json"], help="override logging.format")
+    s.set_defaults(func=_cmd_run)
+
+    s = sub.add_parser("demo", help="fly a scripted mission on the bundled simulator")
+    s.add_argument("--config", default=None, help="airframe (default: config/patent-hex.toml)")
+    s.add_argument("--out", default="demo-out", help="directory for plots and logs")
+    s.set_defaults(func=_cmd_demo)
+
+    s = sub.add_parser("plot", help="PNG plots from a .tlog or a per-tick log")
+    s.add_argument("log")
+    s.add_argument("--out", required=True)
+    s.set_defaults(func=_cmd_plot)
+
+    s = sub.add_parser("config-doc", help="print the config reference (Markdown) from the models")
+    s.set_defaults(func=_cmd_config_doc)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except HexlinkError as exc:
+        print(f"hexlink: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    except KeyboardInterrupt:
+        return EXIT_FAILURE
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,516 @@
+"""The deployment config: one TOML file, loaded once into frozen, validated models.
+
+Every field carries a unit (``json_schema_extra["unit"]``), bounds and a default, so the
+config reference in the README can be generated from these models (``hexlink config-doc``).
+The daemon and the simulator read the same file; the simulator only reads ``[vehicle]`` and
+``[sim]``.
+
+Load with :func:`load_config`; errors come back as one :class:`~hexlink.errors.ConfigError`
+line naming the file and the field.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from hexlink.errors import ConfigError
+from hexlink.frames import DOF_NAMES
+
+DofName = Literal["x", "y", "z", "pitch", "roll", "yaw"]
+
+
+def F(default: Any, unit: str, description: str, **bounds: Any) -> Any:
+    """A model field with a default, a unit and (keyword) bounds: ge, le, gt, lt."""
+    return Field(default, description=description, json_schema_extra={"unit": unit}, **bounds)
+
+
+class Frozen(BaseModel):
+    """Base of every config model: immutable, unknown keys rejected."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+Vec3 = tuple[float, float, float]
+
+
+def _finite(v: Any, what: str) -> Any:
+    vals = v if isinstance(v, (list, tuple)) else [v]
+    for x in vals:
+        if isinstance(x, (list, tuple)):
+            _finite(x, what)
+        elif isinstance(x, float) and not math.isfinite(x):
+            raise ValueError(f"{what} must be finite")
+    return v
+
+
+# --------------------------------------------------------------------------------------------
+# [vehicle]
+
+
+class RotorConfig(Frozen):
+    """One rotor in the explicit form of INTERFACE.md (body FRD, from the centre of mass)."""
+
+    position_m: Vec3 = F((0.3, 0.0, 0.0), "m", "rotor hub position, body FRD, from the centre of mass; each component in [-5, 5]")
+    thrust_axis: Vec3 = F((0.0, 0.0, -1.0), "1", "thrust direction, body FRD; normalised on load (untilted = [0, 0, -1])")
+    spin: Literal["ccw", "cw"] = F("ccw", "-", "sense of rotation seen from above")
+
+    @field_validator("position_m")
+    @classmethod
+    def _position_bounds(cls, v: Vec3) -> Vec3:
+        _finite(v, "position_m")
+        if any(abs(c) > 5.0 for c in v):
+            raise ValueError("each component must lie in [-5, 5] m")
+        return v
+
+    @field_validator("thrust_axis")
+    @classmethod
+    def _normalise(cls, v: Vec3) -> Vec3:
+        _finite(v, "thrust_axis")
+        n = math.sqrt(sum(c * c for c in v))
+        if n < 1e-6:
+            raise ValueError("thrust_axis has zero length")
+        return (v[0] / n, v[1] / n, v[2] / n)
+
+
+class PresetConfig(Frozen):
+    """A geometry generator: a hexagon of arms with alternating tilted rotors.
+
+    Azimuth is measured in the body x-y plane from +x (forward) toward +y (right), i.e.
+    clockwise seen from above. ``numbering = "ccw"`` numbers the rotors counter-clockwise seen
+    from above (azimuth decreasing). Tilt sign for rotor 1 (neighbours alternate):
+    radial: +1 thrust leans outward (away from the centre), -1 inward;
+    tangential: +1 thrust leans toward increasing azimuth (clockwise seen from above), -1 the
+    other way.
+    """
+
+    layout: Literal["hexagon"] = F("hexagon", "-", "arm layout: six arms in one plane")
+    arm_length_m: float | tuple[float, float, float, float, float, float] = F(
+        0.30, "m", "arm length, one value or six (rotor 1 first); each in [0.02, 5]"
+    )
+    azimuths_deg: tuple[float, float, float, float, float, float] | None = F(
+        None, "deg", "explicit arm azimuths (rotor 1 first), for uneven spacing; overrides first_rotor_azimuth_deg/numbering; each in [-360, 360]"
+    )
+    first_rotor_azimuth_deg: float = F(-60.0, "deg", "azimuth of rotor 1's arm (-60 = front-left)", ge=-360.0, le=360.0)
+    numbering: Literal["ccw", "cw"] = F("ccw", "-", "direction in which rotor numbers increase, seen from above")
+    tilt_deg: float = F(20.0, "deg", "tilt of each rotor disc against the arm plane", ge=0.0, le=60.0)
+    tilt_kind: Literal["radial", "tangential"] = F("radial", "-", "radial: thrust leans toward/away from the centre; tangential: tilted about the arm")
+    first_tilt_sign: Literal[-1, 1] = F(-1, "1", "tilt sign of rotor 1 (see class doc); neighbours alternate")
+    first_spin: Literal["ccw", "cw"] = F("ccw", "-", "spin of rotor 1 seen from above")
+    alternate_spin: bool = F(True, "-", "neighbours spin the opposite way")
+    rotor_plane_z_m: float = F(0.0, "m", "z of the rotor plane in FRD (negative = above the centre of mass)", ge=-1.0, le=1.0)
+
+    @field_validator("arm_length_m")
+    @classmethod
+    def _arm_bounds(cls, v: Any) -> Any:
+        vals = v if isinstance(v, tuple) else (v,)
+        _finite(vals, "arm_length_m")
+        if any(not (0.02 <= a <= 5.0) for a in vals):
+            raise ValueError("each arm length must lie in [0.02, 5] m")
+        return v
+
+    @field_validator("azimuths_deg")
+    @classmethod
+    def _az_bounds(cls, v: Any) -> Any:
+        if v is not None:
+            _finite(v, "azimuths_deg")
+            if any(abs(a) > 360.0 for a in v):
+                raise ValueError("each azimuth must lie in [-360, 360] deg")
+        return v
+
+    def expand(self) -> tuple[RotorConfig, ...]:
+        """The six rotors in explicit form (rotor 1 first)."""
+        arms = self.arm_length_m if isinstance(self.arm_length_m, tuple) else (self.arm_length_m,) * 6
+        if self.azimuths_deg is not None:
+            az = self.azimuths_deg
+        else:
+            step = -60.0 if self.numbering == "ccw" else 60.0
+            az = tuple(self.first_rotor_azimuth_deg + step * i for i in range(6))
+        tilt = math.radians(self.tilt_deg)
+        rotors = []
+        for i in range(6):
+            a = math.radians(az[i])
+            radial = (math.cos(a), math.sin(a))
+            tangent = (-math.sin(a), math.cos(a))
+            sign = self.first_tilt_sign * (1 if i % 2 == 0 else -1)
+            lean = radial if self.tilt_kind == "radial" else tangent
+            axis = (
+                sign * math.sin(tilt) * lean[0],
+                sign * math.sin(tilt) * lean[1],
+                -math.cos(tilt),
+            )
+            if self.alternate_spin and i % 2 == 1:
+                spin = "cw" if self.first_spin == "ccw" else "ccw"
+            else:
+                spin = self.first_spin
+            pos = (arms[i] * radial[0], arms[i] * radial[1], self.rotor_plane_z_m)
+            rotors.append(RotorConfig(position_m=pos, thrust_axis=axis, spin=spin))
+        return tuple(rotors)
+
+
+class VehicleConfig(Frozen):
+    """The airframe, in INTERFACE.md's explicit form; a ``[vehicle.preset]`` may generate the rotors.
+
+    After loading, ``rotors`` always holds the six explicit rotors (presets resolved).
+    """
+
+    mass_kg: float = F(2.0, "kg", "take-off mass", gt=0.05, le=500.0)
+    inertia_kg_m2: Vec3 = F((0.035, 0.035, 0.065), "kg·m²", "principal inertia Ixx, Iyy, Izz, body FRD; each in (1e-5, 100]")
+    thrust_coeff: float = F(8.5e-6, "N/(rad/s)²", "k1: thrust = k1·Ω²", gt=1e-10, le=1e-2)
+    drag_coeff: float = F(1.4e-7, "N·m/(rad/s)²", "k2: reaction torque = k2·Ω²", ge=0.0, le=1e-3)
+    omega_min_rad_s: float = F(150.0, "rad/s", "armed idle rotor speed", ge=0.0, le=20000.0)
+    omega_max_rad_s: float = F(1100.0, "rad/s", "largest rotor speed", gt=0.0, le=20000.0)
+    motor_time_constant_s: float = F(0.03, "s", "first-order motor lag", ge=0.0, le=2.0)
+    rotors: tuple[RotorConfig, ...] | None = F(None, "-", "exactly six rotors, rotor 1 first (output order); required unless [vehicle.preset] is given")
+    preset: PresetConfig | None = F(None, "-", "geometry generator; used when rotors is not given")
+
+    @field_validator("inertia_kg_m2")
+    @classmethod
+    def _inertia(cls, v: Vec3) -> Vec3:
+        _finite(v, "inertia_kg_m2")
+        if any(not (1e-5 < c <= 100.0) for c in v):
+            raise ValueError("each component must lie in (1e-5, 100] kg·m²")
+        return v
+
+    @model_validator(mode="after")
+    def _resolve(self) -> "VehicleConfig":
+        if self.omega_min_rad_s >= self.omega_max_rad_s:
+            raise ValueError("omega_min_rad_s must be below omega_max_rad_s")
+        if self.rotors is None and self.preset is None:
+            raise ValueError("rotors: give exactly six [[vehicle.rotors]] or a [vehicle.preset]")
+        if self.rotors is not None and self.preset is not None:
+            raise ValueError("rotors: give either [[vehicle.rotors]] or [vehicle.preset], not both")
+        if self.rotors is None:
+            object.__setattr__(self, "rotors", self.preset.expand())
+        if len(self.rotors) != 6:
+            raise ValueError(f"rotors: exactly six rotors required, got {len(self.rotors)}")
+        return self
+
+    def explicit(self) -> dict[str, Any]:
+        """The fully expanded vehicle in INTERFACE.md's explicit form (presets resolved)."""
+        d = self.model_dump(exclude={"preset", "rotors"})
+        d["rotors"] = [r.model_dump() for r in self.rotors]
+        return d
+
+
+# --------------------------------------------------------------------------------------------
+# [decoupler]
+
+
+class DecouplerConfig(Frozen):
+    """Modules 101–110: where M_rel / M_co come from, and the saturation policy."""
+
+    source: Literal["derived", "given"] = F("derived", "-", "derived: M_rel and M_co from the vehicle geometry; given: from m_rel / m_co below")
+    m_rel: tuple[tuple[float, ...], ...] | None = F(None, "1", "6×6 structure matrix (rows x, y, z, pitch, roll, yaw; columns rotors 1..6), entries in [-1, 1]; source = given only")
+    m_co: tuple[float, float, float, float, float, float] | None = F(None, "N/(rad/s)² or N·m/(rad/s)²", "diagonal of M_co, each in (0, 1]; source = given only")
+    saturation: Literal["clip", "prioritized"] = F("prioritized", "-", "clip: clamp Ω² into [Ω_min², Ω_max²] (patent-literal); prioritized: scale lower-priority channels first")
+    priority: tuple[tuple[DofName, ...], ...] = F(
+        (("pitch", "roll"), ("z",), ("yaw",), ("x", "y")),
+        "-",
+        "channel groups, highest priority first; a group is scaled by one common factor",
+    )
+    speed_source: Literal["command", "measured"] = F("command", "-", "Ω²(t) in module 110: the last command, or the measured rotor speed (ESC_TELEMETRY)")
+
+    @field_validator("m_rel")
+    @classmethod
+    def _m_rel(cls, v: Any) -> Any:
+        if v is None:
+            return v
+        _finite(v, "m_rel")
+        if len(v) != 6 or any(len(r) != 6 for r in v):
+            raise ValueError("m_rel must be 6×6")
+        if any(abs(x) > 1.0 for r in v for x in r):
+            raise ValueError("m_rel entries must lie in [-1, 1]")
+        return v
+
+    @field_validator("m_co")
+    @classmethod
+    def _m_co(cls, v: Any) -> Any:
+        if v is not None:
+            _finite(v, "m_co")
+            if any(not (0.0 < x <= 1.0) for x in v):
+                raise ValueError("m_co entries must lie in (0, 1]")
+        return v
+
+    @model_validator(mode="after")
+    def _check(self) -> "DecouplerConfig":
+        flat = [d for g in self.priority for d in g]
+        if sorted(flat) != sorted(DOF_NAMES):
+            raise ValueError("priority must name each of x, y, z, pitch, roll, yaw exactly once")
+        if self.source == "given" and (self.m_rel is None or self.m_co is None):
+            raise ValueError("source = 'given' needs both m_rel and m_co")
+        return self
+
+
+# --------------------------------------------------------------------------------------------
+# [control]
+
+
+class AxisGains(Frozen):
+    """One single-axis PID (claim 2). Translation axes act in NED on acceleration (gains in
+    1/s², 1/s³, 1/s; the output is multiplied by the mass); rotation axes act on the attitude
+    error (rad) and the output is multiplied by the axis inertia."""
+
+    kp: float = F(4.0, "1/s²", "proportional gain", ge=0.0, le=1000.0)
+    ki: float = F(0.0, "1/s³", "integral gain", ge=0.0, le=1000.0)
+    kd: float = F(3.0, "1/s", "derivative gain, on the measured velocity or rate", ge=0.0, le=200.0)
+    integral_limit: float = F(2.0, "m/s² or rad/s²", "bound on the integral term's contribution", ge=0.0, le=100.0)
+    output_limit: float = F(8.0, "m/s² or rad/s²", "bound on the controller output", gt=0.0, le=1000.0)
+
+
+def _gains(kp: float, ki: float, kd: float, il: float, ol: float) -> AxisGains:
+    return AxisGains(kp=kp, ki=ki, kd=kd, integral_limit=il, output_limit=ol)
+
+
+class ControlConfig(Frozen):
+    """The six controllers, in the patent's DOF order; live-tunable as ``<AXIS>_<GAIN>``."""
+
+    x: AxisGains = F(_gains(4.0, 1.0, 3.5, 2.0, 6.0), "-", "north position controller")
+    y: AxisGains = F(_gains(4.0, 1.0, 3.5, 2.0, 6.0), "-", "east position controller")
+    z: AxisGains = F(_gains(6.0, 2.0, 4.5, 3.0, 8.0), "-", "down position controller")
+    pitch: AxisGains = F(_gains(60.0, 20.0, 14.0, 10.0, 200.0), "-", "pitch attitude controller")
+    roll: AxisGains = F(_gains(60.0, 20.0, 14.0, 10.0, 200.0), "-", "roll attitude controller")
+    yaw: AxisGains = F(_gains(25.0, 5.0, 9.0, 5.0, 100.0), "-", "yaw attitude controller")
+    max_tilt_deg: float = F(30.0, "deg", "largest roll/pitch setpoint accepted", gt=0.0, le=80.0)
+    takeoff_speed_m_s: float = F(1.0, "m/s", "rate at which the altitude setpoint ramps on take-off", gt=0.0, le=10.0)
+
+
+# --------------------------------------------------------------------------------------------
+# [link], [failsafe], [geofence], [signing], [logging]
+
+
+class LinkConfig(Frozen):
+    """The two MAVLink links and the ids on them. URLs as pymavlink writes them."""
+
+    vehicle_url: str = F("udpout:127.0.0.1:14560", "-", "flight controller / simulator link: udpout:HOST:PORT or udpin:HOST:PORT")
+    gcs_url: str = F("udpout:127.0.0.1:14550", "-", "ground-station link: udpout:HOST:PORT or udpin:HOST:PORT")
+    system_id: int = F(1, "-", "the daemon's MAVLink system id", ge=1, le=255)
+    component_id: int = F(191, "-", "the daemon's component id (191 = MAV_COMP_ID_ONBOARD_COMPUTER)", ge=1, le=255)
+    vehicle_system_id: int = F(1, "-", "system id accepted on the vehicle link", ge=1, le=255)
+    vehicle_component_id: int = F(1, "-", "component id of the flight controller; target of actuator commands", ge=0, le=255)
+    gcs_system_ids: tuple[int, ...] = F((255,), "-", "system ids accepted on the ground-station link; each in [1, 255]")
+    heartbeat_rate_hz: float = F(1.0, "Hz", "HEARTBEAT rate on both links", gt=0.0, le=50.0)
+    peer_timeout_s: float = F(3.0, "s", "a peer is lost after this long without HEARTBEAT", gt=0.0, le=60.0)
+    actuator_status_rate_hz: float = F(20.0, "Hz", "ACTUATOR_OUTPUT_STATUS rate to the ground station", ge=10.0, le=1000.0)
+
+    @field_validator("vehicle_url", "gcs_url")
+    @classmethod
+    def _url(cls, v: str) -> str:
+        parse_udp_url(v)
+        return v
+
+    @field_validator("gcs_system_ids")
+    @classmethod
+    def _ids(cls, v: tuple[int, ...]) -> tuple[int, ...]:
+        if not v or any(not (1 <= i <= 255) for i in v):
+            raise ValueError("give at least one system id, each in [1, 255]")
+        return v
+
+
+class FailsafeConfig(Frozen):
+    """What happens when feedback or the ground station goes quiet."""
+
+    feedback_timeout_s: float = F(0.2, "s", "feedback older than this → failsafe", gt=0.0, le=5.0)
+    action: Literal["stop", "descend"] = F("stop", "-", "stop: stop commanding and report CRITICAL (the flight controller's failsafe takes over); descend: open-loop descent, then motors stopped")
+    descend_time_s: float = F(5.0, "s", "duration of the open-loop descent", ge=0.0, le=120.0)
+    descend_thrust_fraction: float = F(0.9, "1", "thrust during the descent, as a fraction of hover thrust", ge=0.0, le=1.0)
+    gcs_timeout_s: float = F(3.0, "s", "ground station lost after this long without HEARTBEAT", gt=0.0, le=60.0)
+    gcs_loss_action: Literal["hold", "land"] = F("hold", "-", "on ground-station loss: hold the current setpoint, or land")
+
+
+class GeofenceConfig(Frozen):
+    """Setpoints outside this NED box are rejected."""
+
+    min_ned_m: Vec3 = F((-100.0, -100.0, -50.0), "m", "lower corner of the box (z = -50: 50 m up)")
+    max_ned_m: Vec3 = F((100.0, 100.0, 0.5), "m", "upper corner of the box")
+
+    @model_validator(mode="after")
+    def _order(self) -> "GeofenceConfig":
+        _finite(self.min_ned_m, "min_ned_m")
+        _finite(self.max_ned_m, "max_ned_m")
+        if any(lo >= hi for lo, hi in zip(self.min_ned_m, self.max_ned_m)):
+            raise ValueError("min_ned_m must be below max_ned_m on every axis")
+        return self
+
+
+class SigningConfig(Frozen):
+    """MAVLink 2 message signing on the ground-station link."""
+
+    required: bool = F(False, "-", "drop unsigned or badly signed messages")
+    key_file: str | None = F(None, "-", "file holding the 32-byte key (raw or 64 hex characters), readable only by its owner")
+    link_id: int = F(0, "-", "signing link id of outgoing messages", ge=0, le=255)
+    allow_unsigned_heartbeat: bool = F(True, "-", "accept unsigned HEARTBEAT when signing is required")
+
+    @model_validator(mode="after")
+    def _key(self) -> "SigningConfig":
+        if self.required and not self.key_file:
+            raise ValueError("key_file: signing.required needs a key_file")
+        return self
+
+
+class LoggingConfig(Frozen):
+    """Flight logs and the daemon's own log lines."""
+
+    tlog_path: str | None = F(None, "-", "write every MAVLink message of both links to this .tlog")
+    tick_log_path: str | None = F(None, "-", "write a per-tick CSV (setpoint, state, U, ΔU, Ω, saturation)")
+    format: Literal["text", "json"] = F("text", "-", "log line format: human text or one JSON object per line")
+    level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = F("INFO", "-", "log level")
+    repeat_interval_s: float = F(5.0, "s", "identical messages are logged at most once per interval", ge=0.0, le=3600.0)
+
+
+# --------------------------------------------------------------------------------------------
+# [sim] — read by the simulator only
+
+
+class RotorFault(Frozen):
+    time_s: float = F(0.0, "s", "when the fault starts", ge=0.0, le=1e6)
+    rotor: int = F(1, "-", "rotor number 1..6", ge=1, le=6)
+    efficiency: float = F(0.0, "1", "thrust and torque factor from then on (0 = lost)", ge=0.0, le=1.0)
+
+
+class MismatchConfig(Frozen):
+    """Plant parameters against the values the daemon uses (factors on [vehicle])."""
+
+    mass_scale: float = F(1.0, "1", "factor on mass_kg", gt=0.1, le=10.0)
+    inertia_scale: Vec3 = F((1.0, 1.0, 1.0), "1", "factors on inertia_kg_m2; each in (0.1, 10]")
+    thrust_coeff_scale: float = F(1.0, "1", "factor on thrust_coeff", gt=0.1, le=10.0)
+    drag_coeff_scale: float = F(1.0, "1", "factor on drag_coeff", ge=0.0, le=10.0)
+    motor_time_constant_scale: float = F(1.0, "1", "factor on motor_time_constant_s", ge=0.0, le=20.0)
+
+    @field_validator("inertia_scale")
+    @classmethod
+    def _inertia(cls, v: Vec3) -> Vec3:
+        if any(not (0.1 < c <= 10.0) for c in v):
+            raise ValueError("each factor must lie in (0.1, 10]")
+        return v
+
+
+class ScenarioConfig(Frozen):
+    """Initial state, faults and mismatch. May also come from a separate file (``--scenario``)."""
+
+    initial_position_ned_m: Vec3 = F((0.0, 0.0, 0.0), "m", "initial position (z = 0: on the ground)")
+    initial_euler_deg: Vec3 = F((0.0, 0.0, 0.0), "deg", "initial roll, pitch, yaw")
+    initial_hover: bool = F(False, "-", "start with the rotors at hover speed (airborne start)")
+    faults: tuple[RotorFault, ...] = F((), "-", "rotor faults, by time")
+    mismatch: MismatchConfig = F(MismatchConfig(), "-", "plant parameters against the daemon's")
+
+
+class SimConfig(Frozen):
+    """The bundled simulator."""
+
+    listen_url: str = F("udpin:127.0.0.1:14560", "-", "where the simulator listens")
+    lockstep: bool = F(False, "-", "advance one feedback period per SET_ACTUATOR_CONTROL_TARGET")
+    physics_rate_hz: float = F(1000.0, "Hz", "fixed physics step rate (RK4)", ge=100.0, le=20000.0)
+    feedback_rate_hz: float = F(250.0, "Hz", "LOCAL_POSITION_NED + ATTITUDE_QUATERNION rate", ge=10.0, le=2000.0)
+    linear_drag_n_s_m: float = F(0.2, "N·s/m", "aerodynamic drag force per unit air-relative speed", ge=0.0, le=100.0)
+    angular_drag_n_m_s_rad: float = F(0.002, "N·m·s/rad", "aerodynamic drag moment per unit body rate", ge=0.0, le=10.0)
+    wind_ned_m_s: Vec3 = F((0.0, 0.0, 0.0), "m/s", "steady wind, NED")
+    gust_amplitude_m_s: float = F(0.0, "m/s", "gust amplitude (random, low-pass filtered)", ge=0.0, le=30.0)
+    gust_time_constant_s: float = F(1.0, "s", "gust correlation time", gt=0.0, le=100.0)
+    position_noise_m: float = F(0.0, "m", "feedback position noise, std dev", ge=0.0, le=10.0)
+    velocity_noise_m_s: float = F(0.0, "m/s", "feedback velocity noise, std dev", ge=0.0, le=10.0)
+    attitude_noise_rad: float = F(0.0, "rad", "feedback attitude noise, std dev", ge=0.0, le=1.0)
+    rate_noise_rad_s: float = F(0.0, "rad/s", "feedback body-rate noise, std dev", ge=0.0, le=10.0)
+    seed: int = F(0, "-", "random seed for noise and gusts", ge=0, le=2**32 - 1)
+    esc_telemetry: bool = F(False, "-", "also send measured rotor speeds as ESC_TELEMETRY_1_TO_4 / 5_TO_8")
+    scenario: ScenarioConfig = F(ScenarioConfig(), "-", "initial state, faults, mismatch")
+
+    @field_validator("listen_url")
+    @classmethod
+    def _url(cls, v: str) -> str:
+        parse_udp_url(v)
+        return v
+
+
+# --------------------------------------------------------------------------------------------
+
+
+class Config(Frozen):
+    """One deployment: the whole TOML file."""
+
+    vehicle: VehicleConfig = F(..., "-", "the airframe (required)")
+    decoupler: DecouplerConfig = F(DecouplerConfig(), "-", "modules 101–110")
+    control: ControlConfig = F(ControlConfig(), "-", "the six controllers")
+    link: LinkConfig = F(LinkConfig(), "-", "MAVLink links and ids")
+    failsafe: FailsafeConfig = F(FailsafeConfig(), "-", "link-loss behaviour")
+    geofence: GeofenceConfig = F(GeofenceConfig(), "-", "setpoint box")
+    signing: SigningConfig = F(SigningConfig(), "-", "MAVLink 2 signing")
+    logging: LoggingConfig = F(LoggingConfig(), "-", "logs")
+    sim: SimConfig = F(SimConfig(), "-", "bundled simulator")
+
+
+def parse_udp_url(url: str) -> tuple[str, str, int]:
+    """Split ``udpout:HOST:PORT`` / ``udpin:HOST:PORT`` into (mode, host, port)."""
+    parts = url.split(":")
+    if len(parts) != 3 or parts[0] not in ("udpin", "udpout"):
+        raise ValueError(f"{url!r} is not udpin:HOST:PORT or udpout:HOST:PORT")
+    mode, host, port_s = parts
+    try:
+        port = int(port_s)
+    except ValueError:
+        raise ValueError(f"{url!r}: port {port_s!r} is not a number") from None
+    if not host or not (0 < port < 65536):
+        raise ValueError(f"{url!r}: host empty or port outside 1..65535")
+    return mode, host, port
+
+
+def _field_path(loc: tuple[Any, ...]) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += ("." if out else "") + str(part)
+    return out or "(file)"
+
+
+def config_from_dict(data: dict[str, Any], path: str = "<config>") -> Config:
+    """Validate a parsed TOML document; raise :class:`ConfigError` naming the first bad field."""
+    try:
+        return Config.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        loc = tuple(p for p in err["loc"] if not (isinstance(p, str) and p in ("function-after",)))
+        msg = err["msg"].removeprefix("Value error, ")
+        # model-level validators report their field at the start of the message
+        field = _field_path(loc)
+        head, sep, rest = msg.partition(": ")
+        if sep and head.isidentifier():
+            field = f"{field}.{head}" if loc else head
+            msg = rest
+        raise ConfigError(path, field, msg) from None
+
+
+def load_config(path: str | Path) -> Config:
+    """Read and validate one TOML config file."""
+    p = str(path)
+    try:
+        raw = Path(path).read_bytes()
+    except OSError as exc:
+        raise ConfigError(p, "(file)", f"cannot read: {exc.strerror or exc}") from None
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ConfigError(p, "(file)", f"not valid TOML: {exc}") from None
+    return config_from_dict(data, p)
+
+
+def load_scenario(path: str | Path) -> ScenarioConfig:
+    """Read a separate scenario file (the keys of ``[sim.scenario]`` at top level, or under ``[scenario]``)."""
+    p = str(path)
+    try:
+        data = tomllib.loads(Path(path).read_text("utf-8"))
+    except OSError as exc:
+        raise ConfigError(p, "(file)", f"cannot read: {exc.strerror or exc}") from None
+    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ConfigError(p, "(file)", f"not valid TOML: {exc}") from None
+    data = data.get("scenario", data)
+    try:
+        return ScenarioConfig.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        raise ConfigError(p, _field_path(("scenario", *err["loc"])), err["msg"].removeprefix("Value error, ")) from None
