@@ -1,0 +1,407 @@
+"""The patent's discrete input decoupling device (CN102323758A, modules 101–110), pure.
+
+Load time (once, :func:`build_decoupler`): 101 M_co, 102 M_rel (derived from the geometry by the
+AIV definition, or hand-given), 103 Map = M_co·M_rel, 104 the six reduced 5×6 matrices Map′_j
+(each must have full row rank 5), 105 the null-space vector ξ_j of each Map′_j (SVD),
+106 ξ̂_j = ξ_j/‖ξ_j‖ and the scalar a_j·ξ̂_j. Every tick (:func:`decoupler_step`): 107 ΔU,
+108 K_j = ΔU_j/(a_j·ξ̂_j), 109 ΔΩ² = Σ_j K_j ξ̂_j, 110 Ω = √(Ω²(t) + ΔΩ²) with a saturation policy.
+
+Units: Ω in rad/s, Ω² in rad²/s²; U in the patent's DOF order x, y, z (N, body FRD force),
+pitch, roll, yaw (N·m, moments about body y, x, z). With ``source = "derived"`` Map equals the
+physical effectiveness matrix B of :mod:`hexlink.geometry`.
+
+Decisions the patent leaves open (documented here, tested in tests/test_decoupler.py):
+
+* **Base speed.** The state starts at the hover anchor: Ω²(0) = Ω²_hover solving
+  Map·Ω² = U_hover (level-hover body wrench), and U(t1) = Map·Ω²_hover.
+* **Anchoring (back-calculation).** After every tick the stored U(t1) is the wrench actually
+  commanded, U(t1) := Map·Ω²_cmd (``DecouplerOutput.u_achieved``), not the demand. So the next
+  increment starts from what the rotors were told to do: unsaturated this equals the patent's
+  increment form and also the absolute form Ω² = Ω²_hover + Map⁻¹(U − U_hover) (rounding does
+  not accumulate: each tick is a Newton correction); after a saturated excursion the command
+  re-anchors to Map⁻¹U on the first tick at which U is attainable again, with no drift.
+* **Ω²(t) in module 110.** ``omega2_now=None`` uses the last command; the daemon passes the
+  measured squared speeds when ``speed_source = "measured"`` (the patent's robustness claim).
+  Then ΔΩ² is added to the measured value literally; with a slow motor this does not integrate
+  the command (the measured speed lags), which is the patent's behaviour, not ours to hide.
+* **Saturation** (the patent is silent):
+  ``clip`` — patent-literal: Ω² clamped into [Ω²_min, Ω²_max] rotor by rotor (couples channels).
+  ``prioritized`` — in coordinates relative to hover, the candidate is
+  Ω² = Ω²_hover + Σ_j D_j ξ̂_j with D_j = (U_j(t1) − U_hover,j + ΔU_j)/(a_j·ξ̂_j), where
+  U(t1) is the wrench of Ω²(t) (so D_j = K_j when Ω²(t) is the hover). Channel groups are taken
+  highest priority first; each group gets one common factor α_g ∈ [0, 1] on its D_j, the
+  largest that keeps Ω² in the box with the higher groups fixed and the lower ones still at 0
+  (an exact 1-D interval). α = 0 for all is hover, which the build checks lies in the box, so
+  the result is always feasible; channel j of group g delivers U_hover,j + α_g (U_j − U_hover,j),
+  exactly U_j when α_g = 1. Hence the highest groups are reproduced exactly whenever they fit
+  with the lower groups held at their hover values.
+* Non-finite (or absurdly large, > 1e12) ``u_demand`` / ``omega2_now`` raise ValueError; the
+  output is never NaN and every Ω lies in [Ω_min, Ω_max].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from hexlink import geometry
+from hexlink.errors import GeometryError
+from hexlink.frames import DOF_INDEX, DOF_NAMES
+
+if TYPE_CHECKING:  # pragma: no cover
+    from hexlink.config import DecouplerConfig, VehicleConfig
+
+#: Relative singular-value threshold below which a reduced matrix counts as rank deficient.
+RANK_RTOL = 1e-9
+#: Largest accepted |U_j| (N or N·m) — anything above is a bug upstream, not a demand.
+U_ABS_LIMIT = 1e12
+_U_SQ_LIMIT = 6.0 * U_ABS_LIMIT * U_ABS_LIMIT
+
+
+# --------------------------------------------------------------------------------------------
+# load-time modules 101–106
+
+
+def store_coefficients(m_co: np.ndarray) -> np.ndarray:
+    """Module 101: the coefficient matrix M_co = diag(k11 … k66) (6×6, read-only copy)."""
+    M = np.array(m_co, dtype=float)
+    if M.ndim == 1:
+        M = np.diag(M)
+    if M.shape != (6, 6) or np.any(M != np.diag(np.diag(M))):
+        raise GeometryError("decoupler.m_co", "M_co must be a 6×6 diagonal")
+    if not np.all(np.diag(M) > 0):
+        raise GeometryError("decoupler.m_co", "every k_jj must be positive")
+    M.setflags(write=False)
+    return M
+
+
+def store_structure(m_rel: np.ndarray) -> np.ndarray:
+    """Module 102: the structure matrix M_rel (6×6, rows DOF j, columns rotor i, in [−1, 1])."""
+    M = np.array(m_rel, dtype=float)
+    if M.shape != (6, 6):
+        raise GeometryError("decoupler.m_rel", "M_rel must be 6×6")
+    if not np.all(np.isfinite(M)) or np.any(np.abs(M) > 1.0 + 1e-12):
+        raise GeometryError("decoupler.m_rel", "M_rel entries must be finite and in [-1, 1]")
+    M.setflags(write=False)
+    return M
+
+
+def mapping_matrix(M_co: np.ndarray, M_rel: np.ndarray) -> np.ndarray:
+    """Module 103: Map = M_co · M_rel, so ΔU = Map · ΔΩ²."""
+    M = geometry.mapping_matrix(M_co, M_rel)
+    M.setflags(write=False)
+    return M
+
+
+def reduced_name(j: int) -> str:
+    """Config-style field naming reduced matrix j (0-based): e.g. ``decoupler.Map'_6 (yaw)``."""
+    return f"decoupler.Map'_{j + 1} ({DOF_NAMES[j]})"
+
+
+def reduce_map(Map: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Module 104: the six 5×6 matrices Map′_j (row j deleted); each must have row rank 5.
+
+    Raises :class:`GeometryError` naming the first reduced matrix that loses rank.
+    """
+    Map = np.asarray(Map, dtype=float)
+    out = []
+    for j in range(6):
+        R = np.delete(Map, j, axis=0)
+        s = np.linalg.svd(R, compute_uv=False)
+        rank = int(np.sum(s > RANK_RTOL * max(float(s[0]), 1e-300))) if s[0] > 0 else 0
+        if rank < 5:
+            raise GeometryError(
+                reduced_name(j),
+                f"rank {rank} < 5: the other five DOFs cannot be held while moving {DOF_NAMES[j]} "
+                "(geometry cannot be decoupled; a flat untilted hexarotor has no lateral force)",
+            )
+        R.setflags(write=False)
+        out.append(R)
+    return tuple(out)
+
+
+def null_vector(reduced: np.ndarray) -> np.ndarray:
+    """Module 105: the basis vector ξ_j of the null space of Map′_j (Map′_j ξ_j = 0), via SVD.
+
+    Defined up to sign and length; returned with unit length (last right-singular vector).
+    """
+    _, _, vt = np.linalg.svd(np.asarray(reduced, dtype=float), full_matrices=True)
+    return vt[-1].copy()
+
+
+def normalise_channel(xi: np.ndarray, a_j: np.ndarray, j: int) -> tuple[np.ndarray, float]:
+    """Module 106: ξ̂_j = ξ_j/‖ξ_j‖ and the scalar a_j·ξ̂_j (a_j = row j of Map).
+
+    The sign of ξ̂_j is chosen so that a_j·ξ̂_j > 0 (the null vector's sign is free).
+    """
+    xi = np.asarray(xi, dtype=float)
+    xh = xi / np.linalg.norm(xi)
+    ad = float(np.dot(a_j, xh))
+    if abs(ad) <= RANK_RTOL * float(np.linalg.norm(a_j)):
+        raise GeometryError(
+            "decoupler.Map", f"singular: a_{j + 1}·ξ̂_{j + 1} = 0, DOF {DOF_NAMES[j]} cannot be moved alone"
+        )
+    if ad < 0:
+        xh, ad = -xh, -ad
+    return xh, ad
+
+
+# --------------------------------------------------------------------------------------------
+# model and state
+
+
+@dataclass(frozen=True, eq=False)
+class DecouplerModel:
+    """Everything modules 101–106 produce, plus the motor box and the hover anchor.
+
+    ``xi_hat`` row j = ξ̂_j; ``a_dot_xi[j]`` = a_j·ξ̂_j; Ω² bounds in rad²/s²; ``priority`` =
+    groups of DOF indices (0 = x … 5 = yaw), highest first; ``policy`` "clip" | "prioritized".
+    """
+
+    B: np.ndarray
+    M_rel: np.ndarray
+    M_co: np.ndarray
+    Map: np.ndarray
+    reduced: tuple[np.ndarray, ...]
+    xi_hat: np.ndarray
+    a_dot_xi: np.ndarray
+    omega2_min: float
+    omega2_max: float
+    omega2_hover: np.ndarray
+    u_hover: np.ndarray
+    policy: str
+    priority: tuple[tuple[int, ...], ...]
+    warnings: tuple[str, ...]
+    # per-tick helpers (derived, read-only)
+    _inv_a: np.ndarray
+    _xi_groups: tuple[np.ndarray, ...]
+
+    @property
+    def omega_min_rad_s(self) -> float:
+        return math.sqrt(self.omega2_min)
+
+    @property
+    def omega_max_rad_s(self) -> float:
+        return math.sqrt(self.omega2_max)
+
+
+@dataclass(frozen=True, eq=False)
+class DecouplerState:
+    """Between ticks: ``u_prev`` = U(t1) (the wrench last commanded), ``omega2`` = Ω² last commanded."""
+
+    u_prev: np.ndarray
+    omega2: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class DecouplerOutput:
+    """One tick's result. ``channel_scale[j]`` = 1.0 when DOF j was delivered fully."""
+
+    omega_rad_s: np.ndarray
+    omega2: np.ndarray
+    du: np.ndarray
+    k: np.ndarray
+    saturated: bool
+    channel_scale: np.ndarray
+    u_achieved: np.ndarray
+
+
+def _ro(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+def build_decoupler(vehicle: "VehicleConfig", dec: "DecouplerConfig") -> DecouplerModel:
+    """Run modules 101–106 once; check the geometry and that hover fits the motor box."""
+    B = geometry.effectiveness_matrix(vehicle)
+    warnings: list[str] = []
+    if dec.source == "derived":
+        # Row scaling by positive k_jj keeps every rank, so module 104 on B names the reduced
+        # matrix that fails even when a whole row is zero (where AIV itself is undefined).
+        reduce_map(B)
+        M_rel_raw, M_co_raw = geometry.structure_from_effectiveness(B)
+    else:
+        M_rel_raw, M_co_raw, warnings = geometry.given_structure(dec.m_rel, dec.m_co)
+    M_co = store_coefficients(M_co_raw)  # 101
+    M_rel = store_structure(M_rel_raw)  # 102
+    Map = mapping_matrix(M_co, M_rel)  # 103
+    reduced = reduce_map(Map)  # 104
+    xi_hat = np.empty((6, 6))
+    a_dot_xi = np.empty(6)
+    for j in range(6):
+        xi = null_vector(reduced[j])  # 105
+        xi_hat[j], a_dot_xi[j] = normalise_channel(xi, Map[j], j)  # 106
+
+    omega2_min = float(vehicle.omega_min_rad_s) ** 2
+    omega2_max = float(vehicle.omega_max_rad_s) ** 2
+    u_hover = geometry.hover_wrench(vehicle.mass_kg)
+    omega2_hover = geometry.hover_omega2(Map, u_hover)
+    _check_hover(omega2_hover, omega2_min, omega2_max, dec.source)
+
+    priority = tuple(tuple(DOF_INDEX[name] for name in group) for group in dec.priority)
+    xi_groups = tuple(_ro(xi_hat[list(g)]) for g in priority)
+    return DecouplerModel(
+        B=_ro(B),
+        M_rel=M_rel,
+        M_co=M_co,
+        Map=Map,
+        reduced=reduced,
+        xi_hat=_ro(xi_hat),
+        a_dot_xi=_ro(a_dot_xi),
+        omega2_min=omega2_min,
+        omega2_max=omega2_max,
+        omega2_hover=_ro(omega2_hover),
+        u_hover=_ro(u_hover),
+        policy=dec.saturation,
+        priority=priority,
+        warnings=tuple(warnings),
+        _inv_a=_ro(1.0 / a_dot_xi),
+        _xi_groups=xi_groups,
+    )
+
+
+def _check_hover(omega2_hover: np.ndarray, lo: float, hi: float, source: str) -> None:
+    for i, w2 in enumerate(omega2_hover):
+        if w2 < 0:
+            field = "decoupler.m_rel" if source == "given" else "vehicle.rotors"
+            raise GeometryError(field, f"cannot hover: rotor {i + 1} would need negative Ω² ({w2:.4g} rad²/s²)")
+        if w2 > hi * (1 + 1e-12):
+            raise GeometryError(
+                "vehicle.omega_max_rad_s", f"cannot hover: rotor {i + 1} needs {math.sqrt(w2):.1f} rad/s > {math.sqrt(hi):.1f}"
+            )
+        if w2 < lo * (1 - 1e-12):
+            raise GeometryError(
+                "vehicle.omega_min_rad_s", f"cannot hover: rotor {i + 1} needs {math.sqrt(w2):.1f} rad/s < {math.sqrt(lo):.1f}"
+            )
+
+
+def initial_state(model: DecouplerModel) -> DecouplerState:
+    """The hover anchor: Ω² = Ω²_hover and U(t1) = Map·Ω²_hover."""
+    w2 = np.array(model.omega2_hover)
+    return DecouplerState(u_prev=model.Map @ w2, omega2=w2)
+
+
+# --------------------------------------------------------------------------------------------
+# per-tick modules 107–110
+
+
+def difference(u_t2: np.ndarray, u_t1: np.ndarray) -> np.ndarray:
+    """Module 107: ΔU = U(t2) − U(t1) (two successive samples)."""
+    return u_t2 - u_t1
+
+
+def channel_gains(du: np.ndarray, model: DecouplerModel) -> np.ndarray:
+    """Module 108: K_j = ΔU_j / (a_j·ξ̂_j)."""
+    return du * model._inv_a
+
+
+def superpose(k: np.ndarray, model: DecouplerModel) -> np.ndarray:
+    """Module 109: ΔΩ²_i = Σ_j K_j ξ̂_j,i."""
+    return k @ model.xi_hat
+
+
+def _ray_alpha(c: list[float], v: list[float], lo: float, hi: float) -> float:
+    """Largest α in [0, 1] with c + α v inside [lo, hi] (c assumed inside)."""
+    a = 1.0
+    for ci, vi in zip(c, v):
+        t = ci + vi
+        if t > hi:
+            a = min(a, (hi - ci) / vi)
+        elif t < lo:
+            a = min(a, (lo - ci) / vi)
+    return a if a > 0.0 else 0.0
+
+
+def saturate(
+    model: DecouplerModel, candidate: np.ndarray, base: np.ndarray, u_base: np.ndarray, k: np.ndarray
+) -> tuple[np.ndarray, bool, np.ndarray | None]:
+    """Module 110, saturation part: (Ω² inside the box, saturated?, channel_scale or None).
+
+    ``candidate`` = base + ΔΩ²; ``u_base`` = Map·base (the wrench of Ω²(t)). ``None`` for the
+    channel scale means "compute it from the achieved wrench" (clip) or "all 1.0".
+    """
+    lo, hi = model.omega2_min, model.omega2_max
+    cl = candidate.tolist()
+    if lo <= min(cl) and max(cl) <= hi:
+        return candidate, False, None
+    if model.policy == "clip":
+        return np.clip(candidate, lo, hi), True, None
+    # prioritized: coordinates relative to hover, one factor per group, highest first
+    d = k + (u_base - model.u_hover) * model._inv_a
+    c = model.omega2_hover.tolist()
+    scale = [1.0] * 6
+    for g, xg in zip(model.priority, model._xi_groups):
+        v = (d[list(g)] @ xg).tolist()
+        a = _ray_alpha(c, v, lo, hi)
+        if a > 0.0:
+            c = [ci + a * vi for ci, vi in zip(c, v)]
+        for j in g:
+            scale[j] = a
+    w2 = np.clip(np.array(c), lo, hi)  # rounding only: c is inside by construction
+    return w2, True, np.array(scale)
+
+
+def _check_finite(x: np.ndarray, what: str) -> np.ndarray:
+    x = np.asarray(x, dtype=float)
+    if x.shape != (6,):
+        raise ValueError(f"{what} must have shape (6,), got {x.shape}")
+    s = float(x @ x)
+    if not s <= _U_SQ_LIMIT:
+        if not np.all(np.isfinite(x)):
+            raise ValueError(f"{what} must be finite, got {x.tolist()}")
+        raise ValueError(f"{what} entries must be below {U_ABS_LIMIT:g} in magnitude")
+    return x
+
+
+def decoupler_step(
+    model: DecouplerModel,
+    state: DecouplerState,
+    u_demand: np.ndarray,
+    omega2_now: np.ndarray | None = None,
+) -> tuple[DecouplerState, DecouplerOutput]:
+    """One tick of modules 107–110: new state and the rotor command for demand U(t2).
+
+    ``omega2_now``: Ω²(t) for module 110 (rad²/s²); None = the last command (state.omega2).
+    """
+    u = _check_finite(u_demand, "u_demand")
+    du = difference(u, state.u_prev)  # 107
+    k = channel_gains(du, model)  # 108
+    dw2 = superpose(k, model)  # 109
+    if omega2_now is None:
+        base = state.omega2
+        u_base = state.u_prev  # = Map·state.omega2 by the back-calculation invariant
+    else:
+        base = _check_finite(omega2_now, "omega2_now")
+        u_base = model.Map @ base
+    w2, saturated, scale = saturate(model, base + dw2, base, u_base, k)  # 110
+    u_ach = model.Map @ w2
+    if scale is None:
+        scale = _ONES if not saturated else _clip_scale(model, u, u_ach)
+    omega = np.sqrt(w2)  # 110: Ω(t+Δt) = √(Ω²(t) + ΔΩ²)
+    return (
+        DecouplerState(u_prev=u_ach, omega2=w2),
+        DecouplerOutput(
+            omega_rad_s=omega, omega2=w2, du=du, k=k, saturated=saturated, channel_scale=scale, u_achieved=u_ach
+        ),
+    )
+
+
+_ONES = np.ones(6)
+_ONES.setflags(write=False)
+
+
+def _clip_scale(model: DecouplerModel, u: np.ndarray, u_ach: np.ndarray) -> np.ndarray:
+    """Per channel: 1.0 if delivered (to 1e-9 of the channel's range), else the delivered
+    fraction of the demanded deviation from hover (may be < 0 or > 1 under clipping)."""
+    out = np.ones(6)
+    rng = np.diag(model.M_co) * model.omega2_max
+    dem = u - model.u_hover
+    ach = u_ach - model.u_hover
+    for j in range(6):
+        if abs(u_ach[j] - u[j]) > 1e-9 * rng[j]:
+            out[j] = ach[j] / dem[j] if dem[j] != 0.0 else 0.0
+    return out
