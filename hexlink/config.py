@@ -260,23 +260,26 @@ class AxisGains(Frozen):
     kd: float = F(3.0, "1/s", "derivative gain, on the measured velocity or rate", ge=0.0, le=200.0)
     integral_limit: float = F(2.0, "m/s² or rad/s²", "bound on the integral term's contribution", ge=0.0, le=100.0)
     output_limit: float = F(8.0, "m/s² or rad/s²", "bound on the controller output", gt=0.0, le=1000.0)
+    ref_omega_rad_s: float = F(2.5, "rad/s", "natural frequency of the critically damped setpoint reference (sets the step response)", gt=0.0, le=100.0)
+    ref_accel_limit: float = F(4.0, "m/s² or rad/s²", "bound on the reference's acceleration", gt=0.0, le=1000.0)
 
 
-def _gains(kp: float, ki: float, kd: float, il: float, ol: float) -> AxisGains:
-    return AxisGains(kp=kp, ki=ki, kd=kd, integral_limit=il, output_limit=ol)
+def _gains(kp: float, ki: float, kd: float, il: float, ol: float, rw: float, ra: float) -> AxisGains:
+    return AxisGains(kp=kp, ki=ki, kd=kd, integral_limit=il, output_limit=ol, ref_omega_rad_s=rw, ref_accel_limit=ra)
 
 
 class ControlConfig(Frozen):
     """The six controllers, in the patent's DOF order; live-tunable as ``<AXIS>_<GAIN>``."""
 
-    x: AxisGains = F(_gains(4.0, 1.0, 3.5, 2.0, 6.0), "-", "north position controller")
-    y: AxisGains = F(_gains(4.0, 1.0, 3.5, 2.0, 6.0), "-", "east position controller")
-    z: AxisGains = F(_gains(6.0, 2.0, 4.5, 3.0, 8.0), "-", "down position controller")
-    pitch: AxisGains = F(_gains(60.0, 20.0, 14.0, 10.0, 200.0), "-", "pitch attitude controller")
-    roll: AxisGains = F(_gains(60.0, 20.0, 14.0, 10.0, 200.0), "-", "roll attitude controller")
-    yaw: AxisGains = F(_gains(25.0, 5.0, 9.0, 5.0, 100.0), "-", "yaw attitude controller")
+    x: AxisGains = F(_gains(12.0, 6.0, 6.0, 3.0, 8.0, 2.5, 4.0), "-", "north position controller")
+    y: AxisGains = F(_gains(12.0, 6.0, 6.0, 3.0, 8.0, 2.5, 4.0), "-", "east position controller")
+    z: AxisGains = F(_gains(12.0, 6.0, 6.0, 6.0, 10.0, 2.5, 4.0), "-", "down position controller")
+    pitch: AxisGains = F(_gains(64.0, 40.0, 16.0, 10.0, 200.0, 6.0, 20.0), "-", "pitch attitude controller")
+    roll: AxisGains = F(_gains(64.0, 40.0, 16.0, 10.0, 200.0, 6.0, 20.0), "-", "roll attitude controller")
+    yaw: AxisGains = F(_gains(25.0, 10.0, 10.0, 5.0, 100.0, 4.0, 2.5), "-", "yaw attitude controller")
     max_tilt_deg: float = F(30.0, "deg", "largest roll/pitch setpoint accepted", gt=0.0, le=80.0)
-    takeoff_speed_m_s: float = F(1.0, "m/s", "rate at which the altitude setpoint ramps on take-off", gt=0.0, le=10.0)
+    takeoff_threshold_m: float = F(0.15, "m", "a setpoint this far above the arming position starts the flight (armed idle → flying)", gt=0.0, le=10.0)
+    land_detect_s: float = F(1.0, "s", "setpoint on the ground and vehicle at rest this long → landed (flying → armed idle)", gt=0.0, le=30.0)
 
 
 # --------------------------------------------------------------------------------------------
