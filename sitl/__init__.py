@@ -1,0 +1,1 @@
+"""hexlink-sitl: the bundled simulator (plant, MAVLink endpoint, CLI)."""

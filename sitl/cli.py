@@ -1,0 +1,87 @@
+"""``hexlink-sitl``: the bundled simulator as a process.
+
+    hexlink-sitl --config FILE [--listen URL] [--lockstep] [--scenario FILE] [--log FILE] [--duration S]
+
+``--listen`` overrides ``sim.listen_url`` (default udpin:127.0.0.1:14560); ``--lockstep``
+turns lockstep on (``sim.lockstep`` otherwise); ``--scenario`` replaces ``[sim.scenario]``;
+``--log`` writes the true-state CSV (one row per feedback period); ``--duration`` stops after
+that much simulated time.
+
+Exit codes: 0 done or stopped by SIGINT/SIGTERM, 2 bad usage or configuration (one line on
+stderr: ``FILE: FIELD: problem``), 1 runtime failure (e.g. the port is taken).
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+
+from hexlink.errors import ConfigError
+
+EXIT_OK = 0
+EXIT_FAILURE = 1
+EXIT_CONFIG = 2
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hexlink-sitl", description=__doc__.splitlines()[0])
+    p.add_argument("--config", required=True, help="deployment TOML ([vehicle] and [sim] are read)")
+    p.add_argument("--listen", help="udpin:HOST:PORT (or udpout:HOST:PORT); default sim.listen_url")
+    p.add_argument("--lockstep", action="store_true", help="advance one feedback period per actuator command")
+    p.add_argument("--scenario", help="scenario TOML replacing [sim.scenario]")
+    p.add_argument("--log", help="CSV of the true state, one row per feedback period")
+    p.add_argument("--duration", type=float, help="stop after this much simulated time, s")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from hexlink.config import load_config, load_scenario, parse_udp_url
+    from hexlink.logs import flush_suppressed, setup_logging
+    from sitl.server import SimServer
+
+    try:
+        cfg = load_config(args.config)
+        scenario = load_scenario(args.scenario) if args.scenario else None
+        if args.listen:
+            try:
+                parse_udp_url(args.listen)
+            except ValueError as exc:
+                raise ConfigError("--listen", "listen", str(exc)) from None
+        if args.duration is not None and not (args.duration > 0):
+            raise ConfigError("--duration", "duration", "must be a positive number of seconds")
+        server = SimServer(
+            cfg,
+            listen_url=args.listen,
+            lockstep=True if args.lockstep else None,
+            log_path=args.log,
+            scenario=scenario,
+            source=args.config,
+        )
+    except ConfigError as exc:
+        print(f"hexlink-sitl: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+
+    setup_logging(cfg.logging.format, cfg.logging.level, cfg.logging.repeat_interval_s)
+    stop = threading.Event()
+
+    def _stop(signum: int, frame: object) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    try:
+        with server:
+            server.run(stop, duration_s=args.duration)
+    except OSError as exc:
+        print(f"hexlink-sitl: {server.listen_url}: {exc.strerror or exc}", file=sys.stderr)
+        return EXIT_FAILURE
+    finally:
+        flush_suppressed()
+    return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())
