@@ -294,14 +294,14 @@ def difference(u_t2: np.ndarray, u_t1: np.ndarray) -> np.ndarray:
     return u_t2 - u_t1
 
 
-def channel_gains(du: np.ndarray, model: DecouplerModel) -> np.ndarray:
+def channel_gains(du: np.ndarray, a_dot_xi: np.ndarray) -> np.ndarray:
     """Module 108: K_j = ΔU_j / (a_j·ξ̂_j)."""
-    return du * model._inv_a
+    return du / a_dot_xi
 
 
-def superpose(k: np.ndarray, model: DecouplerModel) -> np.ndarray:
-    """Module 109: ΔΩ²_i = Σ_j K_j ξ̂_j,i."""
-    return k @ model.xi_hat
+def superpose(k: np.ndarray, xi_hat: np.ndarray) -> np.ndarray:
+    """Module 109: ΔΩ²_i = Σ_j K_j ξ̂_j,i (row j of ``xi_hat`` = ξ̂_j)."""
+    return k @ xi_hat
 
 
 def _ray_alpha(c: list[float], v: list[float], lo: float, hi: float) -> float:
@@ -369,8 +369,8 @@ def decoupler_step(
     """
     u = _check_finite(u_demand, "u_demand")
     du = difference(u, state.u_prev)  # 107
-    k = channel_gains(du, model)  # 108
-    dw2 = superpose(k, model)  # 109
+    k = channel_gains(du, model.a_dot_xi)  # 108
+    dw2 = superpose(k, model.xi_hat)  # 109
     if omega2_now is None:
         base = state.omega2
         u_base = state.u_prev  # = Map·state.omega2 by the back-calculation invariant
