@@ -1,0 +1,236 @@
+"""A scripted flight: the real daemon (``hexlink run`` in a subprocess) against the bundled
+simulator (in this process, lockstep) over loopback UDP, with a scripted ground station.
+
+Used by ``hexlink demo`` and the integration tests. Deterministic: the simulator calls
+:meth:`Mission._on_period` after each physics period and *before* it sends that period's
+feedback; ground-station messages scheduled for that time are sent then, so they reach the
+daemon's socket before the feedback that follows (loopback ``sendto`` is synchronous and the
+daemon drains its ground-station link first). Simulated time never depends on wall time.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import tomli_w
+
+from hexlink.config import ScenarioConfig, config_from_dict
+from hexlink.frames import euler_to_quat, quat_to_euler
+from hexlink.mavlink import Codec, dialect as mav
+from hexlink.transport import UdpLink
+
+GCS_SYSTEM, GCS_COMPONENT = 255, 190
+POSITION_ONLY_MASK = 2552 | 1024  # ignore velocity, acceleration, force, yaw, yaw rate
+POSITION_YAW_MASK = 2552
+ATTITUDE_ONLY_MASK = 71
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+@dataclass
+class Trace:
+    """What happened, one row per feedback period (true state from the simulator)."""
+
+    t_s: list[float] = field(default_factory=list)
+    pose: list[np.ndarray] = field(default_factory=list)  # DOF order: x, y, z, pitch, roll, yaw
+    setpoint: list[np.ndarray] = field(default_factory=list)
+    omega: list[tuple[float, ...]] = field(default_factory=list)
+    omega_cmd: list[tuple[float, ...]] = field(default_factory=list)
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        return (np.array(self.t_s), np.array(self.pose), np.array(self.setpoint), np.array(self.omega))
+
+
+class Mission:
+    """Context manager: ``with Mission("config/patent-hex.toml") as m: m.arm(); m.goto(...); m.run_until(10)``.
+
+    ``overrides`` are merged into the config file for the daemon and the simulator alike
+    (e.g. ``{"failsafe": {"feedback_timeout_s": 1.0}}``); ``scenario`` replaces the
+    simulator's ``[sim.scenario]`` only (model mismatch is the plant's, not the daemon's).
+    """
+
+    def __init__(self, config_path: str | Path, *, overrides: dict | None = None,
+                 scenario: ScenarioConfig | dict | None = None, workdir: str | Path | None = None,
+                 daemon_args: tuple[str, ...] = (), sim_log: str | Path | None = None,
+                 wall_timeout_s: float = 600.0):
+        raw = tomllib.loads(Path(config_path).read_text("utf-8"))
+        self.config_dict = _merge(raw, overrides or {})
+        self.cfg = config_from_dict(self.config_dict, str(config_path))
+        if isinstance(scenario, dict):
+            scenario = ScenarioConfig.model_validate(scenario)
+        self.scenario = scenario
+        self.workdir = Path(workdir) if workdir else Path(tempfile.mkdtemp(prefix="hexlink-mission-"))
+        self.daemon_args = daemon_args
+        self.sim_log = sim_log
+        self.wall_timeout_s = wall_timeout_s
+        self.trace = Trace()
+        self.gcs_messages: list[Any] = []
+        self.daemon_address: tuple[str, int] | None = None
+        self._actions: list[tuple[float, int, Callable[[], None]]] = []
+        self._seq = 0
+        self._setpoint = np.zeros(6)
+        self._yaw = 0.0
+        self.proc: subprocess.Popen | None = None
+
+    # ------------------------------------------------------------------ lifecycle
+    def __enter__(self) -> "Mission":
+        from sitl.server import SimServer  # the bundled simulator; imported here, not at module load
+
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        sim_port, gcs_port = free_udp_port(), free_udp_port()
+        self.config_file = self.workdir / "mission.toml"
+        self.config_file.write_text(tomli_w.dumps(self.config_dict), "utf-8")
+        mission = self
+
+        class _Server(SimServer):
+            def _feedback_period_done(self) -> None:  # called before each feedback goes out
+                mission._on_period(self.plant)
+                super()._feedback_period_done()
+
+        self.server = _Server(self.cfg, f"udpin:127.0.0.1:{sim_port}", lockstep=True,
+                              log_path=self.sim_log, scenario=self.scenario)
+        self.server.__enter__()
+        self.gcs = UdpLink(f"udpin:127.0.0.1:{gcs_port}").__enter__()
+        self.codec = Codec(GCS_SYSTEM, GCS_COMPONENT)
+        cmd = [sys.executable, "-m", "hexlink.cli", "run", "--config", str(self.config_file),
+               "--vehicle", f"udpout:127.0.0.1:{sim_port}", "--gcs", f"udpout:127.0.0.1:{gcs_port}",
+               *self.daemon_args]
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.daemon_log = open(self.workdir / "daemon.log", "w")
+        self.proc = subprocess.Popen(cmd, stdout=self.daemon_log, stderr=subprocess.STDOUT, env=env)
+        self._wait_for_daemon()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self.daemon_log.close()
+        self.gcs.__exit__(None, None, None)
+        self.server.__exit__(None, None, None)
+
+    def _wait_for_daemon(self) -> None:
+        deadline = time.monotonic() + 30.0
+        while self.daemon_address is None:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"daemon exited with {self.proc.returncode}: "
+                                   f"{(self.workdir / 'daemon.log').read_text()[-2000:]}")
+            if time.monotonic() > deadline:
+                raise RuntimeError("daemon did not send a HEARTBEAT within 30 s")
+            self.server.poll_once(0.02)
+            self._drain_gcs()
+        self.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
+
+    # ------------------------------------------------------------------ ground station
+    def _drain_gcs(self) -> None:
+        for data, addr in self.gcs.receive():
+            for m in self.codec.decode(data):
+                if m.get_srcComponent() == self.cfg.link.component_id:
+                    self.daemon_address = addr
+                self.gcs_messages.append(m)
+
+    def send(self, msg) -> None:
+        assert self.daemon_address is not None
+        self.gcs.send(self.codec.encode(msg), self.daemon_address)
+
+    def at(self, t_s: float, action: Callable[[], None]) -> None:
+        """Schedule ``action`` (a call of :meth:`send` etc.) at simulated time ``t_s``."""
+        self._seq += 1
+        self._actions.append((t_s, self._seq, action))
+        self._actions.sort()
+
+    def arm(self, t_s: float, arm: bool = True) -> None:
+        link = self.cfg.link
+        self.at(t_s, lambda: self.send(mav.MAVLink_command_long_message(
+            link.system_id, link.component_id, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+            1.0 if arm else 0.0, 0, 0, 0, 0, 0, 0)))
+
+    def goto(self, t_s: float, x: float, y: float, z: float, yaw_deg: float | None = None) -> None:
+        link = self.cfg.link
+
+        def act() -> None:
+            mask = POSITION_ONLY_MASK if yaw_deg is None else POSITION_YAW_MASK
+            yaw = 0.0 if yaw_deg is None else math.radians(yaw_deg)
+            self._setpoint[0:3] = (x, y, z)
+            if yaw_deg is not None:
+                self._setpoint[5] = yaw
+            self.send(mav.MAVLink_set_position_target_local_ned_message(
+                0, link.system_id, link.component_id, mav.MAV_FRAME_LOCAL_NED, mask,
+                x, y, z, 0, 0, 0, 0, 0, 0, yaw, 0))
+        self.at(t_s, act)
+
+    def attitude(self, t_s: float, roll_deg: float, pitch_deg: float, yaw_deg: float) -> None:
+        link = self.cfg.link
+
+        def act() -> None:
+            q = euler_to_quat(math.radians(roll_deg), math.radians(pitch_deg), math.radians(yaw_deg))
+            self._setpoint[3:6] = (math.radians(pitch_deg), math.radians(roll_deg), math.radians(yaw_deg))
+            self.send(mav.MAVLink_set_attitude_target_message(
+                0, link.system_id, link.component_id, ATTITUDE_ONLY_MASK, [float(c) for c in q], 0, 0, 0, 0))
+        self.at(t_s, act)
+
+    # ------------------------------------------------------------------ running
+    def _on_period(self, plant) -> None:
+        t = plant.t_s
+        while self._actions and self._actions[0][0] <= t + 1e-9:
+            _, _, action = self._actions.pop(0)
+            action()
+        s = plant.state
+        roll, pitch, yaw = quat_to_euler(s[6:10])
+        self.trace.t_s.append(t)
+        self.trace.pose.append(np.array([s[0], s[1], s[2], pitch, roll, yaw]))
+        self.trace.setpoint.append(self._setpoint.copy())
+        self.trace.omega.append(tuple(plant.omega))
+        self.trace.omega_cmd.append(tuple(plant.omega_cmd))
+
+    def run_until(self, t_s: float) -> None:
+        """Advance the lockstep flight until simulated time ``t_s`` (raises if it stalls)."""
+        deadline = time.monotonic() + self.wall_timeout_s
+        last_progress, last_steps = time.monotonic(), self.server.plant.steps
+        while self.server.plant.t_s < t_s - 1e-9:
+            self.server.poll_once(0.05)
+            self._drain_gcs()
+            now = time.monotonic()
+            if self.server.plant.steps != last_steps:
+                last_progress, last_steps = now, self.server.plant.steps
+            elif now - last_progress > 5.0:
+                raise RuntimeError(f"flight stalled at t = {self.server.plant.t_s:.3f} s "
+                                   f"(daemon {'alive' if self.proc.poll() is None else 'exited'})")
+            if now > deadline:
+                raise RuntimeError("mission exceeded its wall-clock budget")
+
+    def idle(self, wall_s: float) -> None:
+        """Serve both links for ``wall_s`` of wall time without requiring progress."""
+        end = time.monotonic() + wall_s
+        while time.monotonic() < end:
+            self.server.poll_once(0.02)
+            self._drain_gcs()
+
+    def statustexts(self) -> list[str]:
+        return [m.text for m in self.gcs_messages if m.get_type() == "STATUSTEXT"]
