@@ -58,6 +58,7 @@ from hexlink.errors import ConfigError, HexlinkError
 from hexlink.frames import quat_to_euler
 from hexlink.mavlink import Codec, dialect as mav
 from hexlink.setpoints import attitude_target, position_target
+from hexlink.sdnotify import watchdog_interval_s
 from hexlink.transport import UdpLink
 
 log = logging.getLogger("hexlink.daemon")
@@ -506,20 +507,90 @@ def _param_id(raw) -> str:
 # ---------------------------------------------------------------------- CLI entry point
 
 
+class Recorder:
+    """The daemon's hooks: flight logs, health file, systemd watchdog. Every part optional.
+
+    - ``frame_in`` / ``frame_out``: every datagram of both links goes into the .tlog.
+    - ``tick``: one tick-log row per control tick in flight.
+    - ``loop``: once per loop iteration — the health file and WATCHDOG=1 are driven from the
+      control loop itself, so a stuck loop stops both.
+    """
+
+    def __init__(self, tlog=None, ticklog=None, health=None, notifier=None, clock=time.monotonic):
+        self.tlog = tlog
+        self.ticklog = ticklog
+        self.health = health
+        self.notifier = notifier
+        self.clock = clock
+        interval = None if notifier is None else watchdog_interval_s()
+        self.watchdog_period_s = interval
+        self._next_watchdog = 0.0
+
+    def frame_in(self, from_gcs: bool, data: bytes) -> None:
+        if self.tlog is not None:
+            self.tlog.write(data)
+
+    frame_out = frame_in
+
+    def tick(self, daemon: "Daemon", fb: Feedback, out, dout) -> None:
+        if self.ticklog is not None:
+            self.ticklog.write(fb.time_s, daemon.setpoint.as_dof(), fb.as_dof(), out.u, dout.du,
+                               dout.omega_rad_s, dout.saturated, dout.channel_scale)
+
+    def loop(self, daemon: "Daemon") -> None:
+        now = self.clock()
+        if self.health is not None:
+            self.health.beat(now)
+        if self.watchdog_period_s is not None and now >= self._next_watchdog:
+            self.notifier.watchdog()
+            self._next_watchdog = now + self.watchdog_period_s
+
+
 def run_from_args(args: argparse.Namespace) -> int:
+    """``hexlink run``: load and validate everything, open the links, then fly until a signal."""
+    import contextlib
+    import os
+
+    from hexlink.health import ENV_HEALTH_FILE, HealthBeat
+    from hexlink.logs import flush_suppressed, setup_logging
+    from hexlink.sdnotify import Notifier
+    from hexlink.ticklog import TickLogWriter
+    from hexlink.tlog import TlogWriter, expand_log_path
+
     cfg = load_config(args.config)
-    if getattr(args, "log_format", None):
-        cfg = cfg.model_copy(update={"logging": cfg.logging.model_copy(update={"format": args.log_format})})
-    logging.basicConfig(level=getattr(logging, cfg.logging.level), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    lc = cfg.logging
+    setup_logging(getattr(args, "log_format", None) or lc.format, lc.level, lc.repeat_interval_s)
     try:
         daemon = Daemon(cfg, vehicle_url=args.vehicle, gcs_url=args.gcs)
+    except ConfigError:
+        raise
     except HexlinkError as exc:
-        if isinstance(exc, ConfigError):
-            raise
         raise ConfigError(args.config, getattr(exc, "field", "vehicle"), getattr(exc, "problem", str(exc))) from None
-    with daemon:
-        def _stop(signum, _frame):
-            daemon.stop_requested = signal.Signals(signum).name
-        signal.signal(signal.SIGTERM, _stop)
-        signal.signal(signal.SIGINT, _stop)
-        return daemon.run()
+
+
+    def _stop(signum, _frame):
+        daemon.stop_requested = signal.Signals(signum).name
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+
+    with contextlib.ExitStack() as stack:
+        notifier = stack.enter_context(Notifier.from_env())
+        tlog = ticklog = None
+        if lc.tlog_path:
+            tlog = stack.enter_context(TlogWriter(expand_log_path(lc.tlog_path)))
+        if lc.tick_log_path:
+            ticklog = stack.enter_context(TickLogWriter(
+                expand_log_path(lc.tick_log_path), omega_min_rad_s=cfg.vehicle.omega_min_rad_s,
+                omega_max_rad_s=cfg.vehicle.omega_max_rad_s))
+        health_path = os.environ.get(ENV_HEALTH_FILE)
+        daemon.hooks = Recorder(tlog, ticklog, HealthBeat(health_path) if health_path else None, notifier)
+        try:
+            stack.enter_context(daemon)
+        except OSError as exc:
+            log.error("cannot open links: %s", exc)
+            return 1
+        notifier.ready(f"links open: vehicle {daemon.vehicle_url}, gcs {daemon.gcs_url}")
+        rc = daemon.run()
+        notifier.stopping(f"stopping: {daemon.stop_requested}")
+        flush_suppressed()
+        return rc

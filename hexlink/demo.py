@@ -1,0 +1,163 @@
+"""``hexlink demo``: fly the standard mission on the bundled simulator, print metrics, draw plots.
+
+The mission (simulated time, lockstep — the same script the integration tests fly):
+
+====  ===========================================================
+t/s   ground station does
+====  ===========================================================
+0.5   arm (idle on the ground)
+1     take off to z = −2 m
+7     x +1 m                       13  y +1 m          19  z −1 m (to 3 m up)
+25    roll +10°                    29  level
+33    pitch +10° (tilted hover, position held)
+39    roll +8°, pitch back to 0 (tilted hover)
+45    level                        49  yaw +30°
+56    land (z = 0)                 63  disarm
+====  ===========================================================
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hexlink.frames import DOF_INDEX
+from hexlink.metrics import StepMetrics, step_metrics
+
+DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "config" / "patent-hex.toml"
+END_S = 66.0
+
+
+@dataclass(frozen=True)
+class Segment:
+    name: str
+    dof: str
+    t_start: float
+    t_end: float
+    start_value: float  # the DOF's setpoint before the step (m or rad)
+
+
+#: The measured steps of the standard mission.
+STEPS: tuple[Segment, ...] = (
+    Segment("take-off", "z", 1.0, 7.0, 0.0),
+    Segment("x +1 m", "x", 7.0, 13.0, 0.0),
+    Segment("y +1 m", "y", 13.0, 19.0, 0.0),
+    Segment("z -1 m", "z", 19.0, 25.0, -2.0),
+    Segment("roll +10°", "roll", 25.0, 29.0, 0.0),
+    Segment("pitch +10°", "pitch", 33.0, 39.0, 0.0),
+    Segment("yaw +30°", "yaw", 49.0, 56.0, 0.0),
+)
+#: Tilted hover: pitch 10°, then roll 8°; position must hold throughout.
+TILTED_HOVER = (33.0, 45.0)
+HOVER_POINT = (1.0, 1.0, -3.0)
+
+
+def script(m) -> None:
+    """Schedule the standard mission on a :class:`hexlink.mission.Mission`."""
+    x, y, z = HOVER_POINT
+    m.arm(0.5)
+    m.goto(1.0, 0.0, 0.0, -2.0)
+    m.goto(7.0, 1.0, 0.0, -2.0)
+    m.goto(13.0, 1.0, 1.0, -2.0)
+    m.goto(19.0, x, y, z)
+    m.attitude(25.0, 10.0, 0.0, 0.0)
+    m.attitude(29.0, 0.0, 0.0, 0.0)
+    m.attitude(33.0, 0.0, 10.0, 0.0)
+    m.attitude(39.0, 8.0, 0.0, 0.0)
+    m.attitude(45.0, 0.0, 0.0, 0.0)
+    m.attitude(49.0, 0.0, 0.0, 30.0)
+    m.goto(56.0, x, y, 0.0)
+    m.arm(63.0, arm=False)
+
+
+def evaluate(t: np.ndarray, pose: np.ndarray, sp: np.ndarray) -> list[StepMetrics]:
+    """Metrics of every step of the standard mission."""
+    out = []
+    for seg in STEPS:
+        sel = (t >= seg.t_start - 1e-9) & (t < seg.t_end)
+        out.append(step_metrics(t[sel], pose[sel], sp[sel], DOF_INDEX[seg.dof], seg.t_start, seg.start_value))
+    return out
+
+
+def tilted_hover_position_error(t: np.ndarray, pose: np.ndarray) -> float:
+    """Largest distance (m) from the hover point during the tilted-hover segment."""
+    sel = (t >= TILTED_HOVER[0]) & (t < TILTED_HOVER[1])
+    return float(np.max(np.linalg.norm(pose[sel, 0:3] - np.array(HOVER_POINT), axis=1)))
+
+
+def _plot_trace(trace, out_dir: Path, omega_min: float, omega_max: float, title: str) -> list[Path]:
+    from matplotlib.figure import Figure
+
+    t, pose, sp, omega = trace.arrays()
+    files = []
+    fig = Figure(figsize=(11, 10), layout="constrained")
+    axes = fig.subplots(3, 2, sharex=True)
+    names = ("x [m]", "y [m]", "z [m] (down)", "pitch [deg]", "roll [deg]", "yaw [deg]")
+    for j, ax in enumerate(axes.T.flat):
+        k = 1.0 if j < 3 else 180.0 / math.pi
+        ax.plot(t, pose[:, j] * k, label="vehicle")
+        ax.plot(t, sp[:, j] * k, "--", label="setpoint")
+        ax.set_ylabel(names[j])
+        ax.grid(True, alpha=0.3)
+    axes[0, 0].legend(loc="best")
+    for ax in axes[-1]:
+        ax.set_xlabel("t [s]")
+    fig.suptitle(f"{title}: each DOF against its setpoint")
+    files.append(out_dir / "dofs.png")
+    fig.savefig(files[-1], dpi=90)
+
+    fig = Figure(figsize=(11, 4), layout="constrained")
+    ax = fig.subplots()
+    for i in range(omega.shape[1]):
+        ax.plot(t, omega[:, i], label=f"rotor {i + 1}")
+    ax.axhline(omega_min, color="k", ls=":", label="Ω_min")
+    ax.axhline(omega_max, color="k", ls="--", label="Ω_max")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("rotor speed [rad/s]")
+    ax.legend(ncol=4, fontsize="small")
+    ax.grid(True, alpha=0.3)
+    fig.suptitle(f"{title}: rotor speeds")
+    files.append(out_dir / "rotors.png")
+    fig.savefig(files[-1], dpi=90)
+    return files
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    from hexlink.mission import Mission
+
+    config = Path(args.config) if args.config else DEFAULT_CONFIG
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    overrides = {"logging": {"tlog_path": str((out / "flight.tlog").resolve()),
+                             "tick_log_path": str((out / "ticks.csv").resolve())}}
+    print(f"hexlink demo: {config} — daemon + simulator in lockstep over loopback UDP")
+    t0 = time.monotonic()
+    with Mission(config, overrides=overrides, workdir=out, sim_log=out / "sim.csv") as m:
+        script(m)
+        m.run_until(END_S)
+        m.idle(0.3)  # let the last messages arrive
+        texts = m.statustexts()
+    wall = time.monotonic() - t0
+    t, pose, sp, _ = m.trace.arrays()
+    print(f"flew {END_S:.0f} s of simulated time in {wall:.1f} s of wall time\n")
+    print("step metrics (2 % band; 'others' = largest deviation of the other five DOFs):")
+    for seg, metric in zip(STEPS, evaluate(t, pose, sp)):
+        print(f"  {seg.name:11} {metric.row()}")
+    print(f"  tilted hover (pitch 10°, then roll 8°): position held within "
+          f"{100 * tilted_hover_position_error(t, pose):.2f} cm")
+    print("\nground station saw:", "; ".join(texts))
+    files = _plot_trace(m.trace, out, m.cfg.vehicle.omega_min_rad_s, m.cfg.vehicle.omega_max_rad_s, config.name)
+    print("\nplots:", ", ".join(str(f) for f in files))
+    print(f"logs:  {out / 'flight.tlog'} (MAVLink, both links), {out / 'ticks.csv'} (per tick), "
+          f"{out / 'sim.csv'} (true state); `hexlink plot {out / 'ticks.csv'} --out {out}` draws more")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(run_demo(argparse.Namespace(config=None, out="demo-out")))
