@@ -396,12 +396,13 @@ _ONES.setflags(write=False)
 
 def _clip_scale(model: DecouplerModel, u: np.ndarray, u_ach: np.ndarray) -> np.ndarray:
     """Per channel: 1.0 if delivered (to 1e-9 of the channel's range), else the delivered
-    fraction of the demanded deviation from hover (may be < 0 or > 1 under clipping)."""
+    fraction of the demanded deviation from hover (may be < 0 or > 1 under clipping; 0.0 when
+    no deviation was demanded but some was delivered)."""
     out = np.ones(6)
     rng = np.diag(model.M_co) * model.omega2_max
     dem = u - model.u_hover
     ach = u_ach - model.u_hover
     for j in range(6):
         if abs(u_ach[j] - u[j]) > 1e-9 * rng[j]:
-            out[j] = ach[j] / dem[j] if dem[j] != 0.0 else 0.0
+            out[j] = ach[j] / dem[j] if abs(dem[j]) > 1e-9 * rng[j] else 0.0
     return out
