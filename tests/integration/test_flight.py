@@ -1,0 +1,93 @@
+"""Integration: the daemon flies both airframes on the simulator, decoupled (issue 4)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hexlink import demo
+from hexlink.frames import DOF_INDEX, euler_to_quat, quat_to_rotmat
+
+pytestmark = pytest.mark.integration
+
+#: The issue's limits: settling (2 % band) per DOF.
+SETTLE_LIMIT_S = {"x": 4.0, "y": 4.0, "z": 4.0, "pitch": 1.5, "roll": 1.5, "yaw": 2.5}
+COUPLING_M, COUPLING_RAD = 0.02, math.radians(0.5)
+
+
+def test_take_off_to_two_metres(flight):
+    m = flight.metrics["take-off"]
+    assert m.overshoot < 0.10, f"{flight.name}: take-off overshoot {m.overshoot:.1%}"
+    assert m.settling_s <= 4.0, f"{flight.name}: take-off settled in {m.settling_s:.2f} s"
+    assert abs(m.final_error) < 0.02, f"{flight.name}: take-off ends {m.final_error:+.3f} m off"
+
+
+@pytest.mark.parametrize("step", [s.name for s in demo.STEPS[1:]])
+def test_step_is_fast_and_decoupled(flight, step):
+    m = flight.metrics[step]
+    assert m.overshoot < 0.10, f"{flight.name} {step}: overshoot {m.overshoot:.1%}"
+    assert m.settling_s <= SETTLE_LIMIT_S[m.dof], f"{flight.name} {step}: settled in {m.settling_s:.2f} s"
+    for other, dev in m.coupling.items():
+        limit = COUPLING_M if other in ("x", "y", "z") else COUPLING_RAD
+        assert dev <= limit, f"{flight.name} {step}: {other} moved {dev:.4f} (limit {limit:.4f})"
+
+
+def test_tilted_hover_holds_position(flight):
+    err = demo.tilted_hover_position_error(flight.t, flight.pose)
+    assert err < 0.05, f"{flight.name}: position error {100 * err:.2f} cm during tilted hover"
+    # and the vehicle really was tilted: pitch ≈ 10° then roll ≈ 8° while holding position
+    t = flight.t
+    at = lambda ts: flight.pose[np.argmin(np.abs(t - ts))]
+    assert abs(math.degrees(at(38.5)[DOF_INDEX["pitch"]]) - 10.0) < 0.2, "not at 10° pitch during tilted hover"
+    assert abs(math.degrees(at(44.5)[DOF_INDEX["roll"]]) - 8.0) < 0.2, "not at 8° roll during tilted hover"
+
+
+def _body_axes_at(flight, t_s):
+    """Body x and y axes in NED from the simulator's true attitude at time t_s."""
+    p = flight.pose[np.argmin(np.abs(flight.t - t_s))]
+    R = quat_to_rotmat(euler_to_quat(p[DOF_INDEX["roll"]], p[DOF_INDEX["pitch"]], p[DOF_INDEX["yaw"]]))
+    return R[:, 0], R[:, 1]
+
+
+def test_positive_demands_move_the_vehicle_the_positive_way(flight):
+    """Signs: +x north, +y east, −z up, +pitch nose up, +roll right side down, +yaw nose right."""
+    at = lambda ts: flight.pose[np.argmin(np.abs(flight.t - ts))]
+    assert at(12.5)[0] - at(6.9)[0] > 0.9, "+x setpoint did not move the vehicle north"
+    assert at(18.5)[1] - at(12.9)[1] > 0.9, "+y setpoint did not move the vehicle east"
+    assert at(24.5)[2] - at(18.9)[2] < -0.9, "−z setpoint did not move the vehicle up"
+    nose, right = _body_axes_at(flight, 38.0)
+    assert nose[2] < -0.15, f"+pitch: the nose should point up (body x down-component {nose[2]:.3f})"
+    nose, right = _body_axes_at(flight, 28.0)
+    assert right[2] > 0.15, f"+roll: the right side should go down (body y down-component {right[2]:.3f})"
+    nose, right = _body_axes_at(flight, 55.0)
+    assert nose[1] > 0.45, f"+yaw: the nose should turn right, toward east (body x east-component {nose[1]:.3f})"
+
+
+def test_lands_and_disarms(flight):
+    assert flight.pose[-1][2] == pytest.approx(0.0, abs=1e-6), "vehicle should end resting on the ground"
+    assert "FLYING->IDLE: landed" in flight.texts, flight.texts
+    assert flight.texts[-1] == "IDLE->DISARMED: disarm command", flight.texts
+    assert all(w == 0.0 for w in flight.omega_cmd[-1]), "disarmed: every motor command must be 0"
+
+
+def test_actuator_output_status_reports_rotor_speeds(flight):
+    status = [m for m in flight.messages if m.get_type() == "ACTUATOR_OUTPUT_STATUS"]
+    flying = [m for m in status if 10e6 < m.time_usec < 50e6]
+    # ≥ 10 Hz of simulated time while flying
+    assert len(flying) >= 40 * 10, f"only {len(flying)} ACTUATOR_OUTPUT_STATUS in 40 s of flight"
+    assert all(m.active == 0b111111 for m in flying), "active bitmask must be 0b111111"
+    lo, hi = flight.cfg.vehicle.omega_min_rad_s, flight.cfg.vehicle.omega_max_rad_s
+    assert all(lo <= a <= hi for m in flying for a in m.actuator[:6]), "reported speeds outside [Ω_min, Ω_max]"
+
+
+def test_model_mismatch_still_converges(mismatched_flight):
+    f = mismatched_flight
+    for seg in demo.STEPS:
+        sel = (f.t >= seg.t_end - 1.0) & (f.t < seg.t_end)  # the last second of each segment
+        err = np.abs(f.pose[sel] - f.sp[sel]).mean(axis=0)
+        assert np.all(err[:3] < 0.02), f"{f.name} mismatch, {seg.name}: steady-state error {err[:3]} m"
+        assert np.all(err[3:] < math.radians(0.5)), f"{f.name} mismatch, {seg.name}: {np.degrees(err[3:])} deg"
+    err = demo.tilted_hover_position_error(f.t, f.pose)
+    assert err < 0.05, f"{f.name} mismatch: tilted hover position error {100 * err:.2f} cm"
