@@ -240,9 +240,9 @@ class DecouplerConfig(Frozen):
     def _check(self) -> "DecouplerConfig":
         flat = [d for g in self.priority for d in g]
         if sorted(flat) != sorted(DOF_NAMES):
-            raise ValueError("priority must name each of x, y, z, pitch, roll, yaw exactly once")
+            raise ValueError("priority: must name each of x, y, z, pitch, roll, yaw exactly once")
         if self.source == "given" and (self.m_rel is None or self.m_co is None):
-            raise ValueError("source = 'given' needs both m_rel and m_co")
+            raise ValueError("source: 'given' needs both m_rel and m_co")
         return self
 
 
