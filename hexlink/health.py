@@ -60,6 +60,14 @@ class HealthBeat:
         self.period_s = period_s
         self._next = 0.0
 
+    @classmethod
+    def from_env(cls, env: Mapping[str, str] | None = None, period_s: float = 1.0) -> "HealthBeat":
+        """Beats into ``$HEXLINK_HEALTH_FILE``; a no-op when the variable is unset (the Docker
+        image sets it; under systemd the watchdog does this job)."""
+        env = os.environ if env is None else env
+        path = env.get(ENV_HEALTH_FILE)
+        return cls(path or None, period_s)
+
     def beat(self, now_s: float | None = None) -> None:
         """``now_s``: a monotonic time in seconds (``time.monotonic()`` when None)."""
         if self.path is None:
@@ -91,3 +99,22 @@ def run_health(args) -> int:
     path = args.file if getattr(args, "file", None) else health_file()
     max_age = getattr(args, "max_age", None)
     return check(path, DEFAULT_MAX_AGE_S if max_age is None else float(max_age))
+
+
+def add_arguments(parser) -> None:
+    """The ``hexlink health`` options, for cli.py: ``--file F``, ``--max-age S``."""
+    parser.add_argument("--file", default=None, help=f"heartbeat file (default: ${ENV_HEALTH_FILE} or {DEFAULT_HEALTH_FILE})")
+    parser.add_argument("--max-age", type=float, default=DEFAULT_MAX_AGE_S, help=f"seconds without a touch before unhealthy (default {DEFAULT_MAX_AGE_S:g})")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m hexlink.health [--file F] [--max-age S]``: the same check without cli.py."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog="hexlink health", description="exit 0 when the control loop touched its heartbeat file recently")
+    add_arguments(p)
+    return run_health(p.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -51,3 +51,14 @@ def test_run_health_cli_entry(tmp_path, capsys):
     assert health.run_health(SimpleNamespace(file=str(p), max_age=2.0)) == 0, "fresh file via the CLI entry"
     assert health.run_health(SimpleNamespace(file=str(tmp_path / "none"), max_age=None)) == 1, "missing via the CLI entry"
     assert "healthy" in capsys.readouterr().out, "prints its verdict"
+
+
+def test_beat_from_env_and_module_main(tmp_path, capsys):
+    p = tmp_path / "hb"
+    assert health.HealthBeat.from_env({}).path is None, "no HEXLINK_HEALTH_FILE: no beating"
+    b = health.HealthBeat.from_env({"HEXLINK_HEALTH_FILE": str(p)})
+    b.beat()
+    assert p.exists(), "from_env beats into $HEXLINK_HEALTH_FILE"
+    assert health.main(["--file", str(p), "--max-age", "5"]) == 0, "python -m hexlink.health: healthy"
+    assert health.main(["--file", str(tmp_path / "none")]) == 1, "python -m hexlink.health: unhealthy"
+    capsys.readouterr()
