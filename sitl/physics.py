@@ -225,22 +225,19 @@ def rotor_speeds_after(
     return tuple(c + (w - c) * decay for w, c in zip(omega_rad_s, omega_cmd_rad_s))
 
 
-def _axpy(a: float, x: State, y: State) -> State:
-    return tuple(yi + a * xi for xi, yi in zip(x, y))
-
-
 def rk4_body(
     state: State, wrenches: tuple[Wrench, Wrench, Wrench], params: PlantParams, wind_ned_m_s: Vec3, dt_s: float
 ) -> State:
     """One RK4 step of the rigid body with the rotor wrench at t, t + dt/2 and t + dt given;
     the quaternion is renormalised. No ground handling (see :func:`step`)."""
     w0, wm, w1 = wrenches
+    half = 0.5 * dt_s
     k1 = body_derivatives(state, w0, params, wind_ned_m_s)
-    k2 = body_derivatives(_axpy(0.5 * dt_s, k1, state), wm, params, wind_ned_m_s)
-    k3 = body_derivatives(_axpy(0.5 * dt_s, k2, state), wm, params, wind_ned_m_s)
-    k4 = body_derivatives(_axpy(dt_s, k3, state), w1, params, wind_ned_m_s)
+    k2 = body_derivatives([y + half * d for y, d in zip(state, k1)], wm, params, wind_ned_m_s)
+    k3 = body_derivatives([y + half * d for y, d in zip(state, k2)], wm, params, wind_ned_m_s)
+    k4 = body_derivatives([y + dt_s * d for y, d in zip(state, k3)], w1, params, wind_ned_m_s)
     h = dt_s / 6.0
-    s = [si + h * (a + 2.0 * b + 2.0 * c + d) for si, a, b, c, d in zip(state, k1, k2, k3, k4)]
+    s = [si + h * (a + 2.0 * (b + c) + d) for si, a, b, c, d in zip(state, k1, k2, k3, k4)]
     qw, qx, qy, qz = s[IQW], s[IQX], s[IQY], s[IQZ]
     n = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
     s[IQW], s[IQX], s[IQY], s[IQZ] = qw * n, qx * n, qy * n, qz * n

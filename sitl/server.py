@@ -6,8 +6,9 @@ Out, to the peer:
   system_status ACTIVE) once a peer is known — wall clock also in lockstep, so the peer's
   3-second link-loss check holds however fast or slow simulated time runs.
 - Every feedback period: LOCAL_POSITION_NED, then ATTITUDE_QUATERNION (q1..q4 = w, x, y, z;
-  body rates FRD), same time_boot_ms, one datagram each; with ``sim.esc_telemetry`` also
-  ESC_TELEMETRY_1_TO_4 and ESC_TELEMETRY_5_TO_8 (rpm of the *actual* rotor speeds, rounded,
+  body rates FRD), same time_boot_ms; with ``sim.esc_telemetry`` also
+  ESC_TELEMETRY_1_TO_4 and ESC_TELEMETRY_5_TO_8 — all in one datagram (one sendto per period;
+  each frame is complete, so per-datagram and stream parsers both read it) (rpm of the *actual* rotor speeds, rounded,
   ardupilotmega dialect; ``count`` = feedback counter mod 65536; other fields 0).
 
 In, from anybody:
@@ -202,18 +203,23 @@ class SimServer:
         self.stats.heartbeats_sent += 1
 
     def _send_feedback(self) -> None:
+        """One datagram: LOCAL_POSITION_NED, ATTITUDE_QUATERNION (and ESC_TELEMETRY_*)."""
         fb = self.plant.feedback()
         t = fb.time_boot_ms & 0xFFFFFFFF
         p, v, q, w = fb.position_ned_m, fb.velocity_ned_m_s, fb.quat_wxyz, fb.rate_frd_rad_s
-        self._send(dialect.MAVLink_local_position_ned_message(t, p[0], p[1], p[2], v[0], v[1], v[2]))
-        self._send(dialect.MAVLink_attitude_quaternion_message(t, q[0], q[1], q[2], q[3], w[0], w[1], w[2], (0.0, 0.0, 0.0, 0.0)))
+        enc = self.codec.encode
+        data = enc(dialect.MAVLink_local_position_ned_message(t, p[0], p[1], p[2], v[0], v[1], v[2])) + enc(
+            dialect.MAVLink_attitude_quaternion_message(t, q[0], q[1], q[2], q[3], w[0], w[1], w[2], (0.0, 0.0, 0.0, 0.0))
+        )
         if self.esc_telemetry:
             rpm = [min(65535, max(0, round(o * RAD_S_TO_RPM))) for o in fb.omega_rad_s]
             rpm += [0] * (8 - len(rpm))
             count = [self.stats.feedback_sent & 0xFFFF] * 4
             z4 = [0, 0, 0, 0]
-            self._send(dialect.MAVLink_esc_telemetry_1_to_4_message(z4, z4, z4, z4, rpm[0:4], count))
-            self._send(dialect.MAVLink_esc_telemetry_5_to_8_message(z4, z4, z4, z4, rpm[4:8], count))
+            data += enc(dialect.MAVLink_esc_telemetry_1_to_4_message(z4, z4, z4, z4, rpm[0:4], count))
+            data += enc(dialect.MAVLink_esc_telemetry_5_to_8_message(z4, z4, z4, z4, rpm[4:8], count))
+        if self.peer is not None and not self.link.send(data, self.peer):
+            self.stats.send_failures += 1
         self.stats.feedback_sent += 1
         self._last_feedback_wall = self.clock()
 
