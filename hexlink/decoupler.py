@@ -177,7 +177,9 @@ class DecouplerModel:
     warnings: tuple[str, ...]
     # per-tick helpers (derived, read-only)
     _inv_a: np.ndarray
-    _xi_groups: tuple[np.ndarray, ...]
+    _group_matrix: np.ndarray  # (groups × 6) 0/1: row g selects the channels of group g
+    _hover_list: tuple[float, ...]
+    _channel_tol: np.ndarray  # 1e-9 of each channel's single-rotor range M_co,jj·Ω²_max
 
     @property
     def omega_min_rad_s(self) -> float:
@@ -243,7 +245,9 @@ def build_decoupler(vehicle: "VehicleConfig", dec: "DecouplerConfig") -> Decoupl
     _check_hover(omega2_hover, omega2_min, omega2_max, dec.source)
 
     priority = tuple(tuple(DOF_INDEX[name] for name in group) for group in dec.priority)
-    xi_groups = tuple(_ro(xi_hat[list(g)]) for g in priority)
+    group_matrix = np.zeros((len(priority), 6))
+    for gi, g in enumerate(priority):
+        group_matrix[gi, list(g)] = 1.0
     return DecouplerModel(
         B=_ro(B),
         M_rel=M_rel,
@@ -260,7 +264,9 @@ def build_decoupler(vehicle: "VehicleConfig", dec: "DecouplerConfig") -> Decoupl
         priority=priority,
         warnings=tuple(warnings),
         _inv_a=_ro(1.0 / a_dot_xi),
-        _xi_groups=xi_groups,
+        _group_matrix=_ro(group_matrix),
+        _hover_list=tuple(float(x) for x in omega2_hover),
+        _channel_tol=_ro(1e-9 * np.diag(M_co) * omega2_max),
     )
 
 
@@ -309,9 +315,9 @@ def _ray_alpha(c: list[float], v: list[float], lo: float, hi: float) -> float:
     a = 1.0
     for ci, vi in zip(c, v):
         t = ci + vi
-        if t > hi:
+        if t > hi and vi > 0.0:
             a = min(a, (hi - ci) / vi)
-        elif t < lo:
+        elif t < lo and vi < 0.0:
             a = min(a, (lo - ci) / vi)
     return a if a > 0.0 else 0.0
 
@@ -329,20 +335,20 @@ def saturate(
     if lo <= min(cl) and max(cl) <= hi:
         return candidate, False, None
     if model.policy == "clip":
-        return np.clip(candidate, lo, hi), True, None
-    # prioritized: coordinates relative to hover, one factor per group, highest first
+        return np.minimum(np.maximum(candidate, lo), hi), True, None
+    # prioritized: coordinates relative to hover, one factor per group, highest first.
+    # D_j = K_j + (U_j(t1) − U_hover,j)/(a_j·ξ̂_j); row g of V = Σ_{j∈g} D_j ξ̂_j.
     d = k + (u_base - model.u_hover) * model._inv_a
-    c = model.omega2_hover.tolist()
-    scale = [1.0] * 6
-    for g, xg in zip(model.priority, model._xi_groups):
-        v = (d[list(g)] @ xg).tolist()
+    rows = ((model._group_matrix * d) @ model.xi_hat).tolist()
+    c = list(model._hover_list)
+    alphas = []
+    for v in rows:
         a = _ray_alpha(c, v, lo, hi)
         if a > 0.0:
             c = [ci + a * vi for ci, vi in zip(c, v)]
-        for j in g:
-            scale[j] = a
-    w2 = np.clip(np.array(c), lo, hi)  # rounding only: c is inside by construction
-    return w2, True, np.array(scale)
+        alphas.append(a)
+    w2 = np.minimum(np.maximum(np.array(c), lo), hi)  # rounding only: c is inside by construction
+    return w2, True, np.array(alphas) @ model._group_matrix
 
 
 def _check_finite(x: np.ndarray, what: str) -> np.ndarray:
@@ -398,11 +404,9 @@ def _clip_scale(model: DecouplerModel, u: np.ndarray, u_ach: np.ndarray) -> np.n
     """Per channel: 1.0 if delivered (to 1e-9 of the channel's range), else the delivered
     fraction of the demanded deviation from hover (may be < 0 or > 1 under clipping; 0.0 when
     no deviation was demanded but some was delivered)."""
-    out = np.ones(6)
-    rng = np.diag(model.M_co) * model.omega2_max
+    tol = model._channel_tol
     dem = u - model.u_hover
     ach = u_ach - model.u_hover
-    for j in range(6):
-        if abs(u_ach[j] - u[j]) > 1e-9 * rng[j]:
-            out[j] = ach[j] / dem[j] if abs(dem[j]) > 1e-9 * rng[j] else 0.0
-    return out
+    big = np.abs(dem) > tol
+    ratio = np.divide(ach, dem, out=np.zeros(6), where=big)
+    return np.where(np.abs(u_ach - u) > tol, ratio, 1.0)
