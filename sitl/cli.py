@@ -37,21 +37,29 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # Ctrl-C before the signal handlers were installed
+        return EXIT_OK
+
+
+def _main(argv: list[str] | None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
     from hexlink.config import load_config, load_scenario, parse_udp_url
     from hexlink.logs import flush_suppressed, setup_logging
     from sitl.server import SimServer
 
+    if args.listen:
+        try:
+            parse_udp_url(args.listen)
+        except ValueError as exc:
+            parser.error(f"--listen: {exc}")
+    if args.duration is not None and not (0 < args.duration < float("inf")):
+        parser.error("--duration must be a positive number of seconds")
     try:
         cfg = load_config(args.config)
         scenario = load_scenario(args.scenario) if args.scenario else None
-        if args.listen:
-            try:
-                parse_udp_url(args.listen)
-            except ValueError as exc:
-                raise ConfigError("--listen", "listen", str(exc)) from None
-        if args.duration is not None and not (args.duration > 0):
-            raise ConfigError("--duration", "duration", "must be a positive number of seconds")
         server = SimServer(
             cfg,
             listen_url=args.listen,

@@ -224,7 +224,10 @@ class SimServer:
         self._last_feedback_wall = self.clock()
 
     def _feedback_period_done(self) -> None:
-        """After each feedback period: log the true state, send the feedback."""
+        """After each feedback period (and for the first feedback): log the true state, send
+        the feedback. A subclass may override it to observe ``self.plant`` at every period
+        (``hexlink.mission`` does); call ``super()._feedback_period_done()``. Lockstep resends
+        do not pass through here."""
         if self._csv is not None:
             self._csv.write(self.plant)
         self._send_feedback()

@@ -284,7 +284,10 @@ def test_cli_bad_config_exits_2_with_one_line(tmp_path):
 def test_cli_lockstep_duration_log_and_sigterm(tmp_path):
     port = free_port()
     log = tmp_path / "sim.csv"
-    p = _sitl("--config", str(CONFIG), "--listen", f"udpin:127.0.0.1:{port}", "--lockstep", "--log", str(log), "--duration", "0.2")
+    scen = tmp_path / "scenario.toml"
+    scen.write_text("[scenario]\ninitial_position_ned_m = [0.0, 0.0, -2.0]\ninitial_hover = true\n")
+    p = _sitl("--config", str(CONFIG), "--listen", f"udpin:127.0.0.1:{port}", "--lockstep", "--log", str(log),
+              "--duration", "0.2", "--scenario", str(scen))
     try:
         with UdpLink(f"udpout:127.0.0.1:{port}") as link:
             client = Client(link)
@@ -294,6 +297,7 @@ def test_cli_lockstep_duration_log_and_sigterm(tmp_path):
                 assert time.monotonic() < deadline and p.poll() is None, f"sitl did not answer: {p.stderr.read() if p.poll() is not None else ''}"
                 client.heartbeat()
                 got = feedback_of(client.messages(0.2))
+            assert got[0].z == -2.0 and got[0].time_boot_ms == 0, f"--scenario start at z = -2 m, got {got[0]}"
             for k in range(1, 51):
                 client.command([0.2] * 6)
                 client.until(lambda ms: n_att(ms) >= 1)
@@ -306,6 +310,7 @@ def test_cli_lockstep_duration_log_and_sigterm(tmp_path):
     assert len(rows) == 51, f"51 feedback periods (t = 0 … 0.2 s) expected in the log, got {len(rows)}"
     assert float(rows[-1]["t_s"]) == pytest.approx(0.2), "last row at t = 0.2 s"
     assert float(rows[-1]["omega_cmd_1_rad_s"]) == pytest.approx(220.0), "logged command is controls × Ω_max"
+    assert float(rows[0]["omega_1_rad_s"]) > 600.0, "hover start: rotors spinning at t = 0"
 
     # real time, stopped by SIGTERM → exit 0
     p = _sitl("--config", str(CONFIG), "--listen", f"udpin:127.0.0.1:{free_port()}")
