@@ -34,7 +34,10 @@ Decisions the patent leaves open (documented here, tested in tests/test_decouple
   (an exact 1-D interval). α = 0 for all is hover, which the build checks lies in the box, so
   the result is always feasible; channel j of group g delivers U_hover,j + α_g (U_j − U_hover,j),
   exactly U_j when α_g = 1. Hence the highest groups are reproduced exactly whenever they fit
-  with the lower groups held at their hover values.
+  with the lower groups held at their hover values (and everything is, when the whole demand
+  fits). Known limit (bench/bench_decoupler.py): lower groups only move between hover and
+  their demand, never beyond, so a top group that would fit only with, say, less collective
+  thrust is scaled; a priority-weighted QP keeps the top group far closer in that case.
 * Non-finite (or absurdly large, > 1e12) ``u_demand`` / ``omega2_now`` raise ValueError; the
   output is never NaN and every Ω lies in [Ω_min, Ω_max].
 """
