@@ -120,6 +120,7 @@ class Daemon:
         self.last_feedback_t_ms: int | None = None
         self.last_tick_t_s: float | None = None
         self.measured_omega: np.ndarray | None = None
+        self.unanswered = None  # newest feedback left unanswered in FAILSAFE (stop)
         self.omega_cmd = np.zeros(6)
         self.last_controls = [0.0] * 8
         self.last_status_t_s = -math.inf
@@ -307,7 +308,10 @@ class Daemon:
         elif self.state is State.FAILSAFE:
             omega = self._failsafe_output(t_s)
             if omega is None:
-                return  # stop: command nothing, the flight controller's failsafe takes over
+                # stop: command nothing, the flight controller's failsafe takes over. Remember
+                # the feedback: a new arm answers it, so a lockstep plant resumes at once.
+                self.unanswered = (t_ms, pos, vel, q, rates)
+                return
         else:
             if self.state is State.IDLE and self.setpoint.position_ned_m[2] < self.ground_z - self.cfg.control.takeoff_threshold_m:
                 self._start_flight(fb)
@@ -496,6 +500,10 @@ class Daemon:
         # airborne re-arm (after failsafe) holding the current pose: fly at once
         if fb.position_ned_m[2] < self.ground_z - self.cfg.control.takeoff_threshold_m:
             self._start_flight(fb)
+        if self.unanswered is not None:  # the feedback the failsafe left unanswered
+            pending, self.unanswered = self.unanswered, None
+            self.last_tick_t_s = None
+            self._tick(*pending)
 
 
 def _param_id(raw) -> str:
