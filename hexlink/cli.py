@@ -25,6 +25,9 @@ def _cmd_check(args: argparse.Namespace) -> int:
         build_decoupler(cfg.vehicle, cfg.decoupler)
     except HexlinkError as exc:
         raise _config_error(args.file, exc) from None
+    from hexlink.signing import key_from_config
+
+    key_from_config(cfg.signing, args.file)  # the key file must exist, be owner-only and well formed
     print(f"{args.file}: ok")
     return EXIT_OK
 
@@ -66,6 +69,12 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     return run_plot(args)
 
 
+def _cmd_health(args: argparse.Namespace) -> int:
+    from hexlink.health import run_health
+
+    return run_health(args)
+
+
 def _cmd_config_doc(args: argparse.Namespace) -> int:
     from hexlink.configdoc import render_markdown
 
@@ -102,6 +111,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("log")
     s.add_argument("--out", required=True)
     s.set_defaults(func=_cmd_plot)
+
+    s = sub.add_parser("health", help="exit 0 if the control loop touched its heartbeat file recently (Docker HEALTHCHECK)")
+    from hexlink.health import add_arguments
+
+    add_arguments(s)
+    s.set_defaults(func=_cmd_health)
 
     s = sub.add_parser("config-doc", help="print the config reference (Markdown) from the models")
     s.set_defaults(func=_cmd_config_doc)
