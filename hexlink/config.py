@@ -299,6 +299,7 @@ class LinkConfig(Frozen):
     heartbeat_rate_hz: float = F(1.0, "Hz", "HEARTBEAT rate on both links", gt=0.0, le=50.0)
     peer_timeout_s: float = F(3.0, "s", "a peer is lost after this long without HEARTBEAT", gt=0.0, le=60.0)
     actuator_status_rate_hz: float = F(20.0, "Hz", "ACTUATOR_OUTPUT_STATUS rate to the ground station", ge=10.0, le=1000.0)
+    peer_address_only: bool = F(True, "-", "on a udpout link, read only datagrams from the address it sends to (others are counted as foreign_address and dropped)")
 
     @field_validator("vehicle_url", "gcs_url")
     @classmethod

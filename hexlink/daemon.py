@@ -28,6 +28,28 @@ FAILSAFE                ``stop``: no command at all (the flight controller's own
 - IDLE/FLYING → FAILSAFE: no feedback for ``feedback_timeout_s``. Leaving FAILSAFE needs a
   new arm command (and fresh feedback).
 - any → DISARMED: disarm command (refused while FLYING unless forced with param2 = 21196).
+
+Hostile input (issue 6; tests in tests/test_robust*.py and tests/test_signing.py):
+
+- Every datagram is decoded on its own (:class:`~hexlink.mavlink.Codec`); junk, truncated,
+  bit-flipped and oversize datagrams are counted and dropped, never fatal.
+- On a ``udpout`` link (the default for both) only datagrams from the address we send to are
+  read (``link.peer_address_only``); others are counted as ``foreign_address``.
+- Each link accepts only its configured system ids (``link.vehicle_system_id``,
+  ``link.gcs_system_ids``); anything else is ignored and counted (``foreign_source``).
+- Messages addressed to another system or component are ignored *silently* (counted as
+  ``wrong_target``, no STATUSTEXT): on a shared MAVLink link traffic for others is normal,
+  not an error, and answering it would let anyone make us flood the ground station.
+- Bad demands (NaN, ±inf, outside the geofence, unsupported frame, bad parameter) are
+  rejected with a STATUSTEXT and change nothing.
+- Signing (:mod:`hexlink.signing`): with a key configured, outgoing ground-station messages
+  are signed and incoming signed ones verified (verify first, then the stream's timestamp —
+  a forged future timestamp cannot lock the ground station out). With
+  ``signing.required``, unsigned messages are dropped too (HEARTBEAT allowed if
+  ``allow_unsigned_heartbeat``). Drops are counted as ``signing_<verdict>``.
+- Ground-station loss (no HEARTBEAT for ``gcs_timeout_s``): ``hold`` keeps the current
+  setpoint; ``land`` moves the setpoint to the ground below it.
+- The counters are logged in the shutdown line (``stopping: … counters {…}``).
 """
 
 from __future__ import annotations
@@ -58,6 +80,7 @@ from hexlink.errors import ConfigError, HexlinkError
 from hexlink.frames import quat_to_euler
 from hexlink.mavlink import Codec, dialect as mav
 from hexlink.setpoints import attitude_target, position_target
+from hexlink import signing
 from hexlink.sdnotify import watchdog_interval_s
 from hexlink.transport import UdpLink
 
@@ -93,7 +116,7 @@ class Daemon:
     """The control daemon. Use as a context manager; then :meth:`run` or :meth:`poll`."""
 
     def __init__(self, cfg: Config, *, vehicle_url: str | None = None, gcs_url: str | None = None,
-                 clock=time.monotonic, hooks=None):
+                 clock=time.monotonic, hooks=None, config_path: str = "<config>"):
         self.cfg = cfg
         self.clock = clock
         self.hooks = hooks  # optional object with frame_in/frame_out/tick/loop callbacks
@@ -105,6 +128,10 @@ class Daemon:
         self.omega_min = v.omega_min_rad_s
         self.control_params = ControlParams.from_config(cfg.control, v.mass_kg, v.inertia_kg_m2)
         self.codec = Codec(cfg.link.system_id, cfg.link.component_id)
+        key = signing.key_from_config(cfg.signing, config_path)  # ConfigError before any socket
+        self.verifier = None if key is None else signing.Verifier(key)
+        self.gcs_codec = self.codec if key is None else signing.SigningCodec(
+            cfg.link.system_id, cfg.link.component_id, key, cfg.signing.link_id)
         self.counters = Counters()
         self.state = State.DISARMED
         self.setpoint: Setpoint | None = None
@@ -160,8 +187,16 @@ class Daemon:
             self.poll(0.05)
         reason = self.stop_requested or "stop requested"
         self._statustext(mav.MAV_SEVERITY_NOTICE, f"hexlink stopping: {reason}"[:50])
-        log.info("stopping: %s", reason)
+        log.info("stopping: %s; counters %s", reason, self.counter_summary())
         return 0
+
+    def counter_summary(self) -> dict[str, int]:
+        """Every counter in one flat dict (daemon, decoder, signing), for logs and tests."""
+        c = {k: v for k, v in self.counters.__dict__.items() if k != "extra"}
+        c.update(self.counters.extra)
+        st = self.codec.stats
+        c.update(datagrams=st.datagrams, bad_datagrams=st.bad_datagrams, bad_frames=st.bad_frames)
+        return c
 
     def poll(self, max_wait_s: float) -> None:
         """One loop iteration: wait for input (at most ``max_wait_s``), handle it, run timers."""
@@ -179,15 +214,33 @@ class Daemon:
             self.hooks.loop(self)
 
     def _drain(self, link: UdpLink, handler) -> None:
-        for data, _addr in link.receive():
-            if self.hooks is not None:
-                self.hooks.frame_in(link is self.gcs, data)
+        peer_only = self.cfg.link.peer_address_only and link.mode == "udpout"
+        for data, addr in link.receive():
+            if peer_only and addr != self._peer_address(link):
+                self._count("foreign_address")
+                continue
             for msg in self.codec.decode(data):
+                if self.hooks is not None:  # one tlog record per frame, never a whole datagram
+                    self.hooks.frame_in(link is self.gcs, msg.get_msgbuf())
                 handler(msg)
+
+    def _peer_address(self, link: UdpLink):
+        peer = getattr(link, "_resolved_peer", None)
+        if peer is None:
+            import socket
+            try:
+                host = socket.gethostbyname(link.host)
+            except OSError:
+                host = link.host
+            peer = link._resolved_peer = (host, link.port)
+        return peer
+
+    def _count(self, name: str) -> None:
+        self.counters.extra[name] = self.counters.extra.get(name, 0) + 1
 
     # ------------------------------------------------------------------ sending
     def _send(self, link: UdpLink, msg) -> None:
-        data = self.codec.encode(msg)
+        data = (self.gcs_codec if link is self.gcs else self.codec).encode(msg)
         link.send(data)
         if self.hooks is not None:
             self.hooks.frame_out(link is self.gcs, data)
@@ -390,7 +443,23 @@ class Daemon:
             self.counters.wrong_target += 1
         return ok
 
+    def _authentic(self, msg) -> bool:
+        """Signing gate of the ground-station link (see the module docstring)."""
+        verdict = self.verifier.check(msg.get_msgbuf())
+        if verdict is signing.Verdict.OK:
+            return True
+        sc = self.cfg.signing
+        if verdict is signing.Verdict.UNSIGNED and (not sc.required or (
+                sc.allow_unsigned_heartbeat and msg.get_msgId() == mav.MAVLINK_MSG_ID_HEARTBEAT)):
+            return True
+        self._count(f"signing_{verdict.value}")
+        log.warning("signing: dropped %s message %s from %d/%d", verdict.value, msg.get_type(),
+                    msg.get_srcSystem(), msg.get_srcComponent())
+        return False
+
     def _on_gcs(self, msg) -> None:
+        if self.verifier is not None and not self._authentic(msg):
+            return
         if msg.get_srcSystem() not in self.cfg.link.gcs_system_ids:
             self.counters.foreign_source += 1
             return
@@ -569,7 +638,7 @@ def run_from_args(args: argparse.Namespace) -> int:
     lc = cfg.logging
     setup_logging(getattr(args, "log_format", None) or lc.format, lc.level, lc.repeat_interval_s)
     try:
-        daemon = Daemon(cfg, vehicle_url=args.vehicle, gcs_url=args.gcs)
+        daemon = Daemon(cfg, vehicle_url=args.vehicle, gcs_url=args.gcs, config_path=args.config)
     except ConfigError:
         raise
     except HexlinkError as exc:
