@@ -30,7 +30,10 @@ import numpy as np
 from hexlink.frames import DOF_INDEX
 from hexlink.metrics import StepMetrics, step_metrics
 
-DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "config" / "patent-hex.toml"
+#: The patent's airframe: beside the package in a checkout (editable install), else ./config.
+DEFAULT_CONFIG = next((p for p in (Path(__file__).resolve().parent.parent / "config" / "patent-hex.toml",
+                                   Path("config") / "patent-hex.toml") if p.exists()),
+                      Path("config") / "patent-hex.toml")
 END_S = 66.0
 
 
