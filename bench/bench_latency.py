@@ -1,0 +1,515 @@
+"""Latency of the daemon's control tick, from feedback arrival to actuator departure (issue 4, "Measure").
+
+Run from the repository root:
+
+    /tmp/venv/bin/python bench/bench_latency.py [--quick] [--n N] [--seconds S] [--config FILE]
+
+Three responders run as separate processes, each on its own loopback UDP port, and one
+driver (this process) feeds them the vehicle link's feedback datagram — LOCAL_POSITION_NED +
+ATTITUDE_QUATERNION in one datagram, as the simulator sends it — with values of a hover at
+z = −2 m (small deterministic noise):
+
+- ``echo``: sends every datagram straight back, unparsed. Its round trip is the cost of the
+  measurement itself: two ``sendto``, two loopback deliveries, two process wake-ups.
+- ``floor``: the minimal MAVLink responder — :class:`hexlink.mavlink.Codec` (pymavlink's
+  generated ``MAVLink`` class) parses the datagram and each ATTITUDE_QUATERNION is answered
+  with a fixed SET_ACTUATOR_CONTROL_TARGET (only ``time_usec`` echoed, so replies can be
+  matched). It waits in ``selectors`` like the daemon.
+- ``daemon``: the real :class:`hexlink.daemon.Daemon` (the object ``hexlink run`` builds; no
+  tlog or tick log, as in the shipped configs), armed through its ground-station link
+  (HEARTBEAT, MAV_CMD_COMPONENT_ARM_DISARM, SET_POSITION_TARGET_LOCAL_NED to z = −2 m) and
+  checked to be FLYING, so every tick runs the six controllers and the decoupler.
+
+Two numbers per responder, measured the same way for floor and daemon:
+
+- **external** (preferred): the driver's round trip, ``perf_counter_ns`` just before
+  ``sendto`` to just after ``recvfrom`` of the matching reply. It includes the driver's and
+  the kernel's share; that share is what ``echo`` measures, so "net" = round trip − echo's
+  median estimates arrival → departure inside the responder.
+- **internal**: inside the responder, ``perf_counter_ns`` after ``recvfrom`` returned the
+  feedback datagram to after ``sendto`` of the actuator datagram (the daemon's ``hooks``
+  ``frame_in`` / ``frame_out``, which the daemon calls there anyway).
+
+Phase 1 (ping-pong): one datagram in flight at a time, round-robin echo → floor → daemon, so
+machine noise hits all three alike; ``--n`` round trips each. Phase 2 (sustained): feedback at
+1 kHz for ``--seconds`` (60; 5 with ``--quick``) to floor and daemon (offset by half a
+period); every tick must be answered, p99 of the latency. Timing only — nothing is asserted
+(STYLE.md); the shared 2-core machine makes p99 noisy, so repeat and compare medians.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import random
+import selectors
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from hexlink.mavlink import Codec, dialect as mav  # noqa: E402
+
+VEHICLE_SYSTEM, VEHICLE_COMPONENT = 1, 1
+GCS_SYSTEM, GCS_COMPONENT = 255, 190
+HOVER_Z_M = -2.0
+MSG_ID_ACTUATOR = mav.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET
+
+
+def _msgid(frame: bytes) -> int:
+    """Message id of a MAVLink 2 frame (bytes 7–9, little-endian); −1 if not MAVLink 2."""
+    if len(frame) < 12 or frame[0] != 0xFD:
+        return -1
+    return frame[7] | (frame[8] << 8) | (frame[9] << 16)
+
+
+def _dump(path: str, samples: list[int]) -> None:
+    Path(path).write_text(json.dumps(samples))
+
+
+# ---------------------------------------------------------------------------- responders
+
+
+def role_echo(port: int, out: str) -> None:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", port))
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    samples: list[int] = []
+    now = time.perf_counter_ns
+    s.settimeout(0.05)
+    while not stop:
+        try:
+            data, addr = s.recvfrom(65535)
+        except (TimeoutError, socket.timeout):
+            continue
+        t0 = now()
+        s.sendto(data, addr)
+        samples.append(now() - t0)
+    _dump(out, samples)
+
+
+def role_floor(port: int, out: str) -> None:
+    """The minimal pymavlink responder: parse each datagram, answer each ATTITUDE_QUATERNION."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", port))
+    s.setblocking(False)
+    sel = selectors.DefaultSelector()
+    sel.register(s, selectors.EVENT_READ)
+    codec = Codec(191, 191)
+    controls = [0.5] * 6 + [0.0, 0.0]
+    att_id = mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    samples: list[int] = []
+    now = time.perf_counter_ns
+    while not stop:
+        if not sel.select(0.05):
+            continue
+        while True:
+            try:
+                data, addr = s.recvfrom(65535)
+            except BlockingIOError:
+                break
+            t0 = now()
+            for m in codec.decode(data):
+                if m.get_msgId() == att_id:
+                    reply = mav.MAVLink_set_actuator_control_target_message(
+                        m.time_boot_ms * 1000, 0, VEHICLE_SYSTEM, VEHICLE_COMPONENT, controls)
+                    s.sendto(codec.encode(reply), addr)
+                    samples.append(now() - t0)
+    _dump(out, samples)
+
+
+class _TimingHooks:
+    """Daemon hooks: recv → send time of every actuator datagram on the vehicle link."""
+
+    def __init__(self) -> None:
+        self.samples: list[int] = []
+        self.t_in = 0
+        self.states: set[str] = set()
+        self._now = time.perf_counter_ns
+
+    def frame_in(self, from_gcs: bool, data: bytes) -> None:
+        if not from_gcs:
+            self.t_in = self._now()
+
+    def frame_out(self, from_gcs: bool, data: bytes) -> None:
+        if not from_gcs and _msgid(data) == MSG_ID_ACTUATOR:
+            self.samples.append(self._now() - self.t_in)
+
+    def tick(self, daemon, fb, out, dout) -> None:
+        pass
+
+    def loop(self, daemon) -> None:
+        pass
+
+
+def role_daemon(config: str, vehicle_port: int, gcs_port: int, out: str) -> None:
+    import logging
+
+    from hexlink.config import load_config
+    from hexlink.daemon import Daemon
+
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
+    cfg = load_config(config)
+    hooks = _TimingHooks()
+    daemon = Daemon(cfg, vehicle_url=f"udpout:127.0.0.1:{vehicle_port}",
+                    gcs_url=f"udpout:127.0.0.1:{gcs_port}", hooks=hooks)
+    signal.signal(signal.SIGTERM, lambda *_: setattr(daemon, "stop_requested", "SIGTERM"))
+    with daemon:
+        daemon.run()
+    Path(out).write_text(json.dumps(hooks.samples))
+    c = daemon.counters
+    print(json.dumps({"ticks": c.ticks, "commands": c.commands_sent, "saturated": c.saturated_ticks,
+                      "state": daemon.state.value}), file=sys.stderr)
+
+
+# ---------------------------------------------------------------------------- driver
+
+
+class Feed:
+    """Feedback datagrams of a hover at z = −2 m (what the simulator would send)."""
+
+    def __init__(self, seed: int = 4):
+        self.codec = Codec(VEHICLE_SYSTEM, VEHICLE_COMPONENT)
+        self.rng = random.Random(seed)
+
+    def datagram(self, t_ms: int, z: float = HOVER_Z_M) -> bytes:
+        g = self.rng.gauss
+        roll, pitch, yaw = 0.002 * g(0, 1), 0.002 * g(0, 1), 0.002 * g(0, 1)
+        cr, sr, cp, sp = math.cos(roll / 2), math.sin(roll / 2), math.cos(pitch / 2), math.sin(pitch / 2)
+        cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+        q = [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+             cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
+        pos = mav.MAVLink_local_position_ned_message(
+            t_ms, 0.003 * g(0, 1), 0.003 * g(0, 1), z + 0.003 * g(0, 1),
+            0.01 * g(0, 1), 0.01 * g(0, 1), 0.01 * g(0, 1))
+        att = mav.MAVLink_attitude_quaternion_message(
+            t_ms, *q, 0.01 * g(0, 1), 0.01 * g(0, 1), 0.01 * g(0, 1), [0.0] * 4)
+        return self.codec.encode(pos) + self.codec.encode(att)
+
+
+class Target:
+    """One responder as the driver sees it: its socket, process and samples."""
+
+    def __init__(self, name: str, sock: socket.socket, proc: subprocess.Popen, out: str):
+        self.name, self.sock, self.proc, self.out = name, sock, proc, out
+        self.peer: tuple[str, int] | None = None
+        self.pingpong: list[int] = []
+        self.sustained: list[int] = []
+        self.sent = 0
+        self.answered = 0
+        self.internal: list[int] = []
+
+
+def _udp(port: int = 0) -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 * 1024 * 1024)
+    s.bind(("127.0.0.1", port))
+    return s
+
+
+def _spawn(*args: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, __file__, "--role", *args], cwd=ROOT)
+
+
+def _reply_time_usec(codec: Codec, data: bytes) -> int | None:
+    """time_usec of the SET_ACTUATOR_CONTROL_TARGET in ``data``; None for anything else."""
+    if _msgid(data) != MSG_ID_ACTUATOR:
+        return None
+    for m in codec.decode(data):
+        if m.get_msgId() == MSG_ID_ACTUATOR:
+            return m.time_usec
+    return None
+
+
+class Bench:
+    def __init__(self, args: argparse.Namespace):
+        self.args = args
+        self.tmp = Path(tempfile.mkdtemp(prefix="hexlink-bench-latency-"))
+        self.feed = Feed()
+        self.codec = Codec(GCS_SYSTEM, GCS_COMPONENT)
+        self.reply_codec = Codec(0, 0)
+        self.targets: list[Target] = []
+        self.gcs_sock: socket.socket | None = None
+        self.gcs_peer: tuple[str, int] | None = None
+        self.gcs_texts: list[str] = []
+        self.t_ms = 1000
+        self.next_gcs_heartbeat = 0.0
+
+    # -- set-up ------------------------------------------------------------------------------
+    def start(self) -> None:
+        for name in ("echo", "floor"):
+            port = self._free_port()
+            sock = _udp()
+            out = str(self.tmp / f"{name}.json")
+            proc = _spawn(name, str(port), out)
+            t = Target(name, sock, proc, out)
+            t.peer = ("127.0.0.1", port)
+            self.targets.append(t)
+        vsock, self.gcs_sock = _udp(), _udp()
+        out = str(self.tmp / "daemon.json")
+        proc = _spawn("daemon", self.args.config, str(vsock.getsockname()[1]),
+                      str(self.gcs_sock.getsockname()[1]), out)
+        self.daemon = Target("daemon", vsock, proc, out)
+        self.targets.append(self.daemon)
+        for t in self.targets:
+            t.sock.settimeout(1.0)
+        self._wait_ready()
+        self._arm_and_take_off()
+
+    @staticmethod
+    def _free_port() -> int:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.bind(("127.0.0.1", 0))
+            return s.getsockname()[1]
+
+    def _wait_ready(self) -> None:
+        deadline = time.monotonic() + 30.0
+        for t in self.targets[:2]:  # echo, floor: answer a probe
+            while True:
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"{t.name} did not answer")
+                t.sock.sendto(self.feed.datagram(self.t_ms), t.peer)
+                try:
+                    t.sock.settimeout(0.2)
+                    t.sock.recvfrom(65535)
+                    break
+                except (TimeoutError, socket.timeout):
+                    continue
+        # the daemon announces itself with HEARTBEATs on both links
+        self.daemon.sock.settimeout(30.0)
+        _, self.daemon.peer = self.daemon.sock.recvfrom(65535)
+        self.gcs_sock.settimeout(30.0)
+        _, self.gcs_peer = self.gcs_sock.recvfrom(65535)
+        self.gcs_sock.setblocking(False)
+
+    def _gcs_send(self, msg) -> None:
+        self.gcs_sock.sendto(self.codec.encode(msg), self.gcs_peer)
+
+    def drain_gcs(self) -> None:
+        """Read what the daemon sent the ground station; keep our HEARTBEAT going at 1 Hz."""
+        t = time.monotonic()
+        if t >= self.next_gcs_heartbeat:
+            self.next_gcs_heartbeat = t + 1.0
+            self._gcs_send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
+        while True:
+            try:
+                data, _ = self.gcs_sock.recvfrom(65535)
+            except BlockingIOError:
+                return
+            for m in self.codec.decode(data):
+                if m.get_type() == "STATUSTEXT":
+                    self.gcs_texts.append(m.text)
+
+    def _tick_daemon(self, z: float) -> None:
+        """One feedback datagram to the daemon and its answer (not timed)."""
+        d = self.daemon
+        self.t_ms += 4
+        d.sock.settimeout(1.0)
+        d.sock.sendto(self.feed.datagram(self.t_ms, z), d.peer)
+        while _reply_time_usec(self.reply_codec, d.sock.recvfrom(65535)[0]) != self.t_ms * 1000:
+            pass
+
+    def _arm_and_take_off(self) -> None:
+        """Arm on the ground (z = 0), set z = −2 m, then feed hover there: the daemon flies."""
+        self.drain_gcs()
+        for _ in range(5):
+            self._tick_daemon(0.0)
+        self._gcs_send(mav.MAVLink_command_long_message(
+            1, 191, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1.0, 0, 0, 0, 0, 0, 0))
+        self._tick_daemon(0.0)
+        self._gcs_send(mav.MAVLink_set_position_target_local_ned_message(
+            0, 1, 191, mav.MAV_FRAME_LOCAL_NED, 2552, 0.0, 0.0, HOVER_Z_M, 0, 0, 0, 0, 0, 0, 0.0, 0))
+        for _ in range(250):  # 1 s of hover in feedback time
+            self._tick_daemon(HOVER_Z_M)
+        time.sleep(0.05)
+        self.drain_gcs()
+        if not any("->FLYING" in t for t in self.gcs_texts):
+            raise RuntimeError(f"daemon is not flying; STATUSTEXT seen: {self.gcs_texts}")
+
+    # -- phase 1: ping-pong ------------------------------------------------------------------
+    def pingpong(self, n: int) -> None:
+        now = time.perf_counter_ns
+        for t in self.targets:
+            t.sock.settimeout(1.0)
+        for i in range(n):
+            self.t_ms += 4
+            want = self.t_ms * 1000
+            for t in self.targets:
+                data = self.feed.datagram(self.t_ms)
+                sock, peer = t.sock, t.peer
+                t0 = now()
+                sock.sendto(data, peer)
+                while True:
+                    reply = sock.recvfrom(65535)[0]
+                    t1 = now()
+                    if t.name == "echo" or _reply_time_usec(self.reply_codec, reply) == want:
+                        break
+                t.pingpong.append(t1 - t0)
+            if i % 64 == 0:
+                self.drain_gcs()
+
+    # -- phase 2: sustained 1 kHz ------------------------------------------------------------
+    def sustained(self, seconds: float, rate_hz: float = 1000.0) -> dict:
+        now = time.perf_counter_ns
+        period = int(1e9 / rate_hz)
+        pair = [t for t in self.targets if t.name != "echo"]
+        sel = selectors.DefaultSelector()
+        for t in pair:
+            t.sock.setblocking(False)
+            sel.register(t.sock, selectors.EVENT_READ, t)
+        sel.register(self.gcs_sock, selectors.EVENT_READ, None)
+        pending: dict[tuple[str, int], int] = {}
+        # schedule: (due_ns, target); the floor runs half a period after the daemon
+        start = now() + 20_000_000
+        n = int(seconds * rate_hz)
+        k = 0
+        late = 0
+        sends = [(start + i * period + j * period // 2, j) for i in range(n) for j in range(len(pair))]
+        t_ms0 = self.t_ms
+        end_wait = None
+        while True:
+            t_now = now()
+            while k < len(sends) and sends[k][0] <= t_now:
+                due, j = sends[k]
+                t = pair[j]
+                t_ms = t_ms0 + 1 + k // len(pair)
+                data = self.feed.datagram(t_ms)
+                if now() - due > period:
+                    late += 1
+                t0 = now()
+                t.sock.sendto(data, t.peer)
+                pending[(t.name, t_ms * 1000)] = t0
+                t.sent += 1
+                k += 1
+                t_now = now()
+                if k % 200 == 0:
+                    self.drain_gcs()
+            if k >= len(sends):
+                if end_wait is None:
+                    end_wait = t_now + 300_000_000  # stragglers: 0.3 s
+                if not pending or t_now > end_wait:
+                    break
+            timeout = max(0.0, ((sends[k][0] if k < len(sends) else end_wait) - now()) / 1e9)
+            for key, _ in sel.select(timeout):
+                t = key.data
+                if t is None:
+                    self.drain_gcs()
+                    continue
+                while True:
+                    try:
+                        reply = t.sock.recvfrom(65535)[0]
+                    except BlockingIOError:
+                        break
+                    t1 = now()
+                    tu = _reply_time_usec(self.reply_codec, reply)
+                    t0 = pending.pop((t.name, tu), None) if tu is not None else None
+                    if t0 is not None:
+                        t.sustained.append(t1 - t0)
+                        t.answered += 1
+        self.t_ms = t_ms0 + n + 1
+        sel.close()
+        return {"late_sends": late, "unanswered": len(pending)}
+
+    def stop(self) -> None:
+        for t in self.targets:
+            if t.proc.poll() is None:
+                t.proc.send_signal(signal.SIGTERM)
+        for t in self.targets:
+            try:
+                t.proc.wait(10)
+                t.internal = json.loads(Path(t.out).read_text())
+            except (subprocess.TimeoutExpired, OSError, ValueError):
+                t.proc.kill()
+                t.proc.wait()
+
+
+# ---------------------------------------------------------------------------- report
+
+
+def pct(v: list[int], p: float) -> float:
+    """p-th percentile (nearest rank) in µs."""
+    if not v:
+        return math.nan
+    s = sorted(v)
+    return s[min(len(s) - 1, max(0, math.ceil(p / 100 * len(s)) - 1))] / 1000.0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--config", default=str(ROOT / "config" / "patent-hex.toml"))
+    ap.add_argument("--n", type=int, default=5000, help="ping-pong round trips per responder")
+    ap.add_argument("--seconds", type=float, default=60.0, help="sustained run length at 1 kHz")
+    ap.add_argument("--quick", action="store_true", help="sustained 5 s, 2000 round trips")
+    ap.add_argument("--role", nargs="+", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.role:
+        name, *rest = args.role
+        if name == "echo":
+            role_echo(int(rest[0]), rest[1])
+        elif name == "floor":
+            role_floor(int(rest[0]), rest[1])
+        else:
+            role_daemon(rest[0], int(rest[1]), int(rest[2]), rest[3])
+        return 0
+    if args.quick:
+        args.seconds, args.n = 5.0, min(args.n, 2000)
+
+    b = Bench(args)
+    try:
+        b.start()
+        b.pingpong(args.n)
+        n_pp = {t.name: len(t.pingpong) for t in b.targets}
+        info = b.sustained(args.seconds)
+        b.drain_gcs()
+    finally:
+        b.stop()
+    echo, floor, daemon = b.targets
+    echo_med = pct(echo.pingpong, 50)
+
+    print(f"hexlink bench_latency — {Path(args.config).name}, python {sys.version.split()[0]}, "
+          f"{os.cpu_count()} CPUs (shared; numbers are noisy: repeat, compare medians)")
+    print()
+    print(f"Phase 1 — ping-pong, one datagram in flight, round-robin, {args.n} each (µs)")
+    print(f"{'responder':<10} {'round trip':>11} {'p99':>8} {'net*':>8} {'net* p99':>9} "
+          f"{'internal':>9} {'p99':>8}")
+    for t in b.targets:
+        # every datagram a responder answered left one internal sample, probes and arming first
+        internal = t.internal[-(n_pp[t.name] + t.sent):][:n_pp[t.name]]
+        med, p99 = pct(t.pingpong, 50), pct(t.pingpong, 99)
+        print(f"{t.name:<10} {med:>11.1f} {p99:>8.1f} {med - echo_med:>8.1f} {p99 - echo_med:>9.1f} "
+              f"{pct(internal, 50):>9.1f} {pct(internal, 99):>8.1f}")
+    print("  * net = round trip − echo's median round trip (the measurement's own cost)")
+    ratio_rt = pct(daemon.pingpong, 50) / pct(floor.pingpong, 50)
+    net_f = pct(floor.pingpong, 50) - echo_med
+    net_d = pct(daemon.pingpong, 50) - echo_med
+    print(f"  daemon/floor median: round trip {ratio_rt:.2f}×, net {net_d / net_f:.2f}×  (goal ≤ 1.5×)")
+    print()
+    print(f"Phase 2 — sustained: feedback at 1 kHz for {args.seconds:g} s to floor and daemon (µs)")
+    print(f"{'responder':<10} {'sent':>7} {'answered':>9} {'median':>8} {'p99':>8} {'p99.9':>8} {'max':>9} "
+          f"{'internal':>9} {'p99':>8}")
+    for t in (floor, daemon):
+        internal = t.internal[-t.sent:] if t.sent else []
+        print(f"{t.name:<10} {t.sent:>7} {t.answered:>9} {pct(t.sustained, 50):>8.1f} "
+              f"{pct(t.sustained, 99):>8.1f} {pct(t.sustained, 99.9):>8.1f} {pct(t.sustained, 100):>9.1f} "
+              f"{pct(internal, 50):>9.1f} {pct(internal, 99):>8.1f}")
+    print(f"  round trips as in phase 1; driver sends more than one period late: {info['late_sends']}; "
+          f"daemon p99 {'<' if pct(daemon.sustained, 99) < 1000 else '≥'} 1 ms (goal < 1 ms)")
+    failsafe = [x for x in b.gcs_texts if "FAILSAFE" in x or "lost" in x]
+    if failsafe:
+        print(f"  daemon reported: {failsafe}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
