@@ -44,28 +44,40 @@ def valid_frames() -> list[bytes]:
     return out
 
 
+def _flip(rng: random.Random, frame: bytes) -> bytes:
+    """1–3 flipped bits: the X.25 CRC of MAVLink catches every such error (odd counts and
+    pairs), so a flipped frame is always invalid; more flips could pass the CRC by chance."""
+    f = bytearray(frame)
+    for i in rng.sample(range(len(f) * 8), rng.randint(1, 3)):
+        f[i // 8] ^= 1 << (i % 8)
+    return bytes(f)
+
+
 def junk(rng: random.Random, kind: str, frames: list[bytes]) -> bytes:
-    """One hostile datagram of ``kind`` (see :data:`KINDS`)."""
+    """One hostile datagram of ``kind`` (see :data:`KINDS`); never holds a valid frame.
+
+    random: 1–300 random bytes, half of them starting with the MAVLink 2 magic byte;
+    bitflip: a valid frame with 1–3 bits flipped; truncated: a valid frame cut short;
+    oversize: 300 B – 64 KiB of flipped frames back to back, or of random bytes.
+    """
     if kind == "random":
-        n = rng.randint(1, 300)
-        data = bytearray(rng.getrandbits(8) for _ in range(n))
+        data = bytearray(rng.randbytes(rng.randint(1, 300)))
         if rng.random() < 0.5:
             data[0] = 0xFD  # look like a frame start
         return bytes(data)
-    f = bytearray(rng.choice(frames))
+    f = rng.choice(frames)
     if kind == "bitflip":
-        for _ in range(rng.randint(1, 4)):
-            i = rng.randrange(len(f))
-            f[i] ^= 1 << rng.randrange(8)
-        if f == bytearray(rng.choice(frames)):
-            f[-1] ^= 0x01
-        return bytes(f)
+        return _flip(rng, f)
     if kind == "truncated":
-        return bytes(f[: rng.randrange(1, len(f))])
+        return f[: rng.randrange(1, len(f))]
     if kind == "oversize":
         n = rng.choice((300, 1500, 9000, 65000))
-        pad = bytes(rng.getrandbits(8) for _ in range(64)) * (n // 64 + 1)
-        return bytes((f * (n // len(f) + 1))[:n]) if rng.random() < 0.5 else pad[:n]
+        if rng.random() < 0.5:
+            return rng.randbytes(n)
+        out = bytearray()
+        while len(out) < n:
+            out += _flip(rng, rng.choice(frames))
+        return bytes(out[:n])
     raise ValueError(kind)
 
 
@@ -132,3 +144,88 @@ def request_read(m: Mission, index: int) -> None:
 
 def finite(x: float) -> bool:
     return math.isfinite(x)
+
+
+# ------------------------------------------------------------------------------- fuzzing
+
+
+def hover_mission(workdir: Path, overrides: dict | None = None, **kw) -> Mission:
+    """A Mission that arms at 0.1 s and climbs to 1 m at 0.2 s (enter it yourself)."""
+    m = Mission(PATENT_HEX, overrides={**OVERRIDES, **(overrides or {})}, workdir=workdir, **kw)
+    m.arm(0.1)
+    m.goto(0.2, 0.0, 0.0, HOVER_Z_M)
+    return m
+
+
+def on_each_period(m: Mission, fn) -> None:
+    """Call ``fn(plant)`` after the Mission's own per-period work (before the feedback goes out)."""
+    base = m._on_period
+
+    def both(plant) -> None:
+        base(plant)
+        fn(plant)
+    m._on_period = both
+
+
+def run_fuzz(workdir: Path, *, per_period: int, t_start: float = 4.0, t_end: float = 6.0,
+             seed: int = 1) -> dict:
+    """Hover, then from ``t_start`` to ``t_end`` send ``per_period`` junk datagrams per feedback
+    period to each of: the ground-station port (from the GCS's address), the vehicle port from
+    the simulator's address, the vehicle port from a foreign address; interleave one valid
+    PARAM_REQUEST_READ per period and a valid HEARTBEAT every 25 periods. Returns a report."""
+    rng = random.Random(seed)
+    frames = valid_frames()
+    sent = {f"{port}/{k}": 0 for port in ("gcs", "vehicle", "foreign") for k in KINDS}
+    valid = {"param_requests": 0, "heartbeats": 0}
+    foreign = foreign_socket()
+    m = hover_mission(workdir)
+    with m:
+        state = {"n": 0}
+
+        def fuzz(plant) -> None:
+            if not (t_start <= plant.t_s < t_end):
+                return
+            state["n"] += 1
+            for _ in range(per_period):
+                for port in ("gcs", "vehicle", "foreign"):
+                    kind = rng.choice(KINDS)
+                    data = junk(rng, kind, frames)
+                    if port == "gcs":
+                        ok = m.gcs.send(data, m.daemon_address)
+                    elif port == "vehicle":
+                        ok = m.server.link.send(data, m.server.peer)
+                    else:
+                        ok = send_quiet(foreign, data, m.server.peer)
+                    sent[f"{port}/{kind}"] += bool(ok)
+                if rng.random() < 1.0 / per_period:  # a valid frame at a random point in the junk
+                    request_read(m, valid["param_requests"] % 18)
+                    valid["param_requests"] += 1
+            if state["n"] % 25 == 0:
+                m.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
+                valid["heartbeats"] += 1
+        on_each_period(m, fuzz)
+        m.run_until(t_end + 0.5)
+        m.idle(0.3)
+        alive = m.proc.poll() is None
+        sim = m.server.stats
+    foreign.close()
+    counters = daemon_counters(m)
+    log_text = daemon_log(m)
+    ok, why = actuators_ok(m)
+    return {
+        "sent": sent,
+        "total_junk": sum(sent.values()),
+        "valid": valid,
+        "param_values": len(answers(m, "PARAM_VALUE")),
+        "alive": alive,
+        "traceback": "Traceback" in log_text,
+        "log_lines": len(log_text.splitlines()),
+        "actuators_ok": ok,
+        "actuators_why": why,
+        "hover_error_m": hover_error_m(m, t_start, t_end + 0.5),
+        "sim_feedback_sent": sim.feedback_sent,
+        "sim_resent_feedback": sim.resent_feedback,
+        "sim_commands": sim.commands,
+        "counters": counters,
+        "statustexts": m.statustexts(),
+    }
