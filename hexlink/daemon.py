@@ -195,7 +195,7 @@ class Daemon:
         c = {k: v for k, v in self.counters.__dict__.items() if k != "extra"}
         c.update(self.counters.extra)
         st = self.codec.stats
-        c.update(datagrams=st.datagrams, bad_datagrams=st.bad_datagrams, bad_frames=st.bad_frames)
+        c.update(datagrams=st.datagrams, bad_datagrams=st.bad_datagrams, bad_frames=st.bad_frames, unknown_msgid=st.unknown)
         return c
 
     def poll(self, max_wait_s: float) -> None:
@@ -215,6 +215,7 @@ class Daemon:
 
     def _drain(self, link: UdpLink, handler) -> None:
         peer_only = self.cfg.link.peer_address_only and link.mode == "udpout"
+        bad_before = self.codec.stats.bad_datagrams
         for data, addr in link.receive():
             if peer_only and addr != self._peer_address(link):
                 self._count("foreign_address")
@@ -223,6 +224,21 @@ class Daemon:
                 if self.hooks is not None:  # one tlog record per frame, never a whole datagram
                     self.hooks.frame_in(link is self.gcs, msg.get_msgbuf())
                 handler(msg)
+        if self.codec.stats.bad_datagrams != bad_before:
+            self._note_bad(link, self.codec.stats.bad_datagrams - bad_before)
+
+    def _note_bad(self, link: UdpLink, n: int) -> None:
+        """Bad datagrams cost one log line per link per ``logging.repeat_interval_s``, with
+        the count since the previous line (cheaper than a log call per datagram in a flood)."""
+        name = "gcs" if link is self.gcs else "vehicle"
+        pending = self._bad_pending = getattr(self, "_bad_pending", {})
+        count, since = pending.get(name, (0, None))
+        now = self.clock()
+        count += n
+        if since is None or now - since >= self.cfg.logging.repeat_interval_s:
+            log.warning("dropped %d bad datagrams on the %s link", count, name)
+            count, since = 0, now
+        pending[name] = (count, since)
 
     def _peer_address(self, link: UdpLink):
         peer = getattr(link, "_resolved_peer", None)
