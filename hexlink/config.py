@@ -48,6 +48,14 @@ def _finite(v: Any, what: str) -> Any:
     return v
 
 
+def _each_in(v: Any, lo: float, hi: float, what: str, unit: str = "") -> Any:
+    """Every component of ``v`` finite and in [lo, hi]."""
+    _finite(v, what)
+    if any(not (lo <= c <= hi) for c in v):
+        raise ValueError(f"{what}: each component must lie in [{lo:g}, {hi:g}]{' ' + unit if unit else ''}")
+    return v
+
+
 # --------------------------------------------------------------------------------------------
 # [vehicle]
 
@@ -56,7 +64,7 @@ class RotorConfig(Frozen):
     """One rotor in the explicit form of INTERFACE.md (body FRD, from the centre of mass)."""
 
     position_m: Vec3 = F((0.3, 0.0, 0.0), "m", "rotor hub position, body FRD, from the centre of mass; each component in [-5, 5]")
-    thrust_axis: Vec3 = F((0.0, 0.0, -1.0), "1", "thrust direction, body FRD; normalised on load (untilted = [0, 0, -1])")
+    thrust_axis: Vec3 = F((0.0, 0.0, -1.0), "1", "thrust direction, body FRD; each component in [-100, 100], normalised on load (untilted = [0, 0, -1])")
     spin: Literal["ccw", "cw"] = F("ccw", "-", "sense of rotation seen from above")
 
     @field_validator("position_m")
@@ -70,7 +78,7 @@ class RotorConfig(Frozen):
     @field_validator("thrust_axis")
     @classmethod
     def _normalise(cls, v: Vec3) -> Vec3:
-        _finite(v, "thrust_axis")
+        _each_in(v, -100.0, 100.0, "thrust_axis")
         n = math.sqrt(sum(c * c for c in v))
         if n < 1e-6:
             raise ValueError("thrust_axis has zero length")
@@ -329,8 +337,13 @@ class FailsafeConfig(Frozen):
 class GeofenceConfig(Frozen):
     """Setpoints outside this NED box are rejected."""
 
-    min_ned_m: Vec3 = F((-100.0, -100.0, -50.0), "m", "lower corner of the box (z = -50: 50 m up)")
-    max_ned_m: Vec3 = F((100.0, 100.0, 0.5), "m", "upper corner of the box")
+    min_ned_m: Vec3 = F((-100.0, -100.0, -50.0), "m", "lower corner of the box (z = -50: 50 m up); each in [-10000, 10000]")
+    max_ned_m: Vec3 = F((100.0, 100.0, 0.5), "m", "upper corner of the box; each in [-10000, 10000]")
+
+    @field_validator("min_ned_m", "max_ned_m")
+    @classmethod
+    def _corner_bounds(cls, v: Vec3, info) -> Vec3:
+        return _each_in(v, -10000.0, 10000.0, info.field_name, "m")
 
     @model_validator(mode="after")
     def _order(self) -> "GeofenceConfig":
@@ -396,11 +409,21 @@ class MismatchConfig(Frozen):
 class ScenarioConfig(Frozen):
     """Initial state, faults and mismatch. May also come from a separate file (``--scenario``)."""
 
-    initial_position_ned_m: Vec3 = F((0.0, 0.0, 0.0), "m", "initial position (z = 0: on the ground)")
-    initial_euler_deg: Vec3 = F((0.0, 0.0, 0.0), "deg", "initial roll, pitch, yaw")
+    initial_position_ned_m: Vec3 = F((0.0, 0.0, 0.0), "m", "initial position (z = 0: on the ground); each in [-1000, 1000]")
+    initial_euler_deg: Vec3 = F((0.0, 0.0, 0.0), "deg", "initial roll, pitch, yaw; each in [-180, 180]")
     initial_hover: bool = F(False, "-", "start with the rotors at hover speed (airborne start)")
     faults: tuple[RotorFault, ...] = F((), "-", "rotor faults, by time")
     mismatch: MismatchConfig = F(MismatchConfig(), "-", "plant parameters against the daemon's")
+
+    @field_validator("initial_position_ned_m")
+    @classmethod
+    def _position_bounds(cls, v: Vec3) -> Vec3:
+        return _each_in(v, -1000.0, 1000.0, "initial_position_ned_m", "m")
+
+    @field_validator("initial_euler_deg")
+    @classmethod
+    def _euler_bounds(cls, v: Vec3) -> Vec3:
+        return _each_in(v, -180.0, 180.0, "initial_euler_deg", "deg")
 
 
 class SimConfig(Frozen):
@@ -412,7 +435,7 @@ class SimConfig(Frozen):
     feedback_rate_hz: float = F(250.0, "Hz", "LOCAL_POSITION_NED + ATTITUDE_QUATERNION rate", ge=10.0, le=2000.0)
     linear_drag_n_s_m: float = F(0.2, "N·s/m", "aerodynamic drag force per unit air-relative speed", ge=0.0, le=100.0)
     angular_drag_n_m_s_rad: float = F(0.002, "N·m·s/rad", "aerodynamic drag moment per unit body rate", ge=0.0, le=10.0)
-    wind_ned_m_s: Vec3 = F((0.0, 0.0, 0.0), "m/s", "steady wind, NED")
+    wind_ned_m_s: Vec3 = F((0.0, 0.0, 0.0), "m/s", "steady wind, NED; each in [-50, 50]")
     gust_amplitude_m_s: float = F(0.0, "m/s", "gust amplitude (random, low-pass filtered)", ge=0.0, le=30.0)
     gust_time_constant_s: float = F(1.0, "s", "gust correlation time", gt=0.0, le=100.0)
     position_noise_m: float = F(0.0, "m", "feedback position noise, std dev", ge=0.0, le=10.0)
@@ -428,6 +451,11 @@ class SimConfig(Frozen):
     def _url(cls, v: str) -> str:
         parse_udp_url(v)
         return v
+
+    @field_validator("wind_ned_m_s")
+    @classmethod
+    def _wind_bounds(cls, v: Vec3) -> Vec3:
+        return _each_in(v, -50.0, 50.0, "wind_ned_m_s", "m/s")
 
 
 # --------------------------------------------------------------------------------------------

@@ -17,7 +17,8 @@ The rule, checked mechanically for every field reachable from :class:`~hexlink.c
     pydantic bounds (one of ``ge``/``gt`` **and** one of ``le``/``lt``), or an interval written
     in its description — ``in [a, b]``, ``in (a, b]`` … (for vectors: "each in …", "entries
     in …") — that a validator enforces. Enforcement is checked: a value just outside each
-    end must be rejected at that field, a value in the middle must pass it.
+    end must be rejected at that field, a value in the middle must pass it (a vector is probed
+    in its first component, the others at their default).
 """
 
 from __future__ import annotations
@@ -250,12 +251,23 @@ def _enforced(model: type[BaseModel], name: str, info: FieldInfo, iv: tuple[str,
     mid = (lo + hi) / 2
     if is_int:
         mid = math.floor(mid)
+    # A flat vector probes its first component with the others at their default: an all-middle
+    # vector may be invalid for other reasons (a zero-length direction when the bound is ±a).
+    default = info.default
+    flat = isinstance(default, tuple) and default and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in default)
+
+    def probe(v: float) -> Any:
+        shaped = _shape_value(t, v, mid)
+        if flat and isinstance(shaped, tuple) and len(shaped) == len(default):
+            return (shaped[0], *default[1:])
+        return shaped
+
     problems = []
-    if _rejected_at(model, name, _shape_value(t, mid, mid)):
+    if _rejected_at(model, name, probe(mid)):
         problems.append(f"a value inside the documented bound {lb}{lo:g}, {hi:g}{rb} is rejected")
-    if not _rejected_at(model, name, _shape_value(t, below, mid)):
+    if not _rejected_at(model, name, probe(below)):
         problems.append(f"documented lower bound {lb}{lo:g} is not enforced ({below:g} accepted)")
-    if not _rejected_at(model, name, _shape_value(t, above, mid)):
+    if not _rejected_at(model, name, probe(above)):
         problems.append(f"documented upper bound {hi:g}{rb} is not enforced ({above:g} accepted)")
     return problems
 

@@ -9,18 +9,9 @@ from pydantic import Field, field_validator
 from hexlink.config import F, Config, Frozen
 from hexlink.configdoc import field_docs, missing_metadata, render_markdown
 
-#: Fields of hexlink/config.py that break the rule today, reported to the config's owner.
-#: A ratchet: a new offender fails the test, and so does a fixed one still listed here —
-#: delete entries as config.py gains the bounds. All six are numeric vectors whose
-#: description states no interval and whose validator enforces none.
-KNOWN_GAPS = {
-    "vehicle.rotors[].thrust_axis",
-    "geofence.min_ned_m",
-    "geofence.max_ned_m",
-    "sim.wind_ned_m_s",
-    "sim.scenario.initial_position_ned_m",
-    "sim.scenario.initial_euler_deg",
-}
+#: Fields of hexlink/config.py that break the rule today (a ratchet: a new offender fails the
+#: test, and so does a fixed one still listed here). Empty: every field is documented.
+KNOWN_GAPS: set[str] = set()
 
 
 def _where(problem: str) -> str:
@@ -78,6 +69,15 @@ class _Bad(Frozen):
     bounded: float = F(1.0, "m", "a length", ge=0.0, le=2.0)
     enforced: tuple[float, float, float] = F((1.0, 1.0, 1.0), "m", "each in (0, 2]")
     required_ok: int = F(..., "-", "an id (required)", ge=1, le=255)
+    # all-middle (0, 0, 0) is invalid for another reason; probed at its default, it is fine
+    direction: tuple[float, float, float] = F((0.0, 0.0, -1.0), "1", "a direction, each in [-10, 10]")
+
+    @field_validator("direction")
+    @classmethod
+    def _dir(cls, v):
+        if not any(v) or any(abs(c) > 10.0 for c in v):
+            raise ValueError("zero length, or a component outside [-10, 10]")
+        return v
 
     @field_validator("half_enforced")
     @classmethod
@@ -109,6 +109,30 @@ def test_a_badly_documented_model_is_flagged():
     }
     for field, what in expect.items():
         assert any(p.startswith(f"{field}:") and what in p for p in problems), f"{field} flagged for '{what}':\n{text}"
-    for ok in ("choice", "flag", "bounded", "enforced", "required_ok"):
+    for ok in ("choice", "flag", "bounded", "enforced", "required_ok", "direction"):
         assert not any(p.startswith(f"{ok}:") for p in problems), f"{ok} is documented and must not be flagged:\n{text}"
     assert not any(p.startswith("half_enforced:") and "lower" in p for p in problems), "the enforced lower end is not flagged"
+
+
+def test_the_six_vector_bounds_are_enforced():
+    """The fields that once lacked a bound: out-of-range values are refused at that field."""
+    from pydantic import ValidationError
+
+    from hexlink.config import GeofenceConfig, RotorConfig, ScenarioConfig, SimConfig
+
+    cases = [
+        (RotorConfig, "thrust_axis", (0.0, 100.5, -1.0), (0.0, 3.0, -4.0)),
+        (GeofenceConfig, "min_ned_m", (-10001.0, -100.0, -50.0), (-5000.0, -100.0, -50.0)),
+        (GeofenceConfig, "max_ned_m", (100.0, 10001.0, 0.5), (100.0, 5000.0, 0.5)),
+        (SimConfig, "wind_ned_m_s", (0.0, 0.0, 50.5), (0.0, 0.0, 49.0)),
+        (ScenarioConfig, "initial_position_ned_m", (1000.5, 0.0, 0.0), (999.0, 0.0, 0.0)),
+        (ScenarioConfig, "initial_euler_deg", (0.0, -180.5, 0.0), (0.0, -179.0, 0.0)),
+    ]
+    for model, name, bad, good in cases:
+        try:
+            model.model_validate({name: bad})
+        except ValidationError as exc:
+            assert any(e["loc"][:1] == (name,) for e in exc.errors()), f"{model.__name__}.{name}={bad} refused at that field: {exc}"
+        else:
+            raise AssertionError(f"{model.__name__}.{name}={bad} is outside its documented bound and must be refused")
+        model.model_validate({name: good})  # inside: accepted (raises if not)
