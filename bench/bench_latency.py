@@ -26,14 +26,17 @@ Two numbers per responder, measured the same way for floor and daemon:
   ``sendto`` to just after ``recvfrom`` of the matching reply. It includes the driver's and
   the kernel's share; that share is what ``echo`` measures, so "net" = round trip − echo's
   median estimates arrival → departure inside the responder.
-- **internal**: inside the responder, ``perf_counter_ns`` after ``recvfrom`` returned the
-  feedback datagram to after ``sendto`` of the actuator datagram (the daemon's ``hooks``
-  ``frame_in`` / ``frame_out``, which the daemon calls there anyway).
+- **internal**: inside the responder, ``perf_counter_ns`` when ``recvfrom`` has returned the
+  feedback datagram to just before ``sendto`` of the actuator datagram (for the daemon: its
+  vehicle link's ``receive`` and ``send`` wrapped in this process). Stamping *after*
+  ``sendto`` would be wrong on a small machine: the loopback send wakes the driver, which
+  may run before the responder takes its stamp.
 
 Phase 1 (ping-pong): one datagram in flight at a time, round-robin echo → floor → daemon, so
 machine noise hits all three alike; ``--n`` round trips each. Phase 2 (sustained): feedback at
 1 kHz for ``--seconds`` (60; 5 with ``--quick``) to floor and daemon (offset by half a
-period); every tick must be answered, p99 of the latency. Timing only — nothing is asserted
+period); every tick must be answered, p99 of the latency. With ``HEXLINK_BENCH_PROFILE=FILE`` the daemon process runs under cProfile and
+writes its stats to FILE (timings are then meaningless). Timing only — nothing is asserted
 (STYLE.md); the shared 2-core machine makes p99 noisy, so repeat and compare medians.
 """
 
@@ -91,9 +94,8 @@ def role_echo(port: int, out: str) -> None:
             data, addr = s.recvfrom(65535)
         except (TimeoutError, socket.timeout):
             continue
-        t0 = now()
+        samples.append(now() - now())  # nothing happens between arrival and departure
         s.sendto(data, addr)
-        samples.append(now() - t0)
     _dump(out, samples)
 
 
@@ -124,8 +126,9 @@ def role_floor(port: int, out: str) -> None:
                 if m.get_msgId() == att_id:
                     reply = mav.MAVLink_set_actuator_control_target_message(
                         m.time_boot_ms * 1000, 0, VEHICLE_SYSTEM, VEHICLE_COMPONENT, controls)
-                    s.sendto(codec.encode(reply), addr)
-                    samples.append(now() - t0)
+                    data = codec.encode(reply)
+                    samples.append(now() - t0)  # departure: handed to the kernel next
+                    s.sendto(data, addr)
     _dump(out, samples)
 
 
@@ -138,13 +141,33 @@ class _TimingHooks:
         self.states: set[str] = set()
         self._now = time.perf_counter_ns
 
+    def wrap(self, link) -> None:
+        """Stamp each vehicle datagram as ``recvfrom`` hands it over, before any decoding."""
+        receive, now = link.receive, self._now
+
+        def timed_receive(*args, **kwargs):
+            for item in receive(*args, **kwargs):
+                self.t_in = now()
+                yield item
+
+        link.receive = timed_receive
+
+        send = link.send
+
+        def timed_send(data, *args, **kwargs):
+            t_out = now()  # departure: the datagram is handed to the kernel
+            ok = send(data, *args, **kwargs)
+            if _msgid(data) == MSG_ID_ACTUATOR:
+                self.samples.append(t_out - self.t_in)
+            return ok
+
+        link.send = timed_send
+
     def frame_in(self, from_gcs: bool, data: bytes) -> None:
-        if not from_gcs:
-            self.t_in = self._now()
+        pass
 
     def frame_out(self, from_gcs: bool, data: bytes) -> None:
-        if not from_gcs and _msgid(data) == MSG_ID_ACTUATOR:
-            self.samples.append(self._now() - self.t_in)
+        pass
 
     def tick(self, daemon, fb, out, dout) -> None:
         pass
@@ -159,18 +182,24 @@ def role_daemon(config: str, vehicle_port: int, gcs_port: int, out: str) -> None
     from hexlink.config import load_config
     from hexlink.daemon import Daemon
 
-    logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
+    logging.basicConfig(level=getattr(logging, os.environ.get("HEXLINK_BENCH_LOG", "WARNING")), stream=sys.stderr)
     cfg = load_config(config)
     hooks = _TimingHooks()
     daemon = Daemon(cfg, vehicle_url=f"udpout:127.0.0.1:{vehicle_port}",
                     gcs_url=f"udpout:127.0.0.1:{gcs_port}", hooks=hooks)
     signal.signal(signal.SIGTERM, lambda *_: setattr(daemon, "stop_requested", "SIGTERM"))
+    profile_path = os.environ.get("HEXLINK_BENCH_PROFILE")  # cProfile the daemon process
     with daemon:
-        daemon.run()
+        hooks.wrap(daemon.vehicle)
+        if profile_path:
+            import cProfile
+
+            cProfile.runctx("daemon.run()", globals(), {"daemon": daemon}, profile_path)
+        else:
+            daemon.run()
     Path(out).write_text(json.dumps(hooks.samples))
-    c = daemon.counters
-    print(json.dumps({"ticks": c.ticks, "commands": c.commands_sent, "saturated": c.saturated_ticks,
-                      "state": daemon.state.value}), file=sys.stderr)
+    summary = daemon.counter_summary() if hasattr(daemon, "counter_summary") else dict(vars(daemon.counters))
+    print(json.dumps({"state": daemon.state.value, **summary}, default=str), file=sys.stderr)
 
 
 # ---------------------------------------------------------------------------- driver
@@ -243,6 +272,7 @@ class Bench:
         self.gcs_sock: socket.socket | None = None
         self.gcs_peer: tuple[str, int] | None = None
         self.gcs_texts: list[str] = []
+        self.gcs_acks: list[int] = []
         self.t_ms = 1000
         self.next_gcs_heartbeat = 0.0
 
@@ -310,6 +340,8 @@ class Bench:
             for m in self.codec.decode(data):
                 if m.get_type() == "STATUSTEXT":
                     self.gcs_texts.append(m.text)
+                elif m.get_type() == "COMMAND_ACK":
+                    self.gcs_acks.append(m.result)
 
     def _tick_daemon(self, z: float) -> None:
         """One feedback datagram to the daemon and its answer (not timed)."""
@@ -321,21 +353,32 @@ class Bench:
             pass
 
     def _arm_and_take_off(self) -> None:
-        """Arm on the ground (z = 0), set z = −2 m, then feed hover there: the daemon flies."""
+        """Arm on the ground (z = 0), set z = −2 m, then feed hover there: the daemon flies.
+
+        Each step waits for its evidence on the ground-station link (COMMAND_ACK, then the
+        IDLE->FLYING STATUSTEXT) while ticking, so the order in which the daemon happens to
+        read its two sockets cannot matter.
+        """
         self.drain_gcs()
         for _ in range(5):
             self._tick_daemon(0.0)
         self._gcs_send(mav.MAVLink_command_long_message(
             1, 191, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1.0, 0, 0, 0, 0, 0, 0))
-        self._tick_daemon(0.0)
+        self._tick_until(0.0, lambda: mav.MAV_RESULT_ACCEPTED in self.gcs_acks, "arm accepted")
         self._gcs_send(mav.MAVLink_set_position_target_local_ned_message(
             0, 1, 191, mav.MAV_FRAME_LOCAL_NED, 2552, 0.0, 0.0, HOVER_Z_M, 0, 0, 0, 0, 0, 0, 0.0, 0))
+        self._tick_until(HOVER_Z_M, lambda: any("->FLYING" in t for t in self.gcs_texts), "take-off")
         for _ in range(250):  # 1 s of hover in feedback time
             self._tick_daemon(HOVER_Z_M)
-        time.sleep(0.05)
-        self.drain_gcs()
-        if not any("->FLYING" in t for t in self.gcs_texts):
-            raise RuntimeError(f"daemon is not flying; STATUSTEXT seen: {self.gcs_texts}")
+
+    def _tick_until(self, z: float, done, what: str) -> None:
+        for _ in range(500):
+            self._tick_daemon(z)
+            self.drain_gcs()
+            if done():
+                return
+            time.sleep(0.002)
+        raise RuntimeError(f"daemon: no {what}; STATUSTEXT seen: {self.gcs_texts}")
 
     # -- phase 1: ping-pong ------------------------------------------------------------------
     def pingpong(self, n: int) -> None:
