@@ -44,17 +44,22 @@ def valid_frames() -> list[bytes]:
     return out
 
 
-def _flip(rng: random.Random, frame: bytes) -> bytes:
-    """1–3 flipped bits: the X.25 CRC of MAVLink catches every such error (odd counts and
-    pairs), so a flipped frame is always invalid; more flips could pass the CRC by chance."""
+def _flip(rng: random.Random, frame: bytes, first_byte: int = 0) -> bytes:
+    """1–3 flipped bits from ``first_byte`` on. The X.25 CRC catches every such error in the
+    covered bytes (odd counts and pairs) — but a flip in the message id also changes the
+    CRC-extra byte, so now and then a flipped frame survives as a valid frame of another
+    type (the flood's pool holds one: SET_POSITION_TARGET_GLOBAL_INT from system 116). The
+    daemon must cope with those too; the harness counts them via the daemon's counters. (A flip of only the *signed* flag, byte 2, is not caught by the CRC —
+    it makes the next 13 bytes a signature — so frames placed back to back are flipped from
+    byte 10 on: otherwise the payload would arrive intact.)"""
     f = bytearray(frame)
-    for i in rng.sample(range(len(f) * 8), rng.randint(1, 3)):
+    for i in rng.sample(range(first_byte * 8, len(f) * 8), rng.randint(1, 3)):
         f[i // 8] ^= 1 << (i % 8)
     return bytes(f)
 
 
 def junk(rng: random.Random, kind: str, frames: list[bytes]) -> bytes:
-    """One hostile datagram of ``kind`` (see :data:`KINDS`); never holds a valid frame.
+    """One hostile datagram of ``kind`` (see :data:`KINDS`); almost never a valid frame.
 
     random: 1–300 random bytes, half of them starting with the MAVLink 2 magic byte;
     bitflip: a valid frame with 1–3 bits flipped; truncated: a valid frame cut short;
@@ -76,7 +81,7 @@ def junk(rng: random.Random, kind: str, frames: list[bytes]) -> bytes:
             return rng.randbytes(n)
         out = bytearray()
         while len(out) < n:
-            out += _flip(rng, rng.choice(frames))
+            out += _flip(rng, rng.choice(frames), first_byte=10)
         return bytes(out[:n])
     raise ValueError(kind)
 
@@ -228,4 +233,103 @@ def run_fuzz(workdir: Path, *, per_period: int, t_start: float = 4.0, t_end: flo
         "sim_commands": sim.commands,
         "counters": counters,
         "statustexts": m.statustexts(),
+    }
+
+
+# ------------------------------------------------------------------------------- flooding
+
+FLOOD_CHILD = """
+import random, socket, sys, time
+sys.path.insert(0, {here!r})
+import common
+fd, host, port, rate, duration, seed = {fd}, {host!r}, {port}, {rate}, {duration}, {seed}
+s = socket.socket(fileno=fd)
+rng = random.Random(seed)
+frames = common.valid_frames()
+pool = [common.junk(rng, rng.choice(("random", "bitflip", "truncated")), frames) for _ in range(4000)]
+pool += [common.junk(rng, "oversize", frames)[:1500] for _ in range(200)]
+sent = 0
+t0 = time.monotonic()
+while True:
+    now = time.monotonic() - t0
+    if now >= duration:
+        break
+    due = int(now * rate) + 1
+    while sent < due:
+        try:
+            s.sendto(pool[sent % len(pool)], (host, port))
+        except OSError:
+            pass
+        sent += 1
+    time.sleep(0.0005)
+print(sent, time.monotonic() - t0, flush=True)
+s.detach()
+"""
+
+
+def run_flood(workdir: Path, *, rate_hz: float, duration_s: float, seed: int = 2) -> dict:
+    """Hover; then flood the daemon's ground-station port with junk from the GCS's own address
+    (a child process shares that socket) at ``rate_hz`` for ``duration_s`` of wall time, while
+    the lockstep flight goes on and a valid PARAM_REQUEST_READ goes every 10 periods."""
+    import subprocess
+    import sys
+
+    m = hover_mission(workdir)
+    latencies: list[float] = []
+    valid = {"param_requests": 0}
+    with m:
+        srv = m.server
+        accept = srv._accept_command
+
+        def timed(msg):
+            latencies.append(srv.clock() - srv._last_feedback_wall)
+            return accept(msg)
+        m.run_until(4.0)
+        srv._accept_command = timed
+        count = {"n": 0}
+
+        def probe(plant) -> None:
+            count["n"] += 1
+            if count["n"] % 10 == 0:
+                request_read(m, valid["param_requests"] % 18)
+                valid["param_requests"] += 1
+        on_each_period(m, probe)
+        host, port = m.daemon_address
+        code = FLOOD_CHILD.format(here=str(Path(__file__).resolve().parent), fd=m.gcs.fileno(), host=host,
+                                  port=port, rate=rate_hz, duration=duration_s, seed=seed)
+        resent0, t_flood0 = srv.stats.resent_feedback, srv.plant.t_s
+        child = subprocess.Popen([sys.executable, "-c", code], pass_fds=[m.gcs.fileno()],
+                                 stdout=subprocess.PIPE, text=True)
+        while child.poll() is None:
+            m.run_until(srv.plant.t_s + 0.2)
+        t_flood1 = srv.plant.t_s
+        out = child.stdout.read().split()
+        m.run_until(t_flood1 + 0.5)
+        m.idle(0.3)
+        alive = m.proc.poll() is None
+        resent = srv.stats.resent_feedback - resent0
+        sim_fb = srv.stats.feedback_sent
+    counters = daemon_counters(m)
+    log_text = daemon_log(m)
+    lat = np.array(latencies) * 1000.0
+    ok, why = actuators_ok(m)
+    return {
+        "junk_sent": int(out[0]) if out else 0,
+        "flood_wall_s": float(out[1]) if len(out) > 1 else 0.0,
+        "flood_sim_s": t_flood1 - t_flood0,
+        "valid": valid,
+        "param_values": len(answers(m, "PARAM_VALUE")),
+        "ticks_during_test": len(latencies),
+        "latency_ms": {"median": float(np.median(lat)), "p99": float(np.percentile(lat, 99)),
+                       "max": float(lat.max())},
+        "resent_feedback": resent,
+        "sim_feedback_sent": sim_fb,
+        "alive": alive,
+        "traceback": "Traceback" in log_text,
+        "log_lines": len(log_text.splitlines()),
+        "log_bytes": len(log_text),
+        "actuators_ok": ok,
+        "actuators_why": why,
+        "hover_error_m": hover_error_m(m, t_flood0, t_flood1),
+        "counters": counters,
     }
