@@ -1,6 +1,6 @@
 """Integration: a real ground station — MAVProxy — against the real daemon and the simulator
 (issue 4, "Must show": MAVProxy sees the daemon, lists its parameters, sets ``PITCH_KP`` and
-arms it with MAV_CMD_COMPONENT_ARM_DISARM).
+arms it with MAV_CMD_COMPONENT_ARM_DISARM; here also: disarms it again).
 
 The daemon (``hexlink run`` subprocess) sends its ground-station link to MAVProxy
 (``--gcs udpout:127.0.0.1:PORT``, MAVProxy ``--master=udpin:127.0.0.1:PORT``) and its
@@ -155,16 +155,24 @@ def test_mavproxy_sees_lists_sets_and_arms(tmp_path):
             gcs.wait_for(r"COMMAND_ACK: COMPONENT_ARM_DISARM: ACCEPTED", m, start=mark)
             gcs.wait_for(r"DISARMED->IDLE", m, start=mark)  # the daemon's STATUSTEXT, printed by MAVProxy
             m.idle(1.5)  # at least one more HEARTBEAT
+            omin = m.cfg.vehicle.omega_min_rad_s
+            assert all(w == pytest.approx(omin) for w in m.trace.omega_cmd[-1]), (
+                f"armed idle: the simulator's motor commands should be Ω_min = {omin}, got {m.trace.omega_cmd[-1]}")
+
+            # 5. and disarms it (MAVProxy's `disarm` addresses component 0, which the daemon accepts)
+            mark = len(gcs.lines)
+            gcs.send("disarm")
+            gcs.wait_for(r"COMMAND_ACK: COMPONENT_ARM_DISARM: ACCEPTED", m, start=mark)
+            gcs.wait_for(r"IDLE->DISARMED", m, start=mark)
+            m.idle(1.5)
+            assert all(w == 0.0 for w in m.trace.omega_cmd[-1]), f"disarmed: motors must stop, got {m.trace.omega_cmd[-1]}"
         finally:
             gcs.close()
 
-        # the daemon's side: its log, and the simulator's motors (armed idle = every rotor at Ω_min)
+        # the daemon's side: its log
         daemon_log = (m.workdir / "daemon.log").read_text()
         assert "param PITCH_KP = 50" in daemon_log, f"the daemon never applied PITCH_KP = 50:\n{daemon_log[-2000:]}"
         assert "DISARMED->IDLE: arm command" in daemon_log, f"the daemon never armed:\n{daemon_log[-2000:]}"
-        omin = m.cfg.vehicle.omega_min_rad_s
-        assert all(w == pytest.approx(omin) for w in m.trace.omega_cmd[-1]), (
-            f"armed idle: the simulator's motor commands should be Ω_min = {omin}, got {m.trace.omega_cmd[-1]}")
 
     # what MAVProxy received, from its telemetry log
     tlogs = list((tmp_path / "mavproxy").rglob("*.tlog"))
@@ -177,5 +185,7 @@ def test_mavproxy_sees_lists_sets_and_arms(tmp_path):
     assert pitch[-1] == pytest.approx(50.0), f"the daemon's last PITCH_KP answer was {pitch[-1]}, not 50"
     hb = [x for x in msgs if x.get_type() == "HEARTBEAT"]
     assert hb and not hb[0].base_mode & 128, "the daemon's first HEARTBEAT should be disarmed"
-    assert hb[-1].base_mode & 128 and hb[-1].system_status == 4, (
-        f"after `arm throttle` the daemon's HEARTBEAT should be armed/ACTIVE: {hb[-1]}")
+    armed = [x for x in hb if x.base_mode & 128]
+    assert armed and all(x.system_status == 4 for x in armed), (
+        f"after `arm throttle` the daemon's HEARTBEAT should say armed/ACTIVE: {[(x.base_mode, x.system_status) for x in hb]}")
+    assert not hb[-1].base_mode & 128 and hb[-1].system_status == 3, f"after `disarm`: STANDBY, disarmed: {hb[-1]}"
