@@ -29,13 +29,15 @@ params) -> (state, ControlOutput)``; the state is a frozen dataclass a test can 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
+from typing import NamedTuple, Sequence
 
 import numpy as np
 
 from hexlink.config import AxisGains, ControlConfig
 from hexlink.frames import (
     DOF_NAMES,
+    GRAVITY_M_S2,
     GRAVITY_NED,
     euler_to_quat,
     quat_conjugate,
@@ -67,13 +69,17 @@ class Setpoint:
 
 @dataclass(frozen=True)
 class Feedback:
-    """The vehicle's state as the flight controller reports it."""
+    """The vehicle's state as the flight controller reports it.
+
+    Vectors are any sequences of floats; the daemon passes tuples (indexing a tuple of
+    Python floats is much cheaper than a small numpy array on the hot path).
+    """
 
     time_s: float
-    position_ned_m: np.ndarray
-    velocity_ned_m_s: np.ndarray
-    q: np.ndarray  # (w, x, y, z) body → NED
-    rates_frd_rad_s: np.ndarray
+    position_ned_m: Sequence[float]
+    velocity_ned_m_s: Sequence[float]
+    q: Sequence[float]  # (w, x, y, z) body → NED, unit
+    rates_frd_rad_s: Sequence[float]
 
     def as_dof(self) -> np.ndarray:
         """Measured pose as a DOF 6-vector (Euler angles in rad)."""
@@ -91,6 +97,24 @@ class ControlParams:
     ref_accel_limit: np.ndarray  # m/s² or rad/s², per DOF
     mass_kg: float
     inertia_kg_m2: np.ndarray  # (Ixx, Iyy, Izz)
+    #: Derived once (also after :meth:`with_gain`, which goes through ``__init__``): per DOF
+    #: the plain floats the tick needs, so the hot path does no attribute lookups on pydantic
+    #: models and no numpy scalar arithmetic. See :class:`_Axis`.
+    axes: tuple["_Axis", ...] = field(init=False, repr=False, compare=False)
+    inertia: tuple[float, float, float] = field(init=False, repr=False, compare=False)  # (Ixx, Iyy, Izz)
+    mass: float = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        axes = tuple(
+            _Axis(float(g.kp), float(g.ki), float(g.kd), float(g.output_limit),
+                  float(g.integral_limit) / float(g.ki) if g.ki > 0 else math.inf,
+                  float(w), float(a))
+            for g, w, a in zip(self.gains, np.asarray(self.ref_omega).tolist(),
+                               np.asarray(self.ref_accel_limit).tolist())
+        )
+        object.__setattr__(self, "axes", axes)
+        object.__setattr__(self, "inertia", tuple(np.asarray(self.inertia_kg_m2, dtype=float).tolist()))
+        object.__setattr__(self, "mass", float(self.mass_kg))
 
     @classmethod
     def from_config(cls, control: ControlConfig, mass_kg: float, inertia_kg_m2) -> "ControlParams":
@@ -110,36 +134,51 @@ class ControlParams:
         return replace(self, gains=tuple(gains))
 
 
+class _Axis(NamedTuple):
+    """One DOF's constants as floats. ``integral_bound`` = integral_limit / ki (∞ if ki = 0)."""
+
+    kp: float
+    ki: float
+    kd: float
+    output_limit: float
+    integral_bound: float
+    ref_omega: float
+    ref_accel_limit: float
+
+
 @dataclass(frozen=True)
 class ControllerState:
-    """The controllers' memory: reference model and integrators, in DOF order."""
+    """The controllers' memory: reference model and integrators, DOF order (6 floats each)."""
 
-    ref_pos: np.ndarray  # reference position (m) / Euler angle (rad)
-    ref_vel: np.ndarray  # its rate
-    integral: np.ndarray  # ∫e dt per DOF
+    ref_pos: Sequence[float]  # reference position (m) / Euler angle (rad)
+    ref_vel: Sequence[float]  # its rate
+    integral: Sequence[float]  # ∫e dt per DOF
 
 
 @dataclass(frozen=True)
 class ControlOutput:
-    u: np.ndarray  # virtual controls, DOF order, body frame (N, N·m)
-    accel_cmd: np.ndarray  # per-DOF acceleration command (NED m/s² for x, y, z; body rad/s² for rotations)
-    error: np.ndarray  # tracking error against the reference, DOF order
-    ref_pos: np.ndarray
-    ref_acc: np.ndarray
+    """One tick's result; every field is a tuple of 6 floats in DOF order."""
+
+    u: tuple[float, ...]  # virtual controls, DOF order, body frame (N, N·m)
+    accel_cmd: tuple[float, ...]  # per-DOF acceleration command (NED m/s² for x, y, z; body rad/s² for rotations)
+    error: tuple[float, ...]  # tracking error against the reference, DOF order
+    ref_pos: tuple[float, ...]
+    ref_acc: tuple[float, ...]
 
 
 def initial_state(feedback: Feedback) -> ControllerState:
     """Reference at the current pose and at rest, integrators empty (nothing jumps)."""
-    return ControllerState(ref_pos=feedback.as_dof(), ref_vel=np.zeros(6), integral=np.zeros(6))
+    return ControllerState(ref_pos=tuple(feedback.as_dof().tolist()), ref_vel=(0.0,) * 6, integral=(0.0,) * 6)
 
 
 def reference_step(ref_pos: np.ndarray, ref_vel: np.ndarray, target: np.ndarray, dt: float,
                    omega: np.ndarray, accel_limit: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One step of the critically damped reference model; returns (pos, vel, acc).
+    """One step of the critically damped reference model on arrays; returns (pos, vel, acc).
 
     Yaw (index 5) wraps: the reference takes the short way round to its target.
+    :func:`controller_step` runs the same law on floats (:func:`_reference_axis`).
     """
-    err = target - ref_pos
+    err = np.array(target, dtype=float) - ref_pos
     err[5] = wrap_pi(err[5])
     acc = omega * omega * err - 2.0 * omega * ref_vel
     acc = np.clip(acc, -accel_limit, accel_limit)
@@ -149,85 +188,173 @@ def reference_step(ref_pos: np.ndarray, ref_vel: np.ndarray, target: np.ndarray,
     return pos, vel, acc
 
 
-def euler_rates_to_body(roll: float, pitch: float, rates_euler: np.ndarray) -> np.ndarray:
+def euler_rates_to_body(roll: float, pitch: float, rates_euler) -> tuple[float, float, float]:
     """Body rates (p, q, r) from ZYX Euler rates (φ̇, θ̇, ψ̇)."""
     droll, dpitch, dyaw = rates_euler
     sr, cr = math.sin(roll), math.cos(roll)
     sp, cp = math.sin(pitch), math.cos(pitch)
-    return np.array([
+    return (
         droll - dyaw * sp,
         dpitch * cr + dyaw * sr * cp,
         -dpitch * sr + dyaw * cr * cp,
-    ])
+    )
 
 
-def _pid(gains: AxisGains, err: float, derr: float, integral: float, ff: float, dt: float,
+def _pid(axis: _Axis, err: float, derr: float, integral: float, ff: float, dt: float,
          freeze: bool) -> tuple[float, float]:
     """One PID axis with conditional integration; returns (output, new integral)."""
-    out_unsat = ff + gains.kp * err + gains.ki * integral + gains.kd * derr
-    limit = gains.output_limit
+    kp, ki, kd, limit = axis.kp, axis.ki, axis.kd, axis.output_limit
+    out_unsat = ff + kp * err + ki * integral + kd * derr
+    # integrate only if that does not push further into saturation (or the decoupler's)
     saturated_high = out_unsat > limit and err > 0
     saturated_low = out_unsat < -limit and err < 0
-    if not (freeze or saturated_high or saturated_low) and gains.ki > 0:
+    if not (freeze or saturated_high or saturated_low) and ki > 0:
         integral += err * dt
-        bound = gains.integral_limit / gains.ki
+        bound = axis.integral_bound
         integral = min(bound, max(-bound, integral))
-    out = ff + gains.kp * err + gains.ki * integral + gains.kd * derr
+    out = ff + kp * err + ki * integral + kd * derr
     return min(limit, max(-limit, out)), integral
 
 
+def _reference_axis(pos: float, vel: float, target: float, dt: float, axis: _Axis,
+                    wrap: bool) -> tuple[float, float, float]:
+    """:func:`reference_step` for one DOF on floats; returns (pos, vel, acc)."""
+    err = target - pos
+    if wrap:
+        err = wrap_pi(err)
+    w = axis.ref_omega
+    acc = w * w * err - 2.0 * w * vel
+    lim = axis.ref_accel_limit
+    acc = min(lim, max(-lim, acc))
+    vel = vel + acc * dt
+    pos = pos + vel * dt
+    if wrap:
+        pos = wrap_pi(pos)
+    return pos, vel, acc
+
+
 def controller_step(state: ControllerState, setpoint: Setpoint, fb: Feedback, dt: float,
-                    params: ControlParams, freeze: np.ndarray | None = None
-                    ) -> tuple[ControllerState, ControlOutput]:
+                    params: ControlParams, freeze=None) -> tuple[ControllerState, ControlOutput]:
     """One control tick: setpoint + feedback → the six virtual controls U (body frame).
 
     ``freeze[j]`` true stops integrator j (the decoupler scaled that channel last tick).
+
+    Written out on Python floats with :mod:`math`: on 3- and 6-vectors each numpy call costs
+    about a microsecond, more than the arithmetic it does, and this runs once per feedback
+    datagram (up to 1 kHz). ``tests/test_control.py`` keeps a straightforward numpy version
+    of the same law and checks that both agree to 1e-12.
     """
     if freeze is None:
-        freeze = np.zeros(6, dtype=bool)
-    ref_pos, ref_vel, ref_acc = reference_step(
-        state.ref_pos.copy(), state.ref_vel, setpoint.as_dof(), dt, params.ref_omega, params.ref_accel_limit
-    )
-    R = quat_to_rotmat(fb.q)
-    integral = state.integral.copy()
-    accel = np.zeros(6)
-    error = np.zeros(6)
+        freeze = (False,) * 6
+    elif type(freeze) is np.ndarray:
+        freeze = freeze.tolist()  # numpy bools are slow to index and test
+    ax = params.axes
+    rp, rv, ig = state.ref_pos, state.ref_vel, state.integral
+    sp_x, sp_y, sp_z = setpoint.position_ned_m
+    targets = (sp_x, sp_y, sp_z, setpoint.pitch_rad, setpoint.roll_rad, setpoint.yaw_rad)
 
-    # --- translation, NED ---
+    # --- reference model, per DOF (yaw wraps) ---
+    ref_pos = [0.0] * 6
+    ref_vel = [0.0] * 6
+    ref_acc = [0.0] * 6
+    for j in range(6):
+        ref_pos[j], ref_vel[j], ref_acc[j] = _reference_axis(
+            float(rp[j]), float(rv[j]), float(targets[j]), dt, ax[j], j == 5)
+
+    qw, qx, qy, qz = fb.q
+    integral = [float(v) for v in ig]
+    accel = [0.0] * 6
+    error = [0.0] * 6
+
+    # --- translation, NED: one freeze for all three (they share the body force channels) ---
+    pos, vel = fb.position_ned_m, fb.velocity_ned_m_s
     freeze_translation = bool(freeze[0] or freeze[1] or freeze[2])
-    for j in TRANSLATION:
-        e = ref_pos[j] - fb.position_ned_m[j]
-        de = ref_vel[j] - fb.velocity_ned_m_s[j]
-        accel[j], integral[j] = _pid(params.gains[j], e, de, integral[j], ref_acc[j], dt, freeze_translation)
+    for j in range(3):
+        e = ref_pos[j] - pos[j]
+        accel[j], integral[j] = _pid(ax[j], e, ref_vel[j] - vel[j], integral[j], ref_acc[j], dt,
+                                     freeze_translation)
         error[j] = e
-    force_ned = params.mass_kg * (accel[:3] - GRAVITY_NED)
-    force_frd = R.T @ force_ned
+    # F_ned = m (a − g), gravity compensation; then into the body: F_frd = Rᵀ F_ned
+    m = params.mass
+    fn0, fn1, fn2 = m * accel[0], m * accel[1], m * (accel[2] - GRAVITY_M_S2)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rotmat(qw, qx, qy, qz)
+    f_x = r00 * fn0 + r10 * fn1 + r20 * fn2
+    f_y = r01 * fn0 + r11 * fn1 + r21 * fn2
+    f_z = r02 * fn0 + r12 * fn1 + r22 * fn2
 
-    # --- rotation, body FRD ---
+    # --- rotation, body FRD: error = rotation vector of q⁻¹ ⊗ q_ref ---
     pitch_ref, roll_ref, yaw_ref = ref_pos[3], ref_pos[4], ref_pos[5]
-    q_ref = euler_to_quat(roll_ref, pitch_ref, yaw_ref)
-    q_err = quat_multiply(quat_conjugate(fb.q), q_ref)
-    e_body = quat_to_rotvec(q_err)  # (roll, pitch, yaw) axes = body x, y, z
+    hr, hp, hy = 0.5 * roll_ref, 0.5 * pitch_ref, 0.5 * yaw_ref
+    cr, sr = math.cos(hr), math.sin(hr)
+    cp, sp = math.cos(hp), math.sin(hp)
+    cy, sy = math.cos(hy), math.sin(hy)
+    rw = cr * cp * cy + sr * sp * sy  # q_ref = euler_to_quat(roll_ref, pitch_ref, yaw_ref)
+    rx = sr * cp * cy - cr * sp * sy
+    ry = cr * sp * cy + sr * cp * sy
+    rz = cr * cp * sy - sr * sp * cy
+    # q_err = conj(q) ⊗ q_ref (Hamilton product with a = (qw, −qx, −qy, −qz))
+    ew = qw * rw + qx * rx + qy * ry + qz * rz
+    ex = qw * rx - qx * rw - qy * rz + qz * ry
+    ey = qw * ry + qx * rz - qy * rw - qz * rx
+    ez = qw * rz - qx * ry + qy * rx - qz * rw
+    e_body = _rotvec(ew, ex, ey, ez)  # (roll, pitch, yaw) axes = body x, y, z
     # reference body rates and accelerations, expressed in the current body frame
-    euler_rates = np.array([ref_vel[4], ref_vel[3], ref_vel[5]])
-    euler_accs = np.array([ref_acc[4], ref_acc[3], ref_acc[5]])
-    R_err = quat_to_rotmat(q_err)
-    w_ref = R_err @ euler_rates_to_body(roll_ref, pitch_ref, euler_rates)
-    a_ref = R_err @ euler_rates_to_body(roll_ref, pitch_ref, euler_accs)
+    R_err = _rotmat(ew, ex, ey, ez)
+    w_ref = _mat_vec(R_err, euler_rates_to_body(roll_ref, pitch_ref, (ref_vel[4], ref_vel[3], ref_vel[5])))
+    a_ref = _mat_vec(R_err, euler_rates_to_body(roll_ref, pitch_ref, (ref_acc[4], ref_acc[3], ref_acc[5])))
     w = fb.rates_frd_rad_s
-    alpha = np.zeros(3)
+    alpha = [0.0, 0.0, 0.0]
     for j, axis in ((3, 1), (4, 0), (5, 2)):  # pitch → body y, roll → body x, yaw → body z
         e = e_body[axis]
-        de = w_ref[axis] - w[axis]
-        alpha[axis], integral[j] = _pid(params.gains[j], e, de, integral[j], a_ref[axis], dt, bool(freeze[j]))
+        alpha[axis], integral[j] = _pid(ax[j], e, w_ref[axis] - w[axis], integral[j], a_ref[axis], dt,
+                                        bool(freeze[j]))
         accel[j] = alpha[axis]
         error[j] = e
-    J = params.inertia_kg_m2
-    moment_frd = J * alpha + np.cross(w, J * w)
+    # M = J α + ω × J ω (J diagonal)
+    jx, jy, jz = params.inertia
+    wx, wy, wz = w
+    hx, hy_, hz = jx * wx, jy * wy, jz * wz
+    m_x = jx * alpha[0] + (wy * hz - wz * hy_)
+    m_y = jy * alpha[1] + (wz * hx - wx * hz)
+    m_z = jz * alpha[2] + (wx * hy_ - wy * hx)
 
-    u = np.array([force_frd[0], force_frd[1], force_frd[2], moment_frd[1], moment_frd[0], moment_frd[2]])
-    new_state = ControllerState(ref_pos=ref_pos, ref_vel=ref_vel, integral=integral)
-    return new_state, ControlOutput(u=u, accel_cmd=accel, error=error, ref_pos=ref_pos, ref_acc=ref_acc)
+    ref_pos_t = tuple(ref_pos)
+    ref_acc_t = tuple(ref_acc)
+    new_state = ControllerState(ref_pos=ref_pos_t, ref_vel=tuple(ref_vel), integral=tuple(integral))
+    return new_state, ControlOutput(u=(f_x, f_y, f_z, m_y, m_x, m_z), accel_cmd=tuple(accel),
+                                    error=tuple(error), ref_pos=ref_pos_t, ref_acc=ref_acc_t)
+
+
+def _rotmat(w: float, x: float, y: float, z: float) -> tuple[float, ...]:
+    """:func:`hexlink.frames.quat_to_rotmat` on floats, row-major (r00, r01, … r22)."""
+    return (
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    )
+
+
+def _mat_vec(R: tuple[float, ...], v) -> tuple[float, float, float]:
+    """R @ v for a row-major 3×3 from :func:`_rotmat`."""
+    v0, v1, v2 = v
+    return (R[0] * v0 + R[1] * v1 + R[2] * v2,
+            R[3] * v0 + R[4] * v1 + R[5] * v2,
+            R[6] * v0 + R[7] * v1 + R[8] * v2)
+
+
+def _rotvec(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """:func:`hexlink.frames.quat_to_rotvec` on floats: normalised, w ≥ 0, shortest way round."""
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not math.isfinite(n) or n < 1e-12:
+        raise ValueError("quaternion has zero or non-finite norm")
+    if w < 0:
+        n = -n
+    w, x, y, z = w / n, x / n, y / n, z / n
+    s = math.sqrt(x * x + y * y + z * z)
+    if s < 1e-12:
+        return 2.0 * x, 2.0 * y, 2.0 * z
+    k = 2.0 * math.atan2(s, w) / s
+    return x * k, y * k, z * k
 
 
 def hover_wrench(mass_kg: float, q: np.ndarray) -> np.ndarray:

@@ -344,11 +344,12 @@ class Daemon:
             self.measured_omega[first + k] = min(float(r) * RPM_TO_RAD_S, self.omega_max)
 
     def _valid_feedback(self, pos, vel, q, rates) -> bool:
-        vals = (*pos, *vel, *q, *rates)
-        if not all(math.isfinite(v) for v in vals):
-            return False
-        n = math.sqrt(sum(c * c for c in q))
-        return abs(n - 1.0) < 0.05
+        isfinite = math.isfinite
+        for v in (*pos, *vel, *q, *rates):  # a plain loop: a generator costs µs on the hot path
+            if not isfinite(v):
+                return False
+        qw, qx, qy, qz = q
+        return abs(math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz) - 1.0) < 0.05
 
     def _tick(self, t_ms: int, pos, vel, q, rates) -> None:
         """One control tick, answered by exactly one SET_ACTUATOR_CONTROL_TARGET."""
@@ -366,10 +367,11 @@ class Daemon:
         self.last_tick_t_s = t_s
         self.last_feedback_wall = now
         self.last_feedback_t_ms = t_ms
-        qn = np.asarray(q, dtype=float)
-        qn = qn / math.sqrt(float(qn @ qn))
-        fb = Feedback(t_s, np.asarray(pos, dtype=float), np.asarray(vel, dtype=float), qn,
-                      np.asarray(rates, dtype=float))
+        # Tuples of Python floats (as pymavlink decoded them), not numpy arrays: the
+        # controllers run on plain floats, where 3- and 4-vectors in numpy cost µs per call.
+        qw, qx, qy, qz = q
+        n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        fb = Feedback(t_s, tuple(pos), tuple(vel), (qw / n, qx / n, qy / n, qz / n), tuple(rates))
         self.feedback = fb
 
         if self.state is State.DISARMED:
@@ -390,12 +392,13 @@ class Daemon:
             else:
                 omega = np.full(6, self.omega_min)
         self.omega_cmd = omega
-        controls = [min(1.0, max(0.0, float(w) / self.omega_max)) for w in omega] + [0.0, 0.0]
+        omega_max = self.omega_max
+        controls = [min(1.0, max(0.0, w / omega_max)) for w in omega.tolist()] + [0.0, 0.0]
         self._command(t_ms, controls)
         if t_s - self.last_status_t_s >= 1.0 / self.cfg.link.actuator_status_rate_hz - 1e-9:
             self.last_status_t_s = t_s
             self._send(self.gcs, mav.MAVLink_actuator_output_status_message(
-                t_ms * 1000, 0b111111, [float(w) for w in omega] + [0.0] * 26))
+                t_ms * 1000, 0b111111, omega.tolist() + [0.0] * 26))
 
     def _command(self, t_ms: int, controls) -> None:
         self.last_controls = controls

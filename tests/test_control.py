@@ -1,0 +1,296 @@
+"""The control law of hexlink.control: hover wrench, signs, reference model, anti-windup, and
+the float hot path against a straightforward numpy version of the same law (kept here)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hexlink.config import AxisGains, load_config
+from hexlink.control import (
+    ControllerState,
+    ControlParams,
+    Feedback,
+    Setpoint,
+    controller_step,
+    hover_wrench,
+    initial_state,
+)
+from hexlink.frames import euler_to_quat, quat_to_rotvec, wrap_pi
+
+ROOT = Path(__file__).resolve().parents[1]
+G = 9.80665
+DT = 0.004
+
+
+@pytest.fixture(scope="module")
+def params() -> ControlParams:
+    cfg = load_config(ROOT / "config" / "patent-hex.toml")
+    return ControlParams.from_config(cfg.control, cfg.vehicle.mass_kg, cfg.vehicle.inertia_kg_m2)
+
+
+def _fb(pos=(0.0, 0.0, -2.0), vel=(0.0, 0.0, 0.0), rpy=(0.0, 0.0, 0.0), rates=(0.0, 0.0, 0.0)) -> Feedback:
+    q = tuple(euler_to_quat(*rpy).tolist())
+    return Feedback(0.0, tuple(pos), tuple(vel), q, tuple(rates))
+
+
+def _at_rest(sp: Setpoint, fb: Feedback) -> ControllerState:
+    """Reference sitting on the setpoint (so it does not move), integrators empty."""
+    return ControllerState(tuple(sp.as_dof().tolist()), (0.0,) * 6, (0.0,) * 6)
+
+
+def _step(params, sp, fb, state=None, freeze=None):
+    return controller_step(state or _at_rest(sp, fb), sp, fb, DT, params, freeze)
+
+
+# ------------------------------------------------------------------------------ hover wrench
+
+
+def test_level_hover_wrench_is_weight_along_body_up(params) -> None:
+    assert params.mass_kg == 2.0, "the hand numbers below are for the 2 kg patent airframe"
+    sp = Setpoint((0.0, 0.0, -2.0))
+    _, out = _step(params, sp, _fb())
+    # level: body z = NED z, so U = (0, 0, −m g, 0, 0, 0) with m g = 19.6133 N
+    np.testing.assert_allclose(out.u, [0, 0, -19.6133, 0, 0, 0], atol=1e-9, err_msg="level hover wrench")
+    np.testing.assert_allclose(hover_wrench(2.0, np.array([1.0, 0, 0, 0])), [0, 0, -19.6133, 0, 0, 0],
+                               atol=1e-12, err_msg="hover_wrench at level")
+
+
+def test_hover_wrench_at_10deg_pitch_is_weight_rotated_into_body(params) -> None:
+    # Rᵀ (0, 0, −m g) for pitch θ = 10°: (m g sin θ, 0, −m g cos θ); by hand,
+    # 19.6133 · 0.173648 = 3.40581 N forward, 19.6133 · 0.984808 = 19.31533 N up.
+    th = math.radians(10.0)
+    sp = Setpoint((0.0, 0.0, -2.0), pitch_rad=th)
+    _, out = _step(params, sp, _fb(rpy=(0.0, th, 0.0)))
+    np.testing.assert_allclose(out.u, [3.405814, 0, -19.315330, 0, 0, 0], atol=1e-5,
+                               err_msg="tilted hover: body force = Rᵀ(0, 0, −mg), no moment")
+    np.testing.assert_allclose(hover_wrench(2.0, euler_to_quat(0.0, th, 0.0)), out.u, atol=1e-9,
+                               err_msg="hover_wrench agrees with the controller at rest")
+
+
+# ------------------------------------------------------------------------------ signs
+
+
+@pytest.mark.parametrize("dof, name, index", [(3, "pitch", 3), (4, "roll", 4), (5, "yaw", 5)])
+def test_positive_attitude_error_gives_positive_moment(params, dof, name, index) -> None:
+    sp_dof = [0.0, 0.0, -2.0, 0.0, 0.0, 0.0]
+    sp_dof[dof] = math.radians(5.0)
+    sp = Setpoint(tuple(sp_dof[:3]), roll_rad=sp_dof[4], pitch_rad=sp_dof[3], yaw_rad=sp_dof[5])
+    _, out = _step(params, sp, _fb())
+    assert out.u[index] > 0, f"+5° {name} error must give U[{index}] > 0, got {out.u}"
+    others = [abs(out.u[k]) for k in (3, 4, 5) if k != index]
+    assert max(others) < 1e-3 * out.u[index], f"a pure {name} error moves only its own moment: {out.u}"
+    assert out.error[dof] == pytest.approx(math.radians(5.0), rel=1e-9), "error is reference − measured"
+
+
+def test_north_error_is_a_north_force_rotated_into_the_body(params) -> None:
+    sp = Setpoint((1.0, 0.0, -2.0))
+    _, out = _step(params, sp, _fb(pos=(0.0, 0.0, -2.0)))
+    assert out.u[0] > 0 and abs(out.u[1]) < 1e-9, f"level, nose north: north error → +body x force, got {out.u}"
+    # nose east (yaw 90°): north is the body's left, i.e. −y in FRD
+    sp = Setpoint((1.0, 0.0, -2.0), yaw_rad=math.pi / 2)
+    _, out = _step(params, sp, _fb(rpy=(0.0, 0.0, math.pi / 2)))
+    assert out.u[1] < 0 and abs(out.u[0]) < 1e-9, f"nose east: north error → −body y force, got {out.u}"
+    assert out.u[2] == pytest.approx(-2.0 * G, rel=1e-9), "vertical force is still the weight"
+
+
+# ------------------------------------------------------------------------------ reference model
+
+
+def _t98_closed_form() -> float:
+    """ωt at which a critically damped step reaches 98 %: (1 + y) e^(−y) = 0.02, by bisection."""
+    lo, hi = 1.0, 20.0
+    for _ in range(100):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if (1 + mid) * math.exp(-mid) > 0.02 else (lo, mid)
+    return lo
+
+
+@pytest.mark.parametrize("omega", [2.0, 5.0])
+def test_reference_is_critically_damped(omega) -> None:
+    y98 = _t98_closed_form()
+    assert y98 == pytest.approx(5.834, abs=1e-3), "closed form of the 98 % time"
+    gains = tuple(AxisGains(kp=0.0, kd=0.0) for _ in range(6))
+    p = ControlParams(gains=gains, ref_omega=np.full(6, omega), ref_accel_limit=np.full(6, 1e9),
+                      mass_kg=2.0, inertia_kg_m2=np.array([0.035, 0.035, 0.065]))
+    sp = Setpoint((1.0, 0.0, -2.0))
+    fb = _fb()
+    state = ControllerState((0.0, 0.0, -2.0, 0.0, 0.0, 0.0), (0.0,) * 6, (0.0,) * 6)
+    dt = 0.0005
+    xs = []
+    for _ in range(int(4 * y98 / omega / dt)):
+        state, out = controller_step(state, sp, fb, dt, p)
+        xs.append(out.ref_pos[0])
+    xs = np.array(xs)
+    assert xs.max() <= 1.0 + 1e-9, f"critically damped: no overshoot, peak {xs.max()}"
+    assert np.all(np.diff(xs) >= -1e-12), "the step response is monotonic"
+    t98 = (int(np.argmax(xs >= 0.98)) + 1) * dt
+    assert t98 == pytest.approx(y98 / omega, rel=0.01), f"98 % at {t98:.4f} s, closed form {y98 / omega:.4f} s"
+
+
+# ------------------------------------------------------------------------------ anti-windup
+
+
+def test_integrator_integrates_error_when_free(params) -> None:
+    sp = Setpoint((0.1, 0.0, -2.0))
+    st, out = _step(params, sp, _fb())
+    ki = params.gains[0].ki
+    assert ki > 0, "the patent airframe's x axis has an integrator"
+    assert st.integral[0] == pytest.approx(0.1 * DT, rel=1e-12), "∫e dt grows by e·dt"
+
+
+@pytest.mark.parametrize("frozen", [0, 1, 2])
+def test_any_translation_freeze_stops_all_three_translation_integrators(params, frozen) -> None:
+    sp = Setpoint((0.1, 0.1, -1.9))
+    freeze = [False] * 6
+    freeze[frozen] = True
+    st, _ = _step(params, sp, _fb(), freeze=np.array(freeze))
+    assert st.integral[:3] == (0.0, 0.0, 0.0), f"freeze[{frozen}]: x, y, z integrators must hold, got {st.integral}"
+
+
+@pytest.mark.parametrize("dof", [3, 4, 5])
+def test_rotation_freeze_stops_only_its_own_integrator(params, dof) -> None:
+    sp = Setpoint((0.0, 0.0, -2.0), roll_rad=0.02, pitch_rad=0.02, yaw_rad=0.02)
+    freeze = np.zeros(6, dtype=bool)
+    freeze[dof] = True
+    st, _ = _step(params, sp, _fb(), freeze=freeze)
+    for j in (3, 4, 5):
+        if j == dof:
+            assert st.integral[j] == 0.0, f"frozen integrator {j} must hold"
+        elif params.gains[j].ki > 0:
+            assert st.integral[j] != 0.0, f"integrator {j} is not frozen and must integrate"
+
+
+def test_saturated_output_does_not_wind_up_but_may_unwind(params) -> None:
+    g = params.gains[0]
+    sp = Setpoint((100.0, 0.0, -2.0))  # far beyond output_limit / kp
+    st, out = _step(params, sp, _fb(), state=ControllerState((100.0, 0.0, -2.0, 0, 0, 0), (0.0,) * 6, (0.0,) * 6))
+    assert out.accel_cmd[0] == pytest.approx(g.output_limit), "output clamped at output_limit"
+    assert st.integral[0] == 0.0, "saturated in the error's direction: no integration"
+    # saturated high by a full integrator while the error is negative: integrating unwinds it
+    full = g.integral_limit / g.ki
+    state = ControllerState((-0.05, 0.0, -2.0, 0, 0, 0), (0.0,) * 6, (full, 0.0, 0.0, 0, 0, 0))
+    # only the integral term, above the output limit: out = ki·∫e = integral_limit > output_limit
+    p = params.with_gain(0, kp=0.0, kd=0.0, output_limit=0.5 * g.integral_limit)
+    st, _ = controller_step(state, Setpoint((-0.05, 0.0, -2.0)), _fb(pos=(0.0, 0.0, -2.0)), DT, p)
+    assert st.integral[0] == pytest.approx(full - 0.05 * DT, rel=1e-12), "negative error unwinds the integral"
+
+
+def test_integral_is_bounded(params) -> None:
+    g = params.gains[0]
+    bound = g.integral_limit / g.ki
+    state = ControllerState((0.1, 0.0, -2.0, 0, 0, 0), (0.0,) * 6, (bound, 0.0, 0.0, 0, 0, 0))
+    p = params.with_gain(0, kp=0.0, kd=0.0)
+    st, _ = controller_step(state, Setpoint((0.1, 0.0, -2.0)), _fb(), DT, p)
+    assert st.integral[0] == pytest.approx(bound, rel=1e-12), "|∫e| ≤ integral_limit / ki"
+
+
+def test_live_gain_change_reaches_the_hot_path(params) -> None:
+    sp = Setpoint((0.1, 0.0, -2.0))
+    _, a = _step(params, sp, _fb())
+    _, b = _step(params.with_gain(0, kp=2 * params.gains[0].kp), sp, _fb())
+    kp = params.gains[0].kp
+    assert b.accel_cmd[0] - a.accel_cmd[0] == pytest.approx(kp * 0.1, rel=1e-9), "with_gain changes kp used per tick"
+
+
+def test_initial_state_starts_at_the_pose_at_rest() -> None:
+    fb = _fb(pos=(1.0, 2.0, -3.0), rpy=(0.1, 0.2, 0.3))
+    st = initial_state(fb)
+    np.testing.assert_allclose(st.ref_pos, [1, 2, -3, 0.2, 0.1, 0.3], atol=1e-12, err_msg="DOF order x y z pitch roll yaw")
+    assert tuple(st.ref_vel) == (0.0,) * 6 and tuple(st.integral) == (0.0,) * 6
+
+
+# ------------------------------------------------------------------------------ equivalence
+# A straightforward numpy version of the same law (the first implementation, before the hot
+# path was written out on floats). The daemon's controller must agree with it to 1e-12.
+
+
+def _rotmat(q):
+    w, x, y, z = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def _qmul(a, b):
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return np.array([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw])
+
+
+def _euler_rates_to_body(roll, pitch, r):
+    sr, cr, sp, cp = math.sin(roll), math.cos(roll), math.sin(pitch), math.cos(pitch)
+    return np.array([r[0] - r[2] * sp, r[1] * cr + r[2] * sr * cp, -r[1] * sr + r[2] * cr * cp])
+
+
+def _pid_ref(g: AxisGains, e, de, integral, ff, dt, freeze):
+    out = ff + g.kp * e + g.ki * integral + g.kd * de
+    sat = (out > g.output_limit and e > 0) or (out < -g.output_limit and e < 0)
+    if not (freeze or sat) and g.ki > 0:
+        b = g.integral_limit / g.ki
+        integral = float(np.clip(integral + e * dt, -b, b))
+    out = ff + g.kp * e + g.ki * integral + g.kd * de
+    return float(np.clip(out, -g.output_limit, g.output_limit)), integral
+
+
+def reference_controller(state, sp: Setpoint, fb: Feedback, dt, p: ControlParams, freeze):
+    rp, rv = np.array(state.ref_pos, float), np.array(state.ref_vel, float)
+    err = sp.as_dof() - rp
+    err[5] = wrap_pi(err[5])
+    w = p.ref_omega
+    acc = np.clip(w * w * err - 2.0 * w * rv, -p.ref_accel_limit, p.ref_accel_limit)
+    vel = rv + acc * dt
+    pos = rp + vel * dt
+    pos[5] = wrap_pi(pos[5])
+    q = np.array(fb.q)
+    integral = np.array(state.integral, float)
+    accel, error = np.zeros(6), np.zeros(6)
+    ft = bool(freeze[0] or freeze[1] or freeze[2])
+    for j in range(3):
+        e = pos[j] - fb.position_ned_m[j]
+        accel[j], integral[j] = _pid_ref(p.gains[j], e, vel[j] - fb.velocity_ned_m_s[j], integral[j], acc[j], dt, ft)
+        error[j] = e
+    f = _rotmat(q).T @ (p.mass_kg * (accel[:3] - np.array([0.0, 0.0, G])))
+    q_err = _qmul(q * np.array([1, -1, -1, -1]), euler_to_quat(pos[4], pos[3], pos[5]))
+    e_body = quat_to_rotvec(q_err)
+    R_err = _rotmat(q_err)
+    w_ref = R_err @ _euler_rates_to_body(pos[4], pos[3], [vel[4], vel[3], vel[5]])
+    a_ref = R_err @ _euler_rates_to_body(pos[4], pos[3], [acc[4], acc[3], acc[5]])
+    rates = np.array(fb.rates_frd_rad_s)
+    alpha = np.zeros(3)
+    for j, ax in ((3, 1), (4, 0), (5, 2)):
+        alpha[ax], integral[j] = _pid_ref(p.gains[j], e_body[ax], w_ref[ax] - rates[ax], integral[j], a_ref[ax], dt, bool(freeze[j]))
+        accel[j], error[j] = alpha[ax], e_body[ax]
+    J = p.inertia_kg_m2
+    m = J * alpha + np.cross(rates, J * rates)
+    u = np.array([f[0], f[1], f[2], m[1], m[0], m[2]])
+    return (pos, vel, integral), (u, accel, error, pos, acc)
+
+
+def test_float_hot_path_matches_numpy_reference(params) -> None:
+    rng = np.random.default_rng(20240613)
+    # a softer output limit on some axes so saturation branches are exercised too
+    p = params.with_gain(0, kp=30.0).with_gain(3, kp=400.0)
+    for i in range(500):
+        rpy = rng.uniform(-0.6, 0.6, 3) * (1, 1, 5)
+        q = euler_to_quat(*rpy)
+        fb = Feedback(float(i) * DT, tuple(rng.normal(0, 1, 3).tolist()), tuple(rng.normal(0, 1, 3).tolist()),
+                      tuple(q.tolist()), tuple(rng.normal(0, 1, 3).tolist()))
+        sp = Setpoint(tuple(rng.normal(0, 2, 3).tolist()), *rng.uniform(-0.3, 0.3, 2).tolist(),
+                      float(rng.uniform(-math.pi, math.pi)))
+        state = ControllerState(tuple(rng.normal(0, 1, 6).tolist()), tuple(rng.normal(0, 1, 6).tolist()),
+                                tuple(rng.normal(0, 0.3, 6).tolist()))
+        freeze = rng.random(6) < 0.2
+        new_state, out = controller_step(state, sp, fb, DT, p, freeze)
+        (pos, vel, integral), (u, accel, error, ref_pos, ref_acc) = reference_controller(state, sp, fb, DT, p, freeze)
+        for name, got, want in (("u", out.u, u), ("accel_cmd", out.accel_cmd, accel), ("error", out.error, error),
+                                ("ref_pos", out.ref_pos, ref_pos), ("ref_acc", out.ref_acc, ref_acc),
+                                ("state.ref_pos", new_state.ref_pos, pos), ("state.ref_vel", new_state.ref_vel, vel),
+                                ("state.integral", new_state.integral, integral)):
+            np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12, err_msg=f"case {i}: {name}")
