@@ -32,6 +32,10 @@ pytestmark = pytest.mark.integration
 ME = (1, 191)  # the daemon's ids (INTERFACE.md "Identities")
 REAL32 = paramtable.MAV_PARAM_TYPE_REAL32
 TRANSITION_MARK = "->"
+#: Lockstep normally applies a command in the very next period; under load the simulator
+#: re-sends a feedback the daemon has not answered yet (sitl LOCKSTEP_RESEND_S), and each extra
+#: answer advances time one more period — so allow a few periods before a command shows.
+LAG = 10
 
 
 class TimedMission(Mission):
@@ -193,21 +197,24 @@ def test_forced_disarm_stops_the_motors(lifecycle):
     before = np.array(m.trace.omega_cmd[i - 1])
     assert np.all(before > 100.0), f"the vehicle should have been flying before the forced disarm: {before}"
     assert m.pose_at(ev["force_disarm"])[2] < HOVER_Z + 0.05, "the vehicle should have been airborne"
-    # the period after the command (its feedback is the first the daemon sees disarmed) and on
-    after = np.array(m.trace.omega_cmd[i + 2:])
-    assert len(after) > 100 and np.all(after == 0.0), f"after the forced disarm the motor commands must be 0: {after[:3]}"
+    # from the period after the command (its feedback is the first the daemon sees disarmed) on
+    after = np.array(m.trace.omega_cmd[i + LAG:])
+    zero = np.all(np.array(m.trace.omega_cmd[i:]) == 0.0, axis=1)
+    assert len(after) > 100 and np.all(after == 0.0), (
+        f"after the forced disarm the motor commands must be 0 (first 0 {int(np.argmax(zero))} periods after the "
+        f"command, simulator re-sent {m.server.stats.resent_feedback} feedbacks): {after[:3]}")
 
 
 def test_ground_disarm_stops_the_motors(lifecycle):
     m, ev = lifecycle, lifecycle.events
-    cmds = np.array(m.trace.omega_cmd[m.index_at(ev["disarm"]) + 2:m.index_at(ev["rearm"])])
+    cmds = np.array(m.trace.omega_cmd[m.index_at(ev["disarm"]) + LAG:m.index_at(ev["rearm"])])
     assert len(cmds) and np.all(cmds == 0.0), "disarmed on the ground: motor commands must be 0"
 
 
 def test_arming_takes_the_current_pose(lifecycle):
     m, ev = lifecycle, lifecycle.events
     omin = m.cfg.vehicle.omega_min_rad_s
-    idle = np.array(m.trace.omega_cmd[m.index_at(ev["arm"]) + 2:m.index_at(ev["takeoff"])])
+    idle = np.array(m.trace.omega_cmd[m.index_at(ev["arm"]) + LAG:m.index_at(ev["takeoff"])])
     assert len(idle) and np.allclose(idle, omin), f"armed idle: every motor at Ω_min = {omin}, got {idle[-1]}"
     start = m.pose_at(ev["arm"])
     hover = np.array(m.trace.pose[m.index_at(ev["takeoff"]):m.index_at(ev["land"])])
