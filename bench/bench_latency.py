@@ -32,7 +32,8 @@ Two numbers per responder, measured the same way for floor and daemon:
   ``sendto`` would be wrong on a small machine: the loopback send wakes the driver, which
   may run before the responder takes its stamp.
 
-Phase 1 (ping-pong): one datagram in flight at a time, round-robin echo → floor → daemon, so
+Phase 0 (in process, no sockets): µs per call of ``controller_step``, ``decoupler_step`` and
+one whole flying tick of the daemon on the decoded feedback pair. Phase 1 (ping-pong): one datagram in flight at a time, round-robin echo → floor → daemon, so
 machine noise hits all three alike; ``--n`` round trips each. Phase 2 (sustained): feedback at
 1 kHz for ``--seconds`` (60; 5 with ``--quick``) to floor and daemon (offset by half a
 period); every tick must be answered, p99 of the latency. With ``HEXLINK_BENCH_PROFILE=FILE`` the daemon process runs under cProfile and
@@ -477,6 +478,67 @@ class Bench:
                 t.proc.wait()
 
 
+# ---------------------------------------------------------------------------- in-process
+
+
+def in_process(config: str, n: int = 20000) -> list[tuple[str, list[int]]]:
+    """Per-call ns of controller_step, decoupler_step and one whole flying tick of the daemon
+    (``_on_vehicle`` for the decoded feedback pair, links replaced by a null sender), no sockets."""
+    import numpy as np
+
+    from hexlink.config import load_config
+    from hexlink.control import ControlParams, Feedback, Setpoint, controller_step, initial_state
+    from hexlink.daemon import Daemon, State
+    from hexlink.decoupler import build_decoupler, decoupler_step, initial_state as dec_initial
+
+    cfg = load_config(config)
+    v = cfg.vehicle
+    params = ControlParams.from_config(cfg.control, v.mass_kg, v.inertia_kg_m2)
+    model = build_decoupler(v, cfg.decoupler)
+    feed = Feed()
+    msgs = feed.codec.decode(feed.datagram(1000))
+    pos, att = msgs
+    fb = Feedback(1.0, (pos.x, pos.y, pos.z), (pos.vx, pos.vy, pos.vz), (att.q1, att.q2, att.q3, att.q4),
+                  (att.rollspeed, att.pitchspeed, att.yawspeed))
+    sp = Setpoint((0.0, 0.0, HOVER_Z_M))
+    st, ds, freeze = initial_state(fb), dec_initial(model), np.zeros(6, dtype=bool)
+    _, out = controller_step(st, sp, fb, 0.004, params, freeze)
+
+    class NullLink:
+        def send(self, data, to=None):
+            return True
+
+    d = Daemon(cfg)
+    d.vehicle, d.gcs = NullLink(), NullLink()
+    d.position = (1000, (pos.x, pos.y, pos.z), (pos.vx, pos.vy, pos.vz))
+    d.feedback, d.setpoint, d.state = fb, sp, State.FLYING
+    d.ctrl, d.dec = st, ds
+    d.last_status_t_s = math.inf  # ACTUATOR_OUTPUT_STATUS (20 Hz, after departure) not timed
+    t_ms = [1000]
+
+    def daemon_tick():
+        t_ms[0] += 4
+        att.time_boot_ms = t_ms[0]
+        d._on_vehicle(pos)
+        d._on_vehicle(att)
+
+    cases = [("controller_step", lambda: controller_step(st, sp, fb, 0.004, params, freeze)),
+             ("decoupler_step", lambda: decoupler_step(model, ds, out.u, None)),
+             ("daemon tick (no I/O)", daemon_tick)]
+    now = time.perf_counter_ns
+    result = []
+    for name, fn in cases:
+        for _ in range(1000):
+            fn()
+        ts = []
+        for _ in range(n):
+            t0 = now()
+            fn()
+            ts.append(now() - t0)
+        result.append((name, ts))
+    return result
+
+
 # ---------------------------------------------------------------------------- report
 
 
@@ -494,6 +556,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--n", type=int, default=5000, help="ping-pong round trips per responder")
     ap.add_argument("--seconds", type=float, default=60.0, help="sustained run length at 1 kHz")
     ap.add_argument("--quick", action="store_true", help="sustained 5 s, 2000 round trips")
+    ap.add_argument("--in-process-only", action="store_true", help="phase 0 only (no sockets)")
     ap.add_argument("--role", nargs="+", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.role:
@@ -508,6 +571,16 @@ def main(argv: list[str] | None = None) -> int:
     if args.quick:
         args.seconds, args.n = 5.0, min(args.n, 2000)
 
+    print(f"hexlink bench_latency — {Path(args.config).name}, python {sys.version.split()[0]}, "
+          f"{os.cpu_count()} CPUs (shared; numbers are noisy: repeat, compare medians)")
+    print()
+    print("Phase 0 — in process, no sockets, hover inputs (µs per call)")
+    print(f"{'':<22} {'median':>8} {'p99':>8}")
+    for name, ts in in_process(args.config):
+        print(f"{name:<22} {pct(ts, 50):>8.1f} {pct(ts, 99):>8.1f}")
+    if args.in_process_only:
+        return 0
+    print()
     b = Bench(args)
     try:
         b.start()
@@ -520,9 +593,6 @@ def main(argv: list[str] | None = None) -> int:
     echo, floor, daemon = b.targets
     echo_med = pct(echo.pingpong, 50)
 
-    print(f"hexlink bench_latency — {Path(args.config).name}, python {sys.version.split()[0]}, "
-          f"{os.cpu_count()} CPUs (shared; numbers are noisy: repeat, compare medians)")
-    print()
     print(f"Phase 1 — ping-pong, one datagram in flight, round-robin, {args.n} each (µs)")
     print(f"{'responder':<10} {'round trip':>11} {'p99':>8} {'net*':>8} {'net* p99':>9} "
           f"{'internal':>9} {'p99':>8}")

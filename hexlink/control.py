@@ -211,9 +211,12 @@ def _pid(axis: _Axis, err: float, derr: float, integral: float, ff: float, dt: f
     if not (freeze or saturated_high or saturated_low) and ki > 0:
         integral += err * dt
         bound = axis.integral_bound
-        integral = min(bound, max(-bound, integral))
+        # clamps written as comparisons, not min(max()): two builtin calls per clamp add up
+        # to µs per tick; the result is the same, NaN included (it goes to the lower bound)
+        integral = integral if -bound <= integral <= bound else (bound if integral > bound else -bound)
     out = ff + kp * err + ki * integral + kd * derr
-    return min(limit, max(-limit, out)), integral
+    out = out if -limit <= out <= limit else (limit if out > limit else -limit)
+    return out, integral
 
 
 def _reference_axis(pos: float, vel: float, target: float, dt: float, axis: _Axis,
@@ -225,7 +228,7 @@ def _reference_axis(pos: float, vel: float, target: float, dt: float, axis: _Axi
     w = axis.ref_omega
     acc = w * w * err - 2.0 * w * vel
     lim = axis.ref_accel_limit
-    acc = min(lim, max(-lim, acc))
+    acc = acc if -lim <= acc <= lim else (lim if acc > lim else -lim)  # clamp, as in _pid
     vel = vel + acc * dt
     pos = pos + vel * dt
     if wrap:
@@ -258,11 +261,10 @@ def controller_step(state: ControllerState, setpoint: Setpoint, fb: Feedback, dt
     ref_vel = [0.0] * 6
     ref_acc = [0.0] * 6
     for j in range(6):
-        ref_pos[j], ref_vel[j], ref_acc[j] = _reference_axis(
-            float(rp[j]), float(rv[j]), float(targets[j]), dt, ax[j], j == 5)
+        ref_pos[j], ref_vel[j], ref_acc[j] = _reference_axis(rp[j], rv[j], targets[j], dt, ax[j], j == 5)
 
     qw, qx, qy, qz = fb.q
-    integral = [float(v) for v in ig]
+    integral = list(ig)
     accel = [0.0] * 6
     error = [0.0] * 6
 
