@@ -261,8 +261,11 @@ class Daemon:
         if self.hooks is not None:
             self.hooks.frame_out(link is self.gcs, data)
 
-    def _statustext(self, severity: int, text: str) -> None:
-        log.log(logging.WARNING if severity <= mav.MAV_SEVERITY_WARNING else logging.INFO, "%s", text)
+    def _statustext(self, severity: int, text: str, log_template: str = "%s", log_args: tuple | None = None) -> None:
+        # The log's repeat limiter keys on the template: state changes pass their own (a small
+        # fixed set), so one transition is never suppressed as a "repeat" of another STATUSTEXT.
+        log.log(logging.WARNING if severity <= mav.MAV_SEVERITY_WARNING else logging.INFO,
+                log_template, *(log_args if log_args is not None else (text,)))
         self._send(self.gcs, mav.MAVLink_statustext_message(severity, text[:50].encode()))
 
     def _heartbeat(self) -> None:
@@ -284,7 +287,7 @@ class Daemon:
             return
         old, self.state = self.state, new
         severity = mav.MAV_SEVERITY_CRITICAL if new is State.FAILSAFE else mav.MAV_SEVERITY_INFO
-        self._statustext(severity, f"{old.value}->{new.value}: {why}"[:50])
+        self._statustext(severity, f"{old.value}->{new.value}: {why}"[:50], f"{old.value}->{new.value}: %s", (why,))
         self._heartbeat()
 
     # ------------------------------------------------------------------ timers

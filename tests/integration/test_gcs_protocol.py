@@ -160,6 +160,11 @@ def test_every_state_change_is_reported(lifecycle):
                 "DISARMED->IDLE", "IDLE->FLYING", "FLYING->DISARMED"]
     got = _transitions(lifecycle)
     assert got == expected, f"state-change STATUSTEXTs {got}, want {expected} (all: {lifecycle.statustexts()})"
+    # and in the daemon's log: its repeat limiter may fold identical lines, but never one
+    # transition into another
+    log_text = (lifecycle.workdir / "daemon.log").read_text()
+    for transition in dict.fromkeys(expected):
+        assert f"{transition}: " in log_text, f"{transition} missing from the daemon's log:\n{log_text[-2000:]}"
 
 
 def test_command_acks(lifecycle):
