@@ -3,9 +3,9 @@ simulator (in this process, lockstep) over loopback UDP, with a scripted ground 
 
 Used by ``hexlink demo`` and the integration tests. Deterministic: the simulator calls
 :meth:`Mission._on_period` after each physics period and *before* it sends that period's
-feedback; ground-station messages scheduled for that time are sent then, so they reach the
-daemon's socket before the feedback that follows (loopback ``sendto`` is synchronous and the
-daemon drains its ground-station link first). Simulated time never depends on wall time.
+feedback; ground-station messages scheduled for that time are sent then, followed by a sync
+ping whose answer proves the daemon handled them (:meth:`Mission._sync`), so they apply to
+exactly that feedback. Simulated time never depends on wall time.
 """
 
 from __future__ import annotations
@@ -34,6 +34,8 @@ GCS_SYSTEM, GCS_COMPONENT = 255, 190
 POSITION_ONLY_MASK = 2552 | 1024  # ignore velocity, acceleration, force, yaw, yaw rate
 POSITION_YAW_MASK = 2552
 ATTITUDE_ONLY_MASK = 71
+#: An id no daemon supports (MAV_CMD_USER_5): its COMMAND_ACK (UNSUPPORTED) marks "all handled".
+SYNC_COMMAND = 31014
 
 
 def free_udp_port() -> int:
@@ -155,6 +157,27 @@ class Mission:
                     self.daemon_address = addr
                 self.gcs_messages.append(m)
 
+    def _sync(self) -> None:
+        """Wait until the daemon has handled everything sent so far, before the next feedback.
+
+        Loopback delivery order between two sockets is not guaranteed on a busy machine, so a
+        setpoint sent just before a feedback could take effect a few ticks late. The daemon
+        answers a COMMAND_LONG it does not support with COMMAND_ACK in order, after the
+        messages before it: that answer is the barrier. (The ping's ACK is not recorded.)
+        """
+        link = self.cfg.link
+        self.send(mav.MAVLink_command_long_message(link.system_id, link.component_id, SYNC_COMMAND, 0,
+                                                   0, 0, 0, 0, 0, 0, 0))
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            for data, addr in self.gcs.receive():
+                for m in self.codec.decode(data):
+                    if m.get_type() == "COMMAND_ACK" and m.command == SYNC_COMMAND:
+                        return
+                    self.gcs_messages.append(m)
+            time.sleep(0.0002)
+        raise RuntimeError("the daemon did not answer the mission's sync ping within 10 s")
+
     def send(self, msg) -> None:
         assert self.daemon_address is not None
         self.gcs.send(self.codec.encode(msg), self.daemon_address)
@@ -198,9 +221,13 @@ class Mission:
     # ------------------------------------------------------------------ running
     def _on_period(self, plant) -> None:
         t = plant.t_s
+        acted = False
         while self._actions and self._actions[0][0] <= t + 1e-9:
             _, _, action = self._actions.pop(0)
             action()
+            acted = True
+        if acted:
+            self._sync()
         s = plant.state
         roll, pitch, yaw = quat_to_euler(s[6:10])
         self.trace.t_s.append(t)
