@@ -83,8 +83,7 @@ def _dump(path: str, samples: list[int]) -> None:
 
 
 def role_echo(port: int, out: str) -> None:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", port))
+    s = _udp(port)
     stop = []
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     samples: list[int] = []
@@ -95,15 +94,14 @@ def role_echo(port: int, out: str) -> None:
             data, addr = s.recvfrom(65535)
         except (TimeoutError, socket.timeout):
             continue
-        samples.append(now() - now())  # nothing happens between arrival and departure
+        samples.append(0)  # nothing happens between arrival and departure
         s.sendto(data, addr)
     _dump(out, samples)
 
 
 def role_floor(port: int, out: str) -> None:
     """The minimal pymavlink responder: parse each datagram, answer each ATTITUDE_QUATERNION."""
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", port))
+    s = _udp(port)  # 4 MiB receive buffer, as the daemon's UdpLink
     s.setblocking(False)
     sel = selectors.DefaultSelector()
     sel.register(s, selectors.EVENT_READ)
@@ -418,7 +416,7 @@ class Bench:
         start = now() + 20_000_000
         n = int(seconds * rate_hz)
         k = 0
-        late = 0
+        lateness: list[int] = []
         sends = [(start + i * period + j * period // 2, j) for i in range(n) for j in range(len(pair))]
         t_ms0 = self.t_ms
         end_wait = None
@@ -429,8 +427,7 @@ class Bench:
                 t = pair[j]
                 t_ms = t_ms0 + 1 + k // len(pair)
                 data = self.feed.datagram(t_ms)
-                if now() - due > period:
-                    late += 1
+                lateness.append(now() - due)
                 t0 = now()
                 t.sock.sendto(data, t.peer)
                 pending[(t.name, t_ms * 1000)] = t0
@@ -441,6 +438,7 @@ class Bench:
                     self.drain_gcs()
             if k >= len(sends):
                 if end_wait is None:
+                    texts_during = list(self.gcs_texts)
                     end_wait = t_now + 300_000_000  # stragglers: 0.3 s
                 if not pending or t_now > end_wait:
                     break
@@ -463,7 +461,8 @@ class Bench:
                         t.answered += 1
         self.t_ms = t_ms0 + n + 1
         sel.close()
-        return {"late_sends": late, "unanswered": len(pending)}
+        return {"late_sends": sum(1 for x in lateness if x > period), "late_p99_us": pct(lateness, 99),
+                "unanswered": len(pending), "texts": texts_during}
 
     def stop(self) -> None:
         for t in self.targets:
@@ -616,11 +615,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{t.name:<10} {t.sent:>7} {t.answered:>9} {pct(t.sustained, 50):>8.1f} "
               f"{pct(t.sustained, 99):>8.1f} {pct(t.sustained, 99.9):>8.1f} {pct(t.sustained, 100):>9.1f} "
               f"{pct(internal, 50):>9.1f} {pct(internal, 99):>8.1f}")
-    print(f"  round trips as in phase 1; driver sends more than one period late: {info['late_sends']}; "
-          f"daemon p99 {'<' if pct(daemon.sustained, 99) < 1000 else '≥'} 1 ms (goal < 1 ms)")
-    failsafe = [x for x in b.gcs_texts if "FAILSAFE" in x or "lost" in x]
+    print(f"  round trips as in phase 1; the driver's own send lateness: p99 {info['late_p99_us']:.0f} µs, "
+          f"{info['late_sends']} sends more than one period late (the driver, not the responders)")
+    print(f"  daemon p99 {'<' if pct(daemon.sustained, 99) < 1000 else '≥'} 1 ms (goal < 1 ms)")
+    failsafe = [x for x in info["texts"] if "FAILSAFE" in x or "lost" in x]
     if failsafe:
-        print(f"  daemon reported: {failsafe}")
+        print(f"  daemon reported during the run: {failsafe}")
     return 0
 
 
