@@ -125,7 +125,10 @@ def test_tlog_has_one_record_per_frame(tlog_messages):
     )
     periods = demo.END_S / 0.004  # at least the 66 s flight at ≥ 250 Hz would be ~16 500 rows
     assert n["ATTITUDE_QUATERNION"] > 0.5 * periods, f"a whole flight's feedback is recorded ({n['ATTITUDE_QUATERNION']})"
-    assert n["COMMAND_LONG"] == 2 and n["COMMAND_ACK"] == 2, f"arm and disarm, each acknowledged: {n}"
+    arm = mav.MAV_CMD_COMPONENT_ARM_DISARM  # the mission runner may add commands of its own
+    n_cmd = sum(1 for m in tlog_messages if m.get_type() == "COMMAND_LONG" and m.command == arm)
+    n_ack = sum(1 for m in tlog_messages if m.get_type() == "COMMAND_ACK" and m.command == arm)
+    assert n_cmd == 2 and n_ack == 2, f"arm and disarm, each recorded once and acknowledged: {n_cmd} commands, {n_ack} ACKs"
 
 
 def test_tlog_parameter_protocol(logged, tlog_messages):
