@@ -94,7 +94,6 @@ class Mission:
         self._seq = 0
         self._setpoint = np.zeros(6)
         self._yaw = 0.0
-        self._next_heartbeat_t = 0.0
         self.proc: subprocess.Popen | None = None
 
     # ------------------------------------------------------------------ lifecycle
@@ -227,9 +226,6 @@ class Mission:
             _, _, action = self._actions.pop(0)
             action()
             acted = True
-        if self.daemon_address is not None and t >= self._next_heartbeat_t:  # a ground station's 1 Hz HEARTBEAT, in simulated time
-            self._next_heartbeat_t = t + 1.0
-            self.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
         if acted:
             self._sync()
         s = plant.state
