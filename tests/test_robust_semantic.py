@@ -101,9 +101,11 @@ def _assert_nothing_changed(f: Flight) -> None:
     err = common.hover_error_m(f.m, T0, END_S)
     assert err < 0.02, f"the vehicle moved: {100 * err:.2f} cm from the hover point"
     assert f.counters["setpoints_accepted"] == 1, f"only the take-off setpoint was accepted: {f.counters}"
-    hb = [x for x in f.m.gcs_messages if x.get_type() == "HEARTBEAT" and x.get_srcComponent() == 191][-3:]
-    assert all(x.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED and x.system_status == mav.MAV_STATE_ACTIVE for x in hb), \
+    hb = [x for x in f.m.gcs_messages if x.get_type() == "HEARTBEAT" and x.get_srcComponent() == 191][-1]
+    assert hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED and hb.system_status == mav.MAV_STATE_ACTIVE, \
         "still armed and flying"
+    changes = [t for t in f.m.statustexts() if "->" in t]
+    assert changes == ["DISARMED->IDLE: arm command", "IDLE->FLYING: take-off"], f"no state change after take-off: {changes}"
     ok, why = common.actuators_ok(f.m)
     assert ok, why
 
