@@ -21,17 +21,7 @@ ROOT = Path(__file__).resolve().parent.parent
 PATENT_HEX = ROOT / "config" / "patent-hex.toml"
 TILTED_HEX = ROOT / "config" / "tilted-hex.toml"
 
-PRINTED = np.array(
-    [
-        [-0.5, -0.5, 1, -0.5, -0.5, 1],
-        [-1, 1, 0, -1, 1, 0],
-        [1, 1, 1, 1, 1, 1],
-        [0.5, -0.5, -1, -0.5, 0.5, 1],
-        [1, 1, 0, -1, -1, 0],
-        [1, -1, 1, -1, 1, -1],
-    ],
-    dtype=float,
-)
+from patent_example import PRINTED_M_REL as PRINTED  # noqa: E402
 # Hand-normalised null vectors of the printed example (rows orthogonal, so ξ_j ∝ a_j), with
 # the errata of PATENT.md for ξ_1 and ξ_4, and the hand values of a_j·ξ̂_j = ‖a_j‖.
 R12, R6 = math.sqrt(12.0), math.sqrt(6.0)
