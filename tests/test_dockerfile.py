@@ -62,7 +62,6 @@ def test_install_is_pip_install_dot():
     )
 
 
-@pytest.mark.skipif(not (ROOT / "README.md").exists(), reason="README.md is not written yet; its install step will be compared once it exists")
 def test_install_step_matches_readme():
     readme = (ROOT / "README.md").read_text()
     assert re.search(r"^\s*(\$\s*)?(\S*/)?pip install \.\s*$", readme, re.M), (
