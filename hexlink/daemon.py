@@ -128,6 +128,12 @@ class Daemon:
         self.omega_min = v.omega_min_rad_s
         self.control_params = ControlParams.from_config(cfg.control, v.mass_kg, v.inertia_kg_m2)
         self.codec = Codec(cfg.link.system_id, cfg.link.component_id)
+        period_s = 1.0 / cfg.sim.feedback_rate_hz
+        if cfg.decoupler.speed_source == "measured" and v.motor_time_constant_s > period_s / 5:
+            log.warning("speed_source = measured adds each increment to the measured rotor speed: with "
+                        "motor_time_constant_s %.3g s > a fifth of the %.3g s control period most of each "
+                        "increment is lost and the vehicle may not even take off (use 'command')",
+                        v.motor_time_constant_s, period_s)
         key = signing.key_from_config(cfg.signing, config_path)  # ConfigError before any socket
         self.verifier = None if key is None else signing.Verifier(key)
         self.gcs_codec = self.codec if key is None else signing.SigningCodec(
@@ -412,7 +418,11 @@ class Daemon:
 
     def _start_flight(self, fb: Feedback) -> None:
         self.ctrl = controller_initial_state(fb)
-        self.dec = decoupler_initial_state(self.model)
+        if self.cfg.decoupler.speed_source == "measured" and self.measured_omega is not None:
+            # anchor the increments to what the rotors really do (idle at take-off)
+            self.dec = decoupler_initial_state(self.model, self.measured_omega ** 2)
+        else:
+            self.dec = decoupler_initial_state(self.model)
         self.freeze = np.zeros(6, dtype=bool)
         self.landed_since = None
         self._transition(State.FLYING, "take-off")

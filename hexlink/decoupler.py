@@ -22,8 +22,14 @@ Decisions the patent leaves open (documented here, tested in tests/test_decouple
   re-anchors to Map⁻¹U on the first tick at which U is attainable again, with no drift.
 * **Ω²(t) in module 110.** ``omega2_now=None`` uses the last command; the daemon passes the
   measured squared speeds when ``speed_source = "measured"`` (the patent's robustness claim).
-  Then ΔΩ² is added to the measured value literally; with a slow motor this does not integrate
-  the command (the measured speed lags), which is the patent's behaviour, not ours to hide.
+  Then ΔΩ² is added to the measured value literally and U(t1) is the previous *demand* (the
+  patent's successive samples); the stream is anchored once, at take-off, to the measured
+  speeds (``initial_state(model, omega2=measured²)``). This is an incremental (velocity-form)
+  actuator: with a steady demand the command equals the measured speed, so a rotor that runs
+  slow or fast is not corrected here but by the outer loops' integrators. With motors slower
+  than the control period part of every increment is lost while the rotor is still moving
+  toward the previous command (the effective gain drops); the daemon warns when the motor
+  time constant exceeds a fifth of the control period.
 * **Saturation** (the patent is silent):
   ``clip`` — patent-literal: Ω² clamped into [Ω²_min, Ω²_max] rotor by rotor (couples channels).
   ``prioritized`` — in coordinates relative to hover, the candidate is
@@ -288,9 +294,11 @@ def _check_hover(omega2_hover: np.ndarray, lo: float, hi: float, source: str) ->
             )
 
 
-def initial_state(model: DecouplerModel) -> DecouplerState:
-    """The hover anchor: Ω² = Ω²_hover and U(t1) = Map·Ω²_hover."""
-    w2 = np.array(model.omega2_hover)
+def initial_state(model: DecouplerModel, omega2: np.ndarray | None = None) -> DecouplerState:
+    """The anchor: Ω² = Ω²_hover and U(t1) = Map·Ω²_hover — or, given the rotors' present
+    squared speeds ``omega2`` (measured), U(t1) = Map·omega2, so the first increment starts
+    from what the rotors really do."""
+    w2 = np.array(model.omega2_hover if omega2 is None else _check_finite(omega2, "omega2"))
     return DecouplerState(u_prev=model.Map @ w2, omega2=w2)
 
 
@@ -391,8 +399,13 @@ def decoupler_step(
     if scale is None:
         scale = _ONES if not saturated else _clip_scale(model, u, u_ach)
     omega = np.sqrt(w2)  # 110: Ω(t+Δt) = √(Ω²(t) + ΔΩ²)
+    # U(t1) of the next tick: with the command as base, the wrench commanded (back-calculation);
+    # with the measured speed as base, the demand itself (the patent's successive samples) —
+    # the measured base already carries what saturation and the motors did, and differencing
+    # against Map·Ω²_cmd there would subtract the motor lag twice (a period-2 oscillation).
+    u_next = u_ach if omega2_now is None else u
     return (
-        DecouplerState(u_prev=u_ach, omega2=w2),
+        DecouplerState(u_prev=u_next, omega2=w2),
         DecouplerOutput(
             omega_rad_s=omega, omega2=w2, du=du, k=k, saturated=saturated, channel_scale=scale, u_achieved=u_ach
         ),

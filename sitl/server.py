@@ -203,14 +203,16 @@ class SimServer:
         self.stats.heartbeats_sent += 1
 
     def _send_feedback(self) -> None:
-        """One datagram: LOCAL_POSITION_NED, ATTITUDE_QUATERNION (and ESC_TELEMETRY_*)."""
+        """One datagram: LOCAL_POSITION_NED, (ESC_TELEMETRY_1_TO_4, _5_TO_8,) ATTITUDE_QUATERNION.
+
+        The rotor speeds go before ATTITUDE_QUATERNION, which triggers the peer's control tick,
+        so a daemon using measured speeds (module 110) sees this period's, not the last one's.
+        """
         fb = self.plant.feedback()
         t = fb.time_boot_ms & 0xFFFFFFFF
         p, v, q, w = fb.position_ned_m, fb.velocity_ned_m_s, fb.quat_wxyz, fb.rate_frd_rad_s
         enc = self.codec.encode
-        data = enc(dialect.MAVLink_local_position_ned_message(t, p[0], p[1], p[2], v[0], v[1], v[2])) + enc(
-            dialect.MAVLink_attitude_quaternion_message(t, q[0], q[1], q[2], q[3], w[0], w[1], w[2], (0.0, 0.0, 0.0, 0.0))
-        )
+        data = enc(dialect.MAVLink_local_position_ned_message(t, p[0], p[1], p[2], v[0], v[1], v[2]))
         if self.esc_telemetry:
             rpm = [min(65535, max(0, round(o * RAD_S_TO_RPM))) for o in fb.omega_rad_s]
             rpm += [0] * (8 - len(rpm))
@@ -218,6 +220,7 @@ class SimServer:
             z4 = [0, 0, 0, 0]
             data += enc(dialect.MAVLink_esc_telemetry_1_to_4_message(z4, z4, z4, z4, rpm[0:4], count))
             data += enc(dialect.MAVLink_esc_telemetry_5_to_8_message(z4, z4, z4, z4, rpm[4:8], count))
+        data += enc(dialect.MAVLink_attitude_quaternion_message(t, q[0], q[1], q[2], q[3], w[0], w[1], w[2], (0.0, 0.0, 0.0, 0.0)))
         if self.peer is not None and not self.link.send(data, self.peer):
             self.stats.send_failures += 1
         self.stats.feedback_sent += 1

@@ -433,3 +433,21 @@ def test_saturation_on_random_geometries(geo, seed: int, policy: str) -> None:
     for t, u in enumerate(_random_demands(m, rng, 50)):
         s, out = dc.decoupler_step(m, s, u)
         _check_tick(m, u, out, f"random geometry tick {t}")
+
+
+def test_measured_base_differences_successive_demands() -> None:
+    """speed_source = measured: U(t1) of the next tick is the demand (patent's successive samples),
+    and the stream can be anchored to the rotors' real speeds (idle at take-off)."""
+    m = dc.build_decoupler(load_config(PATENT_HEX).vehicle, DecouplerConfig())
+    idle2 = np.full(6, m.omega2_min)
+    s = dc.initial_state(m, omega2=idle2)
+    np.testing.assert_allclose(s.u_prev, m.Map @ idle2, rtol=1e-12, err_msg="anchored to Map·Ω²_measured")
+    u1 = np.array(m.u_hover)
+    s1, o1 = dc.decoupler_step(m, s, u1, omega2_now=idle2)
+    np.testing.assert_allclose(o1.omega2, np.linalg.solve(m.Map, u1), rtol=1e-9,
+                               err_msg="first increment from the anchored idle reaches Map⁻¹U")
+    np.testing.assert_array_equal(s1.u_prev, u1, err_msg="next U(t1) is the demand, not Map·Ω²_cmd")
+    lagging = idle2 + 0.5 * (o1.omega2 - idle2)  # the rotors got half way
+    _, o2 = dc.decoupler_step(m, s1, u1, omega2_now=lagging)
+    np.testing.assert_allclose(o2.omega2, lagging, rtol=1e-12,
+                               err_msg="a steady demand commands the measured speed (velocity form)")
