@@ -94,7 +94,7 @@ def stats(t: np.ndarray) -> str:
 def run(path: Path, n: int) -> None:
     cfg = load_config(path)
     models = {
-        pol: dc.build_decoupler(cfg.vehicle, cfg.decoupler.model_copy(update={"saturation": pol})) for pol in ("clip", "prioritized")
+        pol: dc.build_decoupler(cfg.vehicle, cfg.decoupler.model_copy(update={"saturation": pol})) for pol in ("clip", "prioritized", "airmode")
     }
     m = models["prioritized"]
     rng = np.random.default_rng(1)

@@ -215,7 +215,7 @@ class DecouplerConfig(Frozen):
     source: Literal["derived", "given"] = F("derived", "-", "derived: M_rel and M_co from the vehicle geometry; given: from m_rel / m_co below")
     m_rel: tuple[tuple[float, ...], ...] | None = F(None, "1", "6×6 structure matrix (rows x, y, z, pitch, roll, yaw; columns rotors 1..6), entries in [-1, 1]; source = given only")
     m_co: tuple[float, float, float, float, float, float] | None = F(None, "N/(rad/s)² or N·m/(rad/s)²", "diagonal of M_co, each in (0, 1]; source = given only")
-    saturation: Literal["clip", "prioritized"] = F("prioritized", "-", "clip: clamp Ω² into [Ω_min², Ω_max²] (patent-literal); prioritized: scale lower-priority channels first")
+    saturation: Literal["clip", "prioritized", "airmode"] = F("prioritized", "-", "clip: clamp Ω² into [Ω_min², Ω_max²] (patent-literal); prioritized: scale lower-priority channels first; airmode: prioritized, but groups above z may move the collective (altitude traded for attitude)")
     priority: tuple[tuple[DofName, ...], ...] = F(
         (("pitch", "roll"), ("z",), ("yaw",), ("x", "y")),
         "-",

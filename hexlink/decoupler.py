@@ -46,6 +46,12 @@ Decisions the patent leaves open (documented here, tested in tests/test_decouple
   thrust is scaled; a priority-weighted QP keeps the top group far closer in that case.
 * Non-finite (or absurdly large, > 1e12) ``u_demand`` / ``omega2_now`` raise ValueError; the
   output is never NaN and every Ω lies in [Ω_min, Ω_max].
+
+* **airmode** (third policy): as ``prioritized``, but while a group ranked above z is fitted
+  the collective (ξ̂_z) may move to any value, so altitude is traded for attitude; z is then
+  brought as close to its own demand as the room left allows. Exact 2-D LP per group
+  (:func:`_ray_alpha_free`). ``bench/bench_decoupler.py``: top-group error 10× below
+  ``prioritized`` for demands just outside the attainable set, at ≈ 38 µs per saturated tick.
 """
 
 from __future__ import annotations
@@ -188,6 +194,8 @@ class DecouplerModel:
     _inv_a: np.ndarray
     _group_matrix: np.ndarray  # (groups × 6) 0/1: row g selects the channels of group g
     _hover_list: tuple[float, ...]
+    _xi_z: tuple[float, ...]  # ξ̂ of the z channel (airmode's collective)
+    _z_group: int  # index of the priority group holding z
     _channel_tol: np.ndarray  # 1e-9 of each channel's single-rotor range M_co,jj·Ω²_max
 
     @property
@@ -275,6 +283,8 @@ def build_decoupler(vehicle: "VehicleConfig", dec: "DecouplerConfig") -> Decoupl
         _inv_a=_ro(1.0 / a_dot_xi),
         _group_matrix=_ro(group_matrix),
         _hover_list=tuple(float(x) for x in omega2_hover),
+        _xi_z=tuple(float(x) for x in xi_hat[DOF_INDEX["z"]]),
+        _z_group=next(i for i, g in enumerate(priority) if DOF_INDEX["z"] in g),
         _channel_tol=_ro(1e-9 * np.diag(M_co) * omega2_max),
     )
 
@@ -347,6 +357,9 @@ def saturate(
         return candidate, False, None
     if model.policy == "clip":
         return np.minimum(np.maximum(candidate, lo), hi), True, None
+    if model.policy == "airmode":
+        w2, scale = saturate_airmode(model, k + (u_base - model.u_hover) * model._inv_a)
+        return w2, True, scale
     # prioritized: coordinates relative to hover, one factor per group, highest first.
     # D_j = K_j + (U_j(t1) − U_hover,j)/(a_j·ξ̂_j); row g of V = Σ_{j∈g} D_j ξ̂_j.
     d = k + (u_base - model.u_hover) * model._inv_a
@@ -360,6 +373,79 @@ def saturate(
         alphas.append(a)
     w2 = np.minimum(np.maximum(np.array(c), lo), hi)  # rounding only: c is inside by construction
     return w2, True, np.array(alphas) @ model._group_matrix
+
+
+def _ray_alpha_free(c: list[float], v: list[float], x: list[float], lo: float, hi: float
+                    ) -> tuple[float, float, float]:
+    """Largest α in [0, 1] such that some β puts c + α v + β x inside [lo, hi]; returns
+    (α, β_min, β_max) — the β that work at that α. c is inside (α = β = 0 works).
+
+    Exact: rotor i bounds β to [A_i + B_i α, A'_i + B'_i α] (its lower and upper limit divided
+    by x_i); some β exists iff every lower bound stays below every upper bound, i.e. 36 linear
+    inequalities in α, each giving α ≤ (A'_j − A_i)/(B_i − B'_j) where B_i > B'_j.
+    """
+    alpha = 1.0
+    lows: list[tuple[float, float]] = []  # β ≥ a + b·α
+    highs: list[tuple[float, float]] = []  # β ≤ a + b·α
+    for ci, vi, xi in zip(c, v, x):
+        if abs(xi) < 1e-12:  # a rotor the collective does not move: a plain ray limit on α
+            alpha = min(alpha, _ray_alpha([ci], [vi], lo, hi))
+            continue
+        lo_i, hi_i, b = (lo - ci) / xi, (hi - ci) / xi, -vi / xi
+        if xi < 0.0:
+            lo_i, hi_i = hi_i, lo_i
+        lows.append((lo_i, b))
+        highs.append((hi_i, b))
+    for a_l, b_l in lows:  # (b_l − b_h) α ≤ a_h − a_l for every pair
+        for a_h, b_h in highs:
+            slope = b_l - b_h
+            if slope > 0.0:
+                alpha = min(alpha, max(a_h - a_l, 0.0) / slope)
+    alpha = max(0.0, alpha)
+    b_min = max(a + b * alpha for a, b in lows) if lows else 0.0
+    b_max = min(a + b * alpha for a, b in highs) if highs else 0.0
+    return alpha, b_min, max(b_min, b_max)
+
+
+def saturate_airmode(model: "DecouplerModel", d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``airmode``: like ``prioritized``, but while a group above z is being fitted the
+    collective (the z channel) may move anywhere — altitude is traded for attitude, as PX4's
+    airmode does — and z is then brought as close to its own demand as the room left allows.
+
+    ``d``: the channel coordinates relative to hover (D_j of :func:`saturate`). Returns
+    (Ω² inside the box, channel_scale).
+    """
+    lo, hi = model.omega2_min, model.omega2_max
+    z = DOF_INDEX["z"]
+    xz = model._xi_z
+    rows = ((model._group_matrix * d) @ model.xi_hat).tolist()  # row g: Σ_{j∈g} D_j ξ̂_j
+    c = list(model._hover_list)
+    shift = 0.0  # z coordinate given by the collective so far
+    alphas = []
+    z_group = model._z_group
+    dz = float(d[z])
+    got_z = 0.0
+    for gi, v in enumerate(rows):
+        if gi < z_group:
+            a, b_lo, b_hi = _ray_alpha_free(c, v, xz, lo, hi)
+            beta = min(max(dz - shift, b_lo), b_hi)  # toward z's own demand where there is room
+            c = [ci + a * vi + beta * xi for ci, vi, xi in zip(c, v, xz)]
+            shift += beta
+        else:
+            if gi == z_group:  # the collective is already at `shift`
+                v = [vi - shift * xi for vi, xi in zip(v, xz)]
+            a = _ray_alpha(c, v, lo, hi)
+            if a > 0.0:
+                c = [ci + a * vi for ci, vi in zip(c, v)]
+            if gi == z_group:
+                got_z = shift + a * (dz - shift)
+        alphas.append(a)
+    scale = np.array(alphas) @ model._group_matrix
+    if abs(got_z - dz) <= 1e-9 * (abs(dz) + 1.0):
+        scale[z] = 1.0
+    else:
+        scale[z] = min(1.0, max(0.0, got_z / dz)) if dz != 0.0 else 0.0
+    return np.minimum(np.maximum(np.array(c), lo), hi), scale
 
 
 def _check_finite(x: np.ndarray, what: str) -> np.ndarray:

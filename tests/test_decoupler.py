@@ -15,7 +15,7 @@ from hexlink import decoupler as dc
 from hexlink import geometry
 from hexlink.config import DecouplerConfig, PresetConfig, RotorConfig, VehicleConfig, load_config
 from hexlink.errors import GeometryError
-from hexlink.frames import GRAVITY_M_S2
+from hexlink.frames import DOF_INDEX, GRAVITY_M_S2
 
 ROOT = Path(__file__).resolve().parent.parent
 PATENT_HEX = ROOT / "config" / "patent-hex.toml"
@@ -451,3 +451,50 @@ def test_measured_base_differences_successive_demands() -> None:
     _, o2 = dc.decoupler_step(m, s1, u1, omega2_now=lagging)
     np.testing.assert_allclose(o2.omega2, lagging, rtol=1e-12,
                                err_msg="a steady demand commands the measured speed (velocity form)")
+
+
+def _z_free_interval(m: dc.DecouplerModel, target: np.ndarray) -> tuple[float, float]:
+    """Independently: the collective offsets β (added to U_z) for which Map⁻¹(target + β e_z)
+    lies in the box; (inf, -inf) when none does."""
+    ez = np.zeros(6)
+    ez[DOF_INDEX["z"]] = 1.0
+    w0, w1 = np.linalg.solve(m.Map, target), np.linalg.solve(m.Map, ez)
+    lo_b, hi_b = -np.inf, np.inf
+    for a, b in zip(w0, w1):
+        if abs(b) < 1e-15:
+            if not (m.omega2_min <= a <= m.omega2_max):
+                return np.inf, -np.inf
+            continue
+        l, h = (m.omega2_min - a) / b, (m.omega2_max - a) / b
+        l, h = min(l, h), max(l, h)
+        lo_b, hi_b = max(lo_b, l), min(hi_b, h)
+    return lo_b, hi_b
+
+
+@pytest.mark.parametrize("path", [PATENT_HEX, TILTED_HEX], ids=["patent-hex", "tilted-hex"])
+def test_airmode_trades_altitude_for_attitude(path: Path) -> None:
+    """airmode: in the box, never NaN; the top group (pitch, roll) exact whenever some collective
+    makes it fit with the other channels at hover; never worse on it than prioritized."""
+    air, pri = _model(path, "airmode"), _model(path, "prioritized")
+    rng = np.random.default_rng(7)
+    top = list(air.priority[0])
+    assert DOF_INDEX["z"] not in top, "default priority: attitude above z"
+    rng_j = np.diag(air.M_co) * air.omega2_max
+    n_exact_needed = n_better = 0
+    for t, u in enumerate(_random_demands(air, rng, 3000)):
+        _, oa = dc.decoupler_step(air, dc.initial_state(air), u)
+        _, op = dc.decoupler_step(pri, dc.initial_state(pri), u)
+        w = oa.omega_rad_s
+        assert np.all(np.isfinite(w)), f"tick {t}: NaN"
+        assert np.all(w >= air.omega_min_rad_s - 1e-9) and np.all(w <= air.omega_max_rad_s + 1e-9), f"tick {t}: {w}"
+        e_air = np.linalg.norm((oa.u_achieved - u)[top] / rng_j[top])
+        e_pri = np.linalg.norm((op.u_achieved - u)[top] / rng_j[top])
+        assert e_air <= e_pri + 1e-9, f"tick {t}: airmode worse than prioritized on the top group ({e_air} > {e_pri})"
+        n_better += e_air < e_pri - 1e-6
+        target = np.array(air.u_hover)
+        target[top] = u[top]
+        b_lo, b_hi = _z_free_interval(air, target)
+        if b_hi - b_lo > 1e-6 * rng_j[DOF_INDEX["z"]]:  # fits with room to spare for some collective
+            n_exact_needed += 1
+            assert e_air < 1e-9, f"tick {t}: the top group fits with a free collective but was not exact ({e_air})"
+    assert n_exact_needed > 300 and n_better > 100, f"the mix must exercise the trade: {n_exact_needed}, {n_better}"

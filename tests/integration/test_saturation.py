@@ -2,7 +2,7 @@
 
 An aggressive lateral reference (30 m/s²) and a 90° yaw step on the drag-only yaw of the radial
 airframe both saturate the decoupler for hundreds of ticks. With ``prioritized`` (the default)
-the lower-priority channels (x/y, yaw) are scaled and z, pitch, roll are delivered; with the
+and ``airmode`` the lower-priority channels (x/y, yaw) are scaled and z, pitch, roll are delivered; with the
 patent-literal ``clip`` the same flight loses altitude — shown here so the test can tell them apart.
 """
 
@@ -47,9 +47,10 @@ def _worst(t, pose, t0, t1):
             math.degrees(float(np.max(np.abs(pose[sel, 3:5])))))
 
 
+@pytest.mark.parametrize("policy", ["prioritized", "airmode"])
 @pytest.mark.parametrize("airframe", sorted(AIRFRAMES))
-def test_prioritized_saturation_keeps_altitude_and_attitude(tmp_path, airframe):
-    t, pose, saturated = _fly(tmp_path, airframe, "prioritized")
+def test_prioritized_saturation_keeps_altitude_and_attitude(tmp_path, airframe, policy):
+    t, pose, saturated = _fly(tmp_path, airframe, policy)
     assert saturated > 50, f"{airframe}: the steps must really saturate the rotors ({saturated} ticks)"
     for name, t0, t1 in (("lateral step", 7.0, 14.0), ("yaw step", 14.0, 20.0)):
         dz, tilt = _worst(t, pose, t0, t1)
