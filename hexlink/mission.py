@@ -76,7 +76,7 @@ class Mission:
     def __init__(self, config_path: str | Path, *, overrides: dict | None = None,
                  scenario: ScenarioConfig | dict | None = None, workdir: str | Path | None = None,
                  daemon_args: tuple[str, ...] = (), sim_log: str | Path | None = None,
-                 wall_timeout_s: float = 600.0):
+                 wall_timeout_s: float = 600.0, gcs_heartbeat_period_s: float | None = None):
         raw = tomllib.loads(Path(config_path).read_text("utf-8"))
         self.config_dict = _merge(raw, overrides or {})
         self.cfg = config_from_dict(self.config_dict, str(config_path))
@@ -94,6 +94,9 @@ class Mission:
         self._seq = 0
         self._setpoint = np.zeros(6)
         self._yaw = 0.0
+        #: the scripted ground station's HEARTBEAT period in simulated time (None: only one, at start)
+        self.gcs_heartbeat_period_s = gcs_heartbeat_period_s
+        self._next_heartbeat_t = 0.0
         self.proc: subprocess.Popen | None = None
 
     # ------------------------------------------------------------------ lifecycle
@@ -226,6 +229,10 @@ class Mission:
             _, _, action = self._actions.pop(0)
             action()
             acted = True
+        period = self.gcs_heartbeat_period_s
+        if period is not None and self.daemon_address is not None and t >= self._next_heartbeat_t:
+            self._next_heartbeat_t = t + period
+            self.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
         if acted:
             self._sync()
         s = plant.state

@@ -65,6 +65,12 @@ def test_positive_demands_move_the_vehicle_the_positive_way(flight):
     assert nose[1] > 0.45, f"+yaw: the nose should turn right, toward east (body x east-component {nose[1]:.3f})"
 
 
+def test_ground_station_stays_connected(flight):
+    """The scripted ground station's 1 Hz HEARTBEAT keeps the daemon's GCS link alive."""
+    log = (flight.workdir / "daemon.log").read_text()
+    assert "ground station lost" not in log, "a 1 Hz GCS heartbeat must keep the link alive"
+
+
 def test_lands_and_disarms(flight):
     assert flight.pose[-1][2] == pytest.approx(0.0, abs=1e-6), "vehicle should end resting on the ground"
     assert "FLYING->IDLE: landed" in flight.texts, flight.texts
