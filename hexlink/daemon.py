@@ -150,7 +150,6 @@ class Daemon:
         # feedback
         self.position = None  # (t_ms, pos, vel)
         self.last_feedback_wall: float | None = None
-        self.last_feedback_t_ms: int | None = None
         self.last_tick_t_s: float | None = None
         self.measured_omega: np.ndarray | None = None
         self.unanswered = None  # newest feedback left unanswered in FAILSAFE (stop)
@@ -375,7 +374,6 @@ class Daemon:
         dt = min(max(dt, 0.0), 0.05)
         self.last_tick_t_s = t_s
         self.last_feedback_wall = now
-        self.last_feedback_t_ms = t_ms
         # Tuples of Python floats (as pymavlink decoded them), not numpy arrays: the
         # controllers run on plain floats, where 3- and 4-vectors in numpy cost µs per call.
         qw, qx, qy, qz = q
@@ -436,8 +434,6 @@ class Daemon:
         self.freeze = np.asarray(dout.channel_scale) < 1.0
         if dout.saturated:
             self.counters.saturated_ticks += 1
-        self.last_control_output = out
-        self.last_decoupler_output = dout
         if self.hooks is not None:
             self.hooks.tick(self, fb, out, dout)
         return np.asarray(dout.omega_rad_s, dtype=float)

@@ -93,7 +93,6 @@ class Mission:
         self._actions: list[tuple[float, int, Callable[[], None]]] = []
         self._seq = 0
         self._setpoint = np.zeros(6)
-        self._yaw = 0.0
         #: the scripted ground station's HEARTBEAT period in simulated time (None: only one, at start)
         self.gcs_heartbeat_period_s = gcs_heartbeat_period_s
         self._next_heartbeat_t = 0.0
