@@ -265,5 +265,14 @@ class Mission:
             self.server.poll_once(0.02)
             self._drain_gcs()
 
+    def settle(self, wall_s: float = 0.1) -> None:
+        """Let the daemon finish what is in flight without advancing the simulator: wait, then
+        read the ground-station link. After this, every feedback sent has been answered (the
+        answers wait unread in the simulator's socket) and every answer to the ground station
+        has been collected — so counts compared at the end of a run are not racing the last
+        datagram."""
+        time.sleep(wall_s)
+        self._drain_gcs()
+
     def statustexts(self) -> list[str]:
         return [m.text for m in self.gcs_messages if m.get_type() == "STATUSTEXT"]

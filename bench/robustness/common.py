@@ -211,6 +211,7 @@ def run_fuzz(workdir: Path, *, per_period: int, t_start: float = 4.0, t_end: flo
         on_each_period(m, fuzz)
         m.run_until(t_end + 0.5)
         m.idle(0.3)
+        m.settle(0.2)  # the last feedback and request are answered before we count
         alive = m.proc.poll() is None
         sim = m.server.stats
     foreign.close()
@@ -306,6 +307,7 @@ def run_flood(workdir: Path, *, rate_hz: float, duration_s: float, seed: int = 2
         out = child.stdout.read().split()
         m.run_until(t_flood1 + 0.5)
         m.idle(0.3)
+        m.settle(0.2)  # the last feedback and request are answered before we count
         alive = m.proc.poll() is None
         resent = srv.stats.resent_feedback - resent0
         sim_fb = srv.stats.feedback_sent
