@@ -141,8 +141,7 @@ def run_demo(args: argparse.Namespace) -> int:
                              "tick_log_path": str((out / "ticks.csv").resolve())}}
     print(f"hexlink demo: {config} — daemon + simulator in lockstep over loopback UDP")
     t0 = time.monotonic()
-    with Mission(config, overrides=overrides, workdir=out, sim_log=out / "sim.csv",
-                 gcs_heartbeat_period_s=1.0) as m:
+    with Mission(config, overrides=overrides, workdir=out, sim_log=out / "sim.csv") as m:
         script(m)
         m.run_until(END_S)
         m.idle(0.3)  # let the last messages arrive

@@ -76,7 +76,7 @@ class Mission:
     def __init__(self, config_path: str | Path, *, overrides: dict | None = None,
                  scenario: ScenarioConfig | dict | None = None, workdir: str | Path | None = None,
                  daemon_args: tuple[str, ...] = (), sim_log: str | Path | None = None,
-                 wall_timeout_s: float = 600.0, gcs_heartbeat_period_s: float | None = None):
+                 wall_timeout_s: float = 600.0, gcs_heartbeat_period_s: float | None = 1.0):
         raw = tomllib.loads(Path(config_path).read_text("utf-8"))
         self.config_dict = _merge(raw, overrides or {})
         self.cfg = config_from_dict(self.config_dict, str(config_path))

@@ -33,7 +33,7 @@ def test_flood_at_the_gcs_port_loses_nothing(tmp_path):
 
 def _gcs_loss_flight(tmp_path, action: str | None):
     over = {"failsafe": {"feedback_timeout_s": 2.0, "gcs_timeout_s": 0.3, **({"gcs_loss_action": action} if action else {})}}
-    m = common.hover_mission(tmp_path, overrides=over)
+    m = common.hover_mission(tmp_path, overrides=over, gcs_heartbeat_period_s=None)  # ours below
     hb = mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
     n = {"k": 0}
 

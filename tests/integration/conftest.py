@@ -35,8 +35,7 @@ class Flight:
 
 
 def fly(name: str, scenario: dict | None, tmp: Path) -> Flight:
-    with Mission(AIRFRAMES[name], overrides=OVERRIDES, scenario=scenario, workdir=tmp,
-                 gcs_heartbeat_period_s=1.0) as m:
+    with Mission(AIRFRAMES[name], overrides=OVERRIDES, scenario=scenario, workdir=tmp) as m:
         demo.script(m)
         m.run_until(demo.END_S)
         m.idle(0.2)
