@@ -286,6 +286,18 @@ class ControlConfig(Frozen):
     roll: AxisGains = F(_gains(64.0, 40.0, 16.0, 10.0, 200.0, 6.0, 20.0), "-", "roll attitude controller")
     yaw: AxisGains = F(_gains(25.0, 10.0, 10.0, 5.0, 100.0, 4.0, 2.5), "-", "yaw attitude controller")
     max_tilt_deg: float = F(30.0, "deg", "largest roll/pitch setpoint accepted", gt=0.0, le=80.0)
+    @model_validator(mode="before")
+    @classmethod
+    def _axis_defaults(cls, data: Any) -> Any:
+        """A partial ``[control.<axis>]`` keeps that axis's defaults for the keys it omits."""
+        if isinstance(data, dict):
+            data = dict(data)
+            for name in DOF_NAMES:
+                given = data.get(name)
+                if isinstance(given, dict):
+                    data[name] = {**cls.model_fields[name].default.model_dump(), **given}
+        return data
+
     takeoff_threshold_m: float = F(0.15, "m", "a setpoint this far above the arming position starts the flight (armed idle → flying)", gt=0.0, le=10.0)
     land_detect_s: float = F(1.0, "s", "setpoint on the ground and vehicle at rest this long → landed (flying → armed idle)", gt=0.0, le=30.0)
 

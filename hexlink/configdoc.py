@@ -290,12 +290,27 @@ def _default_text(info: FieldInfo) -> str:
 
 
 def _walk(model: type[BaseModel], section: str, seen: tuple[type, ...] = ()) -> typing.Iterator[tuple[str, type[BaseModel], str, FieldInfo]]:
-    for name, info in model.model_fields.items():
+    for section, model, name, info, _ in _walk_defaults(model, section, seen, None):
         yield section, model, name, info
+
+
+def _walk_defaults(model: type[BaseModel], section: str, seen: tuple[type, ...], parent: Any
+                   ) -> typing.Iterator[tuple[str, type[BaseModel], str, FieldInfo, Any]]:
+    """Like :func:`_walk`, plus the effective default: a table's own default instance (e.g.
+    ``[control.pitch]``'s gains) overrides its model class's field defaults."""
+    for name, info in model.model_fields.items():
+        has_parent = isinstance(parent, BaseModel)
+        default = getattr(parent, name) if has_parent else _NO_OVERRIDE
+        yield section, model, name, info, default
         sub, is_array = _model_of(info.annotation)
         if sub is not None and sub not in seen:
             sub_section = f"{section}.{name}" if section else name
-            yield from _walk(sub, sub_section + ("[]" if is_array else ""), seen + (model,))
+            inst = default if has_parent else (info.default if isinstance(info.default, BaseModel) else None)
+            yield from _walk_defaults(sub, sub_section + ("[]" if is_array else ""), seen + (model,),
+                                      None if is_array else inst)
+
+
+_NO_OVERRIDE = object()
 
 
 def _root() -> type[BaseModel]:
@@ -308,7 +323,7 @@ def field_docs(root: type[BaseModel] | None = None) -> list[FieldDoc]:
     """Every field below ``root`` (default: :class:`~hexlink.config.Config`), tables first-to-last."""
     root = root or _root()
     out = []
-    for section, _model, name, info in _walk(root, ""):
+    for section, _model, name, info, default in _walk_defaults(root, "", (), None):
         out.append(
             FieldDoc(
                 section=section,
@@ -316,7 +331,7 @@ def field_docs(root: type[BaseModel] | None = None) -> list[FieldDoc]:
                 type=type_name(info.annotation),
                 unit=_unit(info),
                 bound=bound_text(info),
-                default=_default_text(info),
+                default=_default_text(info) if default is _NO_OVERRIDE else _toml(default),
                 description=(info.description or "").strip(),
             )
         )

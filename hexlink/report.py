@@ -27,6 +27,32 @@ WEAK_YAW_FRACTION = 0.25
 LATERAL_MARGIN_FRACTION = 0.10
 
 
+def tuning_warnings(cfg: Any, lateral: dict[str, float], yaw: dict[str, float],
+                    angles: dict[str, dict[str, float]]) -> list[str]:
+    """Where the ``[control]`` section asks more than the airframe gives at hover.
+
+    Not errors (the saturation policy absorbs them), but a reference that asks for more than
+    the rotors give spends its steps saturated: lower ``ref_accel_limit`` to what is reported.
+    """
+    out = []
+    c, v = cfg.control, cfg.vehicle
+    for axis in ("x", "y"):
+        avail = min(lateral[f"+{axis}"], lateral[f"-{axis}"]) / v.mass_kg
+        asked = getattr(c, axis).ref_accel_limit
+        if asked > avail:
+            out.append(f"control.{axis}.ref_accel_limit {asked:g} m/s² exceeds the {avail:.3g} m/s² "
+                       f"the rotors give along ±{axis} at hover")
+    avail = min(yaw.values()) / v.inertia_kg_m2[2]
+    if c.yaw.ref_accel_limit > avail:
+        out.append(f"control.yaw.ref_accel_limit {c.yaw.ref_accel_limit:g} rad/s² exceeds the {avail:.3g} rad/s² "
+                   f"the rotors give at hover")
+    held = min(min(angles[ax].values()) for ax in ("pitch", "roll"))
+    if c.max_tilt_deg > held:
+        out.append(f"control.max_tilt_deg {c.max_tilt_deg:g}° accepts tilts the airframe cannot hold "
+                   f"in static hover (it holds {held:.3g}° in every direction)")
+    return out
+
+
 def frame_report(cfg: Any) -> dict[str, Any]:
     """The report as a JSON-ready dict (see module doc for the keys)."""
     v = cfg.vehicle
@@ -64,6 +90,7 @@ def frame_report(cfg: Any) -> dict[str, Any]:
         a = min(angles[ax].values())
         if a < 5.0:
             warnings.append(f"static hover {ax} limited to {a:.2f}° (the vehicle cannot hold a tilted hover)")
+    warnings += tuning_warnings(cfg, lateral, yaw, angles)
 
     return {
         "vehicle": v.explicit(),

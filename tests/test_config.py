@@ -115,3 +115,18 @@ def test_config_error_names_field() -> None:
     with pytest.raises(ConfigError) as ei:
         config_from_dict({"vehicle": {"preset": {"tilt_deg": 70.0}}}, "f.toml")
     assert ei.value.field == "vehicle.preset.tilt_deg", f"field named: {ei.value}"
+
+
+def test_partial_axis_section_keeps_that_axis_defaults():
+    """[control.pitch] with only kp must not reset pitch's other gains to the generic AxisGains ones."""
+    import tomllib
+
+    from hexlink.config import ControlConfig, config_from_dict
+
+    data = tomllib.loads((Path(__file__).resolve().parent.parent / "config" / "patent-hex.toml").read_text())
+    data["control"] = {"pitch": {"kp": 50.0}}
+    pitch = config_from_dict(data).control.pitch
+    default = ControlConfig().pitch
+    assert pitch.kp == 50.0, "the given key is used"
+    assert (pitch.kd, pitch.output_limit, pitch.ref_omega_rad_s) == (default.kd, default.output_limit, default.ref_omega_rad_s), (
+        f"the omitted keys keep pitch's defaults: {pitch}")

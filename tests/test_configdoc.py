@@ -136,3 +136,14 @@ def test_the_six_vector_bounds_are_enforced():
         else:
             raise AssertionError(f"{model.__name__}.{name}={bad} is outside its documented bound and must be refused")
         model.model_validate({name: good})  # inside: accepted (raises if not)
+
+
+def test_reference_shows_each_axis_own_defaults():
+    from hexlink.config import ControlConfig
+    from hexlink.configdoc import field_docs
+
+    docs = {(d.section, d.key): d.default for d in field_docs()}
+    for axis in ("x", "pitch", "yaw"):
+        want = getattr(ControlConfig(), axis).output_limit
+        assert docs[(f"control.{axis}", "output_limit")] == str(want), (
+            f"[control.{axis}] output_limit default shown as {docs[(f'control.{axis}', 'output_limit')]}, is {want}")

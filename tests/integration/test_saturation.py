@@ -35,7 +35,7 @@ def _fly(tmp_path, airframe: str, policy: str):
         m.goto(1.0, 0.0, 0.0, -2.0)
         m.goto(7.0, 4.0, 0.0, -2.0)  # 4 m north as fast as the reference asks
         m.attitude(14.0, 0.0, 0.0, 90.0)  # then a quarter turn
-        m.run_until(20.0)
+        m.run_until(26.0)
     t, pose, _, _ = m.trace.arrays()
     saturated = int(np.sum(np.asarray(read_tick_log(ticks).columns["sat"])))
     return t, pose, saturated
@@ -52,7 +52,7 @@ def _worst(t, pose, t0, t1):
 def test_prioritized_saturation_keeps_altitude_and_attitude(tmp_path, airframe, policy):
     t, pose, saturated = _fly(tmp_path, airframe, policy)
     assert saturated > 50, f"{airframe}: the steps must really saturate the rotors ({saturated} ticks)"
-    for name, t0, t1 in (("lateral step", 7.0, 14.0), ("yaw step", 14.0, 20.0)):
+    for name, t0, t1 in (("lateral step", 7.0, 14.0), ("yaw step", 14.0, 26.0)):
         dz, tilt = _worst(t, pose, t0, t1)
         assert dz < 0.02, f"{airframe} {name}: altitude moved {100 * dz:.2f} cm while saturated"
         assert tilt < 0.5, f"{airframe} {name}: pitch/roll moved {tilt:.3f}° while saturated"
@@ -62,6 +62,6 @@ def test_prioritized_saturation_keeps_altitude_and_attitude(tmp_path, airframe, 
 
 def test_clip_loses_altitude_where_prioritized_does_not(tmp_path):
     t, pose, saturated = _fly(tmp_path, "patent-hex", "clip")
-    dz, _ = _worst(t, pose, 7.0, 20.0)
+    dz, _ = _worst(t, pose, 7.0, 26.0)
     assert saturated > 50, f"clip: the steps must saturate ({saturated} ticks)"
     assert dz > 0.05, f"clip should visibly cost altitude here (moved only {100 * dz:.2f} cm)"
