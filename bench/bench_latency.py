@@ -11,11 +11,11 @@ z = −2 m (small deterministic noise):
 
 - ``echo``: sends every datagram straight back, unparsed. Its round trip is the cost of the
   measurement itself: two ``sendto``, two loopback deliveries, two process wake-ups.
-- ``floor``: the minimal MAVLink responder — :class:`hexlink.mavlink.Codec` (pymavlink's
+- ``floor``: the minimal MAVLink responder — :class:`hexlink.link.codec.Codec` (pymavlink's
   generated ``MAVLink`` class) parses the datagram and each ATTITUDE_QUATERNION is answered
   with a fixed SET_ACTUATOR_CONTROL_TARGET (only ``time_usec`` echoed, so replies can be
   matched). It waits in ``selectors`` like the daemon.
-- ``daemon``: the real :class:`hexlink.daemon.Daemon` (the object ``hexlink run`` builds; no
+- ``daemon``: the real :class:`hexlink.service.daemon.Daemon` (the object ``hexlink run`` builds; no
   tlog or tick log, as in the shipped configs), armed through its ground-station link
   (HEARTBEAT, MAV_CMD_COMPONENT_ARM_DISARM, SET_POSITION_TARGET_LOCAL_NED to z = −2 m) and
   checked to be FLYING, so every tick runs the six controllers and the decoupler.
@@ -60,7 +60,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from hexlink.mavlink import Codec, dialect as mav  # noqa: E402
+from hexlink.link.codec import Codec, dialect as mav  # noqa: E402
 
 VEHICLE_SYSTEM, VEHICLE_COMPONENT = 1, 1
 GCS_SYSTEM, GCS_COMPONENT = 255, 190
@@ -179,7 +179,7 @@ def role_daemon(config: str, vehicle_port: int, gcs_port: int, out: str) -> None
     import logging
 
     from hexlink.config import load_config
-    from hexlink.daemon import Daemon
+    from hexlink.service.daemon import Daemon
 
     logging.basicConfig(level=getattr(logging, os.environ.get("HEXLINK_BENCH_LOG", "WARNING")), stream=sys.stderr)
     cfg = load_config(config)
@@ -486,9 +486,9 @@ def in_process(config: str, n: int = 20000) -> list[tuple[str, list[int]]]:
     import numpy as np
 
     from hexlink.config import load_config
-    from hexlink.control import ControlParams, Feedback, Setpoint, controller_step, initial_state
-    from hexlink.daemon import Daemon, State
-    from hexlink.decoupler import build_decoupler, decoupler_step, initial_state as dec_initial
+    from hexlink.core.control import ControlParams, Feedback, Setpoint, controller_step, initial_state
+    from hexlink.service.daemon import Daemon, State
+    from hexlink.core.decoupler import build_decoupler, decoupler_step, initial_state as dec_initial
 
     cfg = load_config(config)
     v = cfg.vehicle

@@ -18,11 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from hexlink.health import touch
-from hexlink.logs import setup_logging
-from hexlink.mavlink import Codec, dialect
-from hexlink.ticklog import TickLogWriter
-from hexlink.tlog import TlogWriter
+from hexlink.service.health import touch
+from hexlink.service.logs import setup_logging
+from hexlink.link.codec import Codec, dialect
+from hexlink.service.ticklog import TickLogWriter
+from hexlink.service.tlog import TlogWriter
 
 
 def _report(name: str, ns: list[int]) -> None:

@@ -24,8 +24,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from hexlink.config import load_config  # noqa: E402
-from hexlink.mavlink import Codec, dialect  # noqa: E402
-from hexlink.transport import UdpLink  # noqa: E402
+from hexlink.link.codec import Codec, dialect  # noqa: E402
+from hexlink.service.transport import UdpLink  # noqa: E402
 from sitl.plant import Plant  # noqa: E402
 from sitl.server import SimServer  # noqa: E402
 

@@ -18,14 +18,14 @@ EXIT_CONFIG = 2
 
 def _cmd_check(args: argparse.Namespace) -> int:
     from hexlink.config import load_config
-    from hexlink.decoupler import build_decoupler
+    from hexlink.core.decoupler import build_decoupler
 
     cfg = load_config(args.file)
     try:
         build_decoupler(cfg.vehicle, cfg.decoupler)
     except HexlinkError as exc:
         raise _config_error(args.file, exc) from None
-    from hexlink.signing import key_from_config
+    from hexlink.link.signing import key_from_config
 
     key_from_config(cfg.signing, args.file)  # the key file must exist, be owner-only and well formed
     print(f"{args.file}: ok")
@@ -42,7 +42,7 @@ def _config_error(path: str, exc: HexlinkError) -> HexlinkError:
 
 def _cmd_inspect(args: argparse.Namespace) -> int:
     from hexlink.config import load_config
-    from hexlink.report import run_inspect
+    from hexlink.tools.report import run_inspect
 
     cfg = load_config(args.file)
     try:
@@ -52,31 +52,31 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from hexlink.daemon import run_from_args
+    from hexlink.service.daemon import run_from_args
 
     return run_from_args(args)
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from hexlink.demo import run_demo
+    from sitl.demo import run_demo
 
     return run_demo(args)
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
-    from hexlink.plot import run_plot
+    from hexlink.tools.plot import run_plot
 
     return run_plot(args)
 
 
 def _cmd_health(args: argparse.Namespace) -> int:
-    from hexlink.health import run_health
+    from hexlink.service.health import run_health
 
     return run_health(args)
 
 
 def _cmd_config_doc(args: argparse.Namespace) -> int:
-    from hexlink.configdoc import render_markdown
+    from hexlink.config.reference import render_markdown
 
     sys.stdout.write(render_markdown())
     return EXIT_OK
@@ -113,7 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_plot)
 
     s = sub.add_parser("health", help="exit 0 if the control loop touched its heartbeat file recently (Docker HEALTHCHECK)")
-    from hexlink.health import add_arguments
+    from hexlink.service.health import add_arguments
 
     add_arguments(s)
     s.set_defaults(func=_cmd_health)

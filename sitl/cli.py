@@ -1,11 +1,14 @@
 """``hexlink-sitl``: the bundled simulator as a process.
 
     hexlink-sitl --config FILE [--listen URL] [--lockstep] [--scenario FILE] [--log FILE] [--duration S]
+    hexlink-sitl --config FILE --ardupilot-json [udpin:HOST:PORT] [--scenario FILE] [--log FILE] [--duration S]
 
 ``--listen`` overrides ``sim.listen_url`` (default udpin:127.0.0.1:14560); ``--lockstep``
 turns lockstep on (``sim.lockstep`` otherwise); ``--scenario`` replaces ``[sim.scenario]``;
 ``--log`` writes the true-state CSV (one row per feedback period); ``--duration`` stops after
-that much simulated time.
+that much simulated time. ``--ardupilot-json`` serves ArduPilot SITL's JSON physics interface
+instead of the MAVLink face (``sitl.ardupilot_json``; default ``sim.ardupilot_json.listen_url``,
+udpin:127.0.0.1:9002; always lockstep with ArduPilot's servo packets; ``--log`` one row per frame).
 
 Exit codes: 0 done or stopped by SIGINT/SIGTERM, 2 bad usage or configuration (one line on
 stderr: ``FILE: FIELD: problem``), 1 runtime failure (e.g. the port is taken).
@@ -33,6 +36,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", help="scenario TOML replacing [sim.scenario]")
     p.add_argument("--log", help="CSV of the true state, one row per feedback period")
     p.add_argument("--duration", type=float, help="stop after this much simulated time, s")
+    p.add_argument("--ardupilot-json", nargs="?", const="", default=None, metavar="URL",
+                   help="be ArduPilot SITL's physics (JSON interface) on udpin:HOST:PORT; default sim.ardupilot_json.listen_url")
     return p
 
 
@@ -47,7 +52,7 @@ def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     from hexlink.config import load_config, load_scenario, parse_udp_url
-    from hexlink.logs import flush_suppressed, setup_logging
+    from hexlink.service.logs import flush_suppressed, setup_logging
     from sitl.server import SimServer
 
     if args.listen:
@@ -55,19 +60,33 @@ def _main(argv: list[str] | None) -> int:
             parse_udp_url(args.listen)
         except ValueError as exc:
             parser.error(f"--listen: {exc}")
+    if args.ardupilot_json:
+        try:
+            if parse_udp_url(args.ardupilot_json)[0] != "udpin":
+                parser.error("--ardupilot-json: give udpin:HOST:PORT (ArduPilot sends first)")
+        except ValueError as exc:
+            parser.error(f"--ardupilot-json: {exc}")
+    if args.ardupilot_json is not None and (args.listen or args.lockstep):
+        parser.error("--ardupilot-json replaces the MAVLink face: no --listen / --lockstep with it")
     if args.duration is not None and not (0 < args.duration < float("inf")):
         parser.error("--duration must be a positive number of seconds")
     try:
         cfg = load_config(args.config)
         scenario = load_scenario(args.scenario) if args.scenario else None
-        server = SimServer(
-            cfg,
-            listen_url=args.listen,
-            lockstep=True if args.lockstep else None,
-            log_path=args.log,
-            scenario=scenario,
-            source=args.config,
-        )
+        if args.ardupilot_json is not None:
+            from sitl.ardupilot_json import ArduPilotJsonServer, ArduPilotJsonSim
+
+            sim = ArduPilotJsonSim(cfg, scenario, source=args.config)
+            server = ArduPilotJsonServer(sim, args.ardupilot_json or None, log_path=args.log)
+        else:
+            server = SimServer(
+                cfg,
+                listen_url=args.listen,
+                lockstep=True if args.lockstep else None,
+                log_path=args.log,
+                scenario=scenario,
+                source=args.config,
+            )
     except ConfigError as exc:
         print(f"hexlink-sitl: {exc}", file=sys.stderr)
         return EXIT_CONFIG

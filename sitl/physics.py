@@ -4,7 +4,7 @@ State (13 floats, a tuple)::
 
     x, y, z          position, NED, m
     vx, vy, vz       velocity, NED, m/s
-    qw, qx, qy, qz   attitude, unit quaternion body FRD → NED (hexlink.frames convention)
+    qw, qx, qy, qz   attitude, unit quaternion body FRD → NED (hexlink.core.frames convention)
     p, q, r          body rates, FRD, rad/s
 
 Rotor speeds Ω (rad/s, six floats, rotor 1 first) are kept apart from the rigid-body state:
@@ -20,7 +20,7 @@ p_i, spin s_i (+1 ccw seen from above, −1 cw) and efficiency η_i (faults) giv
     moment M_i = η_i·(p_i × k1·Ω_i²·n_i − s_i·k2·Ω_i²·n_i)
 
 This is computed rotor by rotor here; the simulator deliberately does not use
-``hexlink.geometry`` / ``hexlink.decoupler`` so that the two code paths check each other.
+``hexlink.core.geometry`` / ``hexlink.core.decoupler`` so that the two code paths check each other.
 
 Rigid body: ``m·dv/dt = m·g_ned + R·ΣF_i + F_drag``, ``J·dω/dt = ΣM_i + M_drag − ω × Jω``
 (J diagonal, principal axes = body axes), ``dq/dt = ½·q ⊗ (0, ω)``. Linear drag on the
@@ -34,7 +34,7 @@ bounce. It leaves the ground on the first step the net force points up. An airbo
 ends below ground is clamped to z = 0 with the downward velocity removed (inelastic touchdown).
 
 Plain floats and ``math`` rather than numpy: for 13-element vectors this is several times faster.
-The rotation matrix written out below is the one of :func:`hexlink.frames.quat_to_rotmat`
+The rotation matrix written out below is the one of :func:`hexlink.core.frames.quat_to_rotmat`
 (the tests check they agree).
 """
 
@@ -43,7 +43,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from hexlink.frames import GRAVITY_M_S2
+from hexlink.core.frames import GRAVITY_M_S2
 
 Vec3 = tuple[float, float, float]
 State = tuple[float, ...]
@@ -162,7 +162,7 @@ def body_derivatives(state: State, wrench: Wrench, params: PlantParams, wind_ned
     jx, jy, jz = params.inertia_kg_m2
     cv = params.linear_drag_n_s_m
     cw = params.angular_drag_n_m_s_rad
-    # R(q), body → NED (as hexlink.frames.quat_to_rotmat)
+    # R(q), body → NED (as hexlink.core.frames.quat_to_rotmat)
     r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
     r01 = 2.0 * (qx * qy - qw * qz)
     r02 = 2.0 * (qx * qz + qw * qy)

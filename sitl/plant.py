@@ -23,7 +23,7 @@ from typing import IO
 
 from hexlink.config import RotorFault, ScenarioConfig, SimConfig, VehicleConfig
 from hexlink.errors import ConfigError
-from hexlink.frames import euler_to_quat, quat_to_euler
+from hexlink.core.frames import euler_to_quat, quat_to_euler
 from sitl import physics
 from sitl.physics import PlantParams, State
 

@@ -22,7 +22,7 @@ In, from anybody:
 
 The peer is the address of the last datagram that held at least one valid MAVLink frame (so a
 stray junk datagram cannot redirect the feedback); with a ``udpout:`` listen URL the configured
-address is used instead. Every datagram is decoded on its own by :class:`hexlink.mavlink.Codec`;
+address is used instead. Every datagram is decoded on its own by :class:`hexlink.link.codec.Codec`;
 bad input is counted (``decode_stats``) and logged at most once per ``LOG_REPEAT_S`` per kind,
 never fatal.
 
@@ -58,8 +58,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hexlink.config import Config, ScenarioConfig
-from hexlink.mavlink import Codec, DecodeStats, dialect
-from hexlink.transport import Address, UdpLink
+from hexlink.link.codec import Codec, DecodeStats, dialect
+from hexlink.service.transport import Address, UdpLink
 from sitl.plant import Plant, StateCsvLog
 
 log = logging.getLogger(__name__)
@@ -229,7 +229,7 @@ class SimServer:
     def _feedback_period_done(self) -> None:
         """After each feedback period (and for the first feedback): log the true state, send
         the feedback. A subclass may override it to observe ``self.plant`` at every period
-        (``hexlink.mission`` does); call ``super()._feedback_period_done()``. Lockstep resends
+        (``sitl.mission`` does); call ``super()._feedback_period_done()``. Lockstep resends
         do not pass through here."""
         if self._csv is not None:
             self._csv.write(self.plant)

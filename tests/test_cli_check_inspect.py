@@ -11,7 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hexlink import cli, geometry
+from hexlink import cli
+from hexlink.core import geometry
 from hexlink.config import load_config
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -5,7 +5,7 @@ from __future__ import annotations
 import difflib
 from pathlib import Path
 
-from hexlink.configdoc import render_markdown
+from hexlink.config.reference import render_markdown
 
 DOC = Path(__file__).resolve().parent.parent / "docs" / "config-reference.md"
 REGENERATE = "regenerate it with `hexlink config-doc > docs/config-reference.md` and commit it"
@@ -18,7 +18,7 @@ def test_committed_reference_matches_the_models():
     if committed != generated:
         diff = "".join(list(difflib.unified_diff(committed.splitlines(True), generated.splitlines(True),
                                                  "committed", "generated", n=1))[:60])
-        raise AssertionError(f"docs/config-reference.md is out of date with hexlink/config.py; {REGENERATE}\n{diff}")
+        raise AssertionError(f"docs/config-reference.md is out of date with hexlink/config/models.py; {REGENERATE}\n{diff}")
 
 
 def test_cli_prints_the_same_document(capsys):

@@ -6,10 +6,10 @@ from typing import Literal
 
 from pydantic import Field, field_validator
 
-from hexlink.config import F, Config, Frozen
-from hexlink.configdoc import field_docs, missing_metadata, render_markdown
+from hexlink.config.models import F, Config, Frozen
+from hexlink.config.reference import field_docs, missing_metadata, render_markdown
 
-#: Fields of hexlink/config.py that break the rule today (a ratchet: a new offender fails the
+#: Fields of hexlink/config/models.py that break the rule today (a ratchet: a new offender fails the
 #: test, and so does a fixed one still listed here). Empty: every field is documented.
 KNOWN_GAPS: set[str] = set()
 
@@ -140,7 +140,7 @@ def test_the_six_vector_bounds_are_enforced():
 
 def test_reference_shows_each_axis_own_defaults():
     from hexlink.config import ControlConfig
-    from hexlink.configdoc import field_docs
+    from hexlink.config.reference import field_docs
 
     docs = {(d.section, d.key): d.default for d in field_docs()}
     for axis in ("x", "pitch", "yaw"):

@@ -1,4 +1,4 @@
-"""The control law of hexlink.control: hover wrench, signs, reference model, anti-windup, and
+"""The control law of hexlink.core.control: hover wrench, signs, reference model, anti-windup, and
 the float hot path against a straightforward numpy version of the same law (kept here)."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from hexlink.config import AxisGains, load_config
-from hexlink.control import (
+from hexlink.core.control import (
     ControllerState,
     ControlParams,
     Feedback,
@@ -19,7 +19,7 @@ from hexlink.control import (
     hover_wrench,
     initial_state,
 )
-from hexlink.frames import euler_to_quat, quat_to_rotvec, wrap_pi
+from hexlink.core.frames import euler_to_quat, quat_to_rotvec, wrap_pi
 
 ROOT = Path(__file__).resolve().parents[1]
 G = 9.80665

@@ -11,11 +11,11 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from hexlink import decoupler as dc
-from hexlink import geometry
+from hexlink.core import decoupler as dc
+from hexlink.core import geometry
 from hexlink.config import DecouplerConfig, PresetConfig, RotorConfig, VehicleConfig, load_config
 from hexlink.errors import GeometryError
-from hexlink.frames import DOF_INDEX, GRAVITY_M_S2
+from hexlink.core.frames import DOF_INDEX, GRAVITY_M_S2
 
 ROOT = Path(__file__).resolve().parent.parent
 PATENT_HEX = ROOT / "config" / "patent-hex.toml"

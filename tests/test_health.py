@@ -7,7 +7,7 @@ import os
 import time
 from types import SimpleNamespace
 
-from hexlink import health
+from hexlink.service import health
 
 
 def test_fresh_file_is_healthy_and_stale_is_not(tmp_path):
@@ -59,6 +59,6 @@ def test_beat_from_env_and_module_main(tmp_path, capsys):
     b = health.HealthBeat.from_env({"HEXLINK_HEALTH_FILE": str(p)})
     b.beat()
     assert p.exists(), "from_env beats into $HEXLINK_HEALTH_FILE"
-    assert health.main(["--file", str(p), "--max-age", "5"]) == 0, "python -m hexlink.health: healthy"
-    assert health.main(["--file", str(tmp_path / "none")]) == 1, "python -m hexlink.health: unhealthy"
+    assert health.main(["--file", str(p), "--max-age", "5"]) == 0, "python -m hexlink.service.health: healthy"
+    assert health.main(["--file", str(tmp_path / "none")]) == 1, "python -m hexlink.service.health: unhealthy"
     capsys.readouterr()

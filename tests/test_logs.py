@@ -9,7 +9,7 @@ import logging
 import numpy as np
 import pytest
 
-from hexlink import logs
+from hexlink.service import logs
 
 
 class FakeClock:

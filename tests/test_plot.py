@@ -8,11 +8,11 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from hexlink.frames import euler_to_quat
-from hexlink.mavlink import Codec, dialect
-from hexlink.plot import PlotError, plot_log, run_plot
-from hexlink.ticklog import TickLogWriter
-from hexlink.tlog import TlogWriter
+from hexlink.core.frames import euler_to_quat
+from hexlink.link.codec import Codec, dialect
+from hexlink.tools.plot import PlotError, plot_log, run_plot
+from hexlink.service.ticklog import TickLogWriter
+from hexlink.service.tlog import TlogWriter
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 T0_US = 1_700_000_000_000_000

@@ -11,7 +11,7 @@ import sys
 import time
 from pathlib import Path
 
-from hexlink.mavlink import dialect as mav
+from hexlink.link.codec import dialect as mav
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench" / "robustness"))
 import common  # noqa: E402

@@ -18,8 +18,8 @@ from pathlib import Path
 
 import pytest
 
-from hexlink.mavlink import dialect as mav
-from hexlink.mission import Mission
+from hexlink.link.codec import dialect as mav
+from sitl.mission import Mission
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench" / "robustness"))
 import common  # noqa: E402

@@ -8,7 +8,7 @@ import uuid
 
 import pytest
 
-from hexlink.sdnotify import Notifier, watchdog_interval_s
+from hexlink.service.sdnotify import Notifier, watchdog_interval_s
 
 
 def _recv_all(sock: socket.socket) -> list[str]:

@@ -12,9 +12,9 @@ import pytest
 
 from hexlink import cli
 from hexlink.errors import ConfigError
-from hexlink.mavlink import Codec, dialect as mav
-from hexlink.mission import Mission
-from hexlink.signing import (
+from hexlink.link.codec import Codec, dialect as mav
+from sitl.mission import Mission
+from hexlink.link.signing import (
     NEW_STREAM_MAX_AGE,
     SigningCodec,
     Verdict,
@@ -61,7 +61,7 @@ def test_signature_matches_pymavlink():
     rx = mav.MAVLink(None)
     rx.signing.secret_key = KEY
     msg = rx.decode(bytearray(sign_frame(KEY, frame[:-13], 0, NOW + 5)))
-    assert msg._signed, "pymavlink verifies a frame signed by hexlink.signing"
+    assert msg._signed, "pymavlink verifies a frame signed by hexlink.link.signing"
 
 
 def test_good_frame_then_replay_is_dropped():

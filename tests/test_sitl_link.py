@@ -1,5 +1,5 @@
 """The simulator's MAVLink endpoint over real loopback UDP, driven by a client built on
-hexlink.mavlink.Codec + hexlink.transport.UdpLink (not mavutil), and the CLI as a process."""
+hexlink.link.codec.Codec + hexlink.service.transport.UdpLink (not mavutil), and the CLI as a process."""
 
 from __future__ import annotations
 
@@ -19,8 +19,8 @@ from pathlib import Path
 import pytest
 
 from hexlink.config import load_config
-from hexlink.mavlink import Codec, dialect
-from hexlink.transport import UdpLink
+from hexlink.link.codec import Codec, dialect
+from hexlink.service.transport import UdpLink
 from sitl.plant import CSV_COLUMNS
 from sitl.server import SimServer
 

@@ -1,7 +1,7 @@
 """The simulator's plant against analytic solutions and hand math (no sockets).
 
 Expected values are computed here, independently of sitl's code: closed-form trajectories,
-rotor forces from the INTERFACE.md formula written out with numpy, and hexlink.geometry's B.
+rotor forces from the INTERFACE.md formula written out with numpy, and hexlink.core.geometry's B.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import pytest
 
 from hexlink.config import RotorConfig, ScenarioConfig, VehicleConfig, load_config
 from hexlink.errors import ConfigError
-from hexlink.frames import GRAVITY_M_S2, euler_to_quat, quat_to_euler, quat_to_rotmat, wrench_to_dof
+from hexlink.core.frames import GRAVITY_M_S2, euler_to_quat, quat_to_euler, quat_to_rotmat, wrench_to_dof
 from sitl import physics
 from sitl.plant import Plant, plant_params
 
@@ -101,7 +101,7 @@ def test_rotation_in_derivatives_matches_frames_convention():
 
 @pytest.mark.parametrize("name", CONFIGS)
 def test_each_rotor_alone_matches_geometry_effectiveness(name):
-    from hexlink.geometry import effectiveness_matrix
+    from hexlink.core.geometry import effectiveness_matrix
 
     cfg = load(name)
     B = effectiveness_matrix(cfg.vehicle)  # rows x, y, z, pitch, roll, yaw

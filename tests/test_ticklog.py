@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hexlink.ticklog import COLUMNS, TickLogError, TickLogWriter, looks_like_tick_log, read_tick_log
+from hexlink.service.ticklog import COLUMNS, TickLogError, TickLogWriter, looks_like_tick_log, read_tick_log
 
 
 def _row(k: int):

@@ -7,8 +7,8 @@ from datetime import datetime, timezone
 
 import pytest
 
-from hexlink.mavlink import Codec, dialect
-from hexlink.tlog import TlogError, TlogStats, TlogWriter, expand_log_path, looks_like_tlog, read_tlog
+from hexlink.link.codec import Codec, dialect
+from hexlink.service.tlog import TlogError, TlogStats, TlogWriter, expand_log_path, looks_like_tlog, read_tlog
 
 T0_US = 1_700_000_000_000_000  # 2023-11-14, µs since the Unix epoch
 

@@ -1,7 +1,7 @@
 """Shared by bench/robustness/*.py and tests/test_robust*.py: junk generators and flight probes.
 
 Pure generators (seeded ``random.Random``) make hostile datagrams from valid frames; the
-probes read what a :class:`hexlink.mission.Mission` recorded (the daemon's shutdown counters,
+probes read what a :class:`sitl.mission.Mission` recorded (the daemon's shutdown counters,
 its log, hover error, actuator range).
 """
 
@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hexlink.mavlink import Codec, dialect as mav
-from hexlink.mission import Mission
+from hexlink.link.codec import Codec, dialect as mav
+from sitl.mission import Mission
 
 ROOT = Path(__file__).resolve().parents[2]
 PATENT_HEX = ROOT / "config" / "patent-hex.toml"

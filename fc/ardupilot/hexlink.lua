@@ -17,7 +17,7 @@
 --     1 disarm (default: stops the motors),
 --     2 LAND mode (latched: no passing again until disarmed; disarm if LAND is refused);
 --   * tells the ground station (STATUSTEXT) when it starts passing, when it times out, and when
---     it rejects a frame (at most one rejection text per 5 s), and once a second while frames
+--     it rejects a frame (at most one text per reason per 5 s), and once a second while frames
 --     arrive sends NAMED_VALUE_FLOAT HXL_FPS (accepted frames/s) and HXL_RUNS (runs/s).
 --
 -- Facts this relies on (checked on ArduCopter 4.7 SITL):
@@ -38,7 +38,8 @@ local QUEUE_LEN = 25            -- mavlink:init clamps the queue to 25 frames
 local RUN_MS = 1                -- reschedule; the scheduler makes it ~5 ms (~210 runs/s)
 local IDLE_RUN_MS = 100         -- while HXL_ENABLE = 0
 local CONFIG_MS = 1000          -- re-read parameters and the channel map this often
-local REJECT_TEXT_MS = 5000     -- at most one rejection text per this many ms
+local REJECT_TEXT_MS = 5000     -- at most one rejection text per reason per this many ms
+local TEXT_MAX = 50             -- STATUSTEXT carries 50 characters; longer ones arrive split
 local STATS_MS = 1000
 
 local MAV_SEVERITY_CRITICAL = 2
@@ -71,7 +72,7 @@ local function elapsed_ms(now, since)
 end
 
 local function text(severity, msg)
-  gcs:send_text(severity, "hexlink: " .. msg)
+  gcs:send_text(severity, string.sub("hexlink: " .. msg, 1, TEXT_MAX))
 end
 
 local function param_or(name, default)
@@ -101,15 +102,14 @@ local function read_config(now)
   cfg.pwm_max = param_or("MOT_PWM_MAX", 0)
   cfg.problem = nil
   if not (cfg.pwm_min >= 800 and cfg.pwm_max <= 2200 and cfg.pwm_min < cfg.pwm_max) then
-    cfg.problem = string.format("MOT_PWM_MIN/MAX %d/%d unusable (need 800 <= min < max <= 2200)",
+    cfg.problem = string.format("MOT_PWM_MIN/MAX %d/%d bad",
       math.floor(cfg.pwm_min), math.floor(cfg.pwm_max))
   end
   local chans = {}
   for i = 1, N_MOTORS do
     local chan = SRV_Channels:find_channel(MOTOR1_FUNCTION + i - 1)
     if chan == nil then
-      cfg.problem = cfg.problem or string.format("no output has SERVOn_FUNCTION %d (Motor%d)",
-        MOTOR1_FUNCTION + i - 1, i)
+      cfg.problem = cfg.problem or string.format("no output is Motor%d (%d)", i, MOTOR1_FUNCTION + i - 1)
     end
     chans[i] = chan
   end
@@ -121,22 +121,25 @@ end
 local passing = false       -- overrides being written
 local latched = false       -- timed out with LAND: no passing until disarmed
 local last_frame_at = nil   -- millis of the newest accepted frame
-local last_reject_text_at = nil
-local rejects_since_text = 0
+local reject_text_at = {}   -- reason -> millis of its last text
+local rejects_since_text = {}
 local problem_said = nil
 local stats_at = nil
 local frames_in_window, runs_in_window = 0, 0
 
-local function reject(now, why)
-  rejects_since_text = rejects_since_text + 1
-  if last_reject_text_at == nil or elapsed_ms(now, last_reject_text_at) >= REJECT_TEXT_MS then
+-- a rejected frame: one text per reason per REJECT_TEXT_MS, "+N" = frames since the last text
+local function reject(now, reason, sysid, compid, detail)
+  local n = (rejects_since_text[reason] or 0) + 1
+  rejects_since_text[reason] = n
+  local last = reject_text_at[reason]
+  if last == nil or elapsed_ms(now, last) >= REJECT_TEXT_MS then
     local more = ""
-    if rejects_since_text > 1 then
-      more = string.format(" (%d rejected)", rejects_since_text)
+    if n > 1 then
+      more = string.format(" +%d", n - 1)
     end
-    text(MAV_SEVERITY_WARNING, "ignored " .. why .. more)
-    last_reject_text_at = now
-    rejects_since_text = 0
+    text(MAV_SEVERITY_WARNING, string.format("ignored %d/%d: %s%s", sysid, compid, detail, more))
+    reject_text_at[reason] = now
+    rejects_since_text[reason] = 0
   end
 end
 
@@ -154,8 +157,7 @@ local function decode(now, msg)
     return nil
   end
   if sysid ~= cfg.sysid or compid ~= cfg.compid then
-    reject(now, string.format("frame from %d/%d (HXL_SYSID/COMPID %d/%d)",
-      sysid, compid, cfg.sysid, cfg.compid))
+    reject(now, "sender", sysid, compid, "not HXL_SYSID/COMPID")
     return nil
   end
   -- payload: exactly `len` bytes (the struct may carry more), zero-padded back to full length
@@ -165,12 +167,11 @@ local function decode(now, msg)
   local c1, c2, c3, c4, c5, c6, _, _, group, tsys, tcomp =
     string.unpack("<ffffffffBBB", payload, CONTROLS_OFFSET)
   if tsys ~= cfg.own_sysid or (tcomp ~= 1 and tcomp ~= 0) then
-    reject(now, string.format("frame from %d/%d to %d/%d (this vehicle is %d/1)",
-      sysid, compid, tsys, tcomp, cfg.own_sysid))
+    reject(now, "target", sysid, compid, string.format("target %d/%d", tsys, tcomp))
     return nil
   end
   if group ~= 0 then
-    reject(now, string.format("frame from %d/%d for group %d (need 0)", sysid, compid, group))
+    reject(now, "group", sysid, compid, string.format("group %d", group))
     return nil
   end
   local controls = { c1, c2, c3, c4, c5, c6 }
@@ -179,7 +180,7 @@ local function decode(now, msg)
     -- frame would tip the vehicle); the last good outputs hold until HXL_TIMEOUT_MS, then the
     -- timeout action runs. NaN never reaches an output.
     if not is_finite(controls[i]) then
-      reject(now, string.format("frame from %d/%d with non-finite control %d", sysid, compid, i - 1))
+      reject(now, "finite", sysid, compid, string.format("control %d not finite", i - 1))
       return nil
     end
   end
@@ -204,11 +205,11 @@ local function timeout_action(now, silent_ms)
       text(MAV_SEVERITY_CRITICAL, string.format("no frame for %d ms: LAND", silent_ms))
       latched = true
     else
-      text(MAV_SEVERITY_CRITICAL, string.format("no frame for %d ms: LAND refused, disarming", silent_ms))
+      text(MAV_SEVERITY_CRITICAL, string.format("no frame for %d ms: LAND failed, disarm", silent_ms))
       arming:disarm()
     end
   else
-    text(MAV_SEVERITY_CRITICAL, string.format("no frame for %d ms: outputs back to ArduPilot", silent_ms))
+    text(MAV_SEVERITY_CRITICAL, string.format("no frame for %d ms: outputs to ArduPilot", silent_ms))
   end
 end
 
@@ -265,7 +266,7 @@ local function update()
       for i = 1, N_MOTORS do
         where[i] = tostring(cfg.chans[i] + 1)
       end
-      text(MAV_SEVERITY_INFO, string.format("passing %d/%d to Motor1-6 on SERVO %s",
+      text(MAV_SEVERITY_INFO, string.format("passing %d/%d on SERVO%s",
         cfg.sysid, cfg.compid, table.concat(where, ",")))
     end
   end

@@ -1,7 +1,7 @@
 """Flights shared by the integration tests: one lockstep mission per airframe and plant.
 
 Each flight runs the real daemon (``hexlink run`` subprocess) against the real simulator over
-loopback UDP, flying hexlink.demo's standard mission; the tests assert on its trace.
+loopback UDP, flying sitl.demo's standard mission; the tests assert on its trace.
 """
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from hexlink import demo
-from hexlink.mission import Mission
+from sitl import demo
+from sitl.mission import Mission
 
 ROOT = Path(__file__).resolve().parents[2]
 AIRFRAMES = {"patent-hex": ROOT / "config" / "patent-hex.toml", "tilted-hex": ROOT / "config" / "tilted-hex.toml"}

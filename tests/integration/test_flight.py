@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from hexlink import demo
-from hexlink.frames import DOF_INDEX, euler_to_quat, quat_to_rotmat
+from sitl import demo
+from hexlink.core.frames import DOF_INDEX, euler_to_quat, quat_to_rotmat
 
 pytestmark = pytest.mark.integration
 

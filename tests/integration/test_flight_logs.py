@@ -1,7 +1,7 @@
 """Flight logs of a real flight: the daemon's .tlog read by pymavlink, the per-tick log, and
 ``hexlink plot`` drawing PNGs from both.
 
-One standard-mission flight (hexlink.demo's script, lockstep simulator, ``hexlink run``
+One standard-mission flight (sitl.demo's script, lockstep simulator, ``hexlink run``
 subprocess) with ``logging.tlog_path`` and ``logging.tick_log_path`` set; the ground station
 also walks the parameter protocol (list, read, an accepted set, a refused set) mid-flight, so
 the tlog holds every message type of INTERFACE.md that a flight uses.
@@ -15,10 +15,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hexlink import cli, demo
-from hexlink.mavlink import dialect as mav
-from hexlink.mission import Mission
-from hexlink.ticklog import read_tick_log
+from hexlink import cli
+from sitl import demo
+from hexlink.link.codec import dialect as mav
+from sitl.mission import Mission
+from hexlink.service.ticklog import read_tick_log
 
 from .conftest import AIRFRAMES, OVERRIDES
 

@@ -2,7 +2,7 @@
 ../shared/spec/INTERFACE.md "Ground-station link", MAVLINK-NOTES.md).
 
 The real daemon (``hexlink run`` subprocess) against the lockstep simulator with a scripted
-ground station (:class:`~hexlink.mission.Mission`), plus one test that plays the vehicle itself
+ground station (:class:`~sitl.mission.Mission`), plus one test that plays the vehicle itself
 with ODOMETRY datagrams. Normal protocol only: hostile or semantically bad input (NaN, geofence,
 bad PARAM_SET, wrong targets, signing) is covered in tests/test_robust*.py and test_signing.py.
 """
@@ -20,10 +20,10 @@ import numpy as np
 import pytest
 import tomli_w
 
-from hexlink import params as paramtable
-from hexlink.mavlink import Codec, dialect as mav
-from hexlink.mission import GCS_COMPONENT, GCS_SYSTEM, Mission, free_udp_port
-from hexlink.transport import UdpLink
+from hexlink.link import params as paramtable
+from hexlink.link.codec import Codec, dialect as mav
+from sitl.mission import GCS_COMPONENT, GCS_SYSTEM, Mission, free_udp_port
+from hexlink.service.transport import UdpLink
 
 from .conftest import AIRFRAMES, OVERRIDES
 

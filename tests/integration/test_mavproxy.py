@@ -26,7 +26,7 @@ from pathlib import Path
 
 import pytest
 
-from hexlink.mission import Mission, free_udp_port
+from sitl.mission import Mission, free_udp_port
 
 from .conftest import AIRFRAMES, OVERRIDES
 

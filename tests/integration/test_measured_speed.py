@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hexlink.mission import Mission
+from sitl.mission import Mission
 
 from .conftest import AIRFRAMES
 

@@ -13,8 +13,8 @@ import math
 import numpy as np
 import pytest
 
-from hexlink.mission import Mission
-from hexlink.ticklog import read_tick_log
+from sitl.mission import Mission
+from hexlink.service.ticklog import read_tick_log
 
 from .conftest import AIRFRAMES
 

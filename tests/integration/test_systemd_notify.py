@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pytest
 
-from hexlink.mavlink import Codec
+from hexlink.link.codec import Codec
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / "config" / "patent-hex.toml"

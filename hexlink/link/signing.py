@@ -41,7 +41,7 @@ from pathlib import Path
 
 from hexlink.config import SigningConfig
 from hexlink.errors import ConfigError
-from hexlink.mavlink import Codec
+from hexlink.link.codec import Codec
 
 KEY_BYTES = 32
 SIGNATURE_BLOCK_BYTES = 13

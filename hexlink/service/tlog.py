@@ -23,7 +23,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import BinaryIO
 
-from hexlink.mavlink import Codec, dialect
+from hexlink.link.codec import Codec, dialect
 
 _TS = struct.Struct(">Q")
 #: Flush the file at least this often (in the records' own time) so a crash loses little.

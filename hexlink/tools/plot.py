@@ -1,11 +1,11 @@
 """``hexlink plot LOG --out DIR``: PNG plots from a per-tick CSV log or a ``.tlog``.
 
-From a tick log (:mod:`hexlink.ticklog`):
+From a tick log (:mod:`hexlink.service.ticklog`):
   ``dofs.png`` each DOF against its setpoint (angles in degrees), ``wrench.png`` U and ΔU,
   ``rotors.png`` rotor speeds with Ω_min / Ω_max (from the log's header or the arguments),
   ``saturation.png`` the saturation flag and the per-channel scale factors.
 
-From a ``.tlog`` (:mod:`hexlink.tlog`), whatever it holds:
+From a ``.tlog`` (:mod:`hexlink.service.tlog`), whatever it holds:
   ``messages.png`` message counts by type (always), ``dofs.png`` LOCAL_POSITION_NED and
   ATTITUDE_QUATERNION (as Euler angles) against SET_POSITION_TARGET_LOCAL_NED /
   SET_ATTITUDE_TARGET setpoints, ``rotors.png`` ACTUATOR_OUTPUT_STATUS rotor speeds (and
@@ -24,9 +24,9 @@ from typing import Any
 
 import numpy as np
 
-from hexlink.frames import DOF_NAMES, quat_to_euler
-from hexlink.ticklog import TickLog, TickLogError, looks_like_tick_log, read_tick_log
-from hexlink.tlog import TlogError, looks_like_tlog, read_tlog
+from hexlink.core.frames import DOF_NAMES, quat_to_euler
+from hexlink.service.ticklog import TickLog, TickLogError, looks_like_tick_log, read_tick_log
+from hexlink.service.tlog import TlogError, looks_like_tlog, read_tlog
 
 EXIT_OK = 0
 EXIT_BAD_LOG = 2

@@ -1,6 +1,6 @@
 """Vehicle geometry → effectiveness matrices (pure numpy; no I/O, no logging).
 
-Conventions (INTERFACE.md, :mod:`hexlink.frames`): body frame FRD; rows in the patent's DOF
+Conventions (INTERFACE.md, :mod:`hexlink.core.frames`): body frame FRD; rows in the patent's DOF
 order x, y, z, θ (pitch = moment about body y), φ (roll = moment about body x), ψ (yaw = moment
 about body z); columns rotors 1..6 in output order.
 
@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Sequence
 import numpy as np
 
 from hexlink.errors import GeometryError
-from hexlink.frames import DOF_NAMES, GRAVITY_M_S2
+from hexlink.core.frames import DOF_NAMES, GRAVITY_M_S2
 
 if TYPE_CHECKING:  # pragma: no cover
     from hexlink.config import VehicleConfig

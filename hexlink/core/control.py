@@ -35,7 +35,7 @@ from typing import NamedTuple, Sequence
 import numpy as np
 
 from hexlink.config import AxisGains, ControlConfig
-from hexlink.frames import (
+from hexlink.core.frames import (
     DOF_NAMES,
     GRAVITY_M_S2,
     GRAVITY_NED,

@@ -26,9 +26,9 @@ import numpy as np
 import tomli_w
 
 from hexlink.config import ScenarioConfig, config_from_dict
-from hexlink.frames import euler_to_quat, quat_to_euler
-from hexlink.mavlink import Codec, dialect as mav
-from hexlink.transport import UdpLink
+from hexlink.core.frames import euler_to_quat, quat_to_euler
+from hexlink.link.codec import Codec, dialect as mav
+from hexlink.service.transport import UdpLink
 
 GCS_SYSTEM, GCS_COMPONENT = 255, 190
 POSITION_ONLY_MASK = 2552 | 1024  # ignore velocity, acceleration, force, yaw, yaw rate

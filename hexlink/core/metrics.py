@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hexlink.frames import DOF_NAMES
+from hexlink.core.frames import DOF_NAMES
 
 
 @dataclass(frozen=True)

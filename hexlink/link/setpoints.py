@@ -10,8 +10,8 @@ import math
 from dataclasses import replace
 
 from hexlink.config import GeofenceConfig
-from hexlink.control import Setpoint
-from hexlink.frames import quat_to_euler
+from hexlink.core.control import Setpoint
+from hexlink.core.frames import quat_to_euler
 
 MAV_FRAME_LOCAL_NED = 1
 POS_IGNORE_X, POS_IGNORE_Y, POS_IGNORE_Z = 1, 2, 4

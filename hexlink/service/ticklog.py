@@ -26,7 +26,7 @@ from typing import IO, Any
 
 import numpy as np
 
-from hexlink.frames import DOF_NAMES
+from hexlink.core.frames import DOF_NAMES
 
 #: Units of the six DOFs for positions/angles and for forces/moments.
 _POS_UNITS = ("m", "m", "m", "rad", "rad", "rad")

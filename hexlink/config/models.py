@@ -18,8 +18,9 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from hexlink.config.link_url import parse_link_url, parse_udp_url
 from hexlink.errors import ConfigError
-from hexlink.frames import DOF_NAMES
+from hexlink.core.frames import DOF_NAMES
 
 DofName = Literal["x", "y", "z", "pitch", "roll", "yaw"]
 
@@ -324,7 +325,7 @@ class LinkConfig(Frozen):
     @field_validator("vehicle_url", "gcs_url")
     @classmethod
     def _url(cls, v: str) -> str:
-        parse_udp_url(v)
+        parse_link_url(v)  # every link form: UDP, TCP, serial (hexlink.config.link_url)
         return v
 
     @field_validator("gcs_system_ids")
@@ -438,6 +439,46 @@ class ScenarioConfig(Frozen):
         return _each_in(v, -180.0, 180.0, "initial_euler_deg", "deg")
 
 
+class ArduPilotJsonConfig(Frozen):
+    """``hexlink-sitl --ardupilot-json``: the simulator as ArduPilot SITL's physics (JSON interface).
+
+    ArduPilot sends PWM (µs) per output channel; rotor i's speed command is
+    ``clamp((pwm − pwm_min_us) / (pwm_max_us − pwm_min_us), 0, 1) · omega_max_rad_s`` from
+    channel ``rotor_channels[i]`` (pwm 0 = no output = 0). Use the numbers of the bridge
+    script's MOT_PWM_MIN / MOT_PWM_MAX and SERVOn_FUNCTION.
+    """
+
+    listen_url: str = F("udpin:127.0.0.1:9002", "-", "where ArduPilot's servo packets arrive (udpin:HOST:PORT; SITL instance -I n sends to 9002 + 10·n); answers go back to the sender")
+    rotor_channels: tuple[int, int, int, int, int, int] = F(
+        (1, 2, 3, 4, 5, 6), "-", "PWM output channel (1-based, SERVOn) driving rotor 1..6, rotor 1 first; each in [1, 32], all different"
+    )
+    pwm_min_us: int = F(1000, "µs", "PWM of rotor speed 0 (the bridge's MOT_PWM_MIN)", ge=500, le=2500)
+    pwm_max_us: int = F(2000, "µs", "PWM of omega_max_rad_s (the bridge's MOT_PWM_MAX)", ge=500, le=2500)
+
+    @field_validator("listen_url")
+    @classmethod
+    def _url(cls, v: str) -> str:
+        mode, _, _ = parse_udp_url(v)
+        if mode != "udpin":
+            raise ValueError(f"{v!r}: the JSON face listens: give udpin:HOST:PORT")
+        return v
+
+    @field_validator("rotor_channels")
+    @classmethod
+    def _channels(cls, v: tuple[int, ...]) -> tuple[int, ...]:
+        if any(not (1 <= c <= 32) for c in v):
+            raise ValueError("each channel must lie in [1, 32]")
+        if len(set(v)) != len(v):
+            raise ValueError("each rotor needs its own channel")
+        return v
+
+    @model_validator(mode="after")
+    def _range(self) -> "ArduPilotJsonConfig":
+        if self.pwm_min_us >= self.pwm_max_us:
+            raise ValueError("pwm_max_us: must be above pwm_min_us")
+        return self
+
+
 class SimConfig(Frozen):
     """The bundled simulator."""
 
@@ -457,6 +498,7 @@ class SimConfig(Frozen):
     seed: int = F(0, "-", "random seed for noise and gusts", ge=0, le=2**32 - 1)
     esc_telemetry: bool = F(False, "-", "also send measured rotor speeds as ESC_TELEMETRY_1_TO_4 / 5_TO_8")
     scenario: ScenarioConfig = F(ScenarioConfig(), "-", "initial state, faults, mismatch")
+    ardupilot_json: ArduPilotJsonConfig = F(ArduPilotJsonConfig(), "-", "ArduPilot SITL JSON physics face (hexlink-sitl --ardupilot-json)")
 
     @field_validator("listen_url")
     @classmethod
@@ -485,21 +527,6 @@ class Config(Frozen):
     signing: SigningConfig = F(SigningConfig(), "-", "MAVLink 2 signing")
     logging: LoggingConfig = F(LoggingConfig(), "-", "logs")
     sim: SimConfig = F(SimConfig(), "-", "bundled simulator")
-
-
-def parse_udp_url(url: str) -> tuple[str, str, int]:
-    """Split ``udpout:HOST:PORT`` / ``udpin:HOST:PORT`` into (mode, host, port)."""
-    parts = url.split(":")
-    if len(parts) != 3 or parts[0] not in ("udpin", "udpout"):
-        raise ValueError(f"{url!r} is not udpin:HOST:PORT or udpout:HOST:PORT")
-    mode, host, port_s = parts
-    try:
-        port = int(port_s)
-    except ValueError:
-        raise ValueError(f"{url!r}: port {port_s!r} is not a number") from None
-    if not host or not (0 < port < 65536):
-        raise ValueError(f"{url!r}: host empty or port outside 1..65535")
-    return mode, host, port
 
 
 def _field_path(loc: tuple[Any, ...]) -> str:
@@ -558,3 +585,28 @@ def load_scenario(path: str | Path) -> ScenarioConfig:
     except ValidationError as exc:
         err = exc.errors()[0]
         raise ConfigError(p, _field_path(("scenario", *err["loc"])), err["msg"].removeprefix("Value error, ")) from None
+
+__all__ = [
+    "Frozen",
+    "RotorConfig",
+    "PresetConfig",
+    "VehicleConfig",
+    "DecouplerConfig",
+    "AxisGains",
+    "ControlConfig",
+    "LinkConfig",
+    "FailsafeConfig",
+    "GeofenceConfig",
+    "SigningConfig",
+    "LoggingConfig",
+    "RotorFault",
+    "MismatchConfig",
+    "ScenarioConfig",
+    "ArduPilotJsonConfig",
+    "SimConfig",
+    "Config",
+    "parse_udp_url",
+    "config_from_dict",
+    "load_config",
+    "load_scenario",
+]

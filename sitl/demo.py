@@ -27,8 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hexlink.frames import DOF_INDEX
-from hexlink.metrics import StepMetrics, step_metrics
+from hexlink.core.frames import DOF_INDEX
+from hexlink.core.metrics import StepMetrics, step_metrics
 
 #: The patent's airframe: beside the package in a checkout (editable install), else ./config.
 DEFAULT_CONFIG = next((p for p in (Path(__file__).resolve().parent.parent / "config" / "patent-hex.toml",
@@ -62,7 +62,7 @@ HOVER_POINT = (1.0, 1.0, -3.0)
 
 
 def script(m) -> None:
-    """Schedule the standard mission on a :class:`hexlink.mission.Mission`."""
+    """Schedule the standard mission on a :class:`sitl.mission.Mission`."""
     x, y, z = HOVER_POINT
     m.arm(0.5)
     m.goto(1.0, 0.0, 0.0, -2.0)
@@ -132,7 +132,7 @@ def _plot_trace(trace, out_dir: Path, omega_min: float, omega_max: float, title:
 
 
 def run_demo(args: argparse.Namespace) -> int:
-    from hexlink.mission import Mission
+    from sitl.mission import Mission
 
     config = Path(args.config) if args.config else DEFAULT_CONFIG
     out = Path(args.out)

@@ -31,7 +31,7 @@ FAILSAFE                ``stop``: no command at all (the flight controller's own
 
 Hostile input (issue 6; tests in tests/test_robust*.py and tests/test_signing.py):
 
-- Every datagram is decoded on its own (:class:`~hexlink.mavlink.Codec`); junk, truncated,
+- Every datagram is decoded on its own (:class:`~hexlink.link.codec.Codec`); junk, truncated,
   bit-flipped and oversize datagrams are counted and dropped, never fatal.
 - On a ``udpout`` link (the default for both) only datagrams from the address we send to are
   read (``link.peer_address_only``); others are counted as ``foreign_address``.
@@ -42,7 +42,7 @@ Hostile input (issue 6; tests in tests/test_robust*.py and tests/test_signing.py
   not an error, and answering it would let anyone make us flood the ground station.
 - Bad demands (NaN, ±inf, outside the geofence, unsupported frame, bad parameter) are
   rejected with a STATUSTEXT and change nothing.
-- Signing (:mod:`hexlink.signing`): with a key configured, outgoing ground-station messages
+- Signing (:mod:`hexlink.link.signing`): with a key configured, outgoing ground-station messages
   are signed and incoming signed ones verified (verify first, then the stream's timestamp —
   a forged future timestamp cannot lock the ground station out). With
   ``signing.required``, unsigned messages are dropped too (HEARTBEAT allowed if
@@ -65,9 +65,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from hexlink import params as paramtable
+from hexlink.link import params as paramtable
 from hexlink.config import Config, load_config
-from hexlink.control import (
+from hexlink.core.control import (
     ControllerState,
     ControlParams,
     Feedback,
@@ -75,14 +75,14 @@ from hexlink.control import (
     controller_step,
     initial_state as controller_initial_state,
 )
-from hexlink.decoupler import DecouplerState, build_decoupler, decoupler_step, initial_state as decoupler_initial_state
+from hexlink.core.decoupler import DecouplerState, build_decoupler, decoupler_step, initial_state as decoupler_initial_state
 from hexlink.errors import ConfigError, HexlinkError
-from hexlink.frames import quat_to_euler
-from hexlink.mavlink import Codec, dialect as mav
-from hexlink.setpoints import attitude_target, position_target
-from hexlink import signing
-from hexlink.sdnotify import watchdog_interval_s
-from hexlink.transport import UdpLink
+from hexlink.core.frames import quat_to_euler
+from hexlink.link.codec import Codec, dialect as mav
+from hexlink.link.setpoints import attitude_target, position_target
+from hexlink.link import signing
+from hexlink.service.sdnotify import watchdog_interval_s
+from hexlink.service.transport import UdpLink
 
 log = logging.getLogger("hexlink.daemon")
 
@@ -656,11 +656,11 @@ def run_from_args(args: argparse.Namespace) -> int:
     import contextlib
     import os
 
-    from hexlink.health import ENV_HEALTH_FILE, HealthBeat
-    from hexlink.logs import flush_suppressed, setup_logging
-    from hexlink.sdnotify import Notifier
-    from hexlink.ticklog import TickLogWriter
-    from hexlink.tlog import TlogWriter, expand_log_path
+    from hexlink.service.health import ENV_HEALTH_FILE, HealthBeat
+    from hexlink.service.logs import flush_suppressed, setup_logging
+    from hexlink.service.sdnotify import Notifier
+    from hexlink.service.ticklog import TickLogWriter
+    from hexlink.service.tlog import TlogWriter, expand_log_path
 
     cfg = load_config(args.config)
     lc = cfg.logging

@@ -10,8 +10,8 @@ from __future__ import annotations
 import math
 
 from hexlink.config import AxisGains
-from hexlink.control import ControlParams
-from hexlink.frames import DOF_NAMES
+from hexlink.core.control import ControlParams
+from hexlink.core.frames import DOF_NAMES
 
 AXES = ("X", "Y", "Z", "PITCH", "ROLL", "YAW")  # DOF order
 GAINS = {"KP": "kp", "KI": "ki", "KD": "kd"}
@@ -54,6 +54,13 @@ def set_value(params: ControlParams, name: str, value: float, param_type: int
         return params, f"param {name} outside [{lo:g}, {hi:g}]"
     dof, field = _locate(name)
     return params.with_gain(dof, **{field: float(value)}), None
+
+
+def param_id(raw: bytes | str) -> str:
+    """PARAM_*'s 16-character id as a name (NUL padding and spaces removed)."""
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", "replace")
+    return raw.split("\x00", 1)[0].strip()
 
 
 def index_of(name: str) -> int:

@@ -1,6 +1,6 @@
 """``hexlink inspect``: the frame report (B, M_rel, M_co, Map, ξ̂_j, hover and margins).
 
-All numbers come from :mod:`hexlink.geometry` and :func:`hexlink.decoupler.build_decoupler`;
+All numbers come from :mod:`hexlink.core.geometry` and :func:`hexlink.decoupler.build_decoupler`;
 this module only formats them (text or one JSON object) and writes to ``out``.
 
 Angles: ``max_hover_pitch_deg`` / ``max_hover_roll_deg`` are the largest static tilt that can
@@ -17,9 +17,9 @@ from typing import IO, Any
 
 import numpy as np
 
-from hexlink import geometry
-from hexlink.decoupler import build_decoupler
-from hexlink.frames import DOF_NAMES, GRAVITY_M_S2
+from hexlink.core import geometry
+from hexlink.core.decoupler import build_decoupler
+from hexlink.core.frames import DOF_NAMES, GRAVITY_M_S2
 
 #: Yaw authority below this fraction of the smaller pitch/roll authority is reported as weak.
 WEAK_YAW_FRACTION = 0.25

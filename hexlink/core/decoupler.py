@@ -8,7 +8,7 @@ AIV definition, or hand-given), 103 Map = M_co·M_rel, 104 the six reduced 5×6 
 
 Units: Ω in rad/s, Ω² in rad²/s²; U in the patent's DOF order x, y, z (N, body FRD force),
 pitch, roll, yaw (N·m, moments about body y, x, z). With ``source = "derived"`` Map equals the
-physical effectiveness matrix B of :mod:`hexlink.geometry`.
+physical effectiveness matrix B of :mod:`hexlink.core.geometry`.
 
 Decisions the patent leaves open (documented here, tested in tests/test_decoupler.py):
 
@@ -62,9 +62,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from hexlink import geometry
+from hexlink.core import geometry
 from hexlink.errors import GeometryError
-from hexlink.frames import DOF_INDEX, DOF_NAMES
+from hexlink.core.frames import DOF_INDEX, DOF_NAMES
 
 if TYPE_CHECKING:  # pragma: no cover
     from hexlink.config import DecouplerConfig, VehicleConfig

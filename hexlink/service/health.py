@@ -108,7 +108,7 @@ def add_arguments(parser) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m hexlink.health [--file F] [--max-age S]``: the same check without cli.py."""
+    """``python -m hexlink.service.health [--file F] [--max-age S]``: the same check without cli.py."""
     import argparse
 
     p = argparse.ArgumentParser(prog="hexlink health", description="exit 0 when the control loop touched its heartbeat file recently")

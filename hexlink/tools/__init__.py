@@ -1,0 +1,2 @@
+"""Offline tools that never run on the control path: ``hexlink inspect`` (report) and
+``hexlink plot``."""
