@@ -31,8 +31,8 @@ from __future__ import annotations
 import logging
 import math
 import socket
+from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Iterator
 
 from hexlink.config.link_url import parse_udp_url
 from hexlink.errors import HexlinkError
@@ -143,7 +143,7 @@ class UdpLink:
     def received(self) -> int:
         return self.counters.chunks_in
 
-    def __enter__(self) -> "UdpLink":
+    def __enter__(self) -> UdpLink:
         try:
             fam, addr = resolve(self.host, self.port, passive=self.mode == "udpin")
         except OSError as exc:
