@@ -2,6 +2,7 @@
 
     hexlink-sitl --config FILE [--listen URL] [--lockstep] [--scenario FILE] [--log FILE] [--duration S]
     hexlink-sitl --config FILE --ardupilot-json [udpin:HOST:PORT] [--scenario FILE] [--log FILE] [--duration S]
+    hexlink-sitl --config FILE --px4 [tcp:HOST:PORT] [--scenario FILE] [--log FILE] [--duration S]
 
 ``--listen`` overrides ``sim.listen_url`` (default udpin:127.0.0.1:14560); ``--lockstep``
 turns lockstep on (``sim.lockstep`` otherwise); ``--scenario`` replaces ``[sim.scenario]``;
@@ -9,6 +10,8 @@ turns lockstep on (``sim.lockstep`` otherwise); ``--scenario`` replaces ``[sim.s
 that much simulated time. ``--ardupilot-json`` serves ArduPilot SITL's JSON physics interface
 instead of the MAVLink face (``sitl.ardupilot_json``; default ``sim.ardupilot_json.listen_url``,
 udpin:127.0.0.1:9002; always lockstep with ArduPilot's servo packets; ``--log`` one row per frame).
+``--px4`` is PX4 SITL's physics (``sitl.px4_face``: simulator_mavlink over TCP, PX4 connects;
+default tcp:127.0.0.1:4560; lockstep, one period per HIL_ACTUATOR_CONTROLS).
 
 Exit codes: 0 done or stopped by SIGINT/SIGTERM, 2 bad usage or configuration (one line on
 stderr: ``FILE: FIELD: problem``), 1 runtime failure (e.g. the port is taken).
@@ -38,6 +41,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, help="stop after this much simulated time, s")
     p.add_argument("--ardupilot-json", nargs="?", const="", default=None, metavar="URL",
                    help="be ArduPilot SITL's physics (JSON interface) on udpin:HOST:PORT; default sim.ardupilot_json.listen_url")
+    p.add_argument("--px4", nargs="?", const="tcp:127.0.0.1:4560", default=None, metavar="URL",
+                   help="be PX4 SITL's physics (simulator_mavlink) listening on tcp:HOST:PORT; default tcp:127.0.0.1:4560")
     return p
 
 
@@ -68,12 +73,25 @@ def _main(argv: list[str] | None) -> int:
             parser.error(f"--ardupilot-json: {exc}")
     if args.ardupilot_json is not None and (args.listen or args.lockstep):
         parser.error("--ardupilot-json replaces the MAVLink face: no --listen / --lockstep with it")
+    if args.px4 is not None:
+        from sitl.px4_face import parse_tcp_url
+
+        try:
+            px4_host, px4_port = parse_tcp_url(args.px4)
+        except ValueError as exc:
+            parser.error(f"--px4: {exc}")
+        if args.listen or args.lockstep or args.ardupilot_json is not None:
+            parser.error("--px4 replaces the MAVLink face: no --listen / --lockstep / --ardupilot-json with it")
     if args.duration is not None and not (0 < args.duration < float("inf")):
         parser.error("--duration must be a positive number of seconds")
     try:
         cfg = load_config(args.config)
         scenario = load_scenario(args.scenario) if args.scenario else None
-        if args.ardupilot_json is not None:
+        if args.px4 is not None:
+            from sitl.px4_face import Px4Face
+
+            server = Px4Face(cfg, px4_host, px4_port, scenario=scenario, log_path=args.log, source=args.config)
+        elif args.ardupilot_json is not None:
             from sitl.ardupilot_json import ArduPilotJsonServer, ArduPilotJsonSim
 
             sim = ArduPilotJsonSim(cfg, scenario, source=args.config)
