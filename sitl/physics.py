@@ -7,20 +7,18 @@ State (13 floats, a tuple)::
     qw, qx, qy, qz   attitude, unit quaternion body FRD → NED (hexlink.core.frames convention)
     p, q, r          body rates, FRD, rad/s
 
-Rotor speeds Ω (rad/s, six floats, rotor 1 first) are kept apart from the rigid-body state:
-with a constant command over one step the first-order motor lag has the exact solution
-``Ω(s) = Ω_c + (Ω_0 − Ω_c)·e^{−s/τ}``, which RK4 evaluates at its stage times. The rotor is
-therefore integrated exactly (also for τ = 0 or τ ≪ dt, where an RK4 state would be stiff)
-and the body to fourth order.
+Rotor speeds Ω (rad/s, six floats, rotor 1 first) are kept apart from the rigid-body state and
+follow the command with the exact solution of the first-order lag over each step,
+``Ω(s) = Ω_c + (Ω_0 − Ω_c)·e^{−s/τ}``, evaluated at RK4's stage times; the body is RK4.
 
-Rotor model (INTERFACE.md): rotor i with unit thrust direction n_i (body FRD), hub position
-p_i, spin s_i (+1 ccw seen from above, −1 cw) and efficiency η_i (faults) gives, body FRD,
+Rotor model (docs/interface.md "Frames and units"): rotor i with unit thrust direction n_i
+(body FRD), hub position p_i, spin s_i (+1 ccw seen from above, −1 cw) and efficiency η_i
+(faults) gives, body FRD,
 
     force  F_i = η_i·k1·Ω_i²·n_i
     moment M_i = η_i·(p_i × k1·Ω_i²·n_i − s_i·k2·Ω_i²·n_i)
 
-This is computed rotor by rotor here; the simulator deliberately does not use
-``hexlink.core.geometry`` / ``hexlink.core.decoupler`` so that the two code paths check each other.
+Computed rotor by rotor here, without ``hexlink.core.geometry`` / ``hexlink.core.decoupler``.
 
 Rigid body: ``m·dv/dt = m·g_ned + R·ΣF_i + F_drag``, ``J·dω/dt = ΣM_i + M_drag − ω × Jω``
 (J diagonal, principal axes = body axes), ``dq/dt = ½·q ⊗ (0, ω)``. Linear drag on the
@@ -29,13 +27,13 @@ air-relative velocity ``F_drag = −c_v·(v − wind)`` (NED) and ``M_drag = −
 Ground: flat, at z = 0 (NED, z down). The vehicle is *resting* when it is at or below z = 0,
 not moving up, and the net vertical force (gravity + thrust + drag) does not lift it. A resting
 vehicle is held exactly: z = 0, velocity and rates zero, roll and pitch levelled (the legs stand
-on flat ground; yaw is kept) — no integration happens, so it cannot sink, slide, drift or
-bounce. It leaves the ground on the first step the net force points up. An airborne step that
-ends below ground is clamped to z = 0 with the downward velocity removed (inelastic touchdown).
+on flat ground; yaw is kept), without integration. It leaves the ground on the first step the
+net force points up. An airborne step that ends below ground is clamped to z = 0 with the
+downward velocity removed (inelastic touchdown).
 
-Plain floats and ``math`` rather than numpy: for 13-element vectors this is several times faster.
-The rotation matrix written out below is the one of :func:`hexlink.core.frames.quat_to_rotmat`
-(the tests check they agree).
+Plain floats and ``math``, not numpy. The rotation matrix written out below is the one of
+:func:`hexlink.core.frames.quat_to_rotmat` (the tests check they agree). Why a second code path,
+exact motor lag and plain floats, and the measured speed: docs/design-notes.md ("sitl/physics.py").
 """
 
 from __future__ import annotations

@@ -10,48 +10,22 @@ Units: Ω in rad/s, Ω² in rad²/s²; U in the patent's DOF order x, y, z (N, b
 pitch, roll, yaw (N·m, moments about body y, x, z). With ``source = "derived"`` Map equals the
 physical effectiveness matrix B of :mod:`hexlink.core.geometry`.
 
-Decisions the patent leaves open (documented here, tested in tests/test_decoupler.py):
+State: Ω²(0) = Ω²_hover (Map·Ω² = U_hover); after every tick U(t1) = Map·Ω²_cmd, the wrench
+actually commanded (``DecouplerOutput.u_achieved``). Ω²(t) in module 110 is the last command
+(``omega2_now=None``) or the measured squared speeds (``speed_source = "measured"``; then U(t1) is
+the previous demand and the stream is anchored once, at take-off, by
+``initial_state(model, omega2=measured²)``).
 
-* **Base speed.** The state starts at the hover anchor: Ω²(0) = Ω²_hover solving
-  Map·Ω² = U_hover (level-hover body wrench), and U(t1) = Map·Ω²_hover.
-* **Anchoring (back-calculation).** After every tick the stored U(t1) is the wrench actually
-  commanded, U(t1) := Map·Ω²_cmd (``DecouplerOutput.u_achieved``), not the demand. So the next
-  increment starts from what the rotors were told to do: unsaturated this equals the patent's
-  increment form and also the absolute form Ω² = Ω²_hover + Map⁻¹(U − U_hover) (rounding does
-  not accumulate: each tick is a Newton correction); after a saturated excursion the command
-  re-anchors to Map⁻¹U on the first tick at which U is attainable again, with no drift.
-* **Ω²(t) in module 110.** ``omega2_now=None`` uses the last command; the daemon passes the
-  measured squared speeds when ``speed_source = "measured"`` (the patent's robustness claim).
-  Then ΔΩ² is added to the measured value literally and U(t1) is the previous *demand* (the
-  patent's successive samples); the stream is anchored once, at take-off, to the measured
-  speeds (``initial_state(model, omega2=measured²)``). This is an incremental (velocity-form)
-  actuator: with a steady demand the command equals the measured speed, so a rotor that runs
-  slow or fast is not corrected here but by the outer loops' integrators. With motors slower
-  than the control period part of every increment is lost while the rotor is still moving
-  toward the previous command (the effective gain drops); the daemon warns when the motor
-  time constant exceeds a fifth of the control period.
-* **Saturation** (the patent is silent):
-  ``clip`` — patent-literal: Ω² clamped into [Ω²_min, Ω²_max] rotor by rotor (couples channels).
-  ``prioritized`` — in coordinates relative to hover, the candidate is
-  Ω² = Ω²_hover + Σ_j D_j ξ̂_j with D_j = (U_j(t1) − U_hover,j + ΔU_j)/(a_j·ξ̂_j), where
-  U(t1) is the wrench of Ω²(t) (so D_j = K_j when Ω²(t) is the hover). Channel groups are taken
-  highest priority first; each group gets one common factor α_g ∈ [0, 1] on its D_j, the
-  largest that keeps Ω² in the box with the higher groups fixed and the lower ones still at 0
-  (an exact 1-D interval). α = 0 for all is hover, which the build checks lies in the box, so
-  the result is always feasible; channel j of group g delivers U_hover,j + α_g (U_j − U_hover,j),
-  exactly U_j when α_g = 1. Hence the highest groups are reproduced exactly whenever they fit
-  with the lower groups held at their hover values (and everything is, when the whole demand
-  fits). Known limit (bench/bench_decoupler.py): lower groups only move between hover and
-  their demand, never beyond, so a top group that would fit only with, say, less collective
-  thrust is scaled; a priority-weighted QP keeps the top group far closer in that case.
-* Non-finite (or absurdly large, > 1e12) ``u_demand`` / ``omega2_now`` raise ValueError; the
-  output is never NaN and every Ω lies in [Ω_min, Ω_max].
+Saturation policies, chosen at build time: ``clip`` clamps Ω² into [Ω²_min, Ω²_max] rotor by
+rotor (patent-literal); ``prioritized`` scales the channel groups of ``priority``, highest first,
+by one factor α_g ∈ [0, 1] each around hover; ``airmode`` is ``prioritized`` with the collective
+free while groups above z are fitted. ``channel_scale`` reports the factor per DOF.
 
-* **airmode** (third policy): as ``prioritized``, but while a group ranked above z is fitted
-  the collective (ξ̂_z) may move to any value, so altitude is traded for attitude; z is then
-  brought as close to its own demand as the room left allows. Exact 2-D LP per group
-  (:func:`_ray_alpha_free`). ``bench/bench_decoupler.py``: top-group error 10× below
-  ``prioritized`` for demands just outside the attainable set, at ≈ 38 µs per saturated tick.
+Non-finite (or absurdly large, > 1e12) ``u_demand`` / ``omega2_now`` raise ValueError; the output
+is never NaN and every Ω lies in [Ω_min, Ω_max].
+
+Why these choices, and the measured cost and error of each policy: docs/design-notes.md
+("hexlink/core/decoupler.py").
 """
 
 from __future__ import annotations

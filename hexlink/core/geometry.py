@@ -1,8 +1,8 @@
 """Vehicle geometry → effectiveness matrices (pure numpy; no I/O, no logging).
 
-Conventions (INTERFACE.md, :mod:`hexlink.core.frames`): body frame FRD; rows in the patent's DOF
-order x, y, z, θ (pitch = moment about body y), φ (roll = moment about body x), ψ (yaw = moment
-about body z); columns rotors 1..6 in output order.
+Conventions (docs/interface.md, :mod:`hexlink.core.frames`): body frame FRD; rows in the
+patent's DOF order x, y, z, θ (pitch = moment about body y), φ (roll = moment about body x),
+ψ (yaw = moment about body z); columns rotors 1..6 in output order.
 
 Rotor i with hub position p_i (m), unit thrust direction n_i, thrust coefficient k1 and
 reaction-torque coefficient k2, spinning s_i = +1 (counter-clockwise seen from above) or −1:
@@ -13,7 +13,8 @@ reaction-torque coefficient k2, spinning s_i = +1 (counter-clockwise seen from a
 The structure matrix M_rel (module 102) follows the patent's AIV definition: each row of the
 physical matrix B divided by its largest absolute entry (the sign is the direction in which the
 rotor alone moves that DOF; the largest-influence rotor gets ±1), and M_co (module 101) is the
-diagonal of those row maxima, so Map = M_co · M_rel = B.
+diagonal of those row maxima, so Map = M_co · M_rel = B (docs/design-notes.md: the AIV rule and
+the patent's example vehicle).
 
 Hover helpers: ``U_hover`` is the body wrench of level hover, force (0, 0, −m g) in FRD and zero
 moment, and Ω²_hover solves Map · Ω² = U_hover (the patent's "base speed given to every motor").

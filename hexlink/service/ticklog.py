@@ -11,9 +11,8 @@ rotors 1..6 in rad/s. The file starts with ``#`` comment lines holding metadata
 ``sat`` is 1 when the decoupler had to saturate that tick; ``scale_<dof>`` is the factor
 (0..1) the saturation policy applied to that DOF's channel (1 = untouched).
 
-The writer sits on the control loop, so a row costs a few µs (``bench/bench_logs.py``):
-rows are formatted with one ``%`` and kept in memory, written and flushed every
-:data:`FLUSH_INTERVAL_S` of tick time and on close.
+Rows are kept in memory and written and flushed every :data:`FLUSH_INTERVAL_S` of tick time
+and on close (cost per row: docs/design-notes.md "hexlink/service/ticklog.py").
 """
 
 from __future__ import annotations
