@@ -1,4 +1,4 @@
-"""``hexlink`` command line: check, inspect, run, demo, plot, config-doc.
+"""``hexlink`` command line: check, inspect, run, demo, campaign, plot, config-doc.
 
 Exit codes: 0 success, 1 runtime failure, 2 bad usage or bad configuration (one line on
 stderr naming the file, the field and what is wrong).
@@ -63,6 +63,12 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return run_demo(args)
 
 
+def _cmd_campaign(args: argparse.Namespace) -> int:
+    from sitl.campaign.cli import main as campaign_main  # sitl only inside the handler
+
+    return campaign_main(args)
+
+
 def _cmd_plot(args: argparse.Namespace) -> int:
     from hexlink.tools.plot import run_plot
 
@@ -80,6 +86,17 @@ def _cmd_config_doc(args: argparse.Namespace) -> int:
 
     sys.stdout.write(render_markdown())
     return EXIT_OK
+
+
+def _campaign_arguments(p: argparse.ArgumentParser) -> None:
+    """``hexlink campaign`` options (kept here so ``hexlink --help`` never imports sitl)."""
+    p.add_argument("spec", help="campaign spec (TOML; see docs/campaigns.md)")
+    p.add_argument("--out", default=None, help="output directory (default: campaign-<spec name>); rerun to resume")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, default=None, help="local worker processes (default: CPUs; 1 = serial)")
+    g.add_argument("--scheduler", default=None, help="Dask scheduler address, e.g. tcp://HOST:8786")
+    p.add_argument("--replay", type=int, default=None, metavar="SEED", help="fly the run with this seed, with plots and logs")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -106,6 +123,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--config", default=None, help="airframe (default: config/patent-hex.toml)")
     s.add_argument("--out", default="demo-out", help="directory for plots and logs")
     s.set_defaults(func=_cmd_demo)
+
+    s = sub.add_parser("campaign", help="Monte Carlo campaign: many simulated flights over sampled uncertainties")
+    _campaign_arguments(s)
+    s.set_defaults(func=_cmd_campaign)
 
     s = sub.add_parser("plot", help="PNG plots from a .tlog or a per-tick log")
     s.add_argument("log")
