@@ -26,9 +26,10 @@ import time
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Self
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mav  # noqa: E402
+from pymavlink.dialects.v20 import common as mav
 
 ENV = "HEXLINK_ARDUPILOT_SITL"
 ROOT = Path(__file__).resolve().parents[2]
@@ -100,7 +101,7 @@ class RestingPhysics:
         self._sock.settimeout(0.2)
         self._thread = threading.Thread(target=self._run, name=f"physics-{port}", daemon=True)
 
-    def __enter__(self) -> RestingPhysics:
+    def __enter__(self) -> Self:
         self._thread.start()
         return self
 
@@ -124,7 +125,7 @@ class RestingPhysics:
         while not self._stop.is_set():
             try:
                 data, addr = self._sock.recvfrom(2048)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             except OSError:
                 return
@@ -193,7 +194,7 @@ class MavlinkPeer:
         while not self._stop.is_set():
             try:
                 data = self._sock.recv(65536)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             except OSError:
                 return
@@ -277,7 +278,7 @@ class ArduPilotSitl:
         cmd = [str(self.binary), "--model", "JSON:127.0.0.1", "--speedup", str(self.speedup),
                f"-I{self.instance}", "--home", "47.0,8.0,500,0",
                "--defaults", ",".join(str(p) for p in parms)]
-        self._log = open(self.log_path, "wb")
+        self._log = open(self.log_path, "wb")  # noqa: SIM115 -- lives as long as the process; closed in stop()
         self.proc = subprocess.Popen(cmd, cwd=self.workdir, stdout=self._log, stderr=subprocess.STDOUT,
                                      start_new_session=True)
 
@@ -300,7 +301,7 @@ class ArduPilotSitl:
         except OSError:
             return ""
 
-    def __enter__(self) -> ArduPilotSitl:
+    def __enter__(self) -> Self:
         self.start()
         return self
 

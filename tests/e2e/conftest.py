@@ -14,7 +14,13 @@ from pathlib import Path
 
 import pytest
 
-from e2e.ardupilot import ArduPilotSitl, MavlinkPeer, RestingPhysics, SitlUnavailable, find_binary
+from e2e.ardupilot import (
+    ArduPilotSitl,
+    MavlinkPeer,
+    RestingPhysics,
+    SitlUnavailable,
+    find_binary,
+)
 
 
 @dataclass
