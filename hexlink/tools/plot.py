@@ -214,7 +214,7 @@ def _pitch_roll_yaw(rpy: tuple[float, float, float]) -> tuple[float, float, floa
 
 
 def _setpoint_steps(sp_pos: list, sp_att: list) -> dict[str, list[tuple[float, float]]]:
-    """(time, value) steps per DOF; yaw from whichever message set it last (INTERFACE.md)."""
+    """(time, value) steps per DOF; yaw from whichever message set it last (docs/interface.md)."""
     out: dict[str, list[tuple[float, float]]] = {d: [] for d in DOF_NAMES}
     events = [(t, 0, m) for t, m in sp_pos] + [(t, 1, m) for t, m in sp_att]
     for t, kind, m in sorted(events, key=lambda e: e[0]):
