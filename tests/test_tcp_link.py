@@ -12,7 +12,13 @@ import pytest
 
 from hexlink.link.codec import Codec, mavlink2
 from hexlink.link.stream import StreamDecoder
-from hexlink.service.links import LinkOpenError, LinkSelector, TcpClientLink, TcpServerLink, open_link
+from hexlink.service.links import (
+    LinkOpenError,
+    LinkSelector,
+    TcpClientLink,
+    TcpServerLink,
+    open_link,
+)
 
 CODEC = Codec(1, 1)
 

@@ -17,6 +17,7 @@ import errno
 import logging
 import math
 import os
+import select
 import time
 from collections.abc import Callable, Iterator
 
@@ -48,6 +49,11 @@ def _open_problem(exc: BaseException, device: str) -> str:
         return f"cannot open serial device {device}: busy (another process has it open)"
     if no:
         return f"cannot open serial device {device}: {os.strerror(no)}"
+    text = str(exc)
+    if "Could not configure port" in text:  # termios refused the settings
+        if os.strerror(errno.ENOTTY) in text:
+            return f"cannot open serial device {device}: not a serial port ({os.strerror(errno.ENOTTY)})"
+        return f"cannot configure serial device {device}: {text.split(': ', 1)[-1]}"
     return f"cannot open serial device {device}: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
 
 
@@ -160,7 +166,11 @@ class SerialLink:
                 self._lost(f"read failed: {os_error_text(exc)}")
                 return
             if not data:
-                self._lost("device closed (hang-up)")
+                # pyserial leaves VMIN=0, VTIME=0: a drained line reads b"" rather than EAGAIN.
+                # Empty *and* still readable is a hang-up (what pyserial's own read checks).
+                readable, _, _ = select.select([fd], [], [], 0)
+                if readable:
+                    self._lost("device closed (hang-up)")
                 return
             c.chunks_in += 1
             c.bytes_in += len(data)
