@@ -5,12 +5,16 @@ listens there, and for each connection:
 
 - resets the plant to its initial state (a restarted PX4 starts a new flight; logged), then
   sends HEARTBEAT, HIL_SENSOR and HIL_GPS for t = 0;
-- answers every HIL_ACTUATOR_CONTROLS with one physics period (``1 / sim.feedback_rate_hz``,
+- until PX4's first HIL_ACTUATOR_CONTROLS, free-runs: one period per period of wall time with
+  the rotors held (PX4 outputs nothing before its estimator and controllers have run on
+  sensor data; Gazebo's plugin does the same);
+- then answers every HIL_ACTUATOR_CONTROLS with one physics period (``1 / sim.feedback_rate_hz``,
   i.e. ``sim.physics_rate_hz / sim.feedback_rate_hz`` RK4 steps of the same
   :class:`sitl.plant.Plant` the MAVLink face uses) and the sensors of the new state:
   HIL_SENSOR every period, HIL_GPS every ``1 / gps_rate_hz``, HEARTBEAT every second, all of
-  simulated time. HIL_SENSOR's ``time_usec`` is the simulated time, which PX4 takes as its
-  clock in lockstep, so it advances by exactly one period per actuator message.
+  simulated time. HIL_SENSOR's ``time_usec`` is the simulated time plus ``time_offset_us``
+  (1 s: PX4 reads a timestamp of 0 as "none"), which PX4 takes as its clock in lockstep, so it
+  advances by exactly one period per actuator message.
 
 Rotor commands: with the armed bit (``mode & MAV_MODE_FLAG_SAFETY_ARMED``, 128) set,
 ``Ω_cmd,i = clamp(controls[i−1], 0, 1)·Ω_max`` for rotors 1..6 (a non-finite control counts as
@@ -46,6 +50,8 @@ import re
 import selectors
 import socket
 import threading
+import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Self
@@ -100,8 +106,12 @@ class Px4FaceConfig:
     gps_eph_m: float = 0.3
     gps_epv_m: float = 0.4
     gps_satellites: int = 16
-    #: added to the simulated time in HIL_SENSOR/HIL_GPS time_usec, µs
-    time_offset_us: int = 0
+    #: added to the simulated time in HIL_SENSOR/HIL_GPS time_usec, µs: PX4 takes a
+    #: timestamp of 0 for "none" (its IMU rejects a first sample at 0), so its clock starts at 1 s
+    time_offset_us: int = 1_000_000
+    #: until PX4's first HIL_ACTUATOR_CONTROLS, send a period every period of wall time (PX4
+    #: produces no output before its estimator and controllers have run on sensor data)
+    free_run_before_first_actuator: bool = True
 
     def without_noise(self) -> Px4FaceConfig:
         """The same, every noise 0."""
@@ -297,6 +307,7 @@ class SessionStats:
     """What one PX4 connection did."""
 
     actuator_messages: int = 0  #: HIL_ACTUATOR_CONTROLS answered with a step
+    free_run_periods: int = 0  #: periods sent before the first of them (free run)
     armed_messages: int = 0  #: … of which had the armed bit
     nonfinite_controls: int = 0  #: NaN / ±inf controls (of rotors 1..6), each treated as 0
     sensor_sent: int = 0
@@ -447,6 +458,18 @@ class Px4Session:
             out.append(min(1.0, max(0.0, c)) * self.omega_max_rad_s)
         return tuple(out)
 
+    @property
+    def awaiting_first_actuator(self) -> bool:
+        """True until the first HIL_ACTUATOR_CONTROLS of this connection."""
+        return self.stats.actuator_messages == 0
+
+    def free_step(self) -> bytes:
+        """Advance one period with the held command (no actuator message); its messages."""
+        self.stats.free_run_periods += 1
+        self.plant.step_feedback_period()
+        self.periods += 1
+        return self._period_output()
+
     def step(self, controls: list[float], mode: int) -> bytes:
         """Apply one actuator message, advance one period, return that period's messages."""
         st = self.stats
@@ -501,6 +524,7 @@ class Px4Face:
         log_path: str | Path | None = None,
         *,
         source: str = "<config>",
+        clock: Callable[[], float] = time.monotonic,
     ):
         self.cfg = cfg
         self.host, self.port = host, port
@@ -518,6 +542,9 @@ class Px4Face:
         self._sel: selectors.BaseSelector | None = None
         self._csv: StateCsvLog | None = None
         self.sessions: list[Px4Session] = []
+        self.clock = clock
+        self._period_s = 1.0 / cfg.sim.feedback_rate_hz
+        self._next_free_wall = 0.0
 
     def __enter__(self) -> Self:
         try:
@@ -592,6 +619,7 @@ class Px4Face:
         else:
             log.info("sitl PX4 face: PX4 connected from %s:%d; starting at the initial state", *addr)
         self._send(self.session.start())
+        self._next_free_wall = self.clock() + self._period_s
 
     def _send(self, data: bytes) -> None:
         if not data or self._conn is None:
@@ -616,14 +644,33 @@ class Px4Face:
             return
         self._send(self.session.feed(data))
 
+    def _free_running(self) -> bool:
+        return (
+            self.face.free_run_before_first_actuator
+            and self._conn is not None
+            and self.session is not None
+            and self.session.awaiting_first_actuator
+        )
+
     def poll_once(self, timeout_s: float = 0.1) -> None:
-        """Wait up to ``timeout_s`` for a connection or bytes; handle them."""
+        """Wait up to ``timeout_s`` for a connection or bytes (less when a free-run period is
+        due); handle them; send a free-run period when due."""
         assert self._sel is not None, "Px4Face used outside its context"
+        now = self.clock()
+        if self._free_running():
+            timeout_s = max(0.0, min(timeout_s, self._next_free_wall - now))
         for key, _ in self._sel.select(timeout_s):
             if key.data == "listen":
                 self._accept()
             elif key.data == "conn" and self._conn is not None and key.fileobj is self._conn:
                 self._receive()
+        if self._free_running():
+            now = self.clock()
+            if now >= self._next_free_wall:
+                assert self.session is not None
+                self._send(self.session.free_step())
+                # real-time pace; after a stall, do not try to catch up
+                self._next_free_wall = max(self._next_free_wall + self._period_s, now)
 
     def run(self, stop_event: threading.Event | None = None, *, duration_s: float | None = None, poll_s: float = 0.05) -> None:
         """Serve until ``stop_event`` is set or a session reaches ``duration_s`` of simulated time."""

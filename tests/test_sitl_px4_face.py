@@ -7,6 +7,7 @@ yaw written out by hand, the flat-earth offsets), not by calling the face's own 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import random
@@ -34,7 +35,10 @@ HOME = (47.397742, 8.545594, 488.0)
 B_N = 0.482 * math.cos(math.radians(63.5)) * math.cos(math.radians(3.0))
 B_E = 0.482 * math.cos(math.radians(63.5)) * math.sin(math.radians(3.0))
 B_D = 0.482 * math.sin(math.radians(63.5))
-EXACT = Px4FaceConfig().without_noise()
+#: strict lockstep from t = 0 (the free run before PX4's first output has its own test)
+LOCKSTEP = dataclasses.replace(Px4FaceConfig(), free_run_before_first_actuator=False)
+EXACT = LOCKSTEP.without_noise()
+T0_US = 1_000_000  # PX4's clock starts at 1 s (0 means "no timestamp" to PX4)
 
 
 def isa_hpa(alt_m: float) -> float:
@@ -149,7 +153,7 @@ def step(px4: Px4Side, k: int = 1, controls=(0.0,) * 6, mode=0):
 
 # -- at rest ------------------------------------------------------------------------------------
 def test_at_rest_sensors_read_a_resting_vehicle(cfg):
-    face = Px4FaceConfig()  # default noise
+    face = LOCKSTEP  # default noise
     n = 250
     with Running(cfg, face) as r:
         px4 = r.connect()
@@ -182,7 +186,7 @@ def test_at_rest_sensors_read_a_resting_vehicle(cfg):
     assert isa_hpa(HOME[2]) == pytest.approx(955.0, abs=1.0), "ISA at 488 m is about 955 hPa"
     assert all(m.temperature == pytest.approx(15.0 - 0.0065 * HOME[2], abs=0.01) for m in sens)
     assert {m.fields_updated & 0x1FFF for m in sens} == {0x1BFF}, "accel, gyro, mag, abs_pressure, pressure_alt, temperature"
-    assert {m.time_usec for m in sens} == {k * PERIOD_US for k in range(n)}, "one sample per period from t = 0"
+    assert {m.time_usec for m in sens} == {T0_US + k * PERIOD_US for k in range(n)}, "one sample per period from t = 0"
     m_per_e7 = 6371000.0 * math.radians(1e-7)
     for m in gps:
         assert (m.fix_type, m.satellites_visible >= 10) == (3, True), m
@@ -191,7 +195,7 @@ def test_at_rest_sensors_read_a_resting_vehicle(cfg):
         assert abs(m.alt - HOME[2] * 1000) < 6 * face.gps_position_noise_m * 1000 + 1, m.alt
         assert max(abs(m.vn), abs(m.ve), abs(m.vd)) <= 6 * face.gps_velocity_noise_m_s * 100 + 1, m
         assert 0 < m.eph < 300 and 0 < m.epv < 500, "eph/epv small (cm)"
-    assert [m.time_usec for m in gps] == [k * 25 * PERIOD_US for k in range(n // 25)], "GPS at 10 Hz of sim time"
+    assert [m.time_usec for m in gps] == [T0_US + k * 25 * PERIOD_US for k in range(n // 25)], "GPS at 10 Hz of sim time"
 
 
 def test_exact_sensors_at_rest_without_noise(cfg):
@@ -260,21 +264,42 @@ def test_time_usec_advances_exactly_one_period_per_actuator_message(cfg):
     with Running(cfg) as r:
         px4 = r.connect()
         first = px4.sensors(1)
-        assert of_type(first, "HIL_SENSOR")[0].time_usec == 0
+        assert of_type(first, "HIL_SENSOR")[0].time_usec == T0_US
         assert px4.quiet(0.1) == [], "lockstep: nothing until PX4 answers"
         for k in range(1, 61):
             px4.send(px4.frame((0.1,) * 6, ARMED))
             got = px4.sensors(1)
             got += px4.quiet(0.005)
             sens = of_type(got, "HIL_SENSOR")
-            assert [s.time_usec for s in sens] == [k * PERIOD_US], f"message {k}: {[s.time_usec for s in sens]}"
+            assert [s.time_usec for s in sens] == [T0_US + k * PERIOD_US], f"message {k}: {[s.time_usec for s in sens]}"
             assert n_type(got, "HIL_GPS") == (1 if k % 25 == 0 else 0), f"GPS at period {k}"
         # two messages in one segment: two periods
         px4.send(px4.frame((0.1,) * 6, ARMED) + px4.frame((0.1,) * 6, ARMED))
         sens = of_type(px4.sensors(2), "HIL_SENSOR")
-        assert [s.time_usec for s in sens] == [61 * PERIOD_US, 62 * PERIOD_US]
+        assert [s.time_usec for s in sens] == [T0_US + 61 * PERIOD_US, T0_US + 62 * PERIOD_US]
         px4.close()
         assert r.face.session.plant.steps == 62 * 4
+
+
+def test_free_run_until_the_first_actuator_message_then_lockstep(cfg):
+    """PX4 outputs nothing before its estimator has run on sensor data: until the first
+    HIL_ACTUATOR_CONTROLS the face sends a period per period of wall time (as Gazebo does)."""
+    with Running(cfg, Px4FaceConfig().without_noise()) as r:
+        px4 = r.connect()
+        t0 = time.monotonic()
+        msgs = px4.sensors(26, timeout_s=10.0)
+        wall = time.monotonic() - t0
+        times = [s.time_usec for s in of_type(msgs, "HIL_SENSOR")]
+        assert times == [T0_US + k * PERIOD_US for k in range(len(times))], "free run: consecutive periods"
+        assert wall > 0.5 * 25 * PERIOD_US / 1e6, f"free run must be paced by wall time ({wall:.3f} s for 25 periods)"
+        assert n_type(msgs, "HIL_GPS") >= 2, "GPS in the free run too"
+        px4.send(px4.frame((0.0,) * 6, 0))
+        px4.sensors(1)
+        px4.quiet(0.1)  # the answer, and a free-run period that may have been in flight
+        assert of_type(px4.quiet(0.2), "HIL_SENSOR") == [], "after the first actuator message: lockstep, no free run"
+        st = r.face.session.stats
+        assert st.free_run_periods >= 25 and st.actuator_messages == 1
+        px4.close()
 
 
 def test_disarmed_or_nonfinite_controls_do_not_spin_rotors(cfg):
@@ -318,7 +343,7 @@ def test_junk_between_frames_costs_nothing(cfg):
         for k in range(1, n + 1):
             px4.send(_junk(rng, valid_template) + px4.frame((0.2,) * 6, ARMED) + (_junk(rng, valid_template) if k % 7 == 0 else b""))
             sens = of_type(px4.sensors(1), "HIL_SENSOR")
-            assert sens[-1].time_usec == k * PERIOD_US, f"frame {k} lost or doubled"
+            assert sens[-1].time_usec == T0_US + k * PERIOD_US, f"frame {k} lost or doubled"
         px4.close()
         st = r.face.session.stream.stats
         assert r.face.session.stats.actuator_messages == n, f"answered {r.face.session.stats.actuator_messages} of {n}"
@@ -356,7 +381,7 @@ def test_frames_split_at_every_offset_over_tcp(cfg):
             time.sleep(0.002)  # separate TCP segments
             px4.send(frame[cut:])
             sens = of_type(px4.sensors(1), "HIL_SENSOR")
-            assert sens[-1].time_usec == cut * PERIOD_US, f"cut {cut}"
+            assert sens[-1].time_usec == T0_US + cut * PERIOD_US, f"cut {cut}"
         px4.close()
         assert r.face.session.stats.actuator_messages == len(frame) - 1
 
@@ -372,13 +397,13 @@ def test_reconnect_resets_the_physics(cfg, caplog):
         px4 = r.connect()
         msgs = px4.sensors(1)
         s = of_type(msgs, "HIL_SENSOR")[0]
-        assert s.time_usec == 0 and s.pressure_alt == pytest.approx(HOME[2], abs=1e-6), "back at t = 0 on the ground"
+        assert s.time_usec == T0_US and s.pressure_alt == pytest.approx(HOME[2], abs=1e-6), "back at t = 0 on the ground"
         assert n_type(msgs, "HEARTBEAT") == 1 and n_type(msgs, "HIL_GPS") == 1
         step(px4, 2)
         assert r.face.session.plant.steps == 8 and r.face.session.plant.state[2] == 0.0
         # a second PX4 connecting while the first is open replaces it
         px4b = r.connect()
-        assert of_type(px4b.sensors(1), "HIL_SENSOR")[0].time_usec == 0
+        assert of_type(px4b.sensors(1), "HIL_SENSOR")[0].time_usec == T0_US
         px4.close()
         px4b.close()
         assert r.face.stats.connections == 3 and r.face.stats.resets == 2
@@ -411,9 +436,12 @@ def test_cli_px4_flag_serves_and_stops_after_duration(tmp_path):
                 assert time.monotonic() < deadline and p.poll() is None, f"no listener: {p.stderr.read() if p.poll() is not None else ''}"
                 time.sleep(0.1)
         px4.sensors(1)
-        for _ in range(25):
-            px4.send(px4.frame((0.0,) * 6, 0))
-            px4.sensors(1)
+        for _ in range(200):  # until --duration ends it (the free run before the first answer counts)
+            try:
+                px4.send(px4.frame((0.0,) * 6, 0))
+                px4.sensors(1, timeout_s=2.0)
+            except (OSError, AssertionError):
+                break
         px4.close()
         assert p.wait(10) == 0, f"exit {p.returncode}: {p.stderr.read()}"
     finally:
