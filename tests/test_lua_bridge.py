@@ -739,3 +739,26 @@ def test_a_binding_outside_the_docs_fails_the_test():
         src = SCRIPT.read_text().replace('text(MAV_SEVERITY_INFO, "bridge loaded")', bad)
         with pytest.raises(AssertionError, match=re.escape(why)):
             Bridge(source=src)
+
+
+def test_sitl_parameter_file_sets_what_the_chain_needs_and_says_why():
+    path = ROOT / "fc" / "ardupilot" / "hexlink-sitl.parm"
+    lines = path.read_text().splitlines()
+    values: dict[str, float] = {}
+    for i, line in enumerate(lines):
+        if not line.strip() or line.startswith("#"):
+            continue
+        name, value = line.split()
+        values[name] = float(value)
+        j = i - 1
+        while j >= 0 and lines[j].strip() and not lines[j].startswith("#"):
+            j -= 1          # a group of related lines shares one comment
+        assert j >= 0 and lines[j].startswith("#"), f"{name}: no comment says why"
+    assert {f"SERVO{i}_FUNCTION": 32.0 + i for i in range(1, 7)}.items() <= values.items()
+    assert values["SCR_ENABLE"] == 1 and values["FRAME_CLASS"] == 2 and values["DISARM_DELAY"] == 0
+    assert (values["MOT_PWM_MIN"], values["MOT_PWM_MAX"]) == (1000, 2000)
+    # the bridge's parameters: listed (commented: defaults files do not reach them) with the
+    # script's own defaults
+    b = Bridge()
+    listed = dict(re.findall(r"^#(HXL_\w+) (\S+)$", path.read_text(), flags=re.MULTILINE))
+    assert {k: float(v) for k, v in listed.items()} == {k: v for k, v in b.fake.params.items() if k.startswith("HXL_")}
