@@ -1,4 +1,4 @@
-"""``hexlink`` command line: check, inspect, run, demo, campaign, plot, config-doc.
+"""``hexlink`` command line: check, inspect, run, demo, campaign, plot, config-doc, export.
 
 Exit codes: 0 success, 1 runtime failure, 2 bad usage or bad configuration (one line on
 stderr naming the file, the field and what is wrong).
@@ -88,6 +88,12 @@ def _cmd_config_doc(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_export_ardupilot_frame(args: argparse.Namespace) -> int:
+    from hexlink.tools.ardupilot_frame import run_export
+
+    return run_export(args)
+
+
 def _campaign_arguments(p: argparse.ArgumentParser) -> None:
     """``hexlink campaign`` options (kept here so ``hexlink --help`` never imports sitl)."""
     p.add_argument("spec", help="campaign spec (TOML; see docs/campaigns.md)")
@@ -141,6 +147,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("config-doc", help="print the config reference (Markdown) from the models")
     s.set_defaults(func=_cmd_config_doc)
+
+    s = sub.add_parser("export", help="write files for other systems from a config")
+    exp = s.add_subparsers(dest="export_kind", required=True)
+    e = exp.add_parser("ardupilot-frame", help="ArduPilot 6DoF scripting frame (FRAME_CLASS 16) Lua script from [vehicle]")
+    e.add_argument("--config", required=True, help="deployment TOML ([vehicle] is read)")
+    e.add_argument("--out", help="write the Lua script here (default: standard output)")
+    e.add_argument("--lateral-thrust", action="store_true", help="let ArduPilot move sideways with forward/right thrust instead of tilting")
+    e.set_defaults(func=_cmd_export_ardupilot_frame)
     return p
 
 
