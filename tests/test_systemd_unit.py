@@ -77,3 +77,46 @@ def test_systemd_analyze_verify(tmp_path):
     r = subprocess.run(["systemd-analyze", "verify", str(copy)], capture_output=True, text=True, timeout=60)
     problems = [ln for ln in (r.stderr + r.stdout).splitlines() if "hexlink.service" in ln]
     assert r.returncode == 0 and not problems, f"systemd-analyze verify (rc {r.returncode}):\n{r.stderr}{r.stdout}"
+
+
+# ---------------------------------------------------------------- serial drop-in (issue 10)
+DROPIN = UNIT.parent / "hexlink-serial.conf"
+
+
+def test_serial_dropin_opens_one_device_and_nothing_else():
+    drop = _parse(DROPIN.read_text())
+    assert set(drop) == {"Unit", "Service"}, f"sections: {sorted(drop)}"
+    s = drop["Service"]
+    assert s["PrivateDevices"] == ["no"], "a real /dev, so the UART node is visible"
+    assert s["DevicePolicy"] == ["closed"], "only the listed device plus /dev/null & co."
+    assert s["DeviceAllow"] == ["/dev/ttyAMA0 rw"], f"exactly the vehicle UART: {s['DeviceAllow']}"
+    assert s["SupplementaryGroups"] == ["dialout"], "the node is root:dialout 0660"
+    assert drop["Unit"]["After"] == ["dev-ttyAMA0.device"] and drop["Unit"]["Wants"] == ["dev-ttyAMA0.device"]
+    assert "BindsTo" not in drop["Unit"], "a vanished device must not stop the daemon (it reopens)"
+    # the drop-in relaxes nothing else of the unit's hardening
+    assert set(s) == {"PrivateDevices", "DevicePolicy", "DeviceAllow", "SupplementaryGroups"}, sorted(s)
+    unit = {k: v[-1] for k, v in _parse(UNIT.read_text())["Service"].items()}
+    assert unit["DynamicUser"] == "yes" and unit["PrivateDevices"] == "yes", "the shipped unit stays device-free"
+
+
+@pytest.mark.skipif(
+    shutil.which("systemd-analyze") is None,
+    reason="systemd-analyze is not installed on this machine (apt-get install systemd provides it); the key check above still ran",
+)
+def test_serial_dropin_systemd_analyze_verify(tmp_path):
+    def verify(dropin_text: str, where) -> list[str]:
+        where.mkdir()
+        unit = where / "hexlink.service"
+        unit.write_text(UNIT.read_text().replace(f"ExecStart={EXEC} ", "ExecStart=/bin/true "))
+        (where / "hexlink.service.d").mkdir()
+        (where / "hexlink.service.d" / "serial.conf").write_text(dropin_text)
+        r = subprocess.run(["systemd-analyze", "verify", str(unit)], capture_output=True, text=True, timeout=60)
+        out = (r.stderr + r.stdout).splitlines()
+        return [ln for ln in out if "hexlink.service" in ln or "serial.conf" in ln] + ([f"rc {r.returncode}"] if r.returncode else [])
+
+    text = DROPIN.read_text()
+    assert verify(text, tmp_path / "ok") == [], "unit + drop-in verify cleanly"
+    # the check can fail: verify does read the drop-in next to the unit
+    broken = text.replace("DeviceAllow=/dev/ttyAMA0 rw", "DeviceAllow=/dev/ttyAMA0 rwz")
+    problems = verify(broken, tmp_path / "broken")
+    assert any("serial.conf" in p and "rwz" in p for p in problems), problems
