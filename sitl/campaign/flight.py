@@ -5,8 +5,13 @@ controllers, the decoupler) against :class:`sitl.plant.Plant` with the run's sce
 feedback through :class:`~sitl.campaign.channel.FeedbackChannel`, the mission's events sent
 by a scripted ground station. Crash or fly-away stops the flight early.
 
-Runner: ``udp`` — :class:`sitl.mission.Mission` (the daemon as a subprocess over loopback UDP;
-slow, and it cannot lose feedback in lockstep). See :data:`RUNNER`.
+Runners (:data:`RUNNER`):
+
+- ``inproc`` (default) — :class:`sitl.inprocess.InProcessFlight`: the daemon's
+  :class:`~hexlink.link.session.DaemonSession` and the simulator's vehicle protocol around the
+  plant in this process, MAVLink bytes in and out, simulated clock, no sockets.
+- ``udp`` — :class:`sitl.mission.Mission`: ``hexlink run`` as a subprocess over loopback UDP
+  (slow; it cannot lose feedback in lockstep). Kept to cross-check the in-process runner.
 """
 
 from __future__ import annotations
@@ -27,10 +32,11 @@ from sitl.campaign.channel import FeedbackChannel
 from sitl.campaign.evaluate import CrashMonitor, evaluate, judge
 from sitl.campaign.sampling import RunSpec
 
-#: which flight implementation :func:`fly` uses ("udp"); HEXLINK_CAMPAIGN_RUNNER overrides
-RUNNER = os.environ.get("HEXLINK_CAMPAIGN_RUNNER", "udp")
-#: simulated seconds flown between crash checks of the UDP runner
-_CHUNK_S = 0.5
+#: which flight implementation :func:`fly` uses ("inproc" or "udp"); HEXLINK_CAMPAIGN_RUNNER overrides
+RUNNER = os.environ.get("HEXLINK_CAMPAIGN_RUNNER", "inproc")
+#: simulated seconds flown between checks of the crash flag (a crash is detected at its period;
+#: the flight stops at the end of that chunk)
+_CHUNK_S = 0.1
 
 
 @dataclass
@@ -75,7 +81,9 @@ def fly(run: RunSpec, record_dir: str | Path | None = None, runner: str | None =
     res = RunResult(run.index, run.seed, dict(run.params))
     try:
         impl = runner or RUNNER
-        if impl == "udp":
+        if impl == "inproc":
+            trace, monitor, counts = _fly_inproc(run, Path(record_dir) if record_dir else None)
+        elif impl == "udp":
             trace, monitor, counts = _fly_udp(run, Path(record_dir) if record_dir else None)
         else:
             raise ValueError(f"unknown campaign runner {impl!r}")
@@ -88,6 +96,80 @@ def fly(run: RunSpec, record_dir: str | Path | None = None, runner: str | None =
             traceback.print_exc()
     res.wall_s = time.perf_counter() - t0
     return res
+
+
+# ---------------------------------------------------------------------- the in-process runner
+
+
+class _TickCounter:
+    """Session observer: counts control ticks in flight; with logs, writes the replay's
+    .tlog (stamped with simulated time) and per-tick log."""
+
+    def __init__(self, tlog=None, ticklog=None):
+        self.tlog, self.ticklog = tlog, ticklog
+        self.t_us = 0
+        self.ticks = 0
+
+    def frame_in(self, from_gcs: bool, data: bytes) -> None:
+        if self.tlog is not None:
+            self.tlog.write(data, self.t_us)
+
+    frame_out = frame_in
+
+    def tick(self, session, fb, result) -> None:
+        self.ticks += 1
+        if self.ticklog is not None:
+            out, dout = result.control, result.decoupler
+            self.ticklog.write(fb.time_s, session.setpoint.as_dof(), fb.as_dof(), out.u, dout.du,
+                               dout.omega_rad_s, dout.saturated, dout.channel_scale)
+
+
+def _fly_inproc(run: RunSpec, record_dir: Path | None):
+    import contextlib
+
+    from sitl.inprocess import InProcessFlight
+
+    cfg = config_from_dict(run_config_dict(run), run.label)
+    monitor = CrashMonitor(run.mission, run.crash)
+    with contextlib.ExitStack() as stack:
+        observer, state_log = _TickCounter(), None
+        if record_dir is not None:
+            from hexlink.service.ticklog import TickLogWriter
+            from hexlink.service.tlog import TlogWriter
+            from sitl.plant import StateCsvLog
+
+            record_dir.mkdir(parents=True, exist_ok=True)
+            observer = _TickCounter(
+                stack.enter_context(TlogWriter(record_dir / "flight.tlog", append=False)),
+                stack.enter_context(TickLogWriter(record_dir / "ticks.csv", omega_min_rad_s=cfg.vehicle.omega_min_rad_s,
+                                                  omega_max_rad_s=cfg.vehicle.omega_max_rad_s)))
+            state_log = stack.enter_context(StateCsvLog(record_dir / "sim.csv"))
+
+        class _Flight(InProcessFlight):
+            stopped = False
+
+            def _on_period(self, plant) -> None:
+                observer.t_us = int(round(plant.t_s * 1e6))
+                super()._on_period(plant)
+                if state_log is not None:
+                    state_log.write(plant)
+                if not self.stopped and monitor.update(plant.t_s, plant.state):
+                    self.stopped = True
+
+        with _Flight(cfg, scenario=run.scenario, source=run.label, feedback_drop_rate=run.feedback_drop_rate,
+                     feedback_delay_periods=run.feedback_delay_periods, seed=run.seed, observer=observer) as f:
+            run.mission.schedule(f)
+            end, t = run.mission.end_s, 0.0
+            while t < end - 1e-9 and not f.stopped:
+                t = min(end, t + _CHUNK_S)
+                f.run_until(t)
+            texts = f.statustexts()
+    tt, pose, sp, _ = f.trace.arrays()
+    counts = dict(saturated_ticks=f.session.counters.saturated_ticks, failsafes=sum("->FAILSAFE" in s for s in texts),
+                  ticks=observer.ticks, flown_s=float(tt[-1]) if len(tt) else 0.0)
+    if record_dir is not None:
+        _record_plots(f.trace, record_dir, cfg, run)
+    return (tt, pose, sp), monitor, counts
 
 
 # ---------------------------------------------------------------------- the UDP runner
