@@ -25,6 +25,7 @@ from hexlink.config import config_from_dict, load_config
 from hexlink.core.geometry import effectiveness_matrix
 from hexlink.errors import ConfigError
 from hexlink.link.codec import Codec, dialect
+from hexlink.service.transport import UdpLink
 from sitl.ardupilot_json import (
     ArduPilotJsonServer,
     ArduPilotJsonSim,
@@ -122,19 +123,29 @@ def test_accel_in_flight_is_rotor_force_over_mass(cfg):
 
 
 def _mavlink_face_trajectory(cfg, segments, scenario=None):
-    """The MAVLink face's own lockstep path: SET_ACTUATOR_CONTROL_TARGET bytes through its codec,
-    accepted by SimServer, one feedback period stepped per command (no socket opened)."""
-    srv = SimServer(cfg, "udpin:127.0.0.1:1", lockstep=True, scenario=scenario)
+    """The MAVLink face as it runs: SimServer in lockstep on loopback UDP, one
+    SET_ACTUATOR_CONTROL_TARGET per feedback period from a client; the server's true plant
+    state after each period (driven with poll_once in this thread: no races)."""
+    port = _free_udp_port()
     client = Codec(1, 191)
     states = []
-    for control, periods in segments:
-        for _ in range(periods):
-            msg = dialect.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, [control] * 6 + [0.0, 0.0])
-            for m in srv.codec.decode(client.encode(msg)):
-                assert srv._accept_command(m), "command accepted"
-            srv.plant.step_feedback_period()
-            states.append(srv.plant.state)
-    return states, srv.plant.steps_per_feedback
+    with SimServer(cfg, f"udpin:127.0.0.1:{port}", lockstep=True, scenario=scenario) as srv, UdpLink(f"udpout:127.0.0.1:{port}") as link:
+        link.send(client.encode(dialect.MAVLink_heartbeat_message(18, 8, 0, 0, 3, 3)))
+        srv.poll_once(1.0)  # first feedback (t = 0) to the new peer
+        spf = srv.plant.steps_per_feedback
+        for control, periods in segments:
+            for _ in range(periods):
+                steps = srv.plant.steps
+                msg = dialect.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, [control] * 6 + [0.0, 0.0])
+                assert link.send(client.encode(msg)), "command sent"
+                deadline = time.monotonic() + 5.0
+                while srv.plant.steps == steps and time.monotonic() < deadline:
+                    srv.poll_once(0.1)
+                assert srv.plant.steps == steps + spf, "one feedback period per command"
+                states.append(srv.plant.state)
+                for _ in link.receive():  # drain the feedback
+                    pass
+    return states, spf
 
 
 def test_symmetric_climb_matches_the_mavlink_face(cfg):
