@@ -41,6 +41,9 @@ front is only read when the next reply arrives). Keys, all SI::
 JSON is compact (``separators=(",", ":")``): SIM_JSON's parser reads each value directly
 after ``"key":`` and fails on a space ("Failed to parse Vector3f for imu/gyro").
 
+Sensor noise (``sim.*_noise``) is drawn once per answer, on position, velocity, attitude and
+rates as on the MAVLink face; the specific force carries none.
+
 Specific force comes from the plant's own derivative at the reported state (rotor force plus
 drag over mass, i.e. dv/dt − g), not from differences of velocities; resting on the ground it
 is exactly R(q)ᵀ·(0, 0, −g) — (0, 0, −g) since the ground holds the vehicle level.
