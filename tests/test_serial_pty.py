@@ -163,3 +163,77 @@ def test_device_that_vanishes_is_retried_not_raised(pty, caplog):
     assert (f"vehicle link {path},921600: read failed" in text or f"vehicle link {path},921600: device closed (hang-up)" in text)
     assert "reopening in 0.1 s" in text
     assert "retrying in 0.2 s" in text
+
+
+def test_readable_is_not_a_hang_up_but_pollhup_is(pty):
+    """Regression (found by bench/bench_serial.py under load): an empty read followed by data
+    arriving looked like a hang-up; the port was closed and the reopen flushed ~100 ms of
+    feedback. Only POLLHUP/POLLERR mean the device is gone."""
+    from hexlink.service.serial_link import _hung_up
+
+    master, path = pty
+    with open_link(f"{path},921600", name="vehicle") as link:
+        os.write(master, b"\x00" * 10)
+        time.sleep(0.05)
+        assert select.select([link.fileno()], [], [], 0)[0], "readable"
+        assert not _hung_up(link.fileno()), "data waiting is not a hang-up"
+        os.close(master)
+        time.sleep(0.05)
+        assert _hung_up(link.fileno()), "the other side gone is"
+
+
+def test_bytes_arriving_after_an_empty_read_keep_the_port_open(pty, monkeypatch):
+    """The race itself, made deterministic: the read finds the line drained (b""), then bytes
+    arrive before the hang-up check. The port must stay open and the bytes be read next."""
+    import hexlink.service.serial_link as sl
+
+    master, path = pty
+    real_read = os.read
+    calls = {"n": 0}
+
+    def read_once_empty(fd, n):
+        calls["n"] += 1
+        return b"" if calls["n"] == 1 else real_read(fd, n)
+
+    with open_link(f"{path},921600", name="vehicle") as link:
+        os.write(master, feedback(1))
+        time.sleep(0.05)
+        monkeypatch.setattr(sl.os, "read", read_once_empty)
+        assert list(link.receive()) == [], "the empty read ends this pass"
+        monkeypatch.setattr(sl.os, "read", real_read)
+        assert link.connected, "not mistaken for a hang-up"
+        data = b"".join(d for d, _ in link.receive())
+        assert [m.get_type() for m in StreamDecoder().feed(data)] == ["LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"]
+        assert link.counters.connects == 1
+
+
+def test_a_busy_writer_loses_nothing(pty):
+    """The flight controller writes without pause while the link reads: every byte arrives,
+    on one open of the port (no false hang-up, no reopen)."""
+    import threading
+
+    master, path = pty
+    frames = [feedback(i) for i in range(1500)]
+    with open_link(f"{path},921600", name="vehicle") as link:
+        def writer():
+            rnd = random.Random(5)
+            for f in frames:
+                view = memoryview(f)
+                while view:
+                    try:
+                        n = os.write(master, view)
+                    except BlockingIOError:
+                        time.sleep(0.0005)
+                        continue
+                    view = view[n:]
+                if rnd.random() < 0.05:
+                    time.sleep(0.001)
+
+        t = threading.Thread(target=writer)
+        t.start()
+        got: list = []
+        dec = StreamDecoder()
+        drain_link(link, dec, got, lambda: len(got) >= 2 * len(frames), timeout_s=30)
+        t.join()
+        assert len(got) == 2 * len(frames) and dec.stats.bad_frames == 0
+        assert link.counters.connects == 1 and link.counters.reconnects == 0

@@ -57,6 +57,13 @@ def _open_problem(exc: BaseException, device: str) -> str:
     return f"cannot open serial device {device}: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
 
 
+def _hung_up(fd: int) -> bool:
+    """True when the tty reports a hang-up or an error (POLLHUP / POLLERR / POLLNVAL)."""
+    p = select.poll()
+    p.register(fd, select.POLLIN)
+    return any(ev & (select.POLLHUP | select.POLLERR | select.POLLNVAL) for _, ev in p.poll(0))
+
+
 class SerialLink:
     """A serial port through pyserial. Use as a context manager."""
 
@@ -167,9 +174,10 @@ class SerialLink:
                 return
             if not data:
                 # pyserial leaves VMIN=0, VTIME=0: a drained line reads b"" rather than EAGAIN.
-                # Empty *and* still readable is a hang-up (what pyserial's own read checks).
-                readable, _, _ = select.select([fd], [], [], 0)
-                if readable:
+                # Only POLLHUP/POLLERR says the device is gone; "readable" alone is not enough
+                # (bytes may have arrived since the empty read — treating that as a hang-up
+                # would close the port, and reopening it flushes what was buffered).
+                if _hung_up(fd):
                     self._lost("device closed (hang-up)")
                 return
             c.chunks_in += 1
