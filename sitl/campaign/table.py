@@ -120,8 +120,9 @@ class RunTable:
         rows = list(csv.reader(io.StringIO(data.decode("utf-8"))))
         if not rows or tuple(rows[0]) != self.columns:
             raise ConfigError(str(self.path), "header", "not this campaign's run table")
+        err = self.columns.index("error")
         for r in rows[1:]:
-            if len(r) == len(self.columns):
+            if len(r) == len(self.columns) and not r[err]:  # a run that could not fly is flown again
                 self.done[int(r[0])] = int(r[1])
 
     def append(self, res: RunResult) -> None:
@@ -136,6 +137,7 @@ class RunTable:
             self._fh.close()
             self._fh = None
         header, rows = read_rows(self.path)
+        rows = list({int(r[0]): r for r in rows}.values())  # a retried run: its last row wins
         rows.sort(key=lambda r: int(r[0]))
         tmp = self.path.with_suffix(".csv.tmp")
         with open(tmp, "w", newline="", encoding="utf-8") as fh:
@@ -157,5 +159,6 @@ def read_rows(path: str | Path) -> tuple[list[str], list[list[str]]]:
 def read_table(path: str | Path) -> dict[str, list]:
     """The table as columns of parsed values (sorted by run index)."""
     header, rows = read_rows(path)
+    rows = list({int(r[0]): r for r in rows}.values())
     rows.sort(key=lambda r: int(r[0]))
     return {c: [parse_value(c, r[k]) for r in rows] for k, c in enumerate(header)}

@@ -1,0 +1,119 @@
+"""Campaign throughput and the published margin of the bundled airframes.
+
+    python bench/bench_campaign.py rtf [--repeats 3]          # one standard-mission flight in process
+    python bench/bench_campaign.py scaling [--runs 8]         # two workers vs one
+    python bench/bench_campaign.py campaigns [--runs 1000]    # examples/campaign-{patent,tilted}-hex.toml
+
+Goals (issue 13): ≥ 30× real time per worker for the standard mission in process; two
+workers ≥ 1.8× the throughput of one on a 2-core machine. ``campaigns`` flies the 1,000-run
+campaign of each bundled airframe (resumable: reruns skip finished runs) and prints the
+summary table for the README.
+
+Wall time on a shared machine is noisy: ``rtf`` also reports the CPU time of the flight
+(``time.process_time``), which does not count time spent waiting for a core, and the load
+average at the start.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from sitl.campaign.spec import load_spec, spec_from_dict  # noqa: E402
+
+
+def load() -> str:
+    return "load average %.2f %.2f %.2f" % os.getloadavg()
+
+
+def bench_rtf(args) -> None:
+    from sitl.campaign.flight import fly
+    from sitl.campaign.sampling import make_run
+
+    for cfg in ("config/patent-hex.toml", "config/tilted-hex.toml"):
+        loaded = spec_from_dict({"base_config": str(ROOT / cfg), "mission": "standard", "runs": 1})
+        run = make_run(loaded, 0)
+        walls, cpus = [], []
+        for _ in range(args.repeats):
+            t, c = time.perf_counter(), time.process_time()
+            res = fly(run)
+            walls.append(time.perf_counter() - t)
+            cpus.append(time.process_time() - c)
+            assert not res.error, res.error
+        sim = res.metrics["flown_s"]
+        print(f"{cfg}: standard mission {sim:.1f} s simulated, {len(walls)} flights, {load()}")
+        print(f"  wall  median {statistics.median(walls):.2f} s  → {sim / statistics.median(walls):.1f}× real time "
+              f"(best {sim / min(walls):.1f}×)")
+        print(f"  CPU   median {statistics.median(cpus):.2f} s  → {sim / statistics.median(cpus):.1f}× real time per busy core")
+
+
+def bench_scaling(args) -> None:
+    from sitl.campaign.cli import run_campaign
+    import tempfile
+
+    spec = ROOT / "examples" / "campaign-patent-hex.toml"
+    import tomllib
+
+    data = tomllib.loads(spec.read_text("utf-8"))
+    data["runs"] = args.runs
+    data["base_config"] = str(ROOT / "config" / "patent-hex.toml")
+    data["mission"] = str(ROOT / "examples" / "campaign-mission-margin.toml")
+    loaded = spec_from_dict(data, ROOT / "examples" / "bench.toml")
+    rates = {}
+    for workers in (1, 2):
+        with tempfile.TemporaryDirectory() as d:
+            t = time.perf_counter()
+            run_campaign(loaded, Path(d), workers=workers, progress=False)
+            wall = time.perf_counter() - t
+        rates[workers] = args.runs / wall
+        print(f"{workers} worker(s): {args.runs} runs of the 20 s margin mission in {wall:.1f} s = "
+              f"{rates[workers]:.2f} runs/s  ({load()})")
+    print(f"two workers / one: {rates[2] / rates[1]:.2f}×")
+
+
+def bench_campaigns(args) -> None:
+    from sitl.campaign import report
+    from sitl.campaign.cli import run_campaign
+
+    out_root = Path(args.out)
+    for af in ("patent-hex", "tilted-hex"):
+        loaded = load_spec(ROOT / "examples" / f"campaign-{af}.toml")
+        if args.runs != loaded.spec.runs:
+            import tomllib
+
+            data = tomllib.loads((ROOT / "examples" / f"campaign-{af}.toml").read_text("utf-8"))
+            data["runs"] = args.runs
+            loaded = spec_from_dict(data, ROOT / "examples" / f"campaign-{af}.toml")
+        print(f"== {af}: {loaded.spec.runs} runs, {args.workers} workers, {load()}", flush=True)
+        t = time.perf_counter()
+        s = run_campaign(loaded, out_root / af, workers=args.workers, progress=not args.no_progress)
+        print(f"wall {time.perf_counter() - t:.0f} s this session ({load()})")
+        sys.stdout.write(report.render_markdown(s, loaded, s["engine"], s["wall_s"]))
+        sys.stdout.flush()
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="what", required=True)
+    s = sub.add_parser("rtf")
+    s.add_argument("--repeats", type=int, default=3)
+    s = sub.add_parser("scaling")
+    s.add_argument("--runs", type=int, default=8)
+    s = sub.add_parser("campaigns")
+    s.add_argument("--runs", type=int, default=1000)
+    s.add_argument("--workers", type=int, default=2)
+    s.add_argument("--out", default="bench-campaigns")
+    s.add_argument("--no-progress", action="store_true")
+    args = p.parse_args()
+    {"rtf": bench_rtf, "scaling": bench_scaling, "campaigns": bench_campaigns}[args.what](args)
+
+
+if __name__ == "__main__":
+    main()
