@@ -88,6 +88,24 @@ def evaluate(t: np.ndarray, pose: np.ndarray, sp: np.ndarray) -> list[StepMetric
     return out
 
 
+def step_bounds(cfg, band: float = 0.02) -> dict[str, float]:
+    """Per step of :data:`STEPS`: the time (s) the minimum-time profile under the controller's
+    limits (derived from the airframe unless ``[control]`` gives them) needs to enter the
+    ``band`` around the target — what the airframe allows, for comparison with the flight."""
+    from hexlink.config.build import control_params
+    from hexlink.core.reference import step_bound
+
+    params = control_params(cfg)
+    targets = {seg.name: seg for seg in STEPS}
+    out = {}
+    script_targets = {"take-off": -2.0, "x +1 m": 1.0, "y +1 m": 1.0, "z -1 m": -3.0, "roll +10°": math.radians(10.0),
+                      "pitch +10°": math.radians(10.0), "yaw +30°": math.radians(30.0)}
+    for name, seg in targets.items():
+        j = DOF_INDEX[seg.dof]
+        out[name] = step_bound(script_targets[name] - seg.start_value, params.limits[j], band)[0]
+    return out
+
+
 def tilted_hover_position_error(t: np.ndarray, pose: np.ndarray) -> float:
     """Largest distance (m) from the hover point during the tilted-hover segment."""
     sel = (t >= TILTED_HOVER[0]) & (t < TILTED_HOVER[1])
@@ -149,9 +167,11 @@ def run_demo(args: argparse.Namespace) -> int:
     wall = time.monotonic() - t0
     t, pose, sp, _ = m.trace.arrays()
     print(f"flew {END_S:.0f} s of simulated time in {wall:.1f} s of wall time\n")
-    print("step metrics (2 % band; 'others' = largest deviation of the other five DOFs):")
+    print("step metrics (2 % band; 'others' = largest deviation of the other five DOFs; 'bound' = the\n"
+          "minimum-time jerk-limited profile's time into the same band under the controller's limits):")
+    bounds = step_bounds(m.cfg)
     for seg, metric in zip(STEPS, evaluate(t, pose, sp)):
-        print(f"  {seg.name:11} {metric.row()}")
+        print(f"  {seg.name:11} {metric.row()}  bound {bounds[seg.name]:.2f} s")
     print(f"  tilted hover (pitch 10°, then roll 8°): position held within "
           f"{100 * tilted_hover_position_error(t, pose):.2f} cm")
     print("\nground station saw:", "; ".join(texts))

@@ -1,5 +1,6 @@
-"""The control law of hexlink.core.control: hover wrench, signs, reference model, anti-windup, and
-the float hot path against a straightforward numpy version of the same law (kept here)."""
+"""The control law of hexlink.core.control: hover wrench, signs, reference, tilt limits, hover
+scale, anti-windup, and the float hot path against a straightforward numpy version of the same
+law (kept here)."""
 
 from __future__ import annotations
 
@@ -9,17 +10,21 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hexlink.config import AxisGains, load_config
+from hexlink.config import load_config
+from hexlink.config.build import control_params
+from hexlink.core import hover_estimator
 from hexlink.core.control import (
     ControllerState,
     ControlParams,
     Feedback,
+    Gains,
     Setpoint,
     controller_step,
     hover_wrench,
     initial_state,
 )
-from hexlink.core.frames import euler_to_quat, quat_to_rotvec, wrap_pi
+from hexlink.core.frames import euler_to_quat, quat_to_rotvec
+from hexlink.core.reference import AxisLimits, reference_step, step_bound
 
 ROOT = Path(__file__).resolve().parents[1]
 G = 9.80665
@@ -29,7 +34,7 @@ DT = 0.004
 @pytest.fixture(scope="module")
 def params() -> ControlParams:
     cfg = load_config(ROOT / "config" / "patent-hex.toml")
-    return ControlParams.from_config(cfg.control, cfg.vehicle.mass_kg, cfg.vehicle.inertia_kg_m2)
+    return control_params(cfg)
 
 
 def _fb(pos=(0.0, 0.0, -2.0), vel=(0.0, 0.0, 0.0), rpy=(0.0, 0.0, 0.0), rates=(0.0, 0.0, 0.0)) -> Feedback:
@@ -97,38 +102,63 @@ def test_north_error_is_a_north_force_rotated_into_the_body(params) -> None:
     assert out.u[2] == pytest.approx(-2.0 * G, rel=1e-9), "vertical force is still the weight"
 
 
-# ------------------------------------------------------------------------------ reference model
+# ------------------------------------------------------------------------------ reference
 
 
-def _t98_closed_form() -> float:
-    """ωt at which a critically damped step reaches 98 %: (1 + y) e^(−y) = 0.02, by bisection."""
-    lo, hi = 1.0, 20.0
-    for _ in range(100):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if (1 + mid) * math.exp(-mid) > 0.02 else (lo, mid)
-    return lo
-
-
-@pytest.mark.parametrize("omega", [2.0, 5.0])
-def test_reference_is_critically_damped(omega) -> None:
-    y98 = _t98_closed_form()
-    assert y98 == pytest.approx(5.834, abs=1e-3), "closed form of the 98 % time"
-    gains = tuple(AxisGains(kp=0.0, kd=0.0) for _ in range(6))
-    p = ControlParams(gains=gains, ref_omega=np.full(6, omega), ref_accel_limit=np.full(6, 1e9),
-                      mass_kg=2.0, inertia_kg_m2=np.array([0.035, 0.035, 0.065]))
-    sp = Setpoint((1.0, 0.0, -2.0))
+@pytest.mark.parametrize("dof, step", [(0, 1.0), (2, -1.0), (3, math.radians(10.0)), (5, math.radians(30.0))])
+def test_reference_inside_the_controller_is_time_optimal(params, dof, step) -> None:
+    """The PIDs see the jerk-limited reference: it enters the 2 % band within a tick or two of
+    the analytic minimum time and never overshoots; its acceleration is the feed-forward."""
+    base = [0.0, 0.0, -2.0, 0.0, 0.0, 0.0]
+    tgt = list(base)
+    tgt[dof] += step
+    sp = Setpoint(tuple(tgt[:3]), roll_rad=tgt[4], pitch_rad=tgt[3], yaw_rad=tgt[5])
     fb = _fb()
-    state = ControllerState((0.0, 0.0, -2.0, 0.0, 0.0, 0.0), (0.0,) * 6, (0.0,) * 6)
-    dt = 0.0005
+    state = ControllerState(tuple(base), (0.0,) * 6, (0.0,) * 6)
+    p = replace_hover(params, enabled=False)  # a frozen feedback would make the estimator move the limits
     xs = []
-    for _ in range(int(4 * y98 / omega / dt)):
-        state, out = controller_step(state, sp, fb, dt, p)
-        xs.append(out.ref_pos[0])
-    xs = np.array(xs)
-    assert xs.max() <= 1.0 + 1e-9, f"critically damped: no overshoot, peak {xs.max()}"
-    assert np.all(np.diff(xs) >= -1e-12), "the step response is monotonic"
-    t98 = (int(np.argmax(xs >= 0.98)) + 1) * dt
-    assert t98 == pytest.approx(y98 / omega, rel=0.01), f"98 % at {t98:.4f} s, closed form {y98 / omega:.4f} s"
+    for _ in range(int(3.0 / DT)):
+        state, out = controller_step(state, sp, fb, DT, p)
+        xs.append(out.ref_pos[dof])
+    xs = np.array(xs) - base[dof]
+    assert np.max(xs * np.sign(step)) <= abs(step) * (1 + 1e-4), "no overshoot"
+    band, _ = step_bound(step, params.limits[dof])
+    t_band = (int(np.argmax(np.abs(xs - step) <= 0.02 * abs(step))) + 1) * DT
+    assert t_band == pytest.approx(band, abs=3 * DT), f"band at {t_band:.3f} s, bound {band:.3f} s"
+
+
+def test_tilt_targets_are_clamped_per_direction(params) -> None:
+    nose_up, nose_down, _right, left = params.tilt_limits_rad
+    assert nose_down < nose_up, "patent-hex holds more nose up than down"
+    sp = Setpoint((0.0, 0.0, -2.0), roll_rad=-0.5, pitch_rad=-0.5)
+    state = initial_state(_fb())
+    for _ in range(int(2.0 / DT)):
+        state, out = controller_step(state, sp, _fb(), DT, params)
+    assert out.ref_pos[3] == pytest.approx(-nose_down, abs=1e-12), "pitch reference stops at the nose-down limit"
+    assert out.ref_pos[4] == pytest.approx(-left, abs=1e-12), "roll reference stops at the roll-left limit"
+
+
+def test_hover_scale_multiplies_the_force_and_is_reported(params) -> None:
+    sp = Setpoint((0.0, 0.0, -2.0))
+    fb = _fb()
+    st = _at_rest(sp, fb)
+    st = ControllerState(st.ref_pos, st.ref_vel, st.integral, hover=hover_estimator.initial(0.0, 0.0, 1.25))
+    p = replace_hover(params, enabled=False)
+    _, out = controller_step(st, sp, fb, DT, p)
+    assert out.hover_thrust_scale == 1.25
+    np.testing.assert_allclose(out.u, [0, 0, -1.25 * 19.6133, 0, 0, 0], atol=1e-9, err_msg="F = m s (a − g)")
+
+
+def replace_hover(p: ControlParams, **changes) -> ControlParams:
+    from dataclasses import replace
+
+    return replace(p, hover=p.hover._replace(**changes))
+
+
+def test_moving_reference_does_not_integrate(params) -> None:
+    sp = Setpoint((1.0, 0.0, -2.0))
+    st, out = _step(params, sp, _fb(), state=ControllerState((0.0, 0.0, -2.0, 0, 0, 0), (0.5,) + (0.0,) * 5, (0.0,) * 6))
+    assert out.ref_vel[0] != 0.0 and st.integral[0] == 0.0, "the x integrator waits for the reference to rest"
 
 
 # ------------------------------------------------------------------------------ anti-windup
@@ -136,7 +166,7 @@ def test_reference_is_critically_damped(omega) -> None:
 
 def test_integrator_integrates_error_when_free(params) -> None:
     sp = Setpoint((0.1, 0.0, -2.0))
-    st, out = _step(params, sp, _fb())
+    st, _out = _step(params, sp, _fb(pos=(0.0, 0.0, -2.0)))
     ki = params.gains[0].ki
     assert ki > 0, "the patent airframe's x axis has an integrator"
     assert st.integral[0] == pytest.approx(0.1 * DT, rel=1e-12), "∫e dt grows by e·dt"
@@ -229,7 +259,7 @@ def _euler_rates_to_body(roll, pitch, r):
     return np.array([r[0] - r[2] * sp, r[1] * cr + r[2] * sr * cp, -r[1] * sr + r[2] * cr * cp])
 
 
-def _pid_ref(g: AxisGains, e, de, integral, ff, dt, freeze):
+def _pid_ref(g: Gains, e, de, integral, ff, dt, freeze):
     out = ff + g.kp * e + g.ki * integral + g.kd * de
     sat = (out > g.output_limit and e > 0) or (out < -g.output_limit and e < 0)
     if not (freeze or sat) and g.ki > 0:
@@ -240,37 +270,55 @@ def _pid_ref(g: AxisGains, e, de, integral, ff, dt, freeze):
 
 
 def reference_controller(state, sp: Setpoint, fb: Feedback, dt, p: ControlParams, freeze):
-    rp, rv = np.array(state.ref_pos, float), np.array(state.ref_vel, float)
-    err = sp.as_dof() - rp
-    err[5] = wrap_pi(err[5])
-    w = p.ref_omega
-    acc = np.clip(w * w * err - 2.0 * w * rv, -p.ref_accel_limit, p.ref_accel_limit)
-    vel = rv + acc * dt
-    pos = rp + vel * dt
-    pos[5] = wrap_pi(pos[5])
+    rp, rv, ra = np.array(state.ref_pos, float), np.array(state.ref_vel, float), np.array(state.ref_acc, float)
+    target = sp.as_dof()
+    up, down, right, left = p.tilt_limits_rad
+    target[3] = np.clip(target[3], -down, up)
+    target[4] = np.clip(target[4], -left, right)
+    s0 = state.hover.scale
+    pos, vel, acc, jerk = np.zeros(6), np.zeros(6), np.zeros(6), np.zeros(6)
+    for j in range(6):  # the reference itself is tested in tests/test_reference.py
+        lim = p.limits[j]
+        if j < 3 and s0 != 1.0:
+            lim = AxisLimits(lim.accel_pos / s0, lim.accel_neg / s0, lim.jerk / s0, lim.velocity)
+        pos[j], vel[j], acc[j], jerk[j] = reference_step(rp[j], rv[j], ra[j], target[j], dt, lim, j == 5)
+    ff = acc + p.lead_s * jerk
     q = np.array(fb.q)
     integral = np.array(state.integral, float)
     accel, error = np.zeros(6), np.zeros(6)
     ft = bool(freeze[0] or freeze[1] or freeze[2])
     for j in range(3):
         e = pos[j] - fb.position_ned_m[j]
-        accel[j], integral[j] = _pid_ref(p.gains[j], e, vel[j] - fb.velocity_ned_m_s[j], integral[j], acc[j], dt, ft)
+        accel[j], integral[j] = _pid_ref(p.gains[j], e, vel[j] - fb.velocity_ned_m_s[j], integral[j], ff[j], dt,
+                                         ft or vel[j] != 0.0)
         error[j] = e
-    f = _rotmat(q).T @ (p.mass_kg * (accel[:3] - np.array([0.0, 0.0, G])))
+    hover = state.hover
+    if p.hover.enabled:
+        hover = hover_estimator.step(hover, accel[2], fb.position_ned_m[2], fb.velocity_ned_m_s[2], dt, p.hover, pos[2])
+        ds = hover.scale - s0
+        g = p.gains[2]
+        if ds and g.ki > 0:
+            shifted = integral[2] + G * ds / (hover.scale * g.ki)
+            if integral[2] != 0.0:  # toward 0, never past it
+                integral[2] = float(np.clip(shifted, min(integral[2], 0.0), max(integral[2], 0.0)))
+    s = hover.scale
+    f = _rotmat(q).T @ (p.mass_kg * s * (accel[:3] - np.array([0.0, 0.0, G])))
+    rates = np.array(fb.rates_frd_rad_s)
+    f = f - p.lead_s * np.cross(rates, f)
     q_err = _qmul(q * np.array([1, -1, -1, -1]), euler_to_quat(pos[4], pos[3], pos[5]))
     e_body = quat_to_rotvec(q_err)
     R_err = _rotmat(q_err)
     w_ref = R_err @ _euler_rates_to_body(pos[4], pos[3], [vel[4], vel[3], vel[5]])
-    a_ref = R_err @ _euler_rates_to_body(pos[4], pos[3], [acc[4], acc[3], acc[5]])
-    rates = np.array(fb.rates_frd_rad_s)
+    a_ref = R_err @ _euler_rates_to_body(pos[4], pos[3], [ff[4], ff[3], ff[5]])
     alpha = np.zeros(3)
     for j, ax in ((3, 1), (4, 0), (5, 2)):
-        alpha[ax], integral[j] = _pid_ref(p.gains[j], e_body[ax], w_ref[ax] - rates[ax], integral[j], a_ref[ax], dt, bool(freeze[j]))
+        alpha[ax], integral[j] = _pid_ref(p.gains[j], e_body[ax], w_ref[ax] - rates[ax], integral[j], a_ref[ax], dt,
+                                          bool(freeze[j]) or vel[j] != 0.0)
         accel[j], error[j] = alpha[ax], e_body[ax]
-    J = p.inertia_kg_m2
+    J = np.array(p.inertia_kg_m2)
     m = J * alpha + np.cross(rates, J * rates)
     u = np.array([f[0], f[1], f[2], m[1], m[0], m[2]])
-    return (pos, vel, integral), (u, accel, error, pos, acc)
+    return (pos, vel, acc, integral, s), (u, accel, error, pos, acc)
 
 
 def test_float_hot_path_matches_numpy_reference(params) -> None:
@@ -284,13 +332,18 @@ def test_float_hot_path_matches_numpy_reference(params) -> None:
                       tuple(q.tolist()), tuple(rng.normal(0, 1, 3).tolist()))
         sp = Setpoint(tuple(rng.normal(0, 2, 3).tolist()), *rng.uniform(-0.3, 0.3, 2).tolist(),
                       float(rng.uniform(-math.pi, math.pi)))
-        state = ControllerState(tuple(rng.normal(0, 1, 6).tolist()), tuple(rng.normal(0, 1, 6).tolist()),
-                                tuple(rng.normal(0, 0.3, 6).tolist()))
+        moving = rng.random() < 0.7
+        hov = hover_estimator.initial(float(rng.normal(0, 1)), float(rng.normal(0, 1)), float(rng.uniform(0.8, 1.4)))
+        hov = hov._replace(airborne=bool(rng.random() < 0.8), asked_lag=float(rng.normal(-G, 2)))
+        state = ControllerState(tuple(rng.normal(0, 1, 6).tolist()), tuple((rng.normal(0, 1, 6) * moving).tolist()),
+                                tuple(rng.normal(0, 0.3, 6).tolist()), tuple((rng.normal(0, 1, 6) * moving).tolist()),
+                                hov)
         freeze = rng.random(6) < 0.2
         new_state, out = controller_step(state, sp, fb, DT, p, freeze)
-        (pos, vel, integral), (u, accel, error, ref_pos, ref_acc) = reference_controller(state, sp, fb, DT, p, freeze)
+        (pos, vel, acc, integral, scale), (u, accel, error, ref_pos, ref_acc) = reference_controller(state, sp, fb, DT, p, freeze)
         for name, got, want in (("u", out.u, u), ("accel_cmd", out.accel_cmd, accel), ("error", out.error, error),
                                 ("ref_pos", out.ref_pos, ref_pos), ("ref_acc", out.ref_acc, ref_acc),
                                 ("state.ref_pos", new_state.ref_pos, pos), ("state.ref_vel", new_state.ref_vel, vel),
-                                ("state.integral", new_state.integral, integral)):
+                                ("state.integral", new_state.integral, integral), ("state.ref_acc", new_state.ref_acc, acc),
+                                ("hover_thrust_scale", [out.hover_thrust_scale], [scale])):
             np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12, err_msg=f"case {i}: {name}")

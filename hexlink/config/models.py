@@ -260,33 +260,86 @@ class DecouplerConfig(Frozen):
 
 
 class AxisGains(Frozen):
-    """One single-axis PID (claim 2). Translation axes act in NED on acceleration (gains in
-    1/s², 1/s³, 1/s; the output is multiplied by the mass); rotation axes act on the attitude
-    error (rad) and the output is multiplied by the axis inertia."""
+    """One single-axis PID (claim 2) and its setpoint reference. Translation axes act in NED on
+    acceleration (gains in 1/s², 1/s³, 1/s; the output is multiplied by the mass); rotation axes
+    act on the attitude error (rad) and the output is multiplied by the axis inertia.
+
+    The reference limits default to what the airframe gives at hover (``hexlink inspect`` shows
+    them and whether each was derived or given); a value here wins."""
 
     kp: float = F(4.0, "1/s²", "proportional gain", ge=0.0, le=1000.0)
     ki: float = F(0.0, "1/s³", "integral gain", ge=0.0, le=1000.0)
     kd: float = F(3.0, "1/s", "derivative gain, on the measured velocity or rate", ge=0.0, le=200.0)
     integral_limit: float = F(2.0, "m/s² or rad/s²", "bound on the integral term's contribution", ge=0.0, le=100.0)
     output_limit: float = F(8.0, "m/s² or rad/s²", "bound on the controller output", gt=0.0, le=1000.0)
-    ref_omega_rad_s: float = F(2.5, "rad/s", "natural frequency of the critically damped setpoint reference (sets the step response)", gt=0.0, le=100.0)
-    ref_accel_limit: float = F(4.0, "m/s² or rad/s²", "bound on the reference's acceleration", gt=0.0, le=1000.0)
+    ref_accel_limit: float | tuple[float, float] | None = F(
+        None, "m/s² or rad/s²",
+        "reference acceleration: one value for both directions or [toward +, toward −], each in (0, 1000]; "
+        "omitted: the airframe's authority at hover × control.accel_margin (z: + is down)")
+    ref_jerk_limit: float | None = F(
+        None, "m/s³ or rad/s³",
+        "reference jerk, in (0, 1e6]; omitted: the larger reference acceleration reached in "
+        "control.jerk_time_constants motor time constants")
+    ref_velocity_limit: float | None = F(None, "m/s or rad/s", "reference speed, in (0, 1000]; omitted: none")
+
+    @field_validator("ref_accel_limit")
+    @classmethod
+    def _accel(cls, v: Any) -> Any:
+        if v is not None:
+            _each_in(v if isinstance(v, tuple) else (v,), 1e-9, 1000.0, "ref_accel_limit", "m/s² or rad/s²")
+        return v
+
+    @field_validator("ref_jerk_limit")
+    @classmethod
+    def _jerk(cls, v: Any) -> Any:
+        if v is not None:
+            _each_in((v,), 1e-9, 1e6, "ref_jerk_limit", "m/s³ or rad/s³")
+        return v
+
+    @field_validator("ref_velocity_limit")
+    @classmethod
+    def _velocity(cls, v: Any) -> Any:
+        if v is not None:
+            _each_in((v,), 1e-9, 1000.0, "ref_velocity_limit", "m/s or rad/s")
+        return v
 
 
-def _gains(kp: float, ki: float, kd: float, il: float, ol: float, rw: float, ra: float) -> AxisGains:
-    return AxisGains(kp=kp, ki=ki, kd=kd, integral_limit=il, output_limit=ol, ref_omega_rad_s=rw, ref_accel_limit=ra)
+def _gains(kp: float, ki: float, kd: float, il: float, ol: float, vmax: float | None = None) -> AxisGains:
+    return AxisGains(kp=kp, ki=ki, kd=kd, integral_limit=il, output_limit=ol, ref_velocity_limit=vmax)
+
+
+class HoverEstimatorConfig(Frozen):
+    """Online estimate of the hover-thrust (collective) scale: how much more collective thrust
+    than the config's mass and k1 predict the vehicle needs; fed forward."""
+
+    enabled: bool = F(True, "-", "estimate the scale in flight (false: keep 1)")
+    time_constant_s: float = F(0.3, "s", "time constant of the estimate's convergence", gt=0.0, le=60.0)
+    filter_s: float = F(0.05, "s", "low-pass on the measured and asked vertical specific force", ge=0.0, le=5.0)
+    rate_limit_per_s: float = F(1.0, "1/s", "largest change of the scale per second", gt=0.0, le=100.0)
+    scale_min: float = F(0.5, "1", "lower bound of the scale", gt=0.0, le=1.0)
+    scale_max: float = F(2.0, "1", "upper bound of the scale", ge=1.0, le=10.0)
 
 
 class ControlConfig(Frozen):
     """The six controllers, in the patent's DOF order; live-tunable as ``<AXIS>_<GAIN>``."""
 
-    x: AxisGains = F(_gains(12.0, 6.0, 6.0, 3.0, 8.0, 2.5, 4.0), "-", "north position controller")
-    y: AxisGains = F(_gains(12.0, 6.0, 6.0, 3.0, 8.0, 2.5, 4.0), "-", "east position controller")
-    z: AxisGains = F(_gains(12.0, 6.0, 6.0, 6.0, 10.0, 2.5, 4.0), "-", "down position controller")
-    pitch: AxisGains = F(_gains(64.0, 40.0, 16.0, 10.0, 200.0, 6.0, 20.0), "-", "pitch attitude controller")
-    roll: AxisGains = F(_gains(64.0, 40.0, 16.0, 10.0, 200.0, 6.0, 20.0), "-", "roll attitude controller")
-    yaw: AxisGains = F(_gains(25.0, 10.0, 10.0, 5.0, 100.0, 4.0, 2.5), "-", "yaw attitude controller")
-    max_tilt_deg: float = F(30.0, "deg", "largest roll/pitch setpoint accepted", gt=0.0, le=80.0)
+    x: AxisGains = F(_gains(12.0, 6.0, 6.0, 3.0, 8.0), "-", "north position controller")
+    y: AxisGains = F(_gains(12.0, 6.0, 6.0, 3.0, 8.0), "-", "east position controller")
+    z: AxisGains = F(_gains(12.0, 6.0, 6.0, 6.0, 10.0, 2.0), "-", "down position controller")
+    pitch: AxisGains = F(_gains(64.0, 40.0, 16.0, 10.0, 200.0), "-", "pitch attitude controller")
+    roll: AxisGains = F(_gains(64.0, 40.0, 16.0, 10.0, 200.0), "-", "roll attitude controller")
+    yaw: AxisGains = F(_gains(25.0, 10.0, 10.0, 5.0, 100.0), "-", "yaw attitude controller")
+    max_tilt_deg: float = F(30.0, "deg", "largest roll/pitch setpoint accepted (beyond the tilt limits below, the reference stops at the limit)", gt=0.0, le=80.0)
+    accel_margin: float = F(0.8, "1", "fraction of the airframe's force and moment at hover the derived reference accelerations use", gt=0.0, le=1.0)
+    tilt_margin: float = F(0.9, "1", "fraction of the static hover envelope the derived tilt limits use", gt=0.0, le=1.0)
+    jerk_time_constants: float = F(8.0, "1", "derived jerk: the reference acceleration is reached in this many motor time constants", ge=0.5, le=100.0)
+    tilt_nose_up_deg: float | None = F(None, "deg", "largest nose-up (pitch +) reference, in (0, 90]; omitted: static hover envelope × tilt_margin", gt=0.0, le=90.0)
+    tilt_nose_down_deg: float | None = F(None, "deg", "largest nose-down (pitch −) reference; as above", gt=0.0, le=90.0)
+    tilt_roll_right_deg: float | None = F(None, "deg", "largest right-side-down (roll +) reference; as above", gt=0.0, le=90.0)
+    tilt_roll_left_deg: float | None = F(None, "deg", "largest left-side-down (roll −) reference; as above", gt=0.0, le=90.0)
+    motor_lead: bool = F(True, "-", "add motor_time_constant_s × the reference's jerk to the acceleration feed-forward (inverts the first-order motor lag)")
+    hover_estimator: HoverEstimatorConfig = F(HoverEstimatorConfig(), "-", "hover-thrust scale estimation")
+
     @model_validator(mode="before")
     @classmethod
     def _axis_defaults(cls, data: Any) -> Any:
@@ -594,6 +647,7 @@ __all__ = [
     "DecouplerConfig",
     "AxisGains",
     "ControlConfig",
+    "HoverEstimatorConfig",
     "LinkConfig",
     "FailsafeConfig",
     "GeofenceConfig",

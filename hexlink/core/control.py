@@ -4,15 +4,19 @@ Each DOF j (x, y, z, pitch, roll, yaw) has its own PID with the derivative on th
 velocity or rate, tracking a smoothed reference of its setpoint:
 
 - **Reference model.** A setpoint step is not fed to the PIDs raw: each DOF's reference
-  follows its setpoint through a critically damped second-order filter (natural frequency
-  ``ref_omega``, acceleration bounded by ``ref_accel_limit``), and the PIDs track the
-  reference's position, velocity and acceleration (feed-forward). The step response is then
-  set by the reference (no overshoot) and the feedback only corrects errors, so the integral
-  term rejects disturbances without winding up on steps.
+  follows its setpoint with the time-optimal, jerk-limited profile of
+  :mod:`hexlink.core.reference` (per-direction acceleration, jerk and velocity limits, by
+  default derived from the airframe: :mod:`hexlink.core.limits`), replanned every tick, and
+  the PIDs track the reference's position, velocity and acceleration (feed-forward). The step
+  response is then set by the reference (no overshoot, as fast as the limits allow) and the
+  feedback only corrects errors, so the integral term rejects disturbances without winding up
+  on steps. Pitch and roll targets are first clamped to the per-direction tilt limits.
 - **Translation** (x, y, z) acts in NED: a_j = a_ref + kp·e + ki·∫e + kd·(v_ref − v), bounded
-  by ``output_limit``. The force demand F_ned = m·(a − g) (gravity compensation: the patent's
-  base speed) is rotated into the body frame with the current attitude, so tilted hover and
-  level flight use one law.
+  by ``output_limit``. The force demand F_ned = m·s·(a − g) (gravity compensation: the patent's
+  base speed; s the hover-thrust scale of :mod:`hexlink.core.hover_estimator`, 1 when the
+  config's mass and k1 are right) is rotated into the body frame with the current attitude,
+  so tilted hover and level flight use one law. When s moves, the z integrator is shifted so
+  the force stays continuous (the integrator hands what the scale now explains over to it).
 - **Rotation** (pitch, roll, yaw): the attitude error is the rotation vector of
   q⁻¹ ⊗ q_ref in body FRD (valid for any tilt, shortest way round); its y, x and z components
   are the pitch, roll and yaw errors. α_j = α_ref + kp·e + ki·∫e + kd·(ω_ref − ω), and the
@@ -20,7 +24,9 @@ velocity or rate, tracking a smoothed reference of its setpoint:
 - The six virtual controls U (DOF order, body frame) go to the decoupler.
 - **Anti-windup**: an integrator stops integrating in the direction that would deepen
   saturation — when its output is at ``output_limit``, or when the decoupler reported that it
-  scaled the channel the integrator feeds (``channel_scale < 1``).
+  scaled the channel the integrator feeds (``channel_scale < 1``) — and while its own
+  reference moves (the error then is mostly tracking lag, which the integrator would carry
+  past the stop as overshoot; steady disturbances are integrated once the reference rests).
 
 Everything here is a function of numbers: ``controller_step(state, setpoint, feedback, dt,
 params) -> (state, ControlOutput)``; the state is a frozen dataclass a test can replay.
@@ -29,24 +35,22 @@ params) -> (state, ControlOutput)``; the state is a frozen dataclass a test can 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import NamedTuple, Sequence
+from typing import NamedTuple
 
 import numpy as np
 
-from hexlink.config import AxisGains, ControlConfig
+from hexlink.core import hover_estimator
 from hexlink.core.frames import (
-    DOF_NAMES,
     GRAVITY_M_S2,
     GRAVITY_NED,
-    euler_to_quat,
-    quat_conjugate,
-    quat_multiply,
     quat_to_euler,
     quat_to_rotmat,
-    quat_to_rotvec,
-    wrap_pi,
 )
+from hexlink.core.hover_estimator import HoverEstimate, HoverEstimatorParams
+from hexlink.core.reference import AxisLimits
+from hexlink.core.reference import reference_step as reference_axis_step
 
 TRANSLATION = (0, 1, 2)  # x, y, z (NED)
 ROTATION = (3, 4, 5)  # pitch, roll, yaw
@@ -89,48 +93,62 @@ class Feedback:
 
 
 @dataclass(frozen=True)
-class ControlParams:
-    """Everything the control law needs besides state: gains and the vehicle's mass and inertia."""
+class Gains:
+    """One single-axis PID (claim 2): translation on NED acceleration (kp 1/s², ki 1/s³, kd 1/s;
+    limits m/s²), rotation on the attitude error (kp 1/s², ki 1/s³, kd 1/s; limits rad/s²)."""
 
-    gains: tuple[AxisGains, ...]  # DOF order
-    ref_omega: np.ndarray  # rad/s, per DOF
-    ref_accel_limit: np.ndarray  # m/s² or rad/s², per DOF
+    kp: float
+    ki: float
+    kd: float
+    integral_limit: float  # bound on ki·∫e
+    output_limit: float
+
+
+#: No tilt limit (rad): nose up, nose down, roll right, roll left.
+NO_TILT_LIMIT = (math.inf, math.inf, math.inf, math.inf)
+
+
+@dataclass(frozen=True)
+class ControlParams:
+    """Everything the control law needs besides state: gains, reference limits, tilt limits,
+    the hover-thrust estimator's tuning and the vehicle's mass and inertia.
+
+    Built from the config by :func:`hexlink.config.build.control_params`.
+    """
+
+    gains: tuple[Gains, ...]  # DOF order
+    limits: tuple[AxisLimits, ...]  # DOF order
     mass_kg: float
-    inertia_kg_m2: np.ndarray  # (Ixx, Iyy, Izz)
+    inertia_kg_m2: tuple[float, float, float]  # (Ixx, Iyy, Izz)
+    #: largest pitch/roll targets (rad, magnitudes): nose up, nose down, roll right, roll left
+    tilt_limits_rad: tuple[float, float, float, float] = NO_TILT_LIMIT
+    hover: HoverEstimatorParams = HoverEstimatorParams(enabled=False)  # noqa: RUF009 (immutable)
+    #: motor-lag lead of the feed-forward (s): a_ff = a_ref + lead_s · jerk_ref (0 = none)
+    lead_s: float = 0.0
     #: Derived once (also after :meth:`with_gain`, which goes through ``__init__``): per DOF
-    #: the plain floats the tick needs, so the hot path does no attribute lookups on pydantic
-    #: models and no numpy scalar arithmetic. See :class:`_Axis`.
-    axes: tuple["_Axis", ...] = field(init=False, repr=False, compare=False)
-    inertia: tuple[float, float, float] = field(init=False, repr=False, compare=False)  # (Ixx, Iyy, Izz)
+    #: the plain floats the tick needs, so the hot path does no attribute lookups and no numpy
+    #: scalar arithmetic. See :class:`_Axis`.
+    axes: tuple[_Axis, ...] = field(init=False, repr=False, compare=False)
+    inertia: tuple[float, float, float] = field(init=False, repr=False, compare=False)
     mass: float = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        if len(self.gains) != 6 or len(self.limits) != 6:
+            raise ValueError("ControlParams needs six gains and six limits (DOF order)")
         axes = tuple(
             _Axis(float(g.kp), float(g.ki), float(g.kd), float(g.output_limit),
-                  float(g.integral_limit) / float(g.ki) if g.ki > 0 else math.inf,
-                  float(w), float(a))
-            for g, w, a in zip(self.gains, np.asarray(self.ref_omega).tolist(),
-                               np.asarray(self.ref_accel_limit).tolist())
+                  float(g.integral_limit) / float(g.ki) if g.ki > 0 else math.inf)
+            for g in self.gains
         )
         object.__setattr__(self, "axes", axes)
-        object.__setattr__(self, "inertia", tuple(np.asarray(self.inertia_kg_m2, dtype=float).tolist()))
+        object.__setattr__(self, "limits", tuple(AxisLimits(*(float(c) for c in lim)) for lim in self.limits))
+        object.__setattr__(self, "inertia", tuple(float(c) for c in np.asarray(self.inertia_kg_m2, dtype=float).tolist()))
         object.__setattr__(self, "mass", float(self.mass_kg))
 
-    @classmethod
-    def from_config(cls, control: ControlConfig, mass_kg: float, inertia_kg_m2) -> "ControlParams":
-        gains = tuple(getattr(control, name) for name in DOF_NAMES)
-        return cls(
-            gains=gains,
-            ref_omega=np.array([g.ref_omega_rad_s for g in gains]),
-            ref_accel_limit=np.array([g.ref_accel_limit for g in gains]),
-            mass_kg=mass_kg,
-            inertia_kg_m2=np.asarray(inertia_kg_m2, dtype=float),
-        )
-
-    def with_gain(self, dof: int, **changes: float) -> "ControlParams":
+    def with_gain(self, dof: int, **changes: float) -> ControlParams:
         """A copy with one axis's gains changed (live tuning)."""
         gains = list(self.gains)
-        gains[dof] = gains[dof].model_copy(update=changes)
+        gains[dof] = replace(gains[dof], **changes)
         return replace(self, gains=tuple(gains))
 
 
@@ -142,49 +160,51 @@ class _Axis(NamedTuple):
     kd: float
     output_limit: float
     integral_bound: float
-    ref_omega: float
-    ref_accel_limit: float
 
 
 @dataclass(frozen=True)
 class ControllerState:
-    """The controllers' memory: reference model and integrators, DOF order (6 floats each)."""
+    """The controllers' memory: reference (position, velocity, acceleration) and integrators,
+    DOF order (6 floats each), and the hover-thrust estimate."""
 
     ref_pos: Sequence[float]  # reference position (m) / Euler angle (rad)
     ref_vel: Sequence[float]  # its rate
     integral: Sequence[float]  # ∫e dt per DOF
+    ref_acc: Sequence[float] = (0.0,) * 6  # its acceleration
+    hover: HoverEstimate = hover_estimator.initial(0.0, 0.0)  # noqa: RUF009 (immutable)
 
 
 @dataclass(frozen=True)
 class ControlOutput:
-    """One tick's result; every field is a tuple of 6 floats in DOF order."""
+    """One tick's result; every field but the last is a tuple of 6 floats in DOF order."""
 
     u: tuple[float, ...]  # virtual controls, DOF order, body frame (N, N·m)
     accel_cmd: tuple[float, ...]  # per-DOF acceleration command (NED m/s² for x, y, z; body rad/s² for rotations)
     error: tuple[float, ...]  # tracking error against the reference, DOF order
     ref_pos: tuple[float, ...]
     ref_acc: tuple[float, ...]
+    ref_vel: tuple[float, ...] = (0.0,) * 6
+    #: the hover-thrust (collective) scale s in use: 1 = config mass and k1 right, 1.2 = the
+    #: vehicle needs 20 % more collective thrust than the config predicts (log and report it)
+    hover_thrust_scale: float = 1.0
 
 
-def initial_state(feedback: Feedback) -> ControllerState:
-    """Reference at the current pose and at rest, integrators empty (nothing jumps)."""
-    return ControllerState(ref_pos=tuple(feedback.as_dof().tolist()), ref_vel=(0.0,) * 6, integral=(0.0,) * 6)
+def initial_state(feedback: Feedback, hover_thrust_scale: float = 1.0) -> ControllerState:
+    """Reference at the current pose and at rest, integrators empty (nothing jumps); the
+    hover-thrust estimate starts at ``hover_thrust_scale`` (pass the last flight's to keep it)."""
+    return ControllerState(ref_pos=tuple(feedback.as_dof().tolist()), ref_vel=(0.0,) * 6, integral=(0.0,) * 6,
+                           ref_acc=(0.0,) * 6,
+                           hover=hover_estimator.initial(float(feedback.position_ned_m[2]),
+                                                         float(feedback.velocity_ned_m_s[2]), hover_thrust_scale))
 
 
-def reference_step(ref_pos: np.ndarray, ref_vel: np.ndarray, target: np.ndarray, dt: float,
-                   omega: np.ndarray, accel_limit: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One step of the critically damped reference model on arrays; returns (pos, vel, acc).
-
-    Yaw (index 5) wraps: the reference takes the short way round to its target.
-    :func:`controller_step` runs the same law on floats (:func:`_reference_axis`).
-    """
-    err = np.array(target, dtype=float) - ref_pos
-    err[5] = wrap_pi(err[5])
-    acc = omega * omega * err - 2.0 * omega * ref_vel
-    acc = np.clip(acc, -accel_limit, accel_limit)
-    vel = ref_vel + acc * dt
-    pos = ref_pos + vel * dt
-    pos[5] = wrap_pi(pos[5])
+def reference_step(ref_pos, ref_vel, ref_acc, target, dt: float,
+                   limits: Sequence[AxisLimits]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One tick of all six references (:func:`hexlink.core.reference.reference_step`; yaw,
+    index 5, wraps); returns (pos, vel, acc) arrays."""
+    out = [reference_axis_step(float(ref_pos[j]), float(ref_vel[j]), float(ref_acc[j]), float(target[j]), dt,
+                               limits[j], j == 5)[:3] for j in range(6)]
+    pos, vel, acc = (np.array(c) for c in zip(*out))
     return pos, vel, acc
 
 
@@ -219,23 +239,6 @@ def _pid(axis: _Axis, err: float, derr: float, integral: float, ff: float, dt: f
     return out, integral
 
 
-def _reference_axis(pos: float, vel: float, target: float, dt: float, axis: _Axis,
-                    wrap: bool) -> tuple[float, float, float]:
-    """:func:`reference_step` for one DOF on floats; returns (pos, vel, acc)."""
-    err = target - pos
-    if wrap:
-        err = wrap_pi(err)
-    w = axis.ref_omega
-    acc = w * w * err - 2.0 * w * vel
-    lim = axis.ref_accel_limit
-    acc = acc if -lim <= acc <= lim else (lim if acc > lim else -lim)  # clamp, as in _pid
-    vel = vel + acc * dt
-    pos = pos + vel * dt
-    if wrap:
-        pos = wrap_pi(pos)
-    return pos, vel, acc
-
-
 def controller_step(state: ControllerState, setpoint: Setpoint, fb: Feedback, dt: float,
                     params: ControlParams, freeze=None) -> tuple[ControllerState, ControlOutput]:
     """One control tick: setpoint + feedback → the six virtual controls U (body frame).
@@ -252,16 +255,33 @@ def controller_step(state: ControllerState, setpoint: Setpoint, fb: Feedback, dt
     elif type(freeze) is np.ndarray:
         freeze = freeze.tolist()  # numpy bools are slow to index and test
     ax = params.axes
-    rp, rv, ig = state.ref_pos, state.ref_vel, state.integral
+    lims = params.limits
+    rp, rv, ra, ig = state.ref_pos, state.ref_vel, state.ref_acc, state.integral
     sp_x, sp_y, sp_z = setpoint.position_ned_m
-    targets = (sp_x, sp_y, sp_z, setpoint.pitch_rad, setpoint.roll_rad, setpoint.yaw_rad)
+    nose_up, nose_down, roll_right, roll_left = params.tilt_limits_rad
+    pitch_t, roll_t = setpoint.pitch_rad, setpoint.roll_rad
+    pitch_t = pitch_t if -nose_down <= pitch_t <= nose_up else (nose_up if pitch_t > nose_up else -nose_down)
+    roll_t = roll_t if -roll_left <= roll_t <= roll_right else (roll_right if roll_t > roll_right else -roll_left)
+    targets = (sp_x, sp_y, sp_z, pitch_t, roll_t, setpoint.yaw_rad)
 
-    # --- reference model, per DOF (yaw wraps) ---
+    # --- time-optimal reference, per DOF (yaw wraps); at rest on target it returns at once ---
     ref_pos = [0.0] * 6
     ref_vel = [0.0] * 6
     ref_acc = [0.0] * 6
+    ff = [0.0] * 6  # feed-forward: a_ref + τ·jerk_ref, the first-order motor lag inverted
+    lead = params.lead_s
+    s = state.hover.scale
     for j in range(6):
-        ref_pos[j], ref_vel[j], ref_acc[j] = _reference_axis(rp[j], rv[j], targets[j], dt, ax[j], j == 5)
+        if rv[j] == 0.0 and ra[j] == 0.0 and rp[j] == targets[j]:  # at rest on target: skip the call
+            ref_pos[j] = rp[j]
+            continue
+        lim = lims[j]
+        if j < 3 and s != 1.0:
+            # a vehicle needing s times the configured collective has about 1/s of the
+            # configured acceleration to spare
+            lim = AxisLimits(lim.accel_pos / s, lim.accel_neg / s, lim.jerk / s, lim.velocity)
+        ref_pos[j], ref_vel[j], ref_acc[j], jerk = reference_axis_step(rp[j], rv[j], ra[j], targets[j], dt, lim, j == 5)
+        ff[j] = ref_acc[j] + lead * jerk
 
     qw, qx, qy, qz = fb.q
     integral = list(ig)
@@ -273,16 +293,38 @@ def controller_step(state: ControllerState, setpoint: Setpoint, fb: Feedback, dt
     freeze_translation = bool(freeze[0] or freeze[1] or freeze[2])
     for j in range(3):
         e = ref_pos[j] - pos[j]
-        accel[j], integral[j] = _pid(ax[j], e, ref_vel[j] - vel[j], integral[j], ref_acc[j], dt,
-                                     freeze_translation)
+        accel[j], integral[j] = _pid(ax[j], e, ref_vel[j] - vel[j], integral[j], ff[j], dt,
+                                     freeze_translation or ref_vel[j] != 0.0)
         error[j] = e
-    # F_ned = m (a − g), gravity compensation; then into the body: F_frd = Rᵀ F_ned
-    m = params.mass
+    # hover-thrust scale s: estimated from this sample, then F_ned = m s (a − g)
+    hover = state.hover
+    if params.hover.enabled:
+        s_old = hover.scale
+        hover = hover_estimator.step(hover, accel[2], pos[2], vel[2], dt, params.hover, ref_pos[2])
+        s = hover.scale
+        if s != s_old and ax[2].ki > 0:
+            # the z integrator hands over to s what s now explains (m s (a − g) stays
+            # continuous), but only what it holds: it moves toward 0, never past it
+            iz = integral[2]
+            shifted = iz + GRAVITY_M_S2 * (s - s_old) / (s * ax[2].ki)
+            if iz < 0.0:
+                integral[2] = shifted if iz <= shifted <= 0.0 else (0.0 if shifted > 0.0 else iz)
+            elif iz > 0.0:
+                integral[2] = shifted if 0.0 <= shifted <= iz else (0.0 if shifted < 0.0 else iz)
+    else:
+        s = hover.scale
+    # F_ned = m s (a − g), gravity compensation; then into the body: F_frd = Rᵀ F_ned
+    m = params.mass * s
     fn0, fn1, fn2 = m * accel[0], m * accel[1], m * (accel[2] - GRAVITY_M_S2)
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rotmat(qw, qx, qy, qz)
     f_x = r00 * fn0 + r10 * fn1 + r20 * fn2
     f_y = r01 * fn0 + r11 * fn1 + r21 * fn2
     f_z = r02 * fn0 + r12 * fn1 + r22 * fn2
+    w = fb.rates_frd_rad_s
+    wx, wy, wz = w
+    if lead:  # the force arrives a motor lag later, when the body has turned by ω·τ: f − τ ω × f
+        f_x, f_y, f_z = (f_x - lead * (wy * f_z - wz * f_y), f_y - lead * (wz * f_x - wx * f_z),
+                         f_z - lead * (wx * f_y - wy * f_x))
 
     # --- rotation, body FRD: error = rotation vector of q⁻¹ ⊗ q_ref ---
     pitch_ref, roll_ref, yaw_ref = ref_pos[3], ref_pos[4], ref_pos[5]
@@ -301,30 +343,32 @@ def controller_step(state: ControllerState, setpoint: Setpoint, fb: Feedback, dt
     ez = qw * rz - qx * ry + qy * rx - qz * rw
     e_body = _rotvec(ew, ex, ey, ez)  # (roll, pitch, yaw) axes = body x, y, z
     # reference body rates and accelerations, expressed in the current body frame
-    R_err = _rotmat(ew, ex, ey, ez)
-    w_ref = _mat_vec(R_err, euler_rates_to_body(roll_ref, pitch_ref, (ref_vel[4], ref_vel[3], ref_vel[5])))
-    a_ref = _mat_vec(R_err, euler_rates_to_body(roll_ref, pitch_ref, (ref_acc[4], ref_acc[3], ref_acc[5])))
-    w = fb.rates_frd_rad_s
+    if ref_vel[3] or ref_vel[4] or ref_vel[5] or ff[3] or ff[4] or ff[5]:
+        R_err = _rotmat(ew, ex, ey, ez)
+        w_ref = _mat_vec(R_err, euler_rates_to_body(roll_ref, pitch_ref, (ref_vel[4], ref_vel[3], ref_vel[5])))
+        a_ref = _mat_vec(R_err, euler_rates_to_body(roll_ref, pitch_ref, (ff[4], ff[3], ff[5])))
+    else:  # rotation references at rest (hover): no reference rate or acceleration to rotate
+        w_ref = a_ref = (0.0, 0.0, 0.0)
     alpha = [0.0, 0.0, 0.0]
     for j, axis in ((3, 1), (4, 0), (5, 2)):  # pitch → body y, roll → body x, yaw → body z
         e = e_body[axis]
         alpha[axis], integral[j] = _pid(ax[j], e, w_ref[axis] - w[axis], integral[j], a_ref[axis], dt,
-                                        bool(freeze[j]))
+                                        bool(freeze[j]) or ref_vel[j] != 0.0)
         accel[j] = alpha[axis]
         error[j] = e
     # M = J α + ω × J ω (J diagonal)
     jx, jy, jz = params.inertia
-    wx, wy, wz = w
     hx, hy_, hz = jx * wx, jy * wy, jz * wz
     m_x = jx * alpha[0] + (wy * hz - wz * hy_)
     m_y = jy * alpha[1] + (wz * hx - wx * hz)
     m_z = jz * alpha[2] + (wx * hy_ - wy * hx)
 
     ref_pos_t = tuple(ref_pos)
+    ref_vel_t = tuple(ref_vel)
     ref_acc_t = tuple(ref_acc)
-    new_state = ControllerState(ref_pos=ref_pos_t, ref_vel=tuple(ref_vel), integral=tuple(integral))
-    return new_state, ControlOutput(u=(f_x, f_y, f_z, m_y, m_x, m_z), accel_cmd=tuple(accel),
-                                    error=tuple(error), ref_pos=ref_pos_t, ref_acc=ref_acc_t)
+    new_state = ControllerState(ref_pos_t, ref_vel_t, tuple(integral), ref_acc_t, hover)
+    return new_state, ControlOutput((f_x, f_y, f_z, m_y, m_x, m_z), tuple(accel), tuple(error), ref_pos_t,
+                                    ref_acc_t, ref_vel_t, s)
 
 
 def _rotmat(w: float, x: float, y: float, z: float) -> tuple[float, ...]:

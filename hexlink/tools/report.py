@@ -7,6 +7,8 @@ Angles: ``max_hover_pitch_deg`` / ``max_hover_roll_deg`` are the largest static 
 be held in *both* directions (the smaller of the two); the per-direction values are in
 ``hover_pitch_deg`` / ``hover_roll_deg``. Authority at hover: the largest force (N) along ±x,
 ±y and moment (N·m) about ±yaw available while the rest of the hover wrench is held.
+``control_limits``: the controllers' reference accelerations, jerks, speeds and tilt limits,
+each with ``"source": "derived"`` (from the numbers above × the margins) or ``"given"``.
 """
 
 from __future__ import annotations
@@ -29,28 +31,53 @@ LATERAL_MARGIN_FRACTION = 0.10
 
 def tuning_warnings(cfg: Any, lateral: dict[str, float], yaw: dict[str, float],
                     angles: dict[str, dict[str, float]]) -> list[str]:
-    """Where the ``[control]`` section asks more than the airframe gives at hover.
+    """Where a value ``[control]`` gives asks more than the airframe gives at hover.
 
     Not errors (the saturation policy absorbs them), but a reference that asks for more than
-    the rotors give spends its steps saturated: lower ``ref_accel_limit`` to what is reported.
+    the rotors give spends its steps saturated: drop the value (it is then derived) or lower it
+    to what is reported. Derived values are inside the airframe by construction.
     """
     out = []
     c, v = cfg.control, cfg.vehicle
     for axis in ("x", "y"):
-        avail = min(lateral[f"+{axis}"], lateral[f"-{axis}"]) / v.mass_kg
-        asked = getattr(c, axis).ref_accel_limit
-        if asked > avail:
-            out.append(f"control.{axis}.ref_accel_limit {asked:g} m/s² exceeds the {avail:.3g} m/s² "
-                       f"the rotors give along ±{axis} at hover")
-    avail = min(yaw.values()) / v.inertia_kg_m2[2]
-    if c.yaw.ref_accel_limit > avail:
-        out.append(f"control.yaw.ref_accel_limit {c.yaw.ref_accel_limit:g} rad/s² exceeds the {avail:.3g} rad/s² "
-                   f"the rotors give at hover")
-    held = min(min(angles[ax].values()) for ax in ("pitch", "roll"))
-    if c.max_tilt_deg > held:
-        out.append(f"control.max_tilt_deg {c.max_tilt_deg:g}° accepts tilts the airframe cannot hold "
-                   f"in static hover (it holds {held:.3g}° in every direction)")
+        acc = getattr(c, axis).ref_accel_limit
+        if acc is None:
+            continue
+        pos, neg = acc if isinstance(acc, tuple) else (acc, acc)
+        for sign, asked in (("+", pos), ("-", neg)):
+            avail = lateral[f"{sign}{axis}"] / v.mass_kg
+            if asked > avail:
+                out.append(f"control.{axis}.ref_accel_limit {asked:g} m/s² exceeds the {avail:.3g} m/s² "
+                           f"the rotors give along {sign}{axis} at hover")
+    acc = c.yaw.ref_accel_limit
+    if acc is not None:
+        avail = min(yaw.values()) / v.inertia_kg_m2[2]
+        if max(acc if isinstance(acc, tuple) else (acc,)) > avail:
+            out.append(f"control.yaw.ref_accel_limit {acc} rad/s² exceeds the {avail:.3g} rad/s² "
+                       f"the rotors give at hover")
+    for key, (ax, sign) in {"tilt_nose_up_deg": ("pitch", "positive"), "tilt_nose_down_deg": ("pitch", "negative"),
+                            "tilt_roll_right_deg": ("roll", "positive"), "tilt_roll_left_deg": ("roll", "negative")}.items():
+        given = getattr(c, key)
+        if given is not None and given > angles[ax][sign]:
+            out.append(f"control.{key} {given:g}° accepts tilts the airframe cannot hold in static hover "
+                       f"(it holds {angles[ax][sign]:.3g}°)")
     return out
+
+
+def limits_report(cfg: Any, model: Any) -> dict[str, Any]:
+    """The controllers' limits as ``hexlink.config.build.control_limits`` resolves them: per
+    DOF accel_pos / accel_neg / jerk / velocity and per tilt direction, value and source."""
+    from hexlink.config.build import control_limits
+
+    lim = control_limits(cfg, model)
+    d = lim.as_dict()
+    for name in DOF_NAMES:  # JSON has no infinity: an unlimited velocity is null
+        if not math.isfinite(d[name]["velocity"]["value"]):
+            d[name]["velocity"]["value"] = None
+    d["accel_margin"] = cfg.control.accel_margin
+    d["tilt_margin"] = cfg.control.tilt_margin
+    d["jerk_time_constants"] = cfg.control.jerk_time_constants
+    return d
 
 
 def frame_report(cfg: Any) -> dict[str, Any]:
@@ -115,6 +142,7 @@ def frame_report(cfg: Any) -> dict[str, Any]:
         "yaw_moment_at_hover_n_m": yaw,
         "authority_at_hover": per_dof,
         "warnings": warnings,
+        "control_limits": limits_report(cfg, model),
     }
 
 
@@ -158,6 +186,21 @@ def format_text(r: dict[str, Any]) -> str:
     L.append("lateral force at hover [N]: " + ", ".join(f"{k} {x:.3f}" for k, x in lat.items()))
     yaw = r["yaw_moment_at_hover_n_m"]
     L.append("yaw moment at hover [N·m]: " + ", ".join(f"{k} {x:.4f}" for k, x in yaw.items()))
+    cl = r.get("control_limits")
+    if cl:
+        L.append(f"controller limits (accel_margin {cl['accel_margin']:g}, tilt_margin {cl['tilt_margin']:g}, "
+                 f"jerk in {cl['jerk_time_constants']:g} motor time constants; z + is down):")
+        for name in DOF_NAMES:
+            unit = "m" if name in ("x", "y", "z") else "rad"
+            e = cl[name]
+            vel = e["velocity"]["value"]
+            L.append(f"  {name:>5}: accel +{e['accel_pos']['value']:.3g} ({e['accel_pos']['source']}) "
+                     f"−{e['accel_neg']['value']:.3g} ({e['accel_neg']['source']}) {unit}/s², "
+                     f"jerk {e['jerk']['value']:.4g} {unit}/s³ ({e['jerk']['source']}), "
+                     f"speed {'none' if vel is None else format(vel, '.3g') + ' ' + unit + '/s'} ({e['velocity']['source']})")
+        t = cl["tilt_deg"]
+        L.append("  tilt: " + ", ".join(f"{d.replace('_', ' ')} {t[d]['value']:.2f}° ({t[d]['source']})"
+                                        for d in ("nose_up", "nose_down", "roll_right", "roll_left")))
     for w in r["warnings"]:
         L.append(f"warning: {w}")
     return "\n".join(L) + "\n"

@@ -1,4 +1,5 @@
-"""Integration: the daemon flies both airframes on the simulator, decoupled (issue 4)."""
+"""Integration: the daemon flies both airframes on the simulator, decoupled (issue 4); with a
+heavier, weaker, slower plant than its config it still meets the same thresholds (issue 12)."""
 
 from __future__ import annotations
 
@@ -7,8 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from sitl import demo
 from hexlink.core.frames import DOF_INDEX, euler_to_quat, quat_to_rotmat
+from hexlink.core.metrics import step_metrics
+from sitl import demo
 
 pytestmark = pytest.mark.integration
 
@@ -97,3 +99,43 @@ def test_model_mismatch_still_converges(mismatched_flight):
         assert np.all(err[3:] < math.radians(0.5)), f"{f.name} mismatch, {seg.name}: {np.degrees(err[3:])} deg"
     err = demo.tilted_hover_position_error(f.t, f.pose)
     assert err < 0.05, f"{f.name} mismatch: tilted hover position error {100 * err:.2f} cm"
+
+
+@pytest.fixture(scope="session")
+def nominal_takeoff_s(tmp_path_factory):
+    """Nominal take-off settling time per airframe, from a short flight of its own (memoised)."""
+    from sitl.mission import Mission
+
+    from .conftest import AIRFRAMES, OVERRIDES
+
+    cache: dict[str, float] = {}
+
+    def get(name: str) -> float:
+        if name not in cache:
+            with Mission(AIRFRAMES[name], overrides=OVERRIDES, workdir=tmp_path_factory.mktemp(name + "-takeoff")) as m:
+                m.arm(0.5)
+                m.goto(1.0, 0.0, 0.0, -2.0)
+                m.run_until(7.0)
+            t, pose, sp, _ = m.trace.arrays()
+            seg = demo.STEPS[0]
+            sel = (t >= seg.t_start - 1e-9) & (t < seg.t_end)
+            cache[name] = step_metrics(t[sel], pose[sel], sp[sel], DOF_INDEX[seg.dof], seg.t_start,
+                                       seg.start_value).settling_s
+        return cache[name]
+
+    return get
+
+
+def test_model_mismatch_meets_the_nominal_thresholds(mismatched_flight, nominal_takeoff_s):
+    """Mass +20 %, k1 −10 %, motor τ ×2: the hover-thrust estimate takes the collective error,
+    so the first daemon issue's thresholds hold and take-off settles within 1.5× nominal."""
+    f = mismatched_flight
+    t_off, t_nom = f.metrics["take-off"].settling_s, nominal_takeoff_s(f.name)
+    assert t_off <= 4.0, f"{f.name} mismatch: take-off settled in {t_off:.2f} s"
+    assert t_off <= 1.5 * t_nom, f"{f.name} mismatch: take-off {t_off:.2f} s > 1.5 × nominal {t_nom:.2f} s"
+    for seg in demo.STEPS[1:]:
+        m = f.metrics[seg.name]
+        assert m.settling_s <= SETTLE_LIMIT_S[m.dof], f"{f.name} mismatch {seg.name}: settled in {m.settling_s:.2f} s"
+        for other, dev in m.coupling.items():
+            limit = COUPLING_M if other in ("x", "y", "z") else COUPLING_RAD
+            assert dev <= limit, f"{f.name} mismatch {seg.name}: {other} moved {dev:.4f} (limit {limit:.4f})"

@@ -13,16 +13,18 @@ import math
 import numpy as np
 import pytest
 
-from sitl.mission import Mission
 from hexlink.service.ticklog import read_tick_log
+from sitl.mission import Mission
 
 from .conftest import AIRFRAMES
 
 pytestmark = pytest.mark.integration
 
+#: Given limits far beyond the derived ones (`hexlink inspect`: 1.3–3.1 m/s² lateral, 3.8 rad/s²
+#: yaw on patent-hex): the references ask what the rotors cannot give.
 AGGRESSIVE = {
-    "x": {"ref_omega_rad_s": 6.0, "ref_accel_limit": 30.0, "output_limit": 30.0},
-    "yaw": {"ref_omega_rad_s": 8.0, "ref_accel_limit": 40.0, "output_limit": 100.0},
+    "x": {"ref_accel_limit": 30.0, "ref_jerk_limit": 300.0, "output_limit": 30.0},
+    "yaw": {"ref_accel_limit": 40.0, "ref_jerk_limit": 400.0, "output_limit": 100.0},
 }
 
 
