@@ -213,3 +213,18 @@ def test_link_selector_follows_fds_that_come_and_go():
                 assert list(link.receive()) == []
                 assert not link.connected
         assert link.counters.reconnects == 2
+
+
+def test_errors_carry_the_flag_for_the_cli():
+    from hexlink.service.links import check_link_urls
+
+    check_link_urls({"--vehicle": "/dev/ttyAMA0,921600", "--gcs": None})  # fine: nothing raised
+    with pytest.raises(LinkUrlError) as ei:
+        check_link_urls({"--vehicle": "udpout:127.0.0.1:14560", "--gcs": "/dev/ttyUSB0"})
+    assert str(ei.value) == "--gcs: '/dev/ttyUSB0': serial device without ,BAUD; accepted: " + ACCEPTED_FORMS
+    assert isinstance(ei.value, HexlinkError)
+    with pytest.raises(LinkOpenError) as ei:
+        open_link("/dev/ttyNOPE-hexlink,57600", name="vehicle").__enter__()
+    err = ei.value.with_flag("--vehicle")
+    assert str(err) == "--vehicle: vehicle link /dev/ttyNOPE-hexlink,57600: cannot open serial device /dev/ttyNOPE-hexlink: no such device"
+    assert isinstance(err, HexlinkError) and err.name == "vehicle"

@@ -42,10 +42,16 @@ class LinkUrlError(HexlinkError, ValueError):
     the field's error.
     """
 
-    def __init__(self, url: str, problem: str, accepted: str = ACCEPTED_FORMS):
+    def __init__(self, url: str, problem: str, accepted: str = ACCEPTED_FORMS, flag: str | None = None):
         self.url = url
         self.problem = problem
-        super().__init__(f"{url!r}: {problem}; accepted: {accepted}")
+        self.accepted = accepted
+        self.flag = flag
+        super().__init__(f"{flag + ': ' if flag else ''}{url!r}: {problem}; accepted: {accepted}")
+
+    def with_flag(self, flag: str) -> LinkUrlError:
+        """The same error, its line prefixed with the flag or field it came from (``--vehicle``)."""
+        return LinkUrlError(self.url, self.problem, self.accepted, flag)
 
 
 @dataclass(frozen=True)
@@ -149,6 +155,17 @@ def parse_link_url(url: str) -> LinkSpec:
     if sep and scheme in ("udp", "tcpout", "udpbcast"):
         raise LinkUrlError(url, f"scheme {scheme!r} is not supported")
     raise LinkUrlError(url, "unknown link form")
+
+
+def check_link_urls(urls: dict[str, str | None]) -> None:
+    """Parse each given URL (flag → URL; None skipped); raise the first :class:`LinkUrlError`
+    with its flag in front: ``--vehicle: '/dev/ttyUSB0': serial device without ,BAUD; accepted: ...``."""
+    for flag, url in urls.items():
+        if url is not None:
+            try:
+                parse_link_url(url)
+            except LinkUrlError as exc:
+                raise exc.with_flag(flag) from None
 
 
 def parse_udp_url(url: str) -> tuple[str, str, int]:

@@ -18,10 +18,13 @@ drives links (the daemon's; see tests/test_links.py for a small one)::
         for side, data in session.outgoing():
             links[side].send(data)
 
-Errors for the CLI (each ``str()`` is one line; prefix the flag and exit 2)::
+Errors for the CLI (each ``str()`` is one line, both are HexlinkError: ``main()`` prints
+``hexlink: <line>`` and exits 2)::
 
-    except LinkUrlError as e:  print(f"hexlink: --vehicle: {e}"); return 2   # malformed URL
-    except LinkOpenError as e: print(f"hexlink: --vehicle: {e}"); return 2   # cannot start
+    check_link_urls({"--vehicle": args.vehicle, "--gcs": args.gcs})   # LinkUrlError "--vehicle: '…': …; accepted: …"
+    ...
+    except LinkOpenError as e:                                         # (before any `except OSError`)
+        raise e.with_flag(f"--{e.name}" if getattr(args, e.name) else f"link.{e.name}_url") from None
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ from hexlink.config.link_url import (  # noqa: F401  (re-exported: the one parse
     SerialSpec,
     TcpSpec,
     UdpSpec,
+    check_link_urls,
     parse_link_url,
 )
 from hexlink.service.serial_link import SerialLink

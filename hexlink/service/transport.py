@@ -51,11 +51,16 @@ class LinkOpenError(HexlinkError, OSError):
     (``--vehicle: ...``) and exits 2. An OSError too, so ``except OSError`` callers keep working.
     """
 
-    def __init__(self, name: str, url: str, problem: str):
+    def __init__(self, name: str, url: str, problem: str, flag: str | None = None):
         self.name = name
         self.url = url
         self.problem = problem
-        super().__init__(f"{name} link {url}: {problem}")
+        self.flag = flag
+        super().__init__(f"{flag + ': ' if flag else ''}{name} link {url}: {problem}")
+
+    def with_flag(self, flag: str) -> LinkOpenError:
+        """The same error, its line prefixed with the flag or field that named the link."""
+        return LinkOpenError(self.name, self.url, self.problem, flag)
 
 
 def os_error_text(exc: BaseException) -> str:
