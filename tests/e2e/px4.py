@@ -9,7 +9,8 @@ to it (the shipped tree is read-only and its links arrived as plain files). PX4 
 SIGTERM while its start-up script waits for the simulator, so it is ended by PID with SIGKILL.
 
 ``XrceAgent`` runs ``HEXLINK_XRCE_AGENT`` (``../shared/px4/agent/bin/MicroXRCEAgent``) on UDP
-with its ``lib/`` on ``LD_LIBRARY_PATH``; it needs Debian's Fast-DDS runtime (``libfastrtps2.9
+with its ``lib/`` (re-linked in the working directory: the shipped library links are plain
+files too) on ``LD_LIBRARY_PATH``; it needs Debian's Fast-DDS runtime (``libfastrtps2.9
 libfastcdr1 libfoonathan-memory0.7.2 libtinyxml2-9``).
 
 ``Gcs`` is a small MAVLink 2 ground station on UDP (hexlink's codec, no mavutil): it greets
@@ -69,22 +70,41 @@ def find_px4() -> tuple[Path, Path]:
     return binary, etc
 
 
+def link_library_dir(src: Path, dst: Path) -> Path:
+    """``dst`` with a symbolic link per file of ``src``. A file that only holds the name of a
+    sibling (a symbolic link flattened by a copy, as in the shipped ``agent/lib``) becomes a
+    link to that sibling; any other file a link to itself in ``src``."""
+    dst.mkdir(parents=True, exist_ok=True)
+    names = {f.name for f in src.iterdir()}
+    for f in src.iterdir():
+        target = dst / f.name
+        if target.exists() or target.is_symlink():
+            continue
+        content = f.read_bytes()[:256] if f.is_file() and f.stat().st_size < 256 else b""
+        name = content.decode(errors="replace").strip()
+        target.symlink_to(name if name in names and name != f.name else f.resolve())
+    return dst
+
+
 def find_agent() -> Path:
     """The MicroXRCEAgent binary from ``$HEXLINK_XRCE_AGENT``; Px4Unavailable if unusable or
     its Fast-DDS runtime libraries are missing."""
+    import tempfile
+
     agent = _executable(ENV_AGENT, "the Micro XRCE-DDS Agent, e.g. ../shared/px4/agent/bin/MicroXRCEAgent")
-    lib = agent.resolve().parent.parent / "lib"
-    try:
-        ldd = subprocess.run(
-            ["ldd", str(agent)], check=False, capture_output=True, text=True, timeout=20,
-            env=dict(os.environ, LD_LIBRARY_PATH=str(lib)),
-        )  # fmt: skip
-    except (OSError, subprocess.TimeoutExpired) as exc:
-        raise Px4Unavailable(f"{ENV_AGENT}: cannot check its libraries: {exc}") from None
+    with tempfile.TemporaryDirectory() as tmp:
+        lib = link_library_dir(agent.resolve().parent.parent / "lib", Path(tmp) / "lib")
+        try:
+            ldd = subprocess.run(
+                ["ldd", str(agent)], check=False, capture_output=True, text=True, timeout=20,
+                env=dict(os.environ, LD_LIBRARY_PATH=str(lib)),
+            )  # fmt: skip
+        except (OSError, subprocess.TimeoutExpired) as exc:
+            raise Px4Unavailable(f"{ENV_AGENT}: cannot check its libraries: {exc}") from None
     missing = [ln.split()[0] for ln in ldd.stdout.splitlines() if "not found" in ln]
-    if missing:
+    if missing or ldd.returncode != 0:
         raise Px4Unavailable(
-            f"{ENV_AGENT}: missing runtime libraries {', '.join(missing)} "
+            f"{ENV_AGENT}: missing runtime libraries {', '.join(missing) or ldd.stderr.strip()} "
             "(apt-get install libfastrtps2.9 libfastcdr1 libfoonathan-memory0.7.2 libtinyxml2-9)"
         )
     return agent
@@ -107,6 +127,16 @@ def free_instance(first: int = 0, last: int = 10) -> int:
     raise Px4Unavailable(f"no free PX4 SITL instance between {first} and {last - 1}")
 
 
+def private_workdir(prefix: str) -> Path:
+    """A fresh directory under the system temp dir for one PX4 run. Not pytest's ``tmp_path``:
+    pytest keeps only its last few base temp dirs per user, and other pytest sessions on the
+    same machine (parallel helpers) delete them, which would pull PX4's working directory out
+    from under it. Removed by :class:`Px4Sitl` on stop unless ``HEXLINK_KEEP_PX4_DIR`` is set."""
+    import tempfile
+
+    return Path(tempfile.mkdtemp(prefix=f"hexlink-{prefix}-"))
+
+
 class Px4Sitl:
     """PX4 SITL as a child process. Context manager: :meth:`start` on enter, SIGKILL on exit."""
 
@@ -119,8 +149,11 @@ class Px4Sitl:
         instance: int = 0,
         model: str = "none_iris",
         env: dict[str, str] | None = None,
+        cleanup: bool = True,
     ):
         self.workdir = Path(workdir)
+        self.cleanup = cleanup
+        self._tail = ""
         self.binary = Path(binary)
         self.etc = Path(etc)
         self.instance = instance
@@ -180,6 +213,9 @@ class Px4Sitl:
         if getattr(self, "_log", None) is not None:
             self._log.close()
             self._log = None
+        if self.cleanup and not os.environ.get("HEXLINK_KEEP_PX4_DIR"):
+            self._tail = self.log_text()[-20000:]
+            shutil.rmtree(self.workdir, ignore_errors=True)
 
     def __enter__(self) -> Self:
         self.start()
@@ -189,10 +225,11 @@ class Px4Sitl:
         self.stop()
 
     def log_text(self) -> str:
+        """PX4's console output so far (its tail after the working directory was removed)."""
         try:
             return self.log_path.read_text(errors="replace")
         except OSError:
-            return ""
+            return self._tail
 
     def wait_for(self, text: str, timeout_s: float) -> bool:
         """True once ``text`` appears in PX4's console output within ``timeout_s`` (wall)."""
@@ -217,10 +254,10 @@ class XrceAgent:
         self.log_path = self.workdir / "agent.log"
 
     def __enter__(self) -> Self:
-        lib = self.agent.resolve().parent.parent / "lib"
+        lib = link_library_dir(self.agent.resolve().parent.parent / "lib", self.workdir / "agent-lib")
         env = dict(os.environ, LD_LIBRARY_PATH=f"{lib}:{os.environ.get('LD_LIBRARY_PATH', '')}".rstrip(":"))
         self.workdir.mkdir(parents=True, exist_ok=True)
-        self._log = open(self.log_path, "wb")  # noqa: SIM115 — closed in __exit__
+        self._log = open(self.log_path, "wb")  # closed in __exit__
         self.proc = subprocess.Popen(
             [str(self.agent), "udp4", "-p", str(self.port)], cwd=self.workdir, stdin=subprocess.DEVNULL,
             stdout=self._log, stderr=subprocess.STDOUT, env=env, start_new_session=True,

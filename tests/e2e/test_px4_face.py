@@ -18,7 +18,15 @@ from dataclasses import dataclass
 
 import pytest
 
-from e2e.px4 import CONFIG, Gcs, Px4Sitl, Px4Unavailable, find_px4, free_instance
+from e2e.px4 import (
+    CONFIG,
+    Gcs,
+    Px4Sitl,
+    Px4Unavailable,
+    find_px4,
+    free_instance,
+    private_workdir,
+)
 from hexlink.config import load_config
 from sitl.px4_face import MAV_MODE_FLAG_SAFETY_ARMED, Px4Face, Px4FaceConfig
 
@@ -39,7 +47,7 @@ class Chain:
 
 
 @pytest.fixture(scope="module")
-def chain(tmp_path_factory) -> Iterator[Chain]:
+def chain() -> Iterator[Chain]:
     try:
         binary, etc = find_px4()
         instance = free_instance()
@@ -48,7 +56,7 @@ def chain(tmp_path_factory) -> Iterator[Chain]:
     cfg = load_config(CONFIG)
     scenario = cfg.sim.scenario.model_copy(update={"initial_euler_deg": (0.0, 0.0, YAW_DEG)})
     face_cfg = Px4FaceConfig()  # default noise, free run until PX4's first output
-    sitl = Px4Sitl(tmp_path_factory.mktemp("px4"), binary, etc, instance=instance)
+    sitl = Px4Sitl(private_workdir("px4"), binary, etc, instance=instance)
     face = Px4Face(cfg, "127.0.0.1", sitl.sim_port, face=face_cfg, scenario=scenario)
     stop = threading.Event()
     with face:
