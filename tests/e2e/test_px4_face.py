@@ -122,3 +122,23 @@ def test_px4_arms_unforced_and_its_actuator_messages_say_armed(chain):
         time.sleep(0.02)
     assert not st.last_mode & MAV_MODE_FLAG_SAFETY_ARMED, "disarmed: the armed bit is gone"
     assert chain.face.session.plant.state[2] == 0.0, "the vehicle stayed on the ground"
+
+
+def test_px4_restart_resets_the_physics_and_px4_gets_ready_again(chain):
+    _wait_ready(chain)
+    face = chain.face
+    before = face.stats.connections
+    old_session = face.session
+    flown_s = old_session.plant.t_s
+    chain.sitl.stop()  # SIGKILL: PX4 gone mid-flight, as after a crash
+    chain.sitl.start()
+    deadline = time.monotonic() + BOOT_TIMEOUT_S
+    while face.stats.connections == before and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert face.stats.connections == before + 1 and face.stats.resets >= 1, f"PX4 did not reconnect:\n{chain.sitl.log_text()[-2000:]}"
+    new = face.session
+    assert new is not old_session and new.plant.t_s < flown_s, "a fresh session from the initial state"
+    t0 = time.monotonic()
+    m = chain.gcs.wait(lambda m: m.get_type() == "SYS_STATUS" and m.onboard_control_sensors_health & MAV_SYS_STATUS_PREARM_CHECK, READY_TIMEOUT_S, since_s=t0)
+    assert m is not None, f"the restarted PX4 never passed its pre-arm checks:\n{chain.sitl.log_text()[-3000:]}"
+    assert new.stats.actuator_messages > 0 and chain.face.session is new, "lockstep with the new PX4"
