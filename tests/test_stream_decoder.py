@@ -204,7 +204,17 @@ def test_unknown_message_id_is_skipped_whole_when_a_frame_follows():
     assert d.stats.unknown == 1
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+def test_a_fake_header_in_junk_cannot_swallow_the_next_frame():
+    """Found by the hypothesis test below: junk ending in a MAVLink 1 header with an unknown id
+    whose announced length covers exactly the next frame, followed by another frame's magic."""
+    fake = b"\xfe\x13\x00\x00\x00\x58"  # v1, 19-byte payload: 6 + 19 + 2 = 27 = 6 + len(heartbeat)
+    assert frame_length(fake, 0) == len(fake) + len(FRAMES[0])
+    got, d = feed_all([FRAMES[0] + fake + FRAMES[0] + FRAMES[1]])
+    assert got == [FRAMES[0], FRAMES[0], FRAMES[1]]
+    assert d.stats.unknown == 0 and d.stats.bad_frames >= 1
+
+
+@settings(max_examples=500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     picks=st.lists(st.integers(0, len(FRAMES) - 1), min_size=1, max_size=25),
     junk=st.lists(st.binary(max_size=24), min_size=26, max_size=26),

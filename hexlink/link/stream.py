@@ -14,9 +14,10 @@ next magic byte after the failed one's start, so a corrupt byte costs at most th
 hits, and junk between frames costs nothing but itself (tests/test_stream_decoder.py).
 
 Frames with a message id the dialect does not know carry no checkable CRC (no crc_extra). One
-is skipped whole, counted in ``unknown``, only when a magic byte (or nothing yet) follows it;
-otherwise it is treated as junk and the scan goes on one byte later, so a fake header in
-junk cannot swallow the frame behind it.
+is skipped whole, counted in ``unknown``, only when a magic byte follows it and no known,
+CRC-checked frame starts inside it; otherwise it is treated as junk and the scan goes on one
+byte later, so a fake header in junk cannot swallow the frame behind it (hypothesis found
+exactly that: a 6-byte MAVLink 1 header in junk announcing the length of the next frame).
 
 Import this module (or :mod:`hexlink.link.codec`) before pymavlink so MAVLink 2 is chosen.
 """
@@ -87,6 +88,39 @@ class StreamDecoder:
         """Bytes held back waiting for the rest of a frame."""
         return len(self._buf)
 
+    def _verified_at(self, buf: bytearray, j: int) -> bool | None:
+        """Whether a known, CRC-checked frame starts at ``buf[j]`` (None: not all there yet)."""
+        length = frame_length(buf, j)
+        if length is None or (length and j + length > len(buf)):
+            return None
+        if not length:
+            return False
+        try:
+            m = self._mav.decode(buf[j : j + length])
+        except Exception:  # noqa: BLE001 - pymavlink's assorted errors on hostile input
+            return False
+        return not isinstance(m, (mavlink2.MAVLink_bad_data, mavlink2.MAVLink_unknown))
+
+    def _judge_unknown(self, buf: bytearray, pos: int, end: int) -> bool | None:
+        """Accept a frame with an unknown id (no CRC to check) spanning ``buf[pos:end]``?
+
+        True only when a magic byte follows it and no CRC-checked known frame starts inside
+        it; False when either fails (it is junk that happens to look like a header); None
+        while the bytes that decide have not all arrived."""
+        n = len(buf)
+        if end >= n:
+            return None
+        if buf[end] not in _MAGICS:
+            return False
+        for j in range(pos + 1, end):
+            if buf[j] in _MAGICS:
+                inner = self._verified_at(buf, j)
+                if inner is None:
+                    return None
+                if inner:
+                    return False
+        return True
+
     def feed(self, data: bytes | bytearray | memoryview) -> list[mavlink2.MAVLink_message]:
         """Append ``data`` to the stream; return the messages it completes, in order."""
         st = self.stats
@@ -128,13 +162,14 @@ class StreamDecoder:
                 self._in_junk = True
                 continue
             if isinstance(m, mavlink2.MAVLink_unknown):
-                if end < n and buf[end] not in _MAGICS:
-                    bad += 1  # unverifiable and not followed by a frame: junk
+                verdict = self._judge_unknown(buf, pos, end)
+                if verdict is None:
+                    break  # decide when more bytes have arrived
+                if not verdict:
+                    bad += 1  # unverifiable and contradicted by what follows: junk
                     pos += 1
                     self._in_junk = True
                     continue
-                if end == n:
-                    break  # decide when the next byte arrives
                 st.unknown += 1
             else:
                 out.append(m)
