@@ -486,14 +486,14 @@ def in_process(config: str, n: int = 20000) -> list[tuple[str, list[int]]]:
     import numpy as np
 
     from hexlink.config import load_config
-    from hexlink.core.control import ControlParams, Feedback, Setpoint, controller_step, initial_state
-    from hexlink.service.daemon import Daemon, State
-    from hexlink.core.decoupler import build_decoupler, decoupler_step, initial_state as dec_initial
+    from hexlink.core.control import Feedback, Setpoint, controller_step, initial_state
+    from hexlink.core.decoupler import decoupler_step
+    from hexlink.core.decoupler import initial_state as dec_initial
+    from hexlink.core.modes import Mode as State
 
     cfg = load_config(config)
-    v = cfg.vehicle
-    params = ControlParams.from_config(cfg.control, v.mass_kg, v.inertia_kg_m2)
-    model = build_decoupler(v, cfg.decoupler)
+    from hexlink.config.build import control_params, decoupler
+    params, model = control_params(cfg), decoupler(cfg)
     feed = Feed()
     msgs = feed.codec.decode(feed.datagram(1000))
     pos, att = msgs
@@ -503,23 +503,25 @@ def in_process(config: str, n: int = 20000) -> list[tuple[str, list[int]]]:
     st, ds, freeze = initial_state(fb), dec_initial(model), np.zeros(6, dtype=bool)
     _, out = controller_step(st, sp, fb, 0.004, params, freeze)
 
-    class NullLink:
-        def send(self, data, to=None):
-            return True
+    # the daemon's session with no I/O, flying a hover: one tick = the two decoded feedback
+    # messages handled and the command frame encoded (decoding is timed in the codec bench)
+    from hexlink.core import flight as flightcore
+    from hexlink.link.session import DaemonSession, settings_from_config
 
-    d = Daemon(cfg)
-    d.vehicle, d.gcs = NullLink(), NullLink()
-    d.position = (1000, (pos.x, pos.y, pos.z), (pos.vx, pos.vy, pos.vz))
-    d.feedback, d.setpoint, d.state = fb, sp, State.FLYING
-    d.ctrl, d.dec = st, ds
+    d = DaemonSession(settings_from_config(cfg), decoupler(cfg), control_params(cfg))
+    d.handle("vehicle", pos, 0.0)
+    d.handle("vehicle", att, 0.0)  # first feedback (disarmed)
+    d.setpoint, d.mode = sp, State.FLYING
+    d.flight = flightcore.start(model, fb)
     d.last_status_t_s = math.inf  # ACTUATOR_OUTPUT_STATUS (20 Hz, after departure) not timed
     t_ms = [1000]
 
     def daemon_tick():
         t_ms[0] += 4
         att.time_boot_ms = t_ms[0]
-        d._on_vehicle(pos)
-        d._on_vehicle(att)
+        d.handle("vehicle", pos, 0.0)
+        d.handle("vehicle", att, 0.0)
+        d.outgoing()
 
     cases = [("controller_step", lambda: controller_step(st, sp, fb, 0.004, params, freeze)),
              ("decoupler_step", lambda: decoupler_step(model, ds, out.u, None)),

@@ -18,22 +18,15 @@ import sys
 import tempfile
 import time
 import tomllib
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
 
-import numpy as np
 import tomli_w
 
 from hexlink.config import ScenarioConfig, config_from_dict
-from hexlink.core.frames import euler_to_quat, quat_to_euler
 from hexlink.link.codec import Codec, dialect as mav
 from hexlink.service.transport import UdpLink
+from sitl.script import GCS_COMPONENT, GCS_SYSTEM, GroundStationScript, Trace  # noqa: F401  (re-exported)
 
-GCS_SYSTEM, GCS_COMPONENT = 255, 190
-POSITION_ONLY_MASK = 2552 | 1024  # ignore velocity, acceleration, force, yaw, yaw rate
-POSITION_YAW_MASK = 2552
-ATTITUDE_ONLY_MASK = 71
 #: An id no daemon supports (MAV_CMD_USER_5): its COMMAND_ACK (UNSUPPORTED) marks "all handled".
 SYNC_COMMAND = 31014
 
@@ -51,21 +44,7 @@ def _merge(base: dict, over: dict) -> dict:
     return out
 
 
-@dataclass
-class Trace:
-    """What happened, one row per feedback period (true state from the simulator)."""
-
-    t_s: list[float] = field(default_factory=list)
-    pose: list[np.ndarray] = field(default_factory=list)  # DOF order: x, y, z, pitch, roll, yaw
-    setpoint: list[np.ndarray] = field(default_factory=list)
-    omega: list[tuple[float, ...]] = field(default_factory=list)
-    omega_cmd: list[tuple[float, ...]] = field(default_factory=list)
-
-    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        return (np.array(self.t_s), np.array(self.pose), np.array(self.setpoint), np.array(self.omega))
-
-
-class Mission:
+class Mission(GroundStationScript):
     """Context manager: ``with Mission("config/patent-hex.toml") as m: m.arm(); m.goto(...); m.run_until(10)``.
 
     ``overrides`` are merged into the config file for the daemon and the simulator alike
@@ -79,7 +58,7 @@ class Mission:
                  wall_timeout_s: float = 600.0, gcs_heartbeat_period_s: float | None = 1.0):
         raw = tomllib.loads(Path(config_path).read_text("utf-8"))
         self.config_dict = _merge(raw, overrides or {})
-        self.cfg = config_from_dict(self.config_dict, str(config_path))
+        super().__init__(config_from_dict(self.config_dict, str(config_path)), gcs_heartbeat_period_s)
         if isinstance(scenario, dict):
             scenario = ScenarioConfig.model_validate(scenario)
         self.scenario = scenario
@@ -87,15 +66,7 @@ class Mission:
         self.daemon_args = daemon_args
         self.sim_log = sim_log
         self.wall_timeout_s = wall_timeout_s
-        self.trace = Trace()
-        self.gcs_messages: list[Any] = []
         self.daemon_address: tuple[str, int] | None = None
-        self._actions: list[tuple[float, int, Callable[[], None]]] = []
-        self._seq = 0
-        self._setpoint = np.zeros(6)
-        #: the scripted ground station's HEARTBEAT period in simulated time (None: only one, at start)
-        self.gcs_heartbeat_period_s = gcs_heartbeat_period_s
-        self._next_heartbeat_t = 0.0
         self.proc: subprocess.Popen | None = None
 
     # ------------------------------------------------------------------ lifecycle
@@ -124,7 +95,7 @@ class Mission:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.daemon_log = open(self.workdir / "daemon.log", "w")
         self.proc = subprocess.Popen(cmd, stdout=self.daemon_log, stderr=subprocess.STDOUT, env=env)
-        self._wait_for_daemon()
+        self.wait_for_daemon()
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -139,7 +110,7 @@ class Mission:
         self.gcs.__exit__(None, None, None)
         self.server.__exit__(None, None, None)
 
-    def _wait_for_daemon(self) -> None:
+    def wait_for_daemon(self) -> None:
         deadline = time.monotonic() + 30.0
         while self.daemon_address is None:
             if self.proc.poll() is not None:
@@ -148,16 +119,16 @@ class Mission:
             if time.monotonic() > deadline:
                 raise RuntimeError("daemon did not send a HEARTBEAT within 30 s")
             self.server.poll_once(0.02)
-            self._drain_gcs()
-        self.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
+            self.drain_gcs()
+        self.send(self.gcs_heartbeat())
 
     # ------------------------------------------------------------------ ground station
-    def _drain_gcs(self) -> None:
+    def drain_gcs(self) -> None:
         for data, addr in self.gcs.receive():
             for m in self.codec.decode(data):
                 if m.get_srcComponent() == self.cfg.link.component_id:
                     self.daemon_address = addr
-                self.gcs_messages.append(m)
+                self.on_gcs_message(m)
 
     def _sync(self) -> None:
         """Wait until the daemon has handled everything sent so far, before the next feedback.
@@ -176,7 +147,7 @@ class Mission:
                 for m in self.codec.decode(data):
                     if m.get_type() == "COMMAND_ACK" and m.command == SYNC_COMMAND:
                         return
-                    self.gcs_messages.append(m)
+                    self.on_gcs_message(m)
             time.sleep(0.0002)
         raise RuntimeError("the daemon did not answer the mission's sync ping within 10 s")
 
@@ -184,63 +155,12 @@ class Mission:
         assert self.daemon_address is not None
         self.gcs.send(self.codec.encode(msg), self.daemon_address)
 
-    def at(self, t_s: float, action: Callable[[], None]) -> None:
-        """Schedule ``action`` (a call of :meth:`send` etc.) at simulated time ``t_s``."""
-        self._seq += 1
-        self._actions.append((t_s, self._seq, action))
-        self._actions.sort()
-
-    def arm(self, t_s: float, arm: bool = True) -> None:
-        link = self.cfg.link
-        self.at(t_s, lambda: self.send(mav.MAVLink_command_long_message(
-            link.system_id, link.component_id, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0,
-            1.0 if arm else 0.0, 0, 0, 0, 0, 0, 0)))
-
-    def goto(self, t_s: float, x: float, y: float, z: float, yaw_deg: float | None = None) -> None:
-        link = self.cfg.link
-
-        def act() -> None:
-            mask = POSITION_ONLY_MASK if yaw_deg is None else POSITION_YAW_MASK
-            yaw = 0.0 if yaw_deg is None else math.radians(yaw_deg)
-            self._setpoint[0:3] = (x, y, z)
-            if yaw_deg is not None:
-                self._setpoint[5] = yaw
-            self.send(mav.MAVLink_set_position_target_local_ned_message(
-                0, link.system_id, link.component_id, mav.MAV_FRAME_LOCAL_NED, mask,
-                x, y, z, 0, 0, 0, 0, 0, 0, yaw, 0))
-        self.at(t_s, act)
-
-    def attitude(self, t_s: float, roll_deg: float, pitch_deg: float, yaw_deg: float) -> None:
-        link = self.cfg.link
-
-        def act() -> None:
-            q = euler_to_quat(math.radians(roll_deg), math.radians(pitch_deg), math.radians(yaw_deg))
-            self._setpoint[3:6] = (math.radians(pitch_deg), math.radians(roll_deg), math.radians(yaw_deg))
-            self.send(mav.MAVLink_set_attitude_target_message(
-                0, link.system_id, link.component_id, ATTITUDE_ONLY_MASK, [float(c) for c in q], 0, 0, 0, 0))
-        self.at(t_s, act)
-
     # ------------------------------------------------------------------ running
-    def _on_period(self, plant) -> None:
-        t = plant.t_s
-        acted = False
-        while self._actions and self._actions[0][0] <= t + 1e-9:
-            _, _, action = self._actions.pop(0)
-            action()
-            acted = True
-        period = self.gcs_heartbeat_period_s
-        if period is not None and self.daemon_address is not None and t >= self._next_heartbeat_t:
-            self._next_heartbeat_t = t + period
-            self.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
-        if acted:
-            self._sync()
-        s = plant.state
-        roll, pitch, yaw = quat_to_euler(s[6:10])
-        self.trace.t_s.append(t)
-        self.trace.pose.append(np.array([s[0], s[1], s[2], pitch, roll, yaw]))
-        self.trace.setpoint.append(self._setpoint.copy())
-        self.trace.omega.append(tuple(plant.omega))
-        self.trace.omega_cmd.append(tuple(plant.omega_cmd))
+    def _after_actions(self) -> None:
+        self._sync()
+
+    def _heartbeat_ready(self) -> bool:
+        return self.daemon_address is not None
 
     def run_until(self, t_s: float) -> None:
         """Advance the lockstep flight until simulated time ``t_s`` (raises if it stalls)."""
@@ -248,7 +168,7 @@ class Mission:
         last_progress, last_steps = time.monotonic(), self.server.plant.steps
         while self.server.plant.t_s < t_s - 1e-9:
             self.server.poll_once(0.05)
-            self._drain_gcs()
+            self.drain_gcs()
             now = time.monotonic()
             if self.server.plant.steps != last_steps:
                 last_progress, last_steps = now, self.server.plant.steps
@@ -263,7 +183,7 @@ class Mission:
         end = time.monotonic() + wall_s
         while time.monotonic() < end:
             self.server.poll_once(0.02)
-            self._drain_gcs()
+            self.drain_gcs()
 
     def settle(self, wall_s: float = 0.1) -> None:
         """Let the daemon finish what is in flight without advancing the simulator: wait, then
@@ -272,7 +192,4 @@ class Mission:
         has been collected — so counts compared at the end of a run are not racing the last
         datagram."""
         time.sleep(wall_s)
-        self._drain_gcs()
-
-    def statustexts(self) -> list[str]:
-        return [m.text for m in self.gcs_messages if m.get_type() == "STATUSTEXT"]
+        self.drain_gcs()

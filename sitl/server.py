@@ -58,33 +58,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hexlink.config import Config, ScenarioConfig
-from hexlink.link.codec import Codec, DecodeStats, dialect
+from hexlink.link.codec import DecodeStats, dialect
 from hexlink.service.transport import Address, UdpLink
 from sitl.plant import Plant, StateCsvLog
+from sitl.vehicle import LOG_REPEAT_S, SimStats, VehicleProtocol  # noqa: F401  (re-exported)
 
 log = logging.getLogger(__name__)
 
-SYSTEM_ID = 1
-COMPONENT_ID = 1
 HEARTBEAT_PERIOD_S = 1.0
 LOCKSTEP_RESEND_S = 1.0
 MAX_CATCHUP_S = 0.25
-LOG_REPEAT_S = 5.0
-RAD_S_TO_RPM = 60.0 / (2.0 * math.pi)
-
-
-@dataclass
-class SimStats:
-    """What the endpoint did (bad input is in :attr:`SimServer.decode_stats`)."""
-
-    commands: int = 0  #: accepted SET_ACTUATOR_CONTROL_TARGET
-    rejected_commands: int = 0  #: wrong target or group
-    nonfinite_controls: int = 0  #: NaN / ±inf controls, each treated as 0
-    feedback_sent: int = 0  #: LOCAL_POSITION_NED + ATTITUDE_QUATERNION pairs (incl. resends)
-    resent_feedback: int = 0
-    heartbeats_sent: int = 0
-    send_failures: int = 0
-    realtime_overruns: int = 0
 
 
 class SimServer:
@@ -114,22 +97,23 @@ class SimServer:
         self.log_path = Path(log_path) if log_path is not None else None
         self.clock = clock
         self.plant = Plant(cfg.vehicle, cfg.sim, scenario, source=source)
-        self.omega_max_rad_s = cfg.vehicle.omega_max_rad_s
-        self.esc_telemetry = cfg.sim.esc_telemetry
-        self.codec = Codec(SYSTEM_ID, COMPONENT_ID)
-        self.stats = SimStats()
+        self.vehicle = VehicleProtocol(self.plant, cfg.vehicle.omega_max_rad_s, esc_telemetry=cfg.sim.esc_telemetry,
+                                       physics_rate_hz=cfg.sim.physics_rate_hz)
+        self.codec = self.vehicle.codec
+        self.stats = self.vehicle.stats
+        self.autopilot = self.vehicle.autopilot
         self.link = UdpLink(self.listen_url)
         self.peer: Address | None = None
         self._csv: StateCsvLog | None = None
         self._sel: selectors.BaseSelector | None = None
         self._first_feedback_sent = False
         self._last_feedback_wall = 0.0
+        #: ``fn(msg)`` called for every accepted SET_ACTUATOR_CONTROL_TARGET (benches, tests)
+        self.command_hooks: list[Callable[[dialect.MAVLink_message], None]] = []
         self._last_command_wall = 0.0
         self._next_heartbeat = 0.0
         self._rt_origin = 0.0  # wall time of simulated t = 0 (real-time mode)
         self._rt_origin_steps = 0
-        self._log_last: dict[str, float] = {}
-        self._log_suppressed: dict[str, int] = {}
 
     # -- resources ----------------------------------------------------------------------------
     def __enter__(self) -> "SimServer":
@@ -168,62 +152,31 @@ class SimServer:
         return self.link.local_address
 
     @property
+    def last_feedback_wall_s(self) -> float:
+        """Wall-clock time (the server's clock) of the last feedback sent."""
+        return self._last_feedback_wall
+
+    @property
     def decode_stats(self) -> DecodeStats:
         """Datagrams / messages / bad datagrams / bad frames / unknown ids received."""
         return self.codec.stats
 
     # -- logging ------------------------------------------------------------------------------
     def _warn(self, key: str, msg: str, *args: object) -> None:
-        """Rate-limited warning: at most one line per ``key`` per LOG_REPEAT_S."""
-        now = self.clock()
-        last = self._log_last.get(key)
-        if last is not None and now - last < LOG_REPEAT_S:
-            self._log_suppressed[key] = self._log_suppressed.get(key, 0) + 1
-            return
-        self._log_last[key] = now
-        n = self._log_suppressed.pop(key, 0)
-        if n:
-            log.warning(msg + " (%d more since last report)", *args, n)
-        else:
-            log.warning(msg, *args)
+        self.vehicle.now_s = self.clock()
+        self.vehicle.warn(key, msg, *args)
 
     # -- sending ------------------------------------------------------------------------------
-    def _send(self, msg: dialect.MAVLink_message) -> None:
-        if self.peer is None:
-            return
-        if not self.link.send(self.codec.encode(msg), self.peer):
+    def _send_bytes(self, data: bytes) -> None:
+        if data and self.peer is not None and not self.link.send(data, self.peer):
             self.stats.send_failures += 1
 
     def _send_heartbeat(self) -> None:
-        self._send(
-            dialect.MAVLink_heartbeat_message(
-                dialect.MAV_TYPE_HEXAROTOR, dialect.MAV_AUTOPILOT_GENERIC, 0, 0, dialect.MAV_STATE_ACTIVE, 3
-            )
-        )
-        self.stats.heartbeats_sent += 1
+        self._send_bytes(self.vehicle.heartbeat())
 
     def _send_feedback(self) -> None:
-        """One datagram: LOCAL_POSITION_NED, (ESC_TELEMETRY_1_TO_4, _5_TO_8,) ATTITUDE_QUATERNION.
-
-        The rotor speeds go before ATTITUDE_QUATERNION, which triggers the peer's control tick,
-        so a daemon using measured speeds (module 110) sees this period's, not the last one's.
-        """
-        fb = self.plant.feedback()
-        t = fb.time_boot_ms & 0xFFFFFFFF
-        p, v, q, w = fb.position_ned_m, fb.velocity_ned_m_s, fb.quat_wxyz, fb.rate_frd_rad_s
-        enc = self.codec.encode
-        data = enc(dialect.MAVLink_local_position_ned_message(t, p[0], p[1], p[2], v[0], v[1], v[2]))
-        if self.esc_telemetry:
-            rpm = [min(65535, max(0, round(o * RAD_S_TO_RPM))) for o in fb.omega_rad_s]
-            rpm += [0] * (8 - len(rpm))
-            count = [self.stats.feedback_sent & 0xFFFF] * 4
-            z4 = [0, 0, 0, 0]
-            data += enc(dialect.MAVLink_esc_telemetry_1_to_4_message(z4, z4, z4, z4, rpm[0:4], count))
-            data += enc(dialect.MAVLink_esc_telemetry_5_to_8_message(z4, z4, z4, z4, rpm[4:8], count))
-        data += enc(dialect.MAVLink_attitude_quaternion_message(t, q[0], q[1], q[2], q[3], w[0], w[1], w[2], (0.0, 0.0, 0.0, 0.0)))
-        if self.peer is not None and not self.link.send(data, self.peer):
-            self.stats.send_failures += 1
-        self.stats.feedback_sent += 1
+        """The period's feedback datagram (:meth:`sitl.vehicle.VehicleProtocol.feedback`)."""
+        self._send_bytes(self.vehicle.feedback())
         self._last_feedback_wall = self.clock()
 
     def _feedback_period_done(self) -> None:
@@ -233,30 +186,10 @@ class SimServer:
         do not pass through here."""
         if self._csv is not None:
             self._csv.write(self.plant)
+        self._send_bytes(self.vehicle.scenario_events())
         self._send_feedback()
 
     # -- receiving ----------------------------------------------------------------------------
-    def _controls_to_omega(self, controls: list[float]) -> tuple[float, ...]:
-        out = []
-        for c in controls[:6]:
-            if not math.isfinite(c):
-                self.stats.nonfinite_controls += 1
-                self._warn("nonfinite", "non-finite actuator control treated as 0")
-                c = 0.0
-            out.append(min(1.0, max(0.0, c)) * self.omega_max_rad_s)
-        return tuple(out)
-
-    def _accept_command(self, msg: dialect.MAVLink_message) -> bool:
-        ts, tc = msg.target_system, msg.target_component
-        target_ok = (ts == SYSTEM_ID and tc in (COMPONENT_ID, 0)) or (ts == 0 and tc == 0)
-        if not target_ok or msg.group_mlx != 0:
-            self.stats.rejected_commands += 1
-            self._warn("target", "SET_ACTUATOR_CONTROL_TARGET for target (%d, %d) group %d rejected", ts, tc, msg.group_mlx)
-            return False
-        self.plant.set_command(self._controls_to_omega(list(msg.controls)))
-        self.stats.commands += 1
-        return True
-
     def _handle_datagram(self, data: bytes, addr: Address) -> None:
         before = self.codec.stats.bad_frames
         msgs = self.codec.decode(data)
@@ -286,9 +219,18 @@ class SimServer:
                 self.stats.resent_feedback += 1
                 self._send_feedback()
         for m in msgs:
+            if m.get_msgId() == dialect.MAVLINK_MSG_ID_COMMAND_LONG:
+                self.vehicle.now_s = now
+                self._send_bytes(self.vehicle.on_command(m))
+                continue
             if m.get_msgId() != dialect.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET:
                 continue
-            if self._accept_command(m) and self.lockstep:
+            self.vehicle.now_s = now
+            accepted = self.vehicle.accept_command(m)
+            if accepted:
+                for hook in self.command_hooks:
+                    hook(m)
+            if accepted and self.lockstep:
                 self._last_command_wall = now
                 self.plant.step_feedback_period()
                 self._feedback_period_done()

@@ -131,7 +131,7 @@ def test_filter_memory_is_bounded():
     f = logs.RateLimitFilter(5.0, clock=FakeClock(), max_keys=8)
     for i in range(100):
         f.filter(logging.makeLogRecord({"name": "n", "levelno": 30, "msg": f"template {i}"}))
-    assert len(f._seen) == 8, f"at most max_keys keys are tracked, got {len(f._seen)}"
+    assert len(f.limiter) == 8, f"at most max_keys keys are tracked, got {len(f.limiter)}"
 
 
 def test_setup_replaces_its_own_handler_and_rejects_bad_input(capture):

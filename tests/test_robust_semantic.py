@@ -179,7 +179,7 @@ def test_arm_without_feedback_refused(tmp_path):
         end = time.monotonic() + 0.5
         acks = []
         while not acks and time.monotonic() < end:
-            m._drain_gcs()  # the ground-station link only
+            m.drain_gcs()  # the ground-station link only
             acks = common.answers(m, "COMMAND_ACK")
             time.sleep(0.002)
         m.run_until(1.0)  # feedback back: still disarmed, motors stopped

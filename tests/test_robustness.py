@@ -93,7 +93,7 @@ def test_restarted_daemon_comes_up_disarmed_and_commands_zero(tmp_path):
         m.daemon_log = open(tmp_path / "daemon-restarted.log", "w")
         m.proc = subprocess.Popen(old.args, stdout=m.daemon_log, stderr=subprocess.STDOUT)
         m.daemon_address = None
-        m._wait_for_daemon()  # the new daemon's HEARTBEAT reaches the ground station
+        m.wait_for_daemon()  # the new daemon's HEARTBEAT reaches the ground station
         restart_row = len(m.trace.t_s)
         m.run_until(m.server.plant.t_s + 1.5)
         before_arm = list(m.trace.omega_cmd[restart_row:])

@@ -164,12 +164,7 @@ def hover_mission(workdir: Path, overrides: dict | None = None, **kw) -> Mission
 
 def on_each_period(m: Mission, fn) -> None:
     """Call ``fn(plant)`` after the Mission's own per-period work (before the feedback goes out)."""
-    base = m._on_period
-
-    def both(plant) -> None:
-        base(plant)
-        fn(plant)
-    m._on_period = both
+    m.period_hooks.append(fn)
 
 
 def run_fuzz(workdir: Path, *, per_period: int, t_start: float = 4.0, t_end: float = 6.0,
@@ -280,13 +275,10 @@ def run_flood(workdir: Path, *, rate_hz: float, duration_s: float, seed: int = 2
     valid = {"param_requests": 0}
     with m:
         srv = m.server
-        accept = srv._accept_command
-
-        def timed(msg):
-            latencies.append(srv.clock() - srv._last_feedback_wall)
-            return accept(msg)
+        def timed(msg) -> None:
+            latencies.append(srv.clock() - srv.last_feedback_wall_s)
         m.run_until(4.0)
-        srv._accept_command = timed
+        srv.command_hooks.append(timed)
         count = {"n": 0}
 
         def probe(plant) -> None:

@@ -374,6 +374,9 @@ class LinkConfig(Frozen):
     peer_timeout_s: float = F(3.0, "s", "a peer is lost after this long without HEARTBEAT", gt=0.0, le=60.0)
     actuator_status_rate_hz: float = F(20.0, "Hz", "ACTUATOR_OUTPUT_STATUS rate to the ground station", ge=10.0, le=1000.0)
     peer_address_only: bool = F(True, "-", "on a udpout link, read only datagrams from the address it sends to (others are counted as foreign_address and dropped)")
+    feedback_rate_hz: float = F(250.0, "Hz", "feedback rate asked of an autopilot (MAV_CMD_SET_MESSAGE_INTERVAL); the controllers run at the rate that arrives (dt from time_boot_ms), this is only the first tick's dt", ge=10.0, le=1000.0)
+    autopilot_arm_timeout_s: float = F(3.0, "s", "a forwarded arm command must be acknowledged and the autopilot's HEARTBEAT show armed within this", gt=0.0, le=30.0)
+    no_vehicle_warning_s: float = F(5.0, "s", "while nothing is heard on the vehicle link, warn this often (naming the link)", gt=0.0, le=600.0)
 
     @field_validator("vehicle_url", "gcs_url")
     @classmethod
@@ -480,6 +483,9 @@ class ScenarioConfig(Frozen):
     initial_hover: bool = F(False, "-", "start with the rotors at hover speed (airborne start)")
     faults: tuple[RotorFault, ...] = F((), "-", "rotor faults, by time")
     mismatch: MismatchConfig = F(MismatchConfig(), "-", "plant parameters against the daemon's")
+    autopilot_refuse_arm: bool = F(False, "-", "the simulated autopilot answers every arm command DENIED")
+    autopilot_disarm_at_s: float | None = F(None, "s", "the simulated autopilot disarms itself at this simulated time (none: never)", ge=0.0, le=1e6)
+    autopilot_reboot_at_s: float | None = F(None, "s", "the simulated autopilot reboots at this simulated time: disarmed, time_boot_ms restarts (none: never)", ge=0.0, le=1e6)
 
     @field_validator("initial_position_ned_m")
     @classmethod

@@ -49,53 +49,80 @@ def _jsonable(v: Any) -> Any:
     return str(v)
 
 
+class RateLimiter:
+    """At most one report per key per ``interval_s``, counting what was held back.
+
+    ``add(key, n, now)`` adds ``n`` events under ``key`` and returns how many to report now
+    (the events since the last report, this call's included) or 0 while the key is quiet.
+    ``interval_s = 0`` reports everything. At most ``max_keys`` keys are kept (least recently
+    seen dropped first), so memory stays bounded whatever the input. The one rate limiter of the
+    project: the log filter below, the daemon's bad-input lines and the simulator's warnings.
+    """
+
+    def __init__(self, interval_s: float, max_keys: int = 1024):
+        if not (interval_s >= 0.0 and math.isfinite(interval_s)):
+            raise ValueError(f"repeat_interval_s must be finite and >= 0, got {interval_s!r}")
+        self.interval_s = float(interval_s)
+        self.max_keys = max_keys
+        # key -> [time of last report, events held back since]
+        self._seen: OrderedDict[Any, list[float]] = OrderedDict()
+
+    def add(self, key: Any, n: int, now: float) -> int:
+        entry = self._seen.get(key)
+        if entry is None:
+            self._seen[key] = [now, 0]
+            if len(self._seen) > self.max_keys:
+                self._seen.popitem(last=False)
+            return n
+        self._seen.move_to_end(key)
+        if now - entry[0] < self.interval_s:
+            entry[1] += n
+            return 0
+        held = int(entry[1])
+        entry[0], entry[1] = now, 0
+        return held + n
+
+    def __len__(self) -> int:
+        """Keys tracked now (never more than ``max_keys``)."""
+        return len(self._seen)
+
+    def take_pending(self) -> list[tuple[Any, int]]:
+        """``(key, count)`` of every key with events held back; resets them."""
+        out = []
+        for key, entry in self._seen.items():
+            if entry[1]:
+                out.append((key, int(entry[1])))
+                entry[1] = 0
+        return out
+
+
 class RateLimitFilter(logging.Filter):
     """Lets one record per ``(logger, level, msg template)`` through per ``interval_s``.
 
     A record that gets through gets the attribute ``suppressed`` (repeats dropped since the
-    previous one of its key). ``interval_s = 0`` disables the limit. At most ``max_keys``
-    keys are tracked (least recently seen dropped first), so memory stays bounded whatever
-    the input.
+    previous one of its key). ``interval_s = 0`` disables the limit. Built on
+    :class:`RateLimiter`.
     """
 
     def __init__(self, interval_s: float, clock: Callable[[], float] = time.monotonic, max_keys: int = 1024):
         super().__init__()
-        if not (interval_s >= 0.0 and math.isfinite(interval_s)):
-            raise ValueError(f"repeat_interval_s must be finite and >= 0, got {interval_s!r}")
-        self.interval_s = float(interval_s)
+        self.limiter = RateLimiter(interval_s, max_keys)
+        self.interval_s = self.limiter.interval_s
         self.clock = clock
-        self.max_keys = max_keys
-        # key -> [time of last emission, repeats suppressed since]
-        self._seen: OrderedDict[tuple[str, int, str], list[float]] = OrderedDict()
 
     def filter(self, record: logging.LogRecord) -> bool:
         record.suppressed = 0
         if self.interval_s <= 0.0:
             return True
-        key = (record.name, record.levelno, str(record.msg))
-        now = self.clock()
-        entry = self._seen.get(key)
-        if entry is not None:
-            self._seen.move_to_end(key)
-            if now - entry[0] < self.interval_s:
-                entry[1] += 1
-                return False
-            record.suppressed = int(entry[1])
-            entry[0], entry[1] = now, 0
-            return True
-        self._seen[key] = [now, 0]
-        if len(self._seen) > self.max_keys:
-            self._seen.popitem(last=False)
+        n = self.limiter.add((record.name, record.levelno, str(record.msg)), 1, self.clock())
+        if n == 0:
+            return False
+        record.suppressed = n - 1
         return True
 
     def take_pending(self) -> list[tuple[str, int, str, int]]:
         """``(logger, levelno, template, count)`` of every key with suppressed repeats; resets them."""
-        out = []
-        for (name, levelno, msg), entry in self._seen.items():
-            if entry[1]:
-                out.append((name, levelno, msg, int(entry[1])))
-                entry[1] = 0
-        return out
+        return [(name, levelno, msg, n) for (name, levelno, msg), n in self.limiter.take_pending()]
 
 
 class TextFormatter(logging.Formatter):

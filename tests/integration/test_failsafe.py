@@ -26,7 +26,7 @@ def _hover_then_cut(tmp_path, failsafe: dict) -> tuple[Mission, float, int, floa
     m.goto(1.0, 0.0, 0.0, -1.5)
     m.run_until(5.0)
     # cut the feedback: the simulator stops answering (nothing is polled) for 0.6 s of wall time
-    cut_wall = m.server._last_feedback_wall
+    cut_wall = m.server.last_feedback_wall_s
     commands_at_cut = m.server.stats.commands
     time.sleep(0.6)
     return m, cut_wall, commands_at_cut, m.server.plant.t_s

@@ -127,9 +127,15 @@ def test_tlog_has_one_record_per_frame(tlog_messages):
     periods = demo.END_S / 0.004  # at least the 66 s flight at ≥ 250 Hz would be ~16 500 rows
     assert n["ATTITUDE_QUATERNION"] > 0.5 * periods, f"a whole flight's feedback is recorded ({n['ATTITUDE_QUATERNION']})"
     arm = mav.MAV_CMD_COMPONENT_ARM_DISARM  # the mission runner may add commands of its own
-    n_cmd = sum(1 for m in tlog_messages if m.get_type() == "COMMAND_LONG" and m.command == arm)
+    cmds = [m for m in tlog_messages if m.get_type() == "COMMAND_LONG" and m.command == arm]
+    from_gcs = [m for m in cmds if m.get_srcSystem() == 255]
+    forwarded = [m for m in cmds if m.get_srcComponent() == 191 and (m.target_system, m.target_component) == (1, 1)]
     n_ack = sum(1 for m in tlog_messages if m.get_type() == "COMMAND_ACK" and m.command == arm)
-    assert n_cmd == 2 and n_ack == 2, f"arm and disarm, each recorded once and acknowledged: {n_cmd} commands, {n_ack} ACKs"
+    # the ground station's arm and disarm, each forwarded to the autopilot (the simulator plays
+    # one); all four recorded once and each acknowledged once (daemon → GCS, autopilot → daemon)
+    assert len(from_gcs) == 2 and len(forwarded) == 2 and len(cmds) == 4, (
+        f"arm and disarm from the GCS, each forwarded once: {len(from_gcs)} + {len(forwarded)} of {len(cmds)}")
+    assert n_ack == 4, f"every command acknowledged once: {n_ack} ACKs"
 
 
 def test_tlog_parameter_protocol(logged, tlog_messages):

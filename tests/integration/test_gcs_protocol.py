@@ -1,5 +1,5 @@
 """Integration: the ground-station link's contract, end to end (issue 4 "MAVLink, both links";
-../shared/spec/INTERFACE.md "Ground-station link", MAVLINK-NOTES.md).
+docs/interface.md "Ground-station link", MAVLINK-NOTES.md).
 
 The real daemon (``hexlink run`` subprocess) against the lockstep simulator with a scripted
 ground station (:class:`~sitl.mission.Mission`), plus one test that plays the vehicle itself
@@ -45,11 +45,9 @@ class TimedMission(Mission):
         super().__init__(*a, **kw)
         self.arrivals: list[float] = []
 
-    def _drain_gcs(self) -> None:
-        before = len(self.gcs_messages)
-        super()._drain_gcs()
-        now = time.monotonic()
-        self.arrivals.extend([now] * (len(self.gcs_messages) - before))
+    def on_gcs_message(self, msg) -> None:
+        super().on_gcs_message(msg)
+        self.arrivals.append(time.monotonic())
 
     def command(self, t_s: float, command: int, p1: float = 0.0, p2: float = 0.0) -> None:
         self.at(t_s, lambda: self.send(mav.MAVLink_command_long_message(*ME, command, 0, p1, p2, 0, 0, 0, 0, 0)))

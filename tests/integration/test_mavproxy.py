@@ -41,7 +41,7 @@ class _MissionForGcs(Mission):
     """A Mission whose daemon talks to another ground station: wait for the vehicle link
     (the simulator's first period) instead of a HEARTBEAT on the scripted GCS socket."""
 
-    def _wait_for_daemon(self) -> None:
+    def wait_for_daemon(self) -> None:
         deadline = time.monotonic() + 30.0
         while self.server.plant.steps == 0:
             if self.proc.poll() is not None:

@@ -1,0 +1,100 @@
+"""One control tick in flight, and the open-loop outputs around it (pure).
+
+The session (:mod:`hexlink.link.session`) calls :func:`fly` once per feedback sample while the
+mode is FLYING: the six controllers of claim 2, then the decoupler (modules 101–110) with its
+saturation policy, then the anti-windup freeze the next tick uses. :func:`landed` and
+:func:`descent_omega` are the FLYING → IDLE test and the FAILSAFE ``descend`` output.
+Units: rad/s for rotor speeds, s for times, NED metres for positions.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from hexlink.core.control import (
+    ControllerState,
+    ControlOutput,
+    ControlParams,
+    Feedback,
+    Setpoint,
+    controller_step,
+)
+from hexlink.core.control import initial_state as controller_initial_state
+from hexlink.core.decoupler import DecouplerModel, DecouplerOutput, DecouplerState, decoupler_step
+from hexlink.core.decoupler import initial_state as decoupler_initial_state
+
+#: Within this of the ground reference (m) a setpoint or a vehicle counts as "on the ground".
+GROUND_BAND_M = 0.05
+#: Slower than this vertically (m/s) a vehicle on the ground counts as resting.
+REST_SPEED_M_S = 0.1
+
+
+@dataclass(frozen=True)
+class FlightState:
+    """Controllers, decoupler and the anti-windup mask of the previous tick."""
+
+    ctrl: ControllerState
+    dec: DecouplerState
+    freeze: tuple[bool, ...] = (False,) * 6
+
+
+@dataclass(frozen=True)
+class TickResult:
+    omega_rad_s: np.ndarray
+    control: ControlOutput
+    decoupler: DecouplerOutput
+
+
+def start(model: DecouplerModel, fb: Feedback, measured_omega_rad_s: np.ndarray | None = None) -> FlightState:
+    """Controllers from the current pose at rest; the decoupler anchored at idle, or at the
+    measured rotor speeds when module 110 uses them."""
+    dec = (decoupler_initial_state(model) if measured_omega_rad_s is None
+           else decoupler_initial_state(model, measured_omega_rad_s ** 2))
+    return FlightState(controller_initial_state(fb), dec)
+
+
+def fly(state: FlightState, model: DecouplerModel, params: ControlParams, setpoint: Setpoint,
+        fb: Feedback, dt_s: float, measured_omega_rad_s: np.ndarray | None = None
+        ) -> tuple[FlightState, TickResult]:
+    """One tick: controllers → decoupler → rotor speeds (rad/s)."""
+    ctrl, out = controller_step(state.ctrl, setpoint, fb, dt_s, params, np.asarray(state.freeze))
+    omega2_now = None if measured_omega_rad_s is None else measured_omega_rad_s ** 2
+    dec, dout = decoupler_step(model, state.dec, out.u, omega2_now)
+    freeze = tuple(s < 1.0 for s in dout.channel_scale)
+    omega = np.asarray(dout.omega_rad_s, dtype=float)
+    return FlightState(ctrl, dec, freeze), TickResult(omega, out, dout)
+
+
+def landed(setpoint: Setpoint, fb: Feedback, ground_z_m: float) -> bool:
+    """Setpoint on the ground and the vehicle resting there (one sample; the caller times it)."""
+    on_ground_sp = setpoint.position_ned_m[2] >= ground_z_m - GROUND_BAND_M
+    resting = fb.position_ned_m[2] >= ground_z_m - GROUND_BAND_M and abs(fb.velocity_ned_m_s[2]) < REST_SPEED_M_S
+    return on_ground_sp and resting
+
+
+def descent_omega(model: DecouplerModel, elapsed_s: float, descend_time_s: float,
+                  thrust_fraction: float) -> np.ndarray:
+    """FAILSAFE ``descend``: hover speeds scaled to ``thrust_fraction`` of hover thrust for
+    ``descend_time_s``, then all 0 (rad/s)."""
+    if elapsed_s >= descend_time_s:
+        return np.zeros(6)
+    lo, hi = model.omega_min_rad_s ** 2, model.omega_max_rad_s ** 2
+    return np.sqrt(np.clip(model.omega2_hover * thrust_fraction, lo, hi))
+
+
+def controls_from_omega(omega_rad_s: np.ndarray, omega_max_rad_s: float) -> list[float]:
+    """SET_ACTUATOR_CONTROL_TARGET controls: Ω/Ω_max in [0, 1] for rotors 1..6, then 0, 0."""
+    return [min(1.0, max(0.0, w / omega_max_rad_s)) for w in omega_rad_s.tolist()] + [0.0, 0.0]
+
+
+def feedback_valid(pos, vel, q, rates) -> bool:
+    """Every value finite and the quaternion unit within 5 %."""
+    isfinite = math.isfinite
+    for v in (*pos, *vel, *q, *rates):  # a plain loop: a generator costs µs on the hot path
+        if not isfinite(v):
+            return False
+    qw, qx, qy, qz = q
+    return abs(math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz) - 1.0) < 0.05

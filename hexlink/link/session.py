@@ -1,0 +1,694 @@
+"""The whole daemon without I/O: bytes in, bytes out (the shape of h11's ``Connection``).
+
+``DaemonSession`` owns everything but the sockets: decoding (one datagram at a time, or a
+byte stream), the sender/target/signing gate with its counters, one handler per MAVLink
+microservice, the modes (:mod:`hexlink.core.modes`), the control tick
+(:mod:`hexlink.core.flight`) and the autopilot handshake (:mod:`hexlink.link.autopilot`).
+The service loop feeds it what arrived and the time, and sends what it returns::
+
+    session.receive_bytes("gcs", data, now_s)      # side: "vehicle" or "gcs"
+    session.poll(now_s)                             # timers; returns the next deadline (s)
+    for side, data in session.outgoing(): links[side].send(data)
+
+Every feedback sample (ATTITUDE_QUATERNION or ODOMETRY) runs one tick and is answered by
+exactly one SET_ACTUATOR_CONTROL_TARGET. Time is whatever clock the caller passes: the wall
+clock in ``hexlink run``, simulated time in an in-process flight.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field, replace
+from typing import Protocol
+
+import numpy as np
+
+from hexlink.config.models import Config
+from hexlink.core import flight
+from hexlink.core.control import ControlParams, Feedback, Setpoint
+from hexlink.core.decoupler import DecouplerModel
+from hexlink.core.frames import quat_to_euler
+from hexlink.core.modes import (
+    ArmRequest,
+    AutopilotArmed,
+    AutopilotArmRefused,
+    AutopilotDisarmed,
+    DisarmRequest,
+    Do,
+    Event,
+    FeedbackTimeout,
+    GcsLost,
+    Landed,
+    Mode,
+    Reply,
+    Severity,
+    TakeoffSetpoint,
+    transition,
+)
+from hexlink.link import params as paramtable
+from hexlink.link import signing
+from hexlink.link.autopilot import Autopilot, PendingArm
+from hexlink.link.codec import Codec, dialect as mav
+from hexlink.link.setpoints import attitude_target, position_target
+
+log = logging.getLogger("hexlink.daemon")
+
+FORCE_DISARM_MAGIC = 21196
+RPM_TO_RAD_S = 2.0 * math.pi / 60.0
+#: dt of a tick is clamped to this (s): a long gap must not kick the integrators.
+MAX_DT_S = 0.05
+VEHICLE, GCS = "vehicle", "gcs"
+
+_REPLY = {
+    Reply.ACCEPTED: mav.MAV_RESULT_ACCEPTED,
+    Reply.DENIED: mav.MAV_RESULT_DENIED,
+    Reply.TEMPORARILY_REJECTED: mav.MAV_RESULT_TEMPORARILY_REJECTED,
+}
+_SEVERITY = {
+    Severity.INFO: mav.MAV_SEVERITY_INFO,
+    Severity.WARNING: mav.MAV_SEVERITY_WARNING,
+    Severity.CRITICAL: mav.MAV_SEVERITY_CRITICAL,
+}
+_STATUS = {
+    Mode.DISARMED: mav.MAV_STATE_STANDBY,
+    Mode.IDLE: mav.MAV_STATE_ACTIVE,
+    Mode.FLYING: mav.MAV_STATE_ACTIVE,
+    Mode.FAILSAFE: mav.MAV_STATE_CRITICAL,
+}
+
+
+class Observer(Protocol):
+    """Optional callbacks for the flight recorder (tlog, tick log); the service provides it."""
+
+    def frame_in(self, from_gcs: bool, data: bytes) -> None: ...
+    def frame_out(self, from_gcs: bool, data: bytes) -> None: ...
+    def tick(self, session: "DaemonSession", fb: Feedback, result: flight.TickResult) -> None: ...
+
+
+@dataclass
+class Counters:
+    """What the daemon saw and did; exposed for tests, benchmarks and the log."""
+
+    ticks: int = 0
+    commands_sent: int = 0
+    feedback_rejected: int = 0
+    setpoints_accepted: int = 0
+    setpoints_rejected: int = 0
+    foreign_source: int = 0
+    wrong_target: int = 0
+    saturated_ticks: int = 0
+    extra: dict[str, int] = field(default_factory=dict)
+
+    def count(self, name: str, n: int = 1) -> None:
+        self.extra[name] = self.extra.get(name, 0) + n
+
+
+@dataclass(frozen=True)
+class SessionSettings:
+    """What the session needs from the configuration, as plain values (built by
+    :func:`settings_from_config`)."""
+
+    system_id: int
+    component_id: int
+    vehicle_system_id: int
+    vehicle_component_id: int
+    gcs_system_ids: tuple[int, ...]
+    heartbeat_rate_hz: float
+    peer_timeout_s: float
+    actuator_status_rate_hz: float
+    feedback_rate_hz: float
+    arm_timeout_s: float
+    feedback_timeout_s: float
+    failsafe_action: str
+    descend_time_s: float
+    descend_thrust_fraction: float
+    gcs_timeout_s: float
+    gcs_loss_action: str
+    takeoff_threshold_m: float
+    land_detect_s: float
+    max_tilt_rad: float
+    measured_speeds: bool
+    geofence: object  # duck-typed: north_m, east_m, down_m (min, max) as setpoints.py reads them
+    signing_required: bool = False
+    allow_unsigned_heartbeat: bool = True
+
+
+def settings_from_config(cfg: Config) -> SessionSettings:
+    """The :class:`SessionSettings` of a validated config."""
+    link, fs = cfg.link, cfg.failsafe
+    return SessionSettings(
+        system_id=link.system_id,
+        component_id=link.component_id,
+        vehicle_system_id=link.vehicle_system_id,
+        vehicle_component_id=link.vehicle_component_id,
+        gcs_system_ids=tuple(link.gcs_system_ids),
+        heartbeat_rate_hz=link.heartbeat_rate_hz,
+        peer_timeout_s=link.peer_timeout_s,
+        actuator_status_rate_hz=link.actuator_status_rate_hz,
+        feedback_rate_hz=link.feedback_rate_hz,
+        arm_timeout_s=link.autopilot_arm_timeout_s,
+        feedback_timeout_s=fs.feedback_timeout_s,
+        failsafe_action=fs.action,
+        descend_time_s=fs.descend_time_s,
+        descend_thrust_fraction=fs.descend_thrust_fraction,
+        gcs_timeout_s=fs.gcs_timeout_s,
+        gcs_loss_action=fs.gcs_loss_action,
+        takeoff_threshold_m=cfg.control.takeoff_threshold_m,
+        land_detect_s=cfg.control.land_detect_s,
+        max_tilt_rad=math.radians(cfg.control.max_tilt_deg),
+        measured_speeds=cfg.decoupler.speed_source == "measured",
+        geofence=cfg.geofence,
+        signing_required=cfg.signing.required,
+        allow_unsigned_heartbeat=cfg.signing.allow_unsigned_heartbeat,
+    )
+
+
+class DaemonSession:
+    """The daemon's protocol and control state. No sockets, no clock: see the module doc."""
+
+    def __init__(self, settings: SessionSettings, model: DecouplerModel, control_params: ControlParams,
+                 *, signing_key: bytes | None = None, signing_link_id: int = 0,
+                 framing: dict[str, str] | None = None, observer: Observer | None = None):
+        s = self.settings = settings
+        self.model = model
+        self.control_params = control_params
+        self.omega_max = model.omega_max_rad_s
+        self.omega_min = model.omega_min_rad_s
+        self.observer = observer
+        self.codec = Codec(s.system_id, s.component_id)
+        self.verifier = None if signing_key is None else signing.Verifier(signing_key)
+        self.gcs_codec = self.codec if signing_key is None else signing.SigningCodec(
+            s.system_id, s.component_id, signing_key, signing_link_id)
+        framing = framing or {}
+        self._decoders = {side: self._decoder(framing.get(side, "datagram")) for side in (VEHICLE, GCS)}
+        self.counters = Counters()
+        self.mode = Mode.DISARMED
+        self.setpoint: Setpoint | None = None
+        self.ground_z = 0.0
+        self.flight: flight.FlightState | None = None
+        self.feedback: Feedback | None = None
+        self.position = None  # (t_ms, pos, vel) of the newest LOCAL_POSITION_NED
+        self.last_feedback_s: float | None = None
+        self.last_tick_t_s: float | None = None
+        self.landed_since: float | None = None
+        self.failsafe_since: float | None = None
+        self.measured_omega: np.ndarray | None = None
+        self.unanswered = None  # newest feedback left unanswered in FAILSAFE (stop)
+        self.omega_cmd = np.zeros(6)
+        self.last_result: flight.TickResult | None = None
+        self.last_controls = [0.0] * 8
+        self.last_status_t_s = -math.inf
+        self.gcs_heartbeat_s: float | None = None
+        self.gcs_lost = False
+        self.next_heartbeat_s = 0.0
+        self.autopilot = Autopilot(s.vehicle_system_id, s.vehicle_component_id, s.peer_timeout_s)
+        self.pending_arm: PendingArm | None = None
+        self.vehicle_heard_s: float | None = None  # when the vehicle link last gave a valid frame
+        self._out: list[tuple[str, bytes]] = []
+        self._now = 0.0
+
+    def _decoder(self, framing: str):
+        if framing == "stream":
+            from hexlink.link.stream import StreamDecoder
+
+            return StreamDecoder(self.codec.stats).feed
+        if framing != "datagram":
+            raise ValueError(f"framing must be 'datagram' or 'stream', not {framing!r}")
+        return self.codec.decode
+
+    # ------------------------------------------------------------------ the three calls
+    def receive_bytes(self, side: str, data: bytes, now_s: float) -> None:
+        """Handle what arrived on ``side`` ("vehicle" or "gcs"): one datagram, or any part
+        of a byte stream."""
+        for msg in self._decoders[side](data):
+            self.handle(side, msg, now_s)
+
+    def handle(self, side: str, msg, now_s: float) -> None:
+        """Handle one decoded message from ``side`` (what :meth:`receive_bytes` does per frame)."""
+        self._now = now_s
+        if side == GCS:
+            if self.observer is not None:  # one tlog record per frame, never a whole datagram
+                self.observer.frame_in(True, msg.get_msgbuf())
+            self._on_gcs(msg)
+        else:
+            self.vehicle_heard_s = now_s
+            if self.observer is not None:
+                self.observer.frame_in(False, msg.get_msgbuf())
+            self._on_vehicle(msg)
+
+    def poll(self, now_s: float) -> float:
+        """Run the timers due at ``now_s``; returns when the next one is due (s)."""
+        self._now = now_s
+        s = self.settings
+        if now_s >= self._failsafe_deadline():
+            self.failsafe_since = None
+            self._apply(FeedbackTimeout())
+        if now_s >= self.next_heartbeat_s:
+            self.next_heartbeat_s = now_s + 1.0 / s.heartbeat_rate_hz
+            self._heartbeat()
+        if (self.gcs_heartbeat_s is not None and not self.gcs_lost
+                and now_s - self.gcs_heartbeat_s > s.gcs_timeout_s):
+            self.gcs_lost = True
+            self._apply(GcsLost(s.gcs_loss_action))
+        ap = self.autopilot
+        if ap.present:
+            for cmd in ap.due_requests(now_s):
+                self._send(VEHICLE, cmd)
+            if ap.silent(now_s) and self.mode.armed:
+                self._apply(AutopilotDisarmed("autopilot silent"))
+        if self.pending_arm is not None and now_s >= self.pending_arm.deadline_s:
+            self._resolve_arm(refused="autopilot did not arm in time", result=mav.MAV_RESULT_FAILED)
+        deadlines = [self.next_heartbeat_s, self._failsafe_deadline()]
+        if ap.present:
+            deadlines.append(ap.next_request_s())
+            if ap.last_heartbeat_s is not None and self.mode.armed:
+                deadlines.append(ap.last_heartbeat_s + ap.timeout_s + 1e-3)
+        if self.pending_arm is not None:
+            deadlines.append(self.pending_arm.deadline_s)
+        if self.gcs_heartbeat_s is not None and not self.gcs_lost:
+            deadlines.append(self.gcs_heartbeat_s + s.gcs_timeout_s + 1e-3)
+        return min(deadlines)
+
+    def outgoing(self) -> list[tuple[str, bytes]]:
+        """The frames to send since the last call, in order, as (side, bytes)."""
+        out, self._out = self._out, []
+        return out
+
+    # ------------------------------------------------------------------ public views
+    @property
+    def state(self) -> Mode:
+        return self.mode
+
+    def counter_summary(self) -> dict[str, int]:
+        """Every counter in one flat dict (daemon, decoder, signing), for logs and tests."""
+        c = {k: v for k, v in self.counters.__dict__.items() if k != "extra"}
+        c.update(self.counters.extra)
+        st = self.codec.stats
+        c.update(datagrams=st.datagrams, bad_datagrams=st.bad_datagrams, bad_frames=st.bad_frames,
+                 unknown_msgid=st.unknown)
+        return c
+
+    def feedback_fresh(self) -> bool:
+        return (self.last_feedback_s is not None
+                and self._now - self.last_feedback_s <= self.settings.feedback_timeout_s)
+
+    def statustext(self, severity: int, text: str, log_template: str = "%s", log_args: tuple | None = None) -> None:
+        """Log and send one STATUSTEXT to the ground station (text cut to MAVLink's 50)."""
+        # The log's repeat limiter keys on the template: state changes pass their own (a small
+        # fixed set), so one transition is never suppressed as a "repeat" of another STATUSTEXT.
+        log.log(logging.WARNING if severity <= mav.MAV_SEVERITY_WARNING else logging.INFO,
+                log_template, *(log_args if log_args is not None else (text,)))
+        self._send(GCS, mav.MAVLink_statustext_message(severity, text[:50].encode()))
+
+    # ------------------------------------------------------------------ sending
+    def _send(self, side: str, msg) -> None:
+        data = (self.gcs_codec if side == GCS else self.codec).encode(msg)
+        self._out.append((side, data))
+        if self.observer is not None:
+            self.observer.frame_out(side == GCS, data)
+
+    def _heartbeat(self) -> None:
+        base_mode = mav.MAV_MODE_FLAG_SAFETY_ARMED if self.mode.armed else 0
+        hb = mav.MAVLink_heartbeat_message(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID,
+                                           base_mode, 0, _STATUS[self.mode], 3)
+        self._send(GCS, hb)
+        self._send(VEHICLE, hb)
+
+    def _ack(self, msg, result: int) -> None:
+        self._send(GCS, mav.MAVLink_command_ack_message(
+            msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+
+    # ------------------------------------------------------------------ modes
+    def _apply(self, event: Event, command=None) -> None:
+        """Look ``event`` up in the mode table and carry out what it says."""
+        old = self.mode
+        out = transition(old, event)
+        self.mode = out.mode
+        # order on the ground-station link: the command's ACK, the STATUSTEXT, and for a mode
+        # change a HEARTBEAT with the new mode right after it; then the actions
+        if command is not None and out.reply is not None and out.reply is not Reply.PENDING:
+            self._ack(command, _REPLY[out.reply])
+        severity = _SEVERITY[out.severity]
+        if out.mode is not old:
+            head = f"{old.value}->{out.mode.value}"
+            self.statustext(severity, f"{head}: {out.text}"[:50], f"{head}: %s", (out.text,))
+            self._heartbeat()
+        elif out.text:
+            self.statustext(severity, out.text)
+        for action in out.actions:
+            self._do(action, command)
+
+    def _do(self, action: Do, command) -> None:
+        fb = self.feedback
+        if action is Do.HOLD_POSE:
+            if self.setpoint is None and fb is not None:
+                self.setpoint = _pose_setpoint(fb)
+        elif action is Do.SET_GROUND:
+            if fb is not None:
+                self.ground_z = float(fb.position_ned_m[2])
+        elif action is Do.START_FLIGHT:
+            measured = self.measured_omega if self.settings.measured_speeds else None
+            self.flight = flight.start(self.model, fb, measured)
+            self.landed_since = None
+        elif action is Do.TAKE_OFF:
+            self._apply(TakeoffSetpoint())
+        elif action is Do.START_DESCENT:
+            self.failsafe_since = None
+        elif action is Do.ANSWER_PENDING:
+            if self.unanswered is not None:  # the feedback the failsafe left unanswered
+                pending, self.unanswered = self.unanswered, None
+                self.last_tick_t_s = None
+                self._tick(*pending)
+        elif action is Do.FORWARD_ARM:
+            self._forward_arm(command)
+        elif action is Do.FORWARD_DISARM:
+            if self.autopilot.present:
+                self._send(VEHICLE, self._arm_command(False))
+        elif action is Do.LAND_SETPOINT:
+            if self.setpoint is not None:
+                x, y, _ = self.setpoint.position_ned_m
+                self.setpoint = replace(self.setpoint, position_ned_m=(x, y, self.ground_z))
+
+    def _failsafe_deadline(self) -> float:
+        if self.mode.armed and self.last_feedback_s is not None:
+            return self.last_feedback_s + self.settings.feedback_timeout_s
+        return math.inf
+
+    def _airborne(self) -> bool:
+        fb = self.feedback
+        return fb is not None and fb.position_ned_m[2] < self.ground_z - self.settings.takeoff_threshold_m
+
+    # ------------------------------------------------------------------ arming with an autopilot
+    def _arm_command(self, arm: bool):
+        return mav.MAVLink_command_long_message(
+            self.settings.vehicle_system_id, self.settings.vehicle_component_id,
+            mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1.0 if arm else 0.0, 0, 0, 0, 0, 0, 0)
+
+    def _forward_arm(self, command) -> None:
+        if self.pending_arm is not None:  # a second arm while one is pending: answer it alone
+            self._ack(command, mav.MAV_RESULT_TEMPORARILY_REJECTED)
+            return
+        self.pending_arm = PendingArm(command, self._now + self.settings.arm_timeout_s)
+        self._send(VEHICLE, self._arm_command(True))
+
+    def _on_autopilot_ack(self, msg) -> None:
+        if msg.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
+            req = self.autopilot.on_interval_ack(msg.result)
+            if req is not None and msg.result != mav.MAV_RESULT_ACCEPTED:
+                name = mav.mavlink_map.get(req.msg_id, None)
+                what = name.msgname if name is not None else str(req.msg_id)
+                self.statustext(mav.MAV_SEVERITY_WARNING, f"autopilot refused stream {what}"[:50])
+        elif msg.command == mav.MAV_CMD_COMPONENT_ARM_DISARM and self.pending_arm is not None:
+            if msg.result == mav.MAV_RESULT_IN_PROGRESS:
+                return
+            self.pending_arm.ack_result = msg.result
+            if msg.result != mav.MAV_RESULT_ACCEPTED:
+                self._resolve_arm(refused=f"autopilot refused arm ({_result_name(msg.result)})", result=msg.result)
+            elif self.autopilot.armed:
+                self._resolve_arm()
+
+    def _resolve_arm(self, refused: str | None = None, result: int = mav.MAV_RESULT_DENIED) -> None:
+        pending, self.pending_arm = self.pending_arm, None
+        if refused is not None:
+            self._apply(AutopilotArmRefused(refused))
+            self._ack(pending.gcs_msg, result)
+            return
+        self._apply(AutopilotArmed(airborne=self._airborne()), pending.gcs_msg)
+
+    def _on_autopilot_heartbeat(self, msg) -> None:
+        ap = self.autopilot
+        was_armed = ap.armed
+        change = ap.on_heartbeat(msg, self._now)
+        if change is not None:
+            self._request_streams(change)
+        if self.pending_arm is not None and ap.armed and self.pending_arm.ack_result == mav.MAV_RESULT_ACCEPTED:
+            self._resolve_arm()
+        elif was_armed and not ap.armed and self.mode.armed:
+            self._apply(AutopilotDisarmed("autopilot disarmed"))
+        if change == "rebooted" and self.mode.armed:
+            self._apply(AutopilotDisarmed("autopilot rebooted"))
+
+    def _request_streams(self, why: str) -> None:
+        ids = [mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED]
+        if self.settings.measured_speeds:
+            ids += [mav.MAVLINK_MSG_ID_ESC_TELEMETRY_1_TO_4, mav.MAVLINK_MSG_ID_ESC_TELEMETRY_5_TO_8]
+        self.autopilot.want_streams(tuple(ids), self.settings.feedback_rate_hz)
+        log.info("autopilot %s (type %s): asking for feedback at %g Hz", why, self.autopilot.autopilot_type,
+                 self.settings.feedback_rate_hz)
+        for cmd in self.autopilot.due_requests(self._now):
+            self._send(VEHICLE, cmd)
+
+    # ------------------------------------------------------------------ vehicle link
+    def _on_vehicle(self, msg) -> None:
+        if msg.get_srcSystem() != self.settings.vehicle_system_id:
+            self.counters.foreign_source += 1
+            return
+        mid = msg.get_msgId()
+        if mid == mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            self.position = (msg.time_boot_ms, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
+        elif mid == mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+            if self.position is None:
+                self.counters.feedback_rejected += 1
+                return
+            _, pos, vel = self.position
+            self._tick(msg.time_boot_ms, pos, vel, (msg.q1, msg.q2, msg.q3, msg.q4),
+                       (msg.rollspeed, msg.pitchspeed, msg.yawspeed))
+        elif mid == mav.MAVLINK_MSG_ID_ODOMETRY:
+            if msg.frame_id != mav.MAV_FRAME_LOCAL_NED or msg.child_frame_id != mav.MAV_FRAME_BODY_FRD:
+                self.counters.feedback_rejected += 1
+                return
+            pos, vel = (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)
+            self.position = (msg.time_usec // 1000, pos, vel)
+            self._tick(msg.time_usec // 1000, pos, vel, tuple(msg.q), (msg.rollspeed, msg.pitchspeed, msg.yawspeed))
+        elif mid == mav.MAVLINK_MSG_ID_ESC_TELEMETRY_1_TO_4:
+            self._esc(0, msg.rpm)
+        elif mid == mav.MAVLINK_MSG_ID_ESC_TELEMETRY_5_TO_8:
+            self._esc(4, msg.rpm[:2])
+        elif mid == mav.MAVLINK_MSG_ID_HEARTBEAT:
+            self._on_autopilot_heartbeat(msg)
+        elif mid == mav.MAVLINK_MSG_ID_COMMAND_ACK:
+            if msg.get_srcComponent() == self.settings.vehicle_component_id:
+                self._on_autopilot_ack(msg)
+
+    def _esc(self, first: int, rpm) -> None:
+        if self.measured_omega is None:
+            self.measured_omega = self.omega_cmd.copy()
+        for k, r in enumerate(rpm):
+            self.measured_omega[first + k] = min(float(r) * RPM_TO_RAD_S, self.omega_max)
+
+    def _tick(self, t_ms: int, pos, vel, q, rates) -> None:
+        """One control tick, answered by exactly one SET_ACTUATOR_CONTROL_TARGET."""
+        if not flight.feedback_valid(pos, vel, q, rates):
+            self.counters.feedback_rejected += 1
+            log.warning("feedback rejected: not finite or quaternion not unit")
+            if self.mode is not Mode.FAILSAFE or self.settings.failsafe_action == "descend":
+                self._command(t_ms, self.last_controls)  # answer the tick, change nothing
+            return
+        ap = self.autopilot
+        if ap.present:
+            if ap.on_boot_time(t_ms):
+                self._request_streams("rebooted")
+                if self.mode.armed:
+                    self._apply(AutopilotDisarmed("autopilot rebooted"))
+            rate = ap.count_feedback(t_ms)
+            if rate is not None:
+                self.statustext(mav.MAV_SEVERITY_INFO,
+                                f"feedback {rate:.0f} Hz (asked {self.settings.feedback_rate_hz:g})")
+        self.counters.ticks += 1
+        t_s = t_ms / 1000.0
+        dt = 1.0 / self.settings.feedback_rate_hz if self.last_tick_t_s is None else t_s - self.last_tick_t_s
+        dt = min(max(dt, 0.0), MAX_DT_S)
+        self.last_tick_t_s = t_s
+        self.last_feedback_s = self._now
+        # Tuples of Python floats (as pymavlink decoded them), not numpy arrays: the
+        # controllers run on plain floats, where 3- and 4-vectors in numpy cost µs per call.
+        qw, qx, qy, qz = q
+        n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        fb = Feedback(t_s, tuple(pos), tuple(vel), (qw / n, qx / n, qy / n, qz / n), tuple(rates))
+        self.feedback = fb
+
+        if self.mode is Mode.DISARMED:
+            omega = np.zeros(6)
+        elif self.mode is Mode.FAILSAFE:
+            omega = self._failsafe_output(t_s)
+            if omega is None:
+                # stop: command nothing, the flight controller's failsafe takes over. Remember
+                # the feedback: a new arm answers it, so a lockstep plant resumes at once.
+                self.unanswered = (t_ms, pos, vel, q, rates)
+                return
+        else:
+            s = self.settings
+            if self.mode is Mode.IDLE and self.setpoint.position_ned_m[2] < self.ground_z - s.takeoff_threshold_m:
+                self._apply(TakeoffSetpoint())
+            if self.mode is Mode.FLYING:
+                omega = self._fly(fb, dt)
+                self._detect_landing(fb, t_s)
+            else:
+                omega = np.full(6, self.omega_min)
+        self.omega_cmd = omega
+        self._command(t_ms, flight.controls_from_omega(omega, self.omega_max))
+        if t_s - self.last_status_t_s >= 1.0 / self.settings.actuator_status_rate_hz - 1e-9:
+            self.last_status_t_s = t_s
+            self._send(GCS, mav.MAVLink_actuator_output_status_message(
+                t_ms * 1000, 0b111111, omega.tolist() + [0.0] * 26))
+
+    def _command(self, t_ms: int, controls) -> None:
+        self.last_controls = controls
+        s = self.settings
+        self._send(VEHICLE, mav.MAVLink_set_actuator_control_target_message(
+            t_ms * 1000, 0, s.vehicle_system_id, s.vehicle_component_id, controls))
+        self.counters.commands_sent += 1
+
+    def _fly(self, fb: Feedback, dt: float) -> np.ndarray:
+        measured = self.measured_omega if self.settings.measured_speeds else None
+        self.flight, result = flight.fly(self.flight, self.model, self.control_params, self.setpoint, fb, dt, measured)
+        if result.decoupler.saturated:
+            self.counters.saturated_ticks += 1
+        self.last_result = result
+        if self.observer is not None:
+            self.observer.tick(self, fb, result)
+        return result.omega_rad_s
+
+    def _detect_landing(self, fb: Feedback, t_s: float) -> None:
+        if flight.landed(self.setpoint, fb, self.ground_z):
+            if self.landed_since is None:
+                self.landed_since = t_s
+            elif t_s - self.landed_since >= self.settings.land_detect_s:
+                self._apply(Landed())
+        else:
+            self.landed_since = None
+
+    def _failsafe_output(self, t_s: float) -> np.ndarray | None:
+        s = self.settings
+        if s.failsafe_action == "stop":
+            return None
+        if self.failsafe_since is None:
+            self.failsafe_since = t_s
+        return flight.descent_omega(self.model, t_s - self.failsafe_since, s.descend_time_s,
+                                    s.descend_thrust_fraction)
+
+    # ------------------------------------------------------------------ ground-station link
+    def _targets_me(self, msg) -> bool:
+        s = self.settings
+        ok = msg.target_system == s.system_id and msg.target_component in (s.component_id, 0)
+        if not ok:
+            self.counters.wrong_target += 1
+        return ok
+
+    def _authentic(self, msg) -> bool:
+        """Signing gate of the ground-station link (see docs/interface.md, "Signing")."""
+        verdict = self.verifier.check(msg.get_msgbuf())
+        if verdict is signing.Verdict.OK:
+            return True
+        s = self.settings
+        if verdict is signing.Verdict.UNSIGNED and (not s.signing_required or (
+                s.allow_unsigned_heartbeat and msg.get_msgId() == mav.MAVLINK_MSG_ID_HEARTBEAT)):
+            return True
+        self.counters.count(f"signing_{verdict.value}")
+        log.warning("signing: dropped %s message %s from %d/%d", verdict.value, msg.get_type(),
+                    msg.get_srcSystem(), msg.get_srcComponent())
+        return False
+
+    def _on_gcs(self, msg) -> None:
+        if self.verifier is not None and not self._authentic(msg):
+            return
+        if msg.get_srcSystem() not in self.settings.gcs_system_ids:
+            self.counters.foreign_source += 1
+            return
+        mid = msg.get_msgId()
+        if mid == mav.MAVLINK_MSG_ID_HEARTBEAT:
+            self.gcs_heartbeat_s = self._now
+            if self.gcs_lost:
+                self.gcs_lost = False
+                log.info("ground station back")
+            return
+        handler = self._GCS_HANDLERS.get(mid)
+        if handler is not None and self._targets_me(msg):
+            handler(self, msg)
+
+    # -- setpoints
+    def _on_position_target(self, msg) -> None:
+        self._apply_setpoint(*position_target(self._setpoint_base(), msg.coordinate_frame, msg.type_mask,
+                                              msg.x, msg.y, msg.z, msg.yaw, self.settings.geofence))
+
+    def _on_attitude_target(self, msg) -> None:
+        self._apply_setpoint(*attitude_target(self._setpoint_base(), msg.type_mask, tuple(msg.q),
+                                              self.settings.max_tilt_rad))
+
+    def _setpoint_base(self) -> Setpoint:
+        if self.setpoint is not None:
+            return self.setpoint
+        return _pose_setpoint(self.feedback) if self.feedback is not None else Setpoint()
+
+    def _apply_setpoint(self, sp: Setpoint | None, why: str | None) -> None:
+        if sp is None:
+            self.counters.setpoints_rejected += 1
+            self.statustext(mav.MAV_SEVERITY_WARNING, why)
+            return
+        self.counters.setpoints_accepted += 1
+        self.setpoint = sp
+
+    # -- parameters
+    def _on_param_request_list(self, msg) -> None:
+        for i, name in enumerate(paramtable.NAMES):
+            self._param_value(name, i)
+
+    def _on_param_request_read(self, msg) -> None:
+        name = paramtable.param_id(msg.param_id)
+        if 0 <= msg.param_index < len(paramtable.NAMES):
+            name = paramtable.NAMES[msg.param_index]
+        if name in paramtable.NAMES:
+            self._param_value(name, paramtable.index_of(name))
+        else:
+            self.statustext(mav.MAV_SEVERITY_WARNING, f"param {name[:16]} unknown")
+
+    def _on_param_set(self, msg) -> None:
+        name = paramtable.param_id(msg.param_id)
+        self.control_params, why = paramtable.set_value(self.control_params, name, msg.param_value, msg.param_type)
+        if why:
+            self.statustext(mav.MAV_SEVERITY_WARNING, f"rejected: {why}")
+        else:
+            log.info("param %s = %g", name, msg.param_value)
+        if name in paramtable.NAMES:
+            self._param_value(name, paramtable.index_of(name))
+
+    def _param_value(self, name: str, index: int) -> None:
+        self._send(GCS, mav.MAVLink_param_value_message(
+            name.encode(), paramtable.get(self.control_params, name), paramtable.MAV_PARAM_TYPE_REAL32,
+            len(paramtable.NAMES), index))
+
+    # -- commands
+    def _on_command(self, msg) -> None:
+        if msg.command != mav.MAV_CMD_COMPONENT_ARM_DISARM:
+            self._ack(msg, mav.MAV_RESULT_UNSUPPORTED)
+            return
+        if not math.isfinite(msg.param1) or msg.param1 not in (0.0, 1.0):
+            self._ack(msg, mav.MAV_RESULT_DENIED)
+            self.statustext(mav.MAV_SEVERITY_WARNING, "rejected: arm param1 must be 0 or 1")
+            return
+        if msg.param1 == 1.0:
+            self._apply(ArmRequest(self.feedback_fresh(), self.autopilot.present and not self.autopilot.silent(self._now),
+                                   self._airborne()), msg)
+        else:
+            self._apply(DisarmRequest(forced=msg.param2 == FORCE_DISARM_MAGIC), msg)
+
+    _GCS_HANDLERS = {
+        mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: _on_position_target,
+        mav.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET: _on_attitude_target,
+        mav.MAVLINK_MSG_ID_COMMAND_LONG: _on_command,
+        mav.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: _on_param_request_list,
+        mav.MAVLINK_MSG_ID_PARAM_REQUEST_READ: _on_param_request_read,
+        mav.MAVLINK_MSG_ID_PARAM_SET: _on_param_set,
+    }
+
+
+def _pose_setpoint(fb: Feedback) -> Setpoint:
+    roll, pitch, yaw = quat_to_euler(fb.q)
+    p = fb.position_ned_m
+    return Setpoint((float(p[0]), float(p[1]), float(p[2])), roll, pitch, yaw)
+
+
+def _result_name(result: int) -> str:
+    entry = mav.enums["MAV_RESULT"].get(result)
+    return entry.name.removeprefix("MAV_RESULT_") if entry is not None else str(result)
