@@ -16,6 +16,10 @@ listens there, and for each connection:
   (1 s: PX4 reads a timestamp of 0 as "none"), which PX4 takes as its clock in lockstep, so it
   advances by exactly one period per actuator message.
 
+Strict lockstep waits for ever for the next HIL_ACTUATOR_CONTROLS (PX4 in direct-actuator mode
+only outputs when its companion publishes ActuatorMotors). ``lockstep_timeout_s`` (opt-in)
+advances a stalled chain one period per timeout with the held command, counted.
+
 Rotor commands: with the armed bit (``mode & MAV_MODE_FLAG_SAFETY_ARMED``, 128) set,
 ``Ω_cmd,i = clamp(controls[i−1], 0, 1)·Ω_max`` for rotors 1..6 (a non-finite control counts as
 0 and is counted); without it the rotors are commanded to 0 (a disarmed ESC does not spin).
@@ -112,6 +116,10 @@ class Px4FaceConfig:
     #: until PX4's first HIL_ACTUATOR_CONTROLS, send a period every period of wall time (PX4
     #: produces no output before its estimator and controllers have run on sensor data)
     free_run_before_first_actuator: bool = True
+    #: opt-in stall breaker: after this much wall time without an actuator message (once PX4
+    #: has sent one), advance one period with the held command anyway (counted in
+    #: ``SessionStats.stalled_periods``). None (default): strict lockstep, wait for ever.
+    lockstep_timeout_s: float | None = None
 
     def without_noise(self) -> Px4FaceConfig:
         """The same, every noise 0."""
@@ -308,6 +316,7 @@ class SessionStats:
 
     actuator_messages: int = 0  #: HIL_ACTUATOR_CONTROLS answered with a step
     free_run_periods: int = 0  #: periods sent before the first of them (free run)
+    stalled_periods: int = 0  #: periods advanced by ``lockstep_timeout_s`` without one
     armed_messages: int = 0  #: … of which had the armed bit
     nonfinite_controls: int = 0  #: NaN / ±inf controls (of rotors 1..6), each treated as 0
     sensor_sent: int = 0
@@ -463,9 +472,12 @@ class Px4Session:
         """True until the first HIL_ACTUATOR_CONTROLS of this connection."""
         return self.stats.actuator_messages == 0
 
-    def free_step(self) -> bytes:
+    def free_step(self, *, stalled: bool = False) -> bytes:
         """Advance one period with the held command (no actuator message); its messages."""
-        self.stats.free_run_periods += 1
+        if stalled:
+            self.stats.stalled_periods += 1
+        else:
+            self.stats.free_run_periods += 1
         self.plant.step_feedback_period()
         self.periods += 1
         return self._period_output()
@@ -545,6 +557,7 @@ class Px4Face:
         self.clock = clock
         self._period_s = 1.0 / cfg.sim.feedback_rate_hz
         self._next_free_wall = 0.0
+        self._last_sent_wall = 0.0
 
     def __enter__(self) -> Self:
         try:
@@ -624,6 +637,7 @@ class Px4Face:
     def _send(self, data: bytes) -> None:
         if not data or self._conn is None:
             return
+        self._last_sent_wall = self.clock()
         try:
             self._conn.sendall(data)
         except OSError as exc:
@@ -652,13 +666,23 @@ class Px4Face:
             and self.session.awaiting_first_actuator
         )
 
+    def _stall_due(self) -> float | None:
+        """Wall time at which a stalled lockstep is advanced (``lockstep_timeout_s``), or None."""
+        limit = self.face.lockstep_timeout_s
+        if limit is None or self._conn is None or self.session is None or self.session.awaiting_first_actuator:
+            return None
+        return self._last_sent_wall + limit
+
     def poll_once(self, timeout_s: float = 0.1) -> None:
-        """Wait up to ``timeout_s`` for a connection or bytes (less when a free-run period is
-        due); handle them; send a free-run period when due."""
+        """Wait up to ``timeout_s`` for a connection or bytes (less when a free-run or stalled
+        period is due); handle them; send such a period when due."""
         assert self._sel is not None, "Px4Face used outside its context"
         now = self.clock()
         if self._free_running():
             timeout_s = max(0.0, min(timeout_s, self._next_free_wall - now))
+        stall = self._stall_due()
+        if stall is not None:
+            timeout_s = max(0.0, min(timeout_s, stall - now))
         for key, _ in self._sel.select(timeout_s):
             if key.data == "listen":
                 self._accept()
@@ -671,6 +695,12 @@ class Px4Face:
                 self._send(self.session.free_step())
                 # real-time pace; after a stall, do not try to catch up
                 self._next_free_wall = max(self._next_free_wall + self._period_s, now)
+        stall = self._stall_due()
+        if stall is not None and self.clock() >= stall:
+            assert self.session is not None
+            if self.session.stats.stalled_periods == 0:
+                log.warning("sitl PX4 face: no HIL_ACTUATOR_CONTROLS for %.3f s; advancing with the held command", self.face.lockstep_timeout_s)
+            self._send(self.session.free_step(stalled=True))
 
     def run(self, stop_event: threading.Event | None = None, *, duration_s: float | None = None, poll_s: float = 0.05) -> None:
         """Serve until ``stop_event`` is set or a session reaches ``duration_s`` of simulated time."""

@@ -148,13 +148,13 @@ def test_cli_writes_the_same_file(tmp_path):
     out = tmp_path / "msgs.py"
     r = subprocess.run(
         [sys.executable, "-m", "hexlink.service.px4.gen_msgs", "--msg-dir", str(MSG_DIR), "--topics", str(TOPICS_YAML), "--out", str(out)],
-        cwd=ROOT, capture_output=True, text=True, timeout=60,
+        check=False, cwd=ROOT, capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert r.returncode == 0, r.stderr
     assert out.read_text() == COMMITTED.read_text()
     bad = subprocess.run(
         [sys.executable, "-m", "hexlink.service.px4.gen_msgs", "--msg-dir", str(tmp_path), "--topics", str(TOPICS_YAML)],
-        cwd=ROOT, capture_output=True, text=True, timeout=60,
+        check=False, cwd=ROOT, capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert bad.returncode == 2 and "not found" in bad.stderr and bad.stderr.count("\n") == 1, bad.stderr
 
@@ -259,7 +259,7 @@ def test_actuator_motors_round_trip_with_nan(msgs):
 @needs_px4
 @needs_dds
 def test_topic_table(msgs):
-    import yaml
+    yaml = pytest.importorskip("yaml")
 
     doc = yaml.safe_load(TOPICS_YAML.read_text())
     entries = [(e["topic"], e["type"].split("::")[-1], e.get("rate_limit")) for es in doc.values() for e in es or []]
@@ -307,8 +307,8 @@ def test_nested_types_generate_and_round_trip(tmp_path):
 
 def test_px4_package_import_does_not_import_cyclonedds():
     r = subprocess.run(
-        [sys.executable, "-c", "import sys, hexlink.service.px4, hexlink.service.px4.gen_msgs; "
-         "assert 'cyclonedds' not in sys.modules, 'cyclonedds imported'"],
-        cwd=ROOT, capture_output=True, text=True, timeout=60,
+        [sys.executable, "-c", ("import sys, hexlink.service.px4, hexlink.service.px4.gen_msgs; "
+                                "assert 'cyclonedds' not in sys.modules, 'cyclonedds imported'")],
+        check=False, cwd=ROOT, capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert r.returncode == 0, r.stderr

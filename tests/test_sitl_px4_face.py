@@ -302,6 +302,24 @@ def test_free_run_until_the_first_actuator_message_then_lockstep(cfg):
         px4.close()
 
 
+def test_opt_in_lockstep_timeout_advances_a_stalled_chain(cfg):
+    face = dataclasses.replace(EXACT, lockstep_timeout_s=0.05)
+    with Running(cfg, face) as r:
+        px4 = r.connect()
+        px4.sensors(1)
+        assert px4.quiet(0.2) == [], "no stall breaker before PX4's first output"
+        px4.send(px4.frame((0.0,) * 6, 0))
+        t0 = time.monotonic()
+        msgs = px4.sensors(6, timeout_s=5.0)
+        wall = time.monotonic() - t0
+        times = [s.time_usec for s in of_type(msgs, "HIL_SENSOR")]
+        assert times == [T0_US + k * PERIOD_US for k in range(1, len(times) + 1)], times
+        assert wall > 4 * 0.05, f"stalled periods come one per timeout ({wall:.3f} s for 6)"
+        st = r.face.session.stats
+        assert st.actuator_messages == 1 and st.stalled_periods >= 5, st
+        px4.close()
+
+
 def test_disarmed_or_nonfinite_controls_do_not_spin_rotors(cfg):
     with Running(cfg) as r:
         px4 = r.connect()
@@ -449,5 +467,5 @@ def test_cli_px4_flag_serves_and_stops_after_duration(tmp_path):
             p.kill()
             p.wait()
     assert len(log.read_text().splitlines()) == 1 + 26, "header + one row per period (t = 0 … 0.1 s)"
-    bad = subprocess.run([sys.executable, "-m", "sitl.cli", "--config", str(CONFIG), "--px4", "udp:1:2"], cwd=ROOT, capture_output=True, text=True, timeout=30)
+    bad = subprocess.run([sys.executable, "-m", "sitl.cli", "--config", str(CONFIG), "--px4", "udp:1:2"], check=False, cwd=ROOT, capture_output=True, text=True, timeout=30)
     assert bad.returncode == 2 and "--px4" in bad.stderr, bad.stderr
