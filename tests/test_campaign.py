@@ -367,3 +367,15 @@ def test_summary_finds_the_parameter_that_drives_failure(tmp_path):
     assert s["association"][0][0] == "wind_speed_m_s" and s["association"][0][1] > 0.5
     assert s["per_check"]["max_tilt_deg"] == (int((~fail).sum()), n)
     assert s["worst"] and all(table["pass"][w["run"]] == 0 for w in s["worst"])
+
+
+def test_dask_without_workers_is_a_clear_error(tmp_path, monkeypatch):
+    from distributed import LocalCluster
+
+    from sitl.campaign import engine
+
+    monkeypatch.setattr(engine, "WORKER_WAIT_S", 2.0)
+    loaded = load_spec(write_spec(tmp_path, runs=1))
+    with LocalCluster(n_workers=0, processes=True, host="127.0.0.1", dashboard_address=None) as cluster:
+        with pytest.raises(engine.EngineError, match="no Dask worker"):
+            run_campaign(loaded, tmp_path / "o", scheduler=cluster.scheduler_address, progress=False)

@@ -92,6 +92,7 @@ def replay(loaded, seed: int, out_dir: Path, runner: str | None = None) -> int:
 
 def main(args: argparse.Namespace) -> int:
     from sitl.campaign import report
+    from sitl.campaign.engine import EngineError
     from sitl.campaign.spec import load_spec
 
     if args.workers is not None and args.workers < 1:
@@ -104,6 +105,9 @@ def main(args: argparse.Namespace) -> int:
         return replay(loaded, args.replay, out)
     try:
         s = run_campaign(loaded, out, workers=args.workers, scheduler=args.scheduler, progress=not args.no_progress)
+    except EngineError as exc:
+        print(f"hexlink: campaign: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"\ninterrupted: the finished runs are kept in {out}; run the same command again to resume", file=sys.stderr)
         return 1

@@ -28,6 +28,12 @@ from sitl.campaign.flight import RunResult, fly
 from sitl.campaign.sampling import RunSpec
 
 IN_FLIGHT_PER_WORKER = 2
+#: how long a campaign waits for the first Dask worker (s)
+WORKER_WAIT_S = 60.0
+
+
+class EngineError(RuntimeError):
+    """The engine cannot run the campaign (scheduler unreachable, no workers)."""
 
 
 def fly_with(run: RunSpec, runner: str | None = None) -> RunResult:
@@ -102,7 +108,20 @@ def results(runs: Iterable[RunSpec], *, workers: int | None = None, scheduler: s
         if own:
             from distributed import Client
 
-            client = Client(scheduler, timeout="30s")
+            try:
+                client = Client(scheduler, timeout="30s")
+            except (OSError, TimeoutError) as exc:
+                raise EngineError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+        from distributed.exceptions import WorkerStartTimeoutError
+
+        try:
+            client.wait_for_workers(1, timeout=WORKER_WAIT_S)
+        except (WorkerStartTimeoutError, TimeoutError, OSError):
+            address = scheduler or getattr(client.scheduler, "address", "?")
+            if own:
+                client.close()
+            raise EngineError(f"no Dask worker joined the scheduler {address} within "
+                              f"{WORKER_WAIT_S:g} s (start one: dask worker {address})") from None
         n = len(client.scheduler_info()["workers"])
         return (f"dask {client.scheduler.address} ({n} workers)", lambda: run_dask(runs, client, runner),
                 (client.close if own else (lambda: None)))
