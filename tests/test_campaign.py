@@ -379,3 +379,18 @@ def test_dask_without_workers_is_a_clear_error(tmp_path, monkeypatch):
     with LocalCluster(n_workers=0, processes=True, host="127.0.0.1", dashboard_address=None) as cluster:
         with pytest.raises(engine.EngineError, match="no Dask worker"):
             run_campaign(loaded, tmp_path / "o", scheduler=cluster.scheduler_address, progress=False)
+
+
+def test_docs_list_every_parameter_and_threshold():
+    from sitl.campaign.spec import PARAMETERS, CrashConfig, Thresholds
+
+    doc = (ROOT / "docs" / "campaigns.md").read_text("utf-8")
+    for name in [p.name for p in PARAMETERS] + list(Thresholds.model_fields) + list(CrashConfig.model_fields):
+        assert f"`{name}`" in doc, name
+
+
+def test_example_specs_load():
+    for name in ("campaign-patent-hex.toml", "campaign-tilted-hex.toml"):
+        loaded = load_spec(ROOT / "examples" / name)
+        assert loaded.spec.runs == 1000 and loaded.mission.end_s == 20.0
+        assert len(loaded.spec.sampled()) == 22

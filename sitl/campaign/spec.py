@@ -173,8 +173,8 @@ class Thresholds(Frozen):
 
     max_overshoot_pct: float | None = F(None, "%", "largest overshoot of any measured step", ge=0.0, le=1000.0)
     max_settling_s: float | None = F(None, "s", "largest 2 % settling time of any measured step (inf if it never settles)", gt=0.0, le=1000.0)
-    max_final_position_error_m: float | None = F(None, "m", "largest |final error| of a translation step (x, y, z)", gt=0.0, le=1000.0)
-    max_final_attitude_error_deg: float | None = F(None, "deg", "largest |final error| of a rotation step (pitch, roll, yaw)", gt=0.0, le=180.0)
+    max_final_position_error_m: float | None = F(None, "m", "largest absolute final error of a translation step (x, y, z)", gt=0.0, le=1000.0)
+    max_final_attitude_error_deg: float | None = F(None, "deg", "largest absolute final error of a rotation step (pitch, roll, yaw)", gt=0.0, le=180.0)
     max_coupling_m: float | None = F(None, "m", "largest deviation of a translation DOF during another DOF's step", gt=0.0, le=1000.0)
     max_coupling_deg: float | None = F(None, "deg", "largest deviation of a rotation DOF during another DOF's step", gt=0.0, le=180.0)
     max_hold_error_m: float | None = F(None, "m", "largest distance from the hold point during the mission's hold windows (standard: tilted hover)", gt=0.0, le=1000.0)
