@@ -294,7 +294,8 @@ def reference_controller(state, sp: Setpoint, fb: Feedback, dt, p: ControlParams
         error[j] = e
     hover = state.hover
     if p.hover.enabled:
-        hover = hover_estimator.step(hover, accel[2], fb.position_ned_m[2], fb.velocity_ned_m_s[2], dt, p.hover, pos[2])
+        hover = hover_estimator.step(hover, accel[2], fb.position_ned_m[2], fb.velocity_ned_m_s[2], dt, p.hover, pos[2],
+                                     bool(np.any(freeze)))
         ds = hover.scale - s0
         g = p.gains[2]
         if ds and g.ki > 0:

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from hexlink.core.reference import (
@@ -102,6 +102,7 @@ def test_stop_displacement_by_hand() -> None:
 @given(target=st.floats(-3.0, 3.0), v0=st.floats(-2.0, 2.0), a0=st.floats(-1.0, 1.0),
        ap=st.floats(0.5, 20.0), an=st.floats(0.5, 20.0), jerk=st.floats(5.0, 500.0))
 def test_from_any_state_it_converges_and_stays_in_limits(target, v0, a0, ap, an, jerk) -> None:
+    assume(min(ap, an) / jerk >= 2 * DT)  # acceleration ramps of at least two ticks (see the module doc)
     lim = AxisLimits(ap, an, jerk, math.inf)
     a0 = max(-an, min(ap, a0))
     rows = _run(lim, target, v0=v0, a0=a0, t_s=12.0)

@@ -300,7 +300,8 @@ def controller_step(state: ControllerState, setpoint: Setpoint, fb: Feedback, dt
     hover = state.hover
     if params.hover.enabled:
         s_old = hover.scale
-        hover = hover_estimator.step(hover, accel[2], pos[2], vel[2], dt, params.hover, ref_pos[2])
+        hover = hover_estimator.step(hover, accel[2], pos[2], vel[2], dt, params.hover, ref_pos[2],
+                                     freeze[0] or freeze[1] or freeze[2] or freeze[3] or freeze[4] or freeze[5])
         s = hover.scale
         if s != s_old and ax[2].ki > 0:
             # the z integrator hands over to s what s now explains (m s (a − g) stays

@@ -25,7 +25,10 @@ thrust): updates start once the vehicle has risen ``airborne_height_m`` above th
 ground and its reference has climbed more than ``takeoff_lag_m`` above it, the thrust is
 evidently short and the scale rises at the rate limit until the vehicle lifts off. Nor during thrust transients: the motors are a first-order lag
 in Ω, so thrust (∝ Ω²) follows large changes only roughly like the model; updates wait until
-the asked force has stayed within ``steady_band_m_s2`` of its lagged and filtered values.
+the asked force has stayed within ``steady_band_m_s2`` of its lagged and filtered values, and
+hold while the decoupler saturates: a force that was asked but not delivered is not a thrust
+scale (a rotor fault drives the decoupler into saturation; learning from that would raise the
+collective and deepen it).
 """
 
 from __future__ import annotations
@@ -69,10 +72,11 @@ def initial(z_m: float, vz_m_s: float, scale: float = 1.0) -> HoverEstimate:
 
 
 def step(est: HoverEstimate, accel_cmd_z: float, z_m: float, vz_m_s: float, dt: float,
-         p: HoverEstimatorParams, ref_z_m: float | None = None) -> HoverEstimate:
+         p: HoverEstimatorParams, ref_z_m: float | None = None, hold: bool = False) -> HoverEstimate:
     """One tick: this sample's height and vertical velocity (NED), the vertical acceleration
     command a_cmd,z (NED, m/s²) the controller computes from it, and the reference height
-    ``ref_z_m`` (NED; for the take-off rule)."""
+    ``ref_z_m`` (NED; for the take-off rule). ``hold``: the last command was not delivered as
+    asked (the decoupler scaled a channel): the filters run, the scale does not move."""
     g = GRAVITY_M_S2
     s = est.scale
     measured = (vz_m_s - est.prev_vz_m_s) / dt - g
@@ -83,7 +87,9 @@ def step(est: HoverEstimate, accel_cmd_z: float, z_m: float, vz_m_s: float, dt: 
     tau = p.motor_time_constant_s
     asked = s * (accel_cmd_z - g)
     steady = abs(asked - est.asked_lag) < p.steady_band_m_s2 and abs(est.asked_lag - est.asked_f) < p.steady_band_m_s2
-    if p.enabled and airborne and steady and measured_f < -g / 3.0:
+    if hold:
+        pass
+    elif p.enabled and airborne and steady and measured_f < -g / 3.0:
         ds = (asked_f / measured_f - s) * dt / p.time_constant_s
         lim = p.rate_limit_per_s * dt
         ds = ds if -lim <= ds <= lim else (lim if ds > lim else -lim)

@@ -17,7 +17,10 @@ third-order, jerk-limited profile that is **replanned every tick** from the curr
   jerk that lands the next state on the braking curve is found by a few regula-falsi steps on
   a monotone function, keeping the feasible side. So the reference does not chatter between
   ±J on the switching curve, and it arrives at rest within one tick's resolution, where it
-  snaps exactly onto the target (a jump below J·dt³ in position).
+  snaps exactly onto the target (a jump below J·dt³ in position). The braking plan is
+  continuous-time; when an acceleration ramp (a/J) is shorter than about two ticks the
+  discrete stop can pass the target by a fraction of a millimetre per metre (the derived
+  limits ramp over several motor time constants, far longer than a tick).
 
 Why this and not a discrete-time second-order time-optimal filter with the acceleration rate
 limited afterwards: that filter plans with infinite jerk, so limiting the jerk afterwards
@@ -81,10 +84,13 @@ def stop_displacement(v: float, a: float, accel_pos: float, accel_neg: float, je
 
 
 def reference_step(p: float, v: float, a: float, target: float, dt: float, lim: AxisLimits,
-                   wrap: bool = False) -> tuple[float, float, float, float]:
+                   wrap: bool = False, coast: bool = False) -> tuple[float, float, float, float]:
     """One tick of the reference toward ``target``; returns (p, v, a, jerk) after ``dt`` (s).
 
     ``wrap``: the axis is an angle in (−π, π] (yaw) and takes the short way round.
+    ``coast``: the vehicle cannot follow right now (its channel saturates): the reference may
+    not speed up toward the target (acceleration toward it brought to ≤ 0 at the jerk limit);
+    braking is untouched, so the no-overshoot guarantee holds.
     """
     e = target - p
     if wrap:
@@ -110,6 +116,8 @@ def reference_step(p: float, v: float, a: float, target: float, dt: float, lim: 
     lo = -J if a_ - J * dt >= -dn else (-dn - a_) / dt
     if lo > hi:  # a outside its limits (lowered live): come back at full jerk
         lo = hi = -J if a_ > up else J
+    if coast and hi > -a_ / dt:
+        hi = -a_ / dt if -a_ / dt > lo else lo
 
     if vmax < math.inf:  # largest jerk whose next state still stops within vmax (closed form)
         c = v_ + a_ * dt / 2.0 - vmax

@@ -21,10 +21,11 @@ from .conftest import AIRFRAMES
 pytestmark = pytest.mark.integration
 
 #: Given limits far beyond the derived ones (`hexlink inspect`: 1.3–3.1 m/s² lateral, 3.8 rad/s²
-#: yaw on patent-hex): the references ask what the rotors cannot give.
+#: yaw on patent-hex; 20 rad/s² is 5× that): the references ask what the rotors cannot give. The jerk is left to be
+#: derived from these accelerations (reached in control.jerk_time_constants motor lags).
 AGGRESSIVE = {
-    "x": {"ref_accel_limit": 30.0, "ref_jerk_limit": 300.0, "output_limit": 30.0},
-    "yaw": {"ref_accel_limit": 40.0, "ref_jerk_limit": 400.0, "output_limit": 100.0},
+    "x": {"ref_accel_limit": 30.0, "output_limit": 30.0},
+    "yaw": {"ref_accel_limit": 20.0, "output_limit": 100.0},
 }
 
 
