@@ -34,24 +34,42 @@ def load() -> str:
 
 
 def bench_rtf(args) -> None:
+    """Standard mission in process, per airframe and physics rate; metric drift against the
+    first rate (the airframes' own 1 kHz)."""
+    import tomllib
+
     from sitl.campaign.flight import fly
     from sitl.campaign.sampling import make_run
 
+    rates = [float(r) for r in args.physics_rates.split(",")]
     for cfg in ("config/patent-hex.toml", "config/tilted-hex.toml"):
-        loaded = spec_from_dict({"base_config": str(ROOT / cfg), "mission": "standard", "runs": 1})
-        run = make_run(loaded, 0)
-        walls, cpus = [], []
-        for _ in range(args.repeats):
-            t, c = time.perf_counter(), time.process_time()
-            res = fly(run)
-            walls.append(time.perf_counter() - t)
-            cpus.append(time.process_time() - c)
-            assert not res.error, res.error
-        sim = res.metrics["flown_s"]
-        print(f"{cfg}: standard mission {sim:.1f} s simulated, {len(walls)} flights, {load()}")
-        print(f"  wall  median {statistics.median(walls):.2f} s  → {sim / statistics.median(walls):.1f}× real time "
-              f"(best {sim / min(walls):.1f}×)")
-        print(f"  CPU   median {statistics.median(cpus):.2f} s  → {sim / statistics.median(cpus):.1f}× real time per busy core")
+        ref = None
+        for rate in rates:
+            loaded = spec_from_dict({"base_config": str(ROOT / cfg), "mission": "standard", "runs": 1})
+            data = tomllib.loads((ROOT / cfg).read_text("utf-8"))
+            data.setdefault("sim", {})["physics_rate_hz"] = rate
+            loaded = type(loaded)(**{**loaded.__dict__, "config_dict": data})
+            run = make_run(loaded, 0)
+            walls, cpus = [], []
+            for _ in range(args.repeats):
+                t, c = time.perf_counter(), time.process_time()
+                res = fly(run)
+                walls.append(time.perf_counter() - t)
+                cpus.append(time.process_time() - c)
+                assert not res.error, res.error
+            sim = res.metrics["flown_s"]
+            drift = ""
+            if ref is None:
+                ref = res.metrics
+            else:
+                keys = [k for k, v in ref.items() if isinstance(v, float) and v == v and abs(v) != float("inf")
+                        and k.endswith(("_final_error_m", "_coupling_m", "max_tilt_deg", "max_hold_error_m"))]
+                worst = max(keys, key=lambda k: abs(res.metrics[k] - ref[k]))
+                drift = f"; largest metric change vs {rates[0]:g} Hz: {worst} {ref[worst]:.4g} → {res.metrics[worst]:.4g}"
+            print(f"{cfg} physics {rate:g} Hz: {sim:.0f} s simulated, {len(walls)} flights, {load()}")
+            print(f"  wall median {statistics.median(walls):.2f} s → {sim / statistics.median(walls):.1f}× real time "
+                  f"(best {sim / min(walls):.1f}×); CPU median {statistics.median(cpus):.2f} s → "
+                  f"{sim / statistics.median(cpus):.1f}× per busy core{drift}", flush=True)
 
 
 def bench_scaling(args) -> None:
@@ -104,6 +122,7 @@ def main() -> None:
     sub = p.add_subparsers(dest="what", required=True)
     s = sub.add_parser("rtf")
     s.add_argument("--repeats", type=int, default=3)
+    s.add_argument("--physics-rates", default="1000", help="comma-separated sim.physics_rate_hz values (first = reference)")
     s = sub.add_parser("scaling")
     s.add_argument("--runs", type=int, default=8)
     s = sub.add_parser("campaigns")
