@@ -1,5 +1,6 @@
 """µs per ``controller_step`` call, in process: at hover (references at rest on their targets,
-the common tick) and mid-step (all six references moving, the worst tick).
+the common tick), mid-step of one DOF (the mission's steps) and with all six references
+moving (the worst tick).
 
     python bench/bench_control.py [--config config/patent-hex.toml] [--n 20000]
 
@@ -54,8 +55,13 @@ def main(argv=None) -> int:
     moving = st
     for _ in range(25):  # 0.1 s into a step on every DOF
         moving, _ = controller_step(moving, step_sp, fb, 0.004, params)
+    one_sp = Setpoint((1.0, 0.0, -2.0))
+    one = st
+    for _ in range(25):  # 0.1 s into an x step (the mission steps one DOF at a time)
+        one, _ = controller_step(one, one_sp, fb, 0.004, params)
     freeze = np.zeros(6, dtype=bool)
-    cases = [("controller_step, at hover", st, hover_sp), ("controller_step, 6 DOFs stepping", moving, step_sp)]
+    cases = [("controller_step, at hover", st, hover_sp), ("controller_step, x stepping", one, one_sp),
+             ("controller_step, 6 DOFs stepping", moving, step_sp)]
     now = time.perf_counter_ns
     print(f"bench_control — {Path(args.config).name}, {args.n} calls (µs per call)")
     print(f"{'':36} median      p99")

@@ -100,3 +100,14 @@ def test_inspect_shows_each_limit_and_its_source() -> None:
     assert r["control_limits"]["y"]["accel_pos"]["source"] == "derived"
     for key in ("max_hover_pitch_deg", "lateral_force_at_hover_n", "authority_at_hover", "warnings"):
         assert key in r, f"existing key {key} kept"
+
+
+def test_inspect_says_whether_a_weak_rotor_still_hovers() -> None:
+    """Rotor 1 at 70 %: the hover needs Ω₁² = Ω_h² / 0.7 if the others keep theirs (the system
+    stays exactly solvable with that rotor's column scaled) — by hand 639.7 / √0.7 = 764.6 rad/s."""
+    r = frame_report(load_config(ROOT / "config" / "patent-hex.toml"))
+    w = r["hover_with_weak_rotor"][0]
+    assert w["rotor"] == 1 and w["feasible"], w
+    assert w["largest_omega_rad_s"] == pytest.approx(r["hover_omega_rad_s"][0] / math.sqrt(0.7), rel=1e-6)
+    cfg = config_from_dict({"vehicle": {"omega_max_rad_s": 700.0, "preset": {"tilt_deg": 20.0}}})
+    assert not frame_report(cfg)["hover_with_weak_rotor"][0]["feasible"], "700 rad/s cannot carry a 70 % rotor"

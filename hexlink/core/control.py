@@ -16,12 +16,22 @@ velocity or rate, tracking a smoothed reference of its setpoint:
   base speed; s the hover-thrust scale of :mod:`hexlink.core.hover_estimator`, 1 when the
   config's mass and k1 are right) is rotated into the body frame with the current attitude,
   so tilted hover and level flight use one law. When s moves, the z integrator is shifted so
-  the force stays continuous (the integrator hands what the scale now explains over to it).
+  the force stays continuous (the integrator hands what the scale now explains over to it,
+  toward zero and never past it).
 - **Rotation** (pitch, roll, yaw): the attitude error is the rotation vector of
   q⁻¹ ⊗ q_ref in body FRD (valid for any tilt, shortest way round); its y, x and z components
   are the pitch, roll and yaw errors. α_j = α_ref + kp·e + ki·∫e + kd·(ω_ref − ω), and the
   moment demand is J·α + ω × Jω.
+- **Motor lag** (``lead_s`` = the motors' time constant τ, or 0): the feed-forward is
+  a_ref + τ·jerk_ref (a first-order lag inverted, exact for the reference's piecewise-constant
+  jerk), and the body force is taken τ ahead on the current body rate, f − τ·ω × f, because the
+  rotors deliver it when the body has turned by ω·τ. Without them the 0.2 s attitude steps
+  overshoot 20 % and a 10° tilt moves the position 1–3 cm.
 - The six virtual controls U (DOF order, body frame) go to the decoupler.
+- **Hover-thrust scale** s: estimated each tick (:func:`hexlink.core.hover_estimator.step`),
+  held while the decoupler saturates; reported as ``ControlOutput.hover_thrust_scale``. The
+  translation references' accelerations are divided by s while they move (a heavier or weaker
+  vehicle has less to spare).
 - **Anti-windup**: an integrator stops integrating in the direction that would deepen
   saturation — when its output is at ``output_limit``, or when the decoupler reported that it
   scaled the channel the integrator feeds (``channel_scale < 1``) — and while its own

@@ -73,6 +73,18 @@ def _brake(v: float, a: float, a_brake: float, j: float) -> float:
     return d + v1 * t3 - 0.5 * A * t3 * t3 + j * t3 * t3 * t3 / 6.0
 
 
+def _margin(jk: float, e: float, v: float, a: float, dt: float, dt2: float, dt3: float,
+            up: float, dn: float, J: float) -> float:
+    """Distance left (≥ 0: no overshoot) after one tick with jerk jk from (e, v, a), target
+    ahead, and the fastest stop from there (dt2 = dt²/2, dt3 = dt³/6)."""
+    a1 = a + jk * dt
+    v1 = v + a * dt + jk * dt2
+    e1 = e - (v * dt + a * dt2 + jk * dt3)
+    if v1 + a1 * abs(a1) / (2.0 * J) >= 0.0:
+        return e1 - _brake(v1, a1, dn, J)
+    return e1 + _brake(-v1, -a1, up, J)
+
+
 def stop_displacement(v: float, a: float, accel_pos: float, accel_neg: float, jerk: float) -> float:
     """Signed displacement (m or rad) of the fastest jerk-limited stop from (v, a) to rest.
 
@@ -129,21 +141,11 @@ def reference_step(p: float, v: float, a: float, target: float, dt: float, lim: 
         if jv < hi:
             hi = max(lo, jv)
 
-    def margin(jk: float) -> float:
-        """Distance left (≥ 0: no overshoot) after the next tick with jerk jk and the fastest
-        stop from there."""
-        a1 = a_ + jk * dt
-        v1 = v_ + a_ * dt + jk * dt2
-        e1 = e_ - (v_ * dt + a_ * dt2 + jk * dt3)
-        if v1 + a1 * abs(a1) / (2.0 * J) >= 0.0:
-            return e1 - _brake(v1, a1, dn, J)
-        return e1 + _brake(-v1, -a1, up, J)
-
-    m_hi = margin(hi)
+    m_hi = _margin(hi, e_, v_, a_, dt, dt2, dt3, up, dn, J)
     if m_hi >= 0.0:
         jk = hi
     else:
-        m_lo = margin(lo)
+        m_lo = _margin(lo, e_, v_, a_, dt, dt2, dt3, up, dn, J)
         if m_lo <= 0.0:
             jk = lo
         else:  # regula falsi (Illinois) on the bracket, keep the feasible end
@@ -151,7 +153,7 @@ def reference_step(p: float, v: float, a: float, target: float, dt: float, lim: 
             side = 0
             for _ in range(_ITERATIONS):
                 x = x1 - f1 * (x1 - x0) / (f1 - f0)
-                fx = margin(x)
+                fx = _margin(x, e_, v_, a_, dt, dt2, dt3, up, dn, J)
                 if fx >= 0.0:
                     x0, f0 = x, fx
                     if side == -1:

@@ -64,6 +64,26 @@ def tuning_warnings(cfg: Any, lateral: dict[str, float], yaw: dict[str, float],
     return out
 
 
+#: Efficiency of one rotor in the weak-rotor check (a rotor giving 70 % of its thrust and torque).
+WEAK_ROTOR_EFFICIENCY = 0.7
+
+
+def weak_rotor_hover(model: Any, mass_kg: float, efficiency: float) -> list[dict[str, Any]]:
+    """Per rotor: can the vehicle still hover level with that rotor at ``efficiency``, and at
+    which largest rotor speed (rad/s)? (Map with that rotor's column scaled; static check only —
+    the decoupler does not know the fault, the integrators must find it.)"""
+    out = []
+    u = geometry.hover_wrench(mass_kg)
+    for i in range(model.Map.shape[1]):
+        M = np.array(model.Map, dtype=float)
+        M[:, i] *= efficiency
+        w2 = np.linalg.solve(M, u)
+        out.append({"rotor": i + 1, "efficiency": efficiency,
+                    "feasible": geometry.in_box(w2, model.omega2_min, model.omega2_max),
+                    "largest_omega_rad_s": float(np.sqrt(max(float(np.max(w2)), 0.0)))})
+    return out
+
+
 def limits_report(cfg: Any, model: Any) -> dict[str, Any]:
     """The controllers' limits as ``hexlink.config.build.control_limits`` resolves them: per
     DOF accel_pos / accel_neg / jerk / velocity and per tilt direction, value and source."""
@@ -143,6 +163,7 @@ def frame_report(cfg: Any) -> dict[str, Any]:
         "authority_at_hover": per_dof,
         "warnings": warnings,
         "control_limits": limits_report(cfg, model),
+        "hover_with_weak_rotor": weak_rotor_hover(model, v.mass_kg, WEAK_ROTOR_EFFICIENCY),
     }
 
 
@@ -201,6 +222,10 @@ def format_text(r: dict[str, Any]) -> str:
         t = cl["tilt_deg"]
         L.append("  tilt: " + ", ".join(f"{d.replace('_', ' ')} {t[d]['value']:.2f}° ({t[d]['source']})"
                                         for d in ("nose_up", "nose_down", "roll_right", "roll_left")))
+    weak = r.get("hover_with_weak_rotor")
+    if weak:
+        L.append(f"level hover with one rotor at {weak[0]['efficiency']:.0%}: " + ", ".join(
+            f"{w['rotor']}: {'yes' if w['feasible'] else 'NO'} ({w['largest_omega_rad_s']:.0f} rad/s)" for w in weak))
     for w in r["warnings"]:
         L.append(f"warning: {w}")
     return "\n".join(L) + "\n"
