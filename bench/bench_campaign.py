@@ -26,7 +26,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from sitl.campaign.spec import load_spec, spec_from_dict  # noqa: E402
+from sitl.campaign.spec import load_spec, spec_from_dict
 
 
 def load() -> str:
@@ -73,8 +73,9 @@ def bench_rtf(args) -> None:
 
 
 def bench_scaling(args) -> None:
-    from sitl.campaign.cli import run_campaign
     import tempfile
+
+    from sitl.campaign.cli import run_campaign
 
     spec = ROOT / "examples" / "campaign-patent-hex.toml"
     import tomllib

@@ -38,9 +38,11 @@ def run_campaign(loaded, out_dir: Path, *, workers: int | None = None, scheduler
         print(f"hexlink campaign: {len(todo)} runs to fly ({len(table.done)} already in {out_dir / TABLE}) on {desc}",
               file=sys.stderr)
         bar = None
-        if progress:
+        try:
             from tqdm import tqdm
-
+        except ImportError:  # the progress bar is part of the optional hexlink[campaign] extra
+            progress = False
+        if progress:
             bar = tqdm(total=spec.runs, initial=len(table.done), unit="run", desc="campaign", dynamic_ncols=True,
                        file=sys.stderr)
         fails = 0

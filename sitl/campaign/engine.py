@@ -106,7 +106,10 @@ def results(runs: Iterable[RunSpec], *, workers: int | None = None, scheduler: s
     if client is not None or scheduler is not None:
         own = client is None
         if own:
-            from distributed import Client
+            try:
+                from distributed import Client
+            except ImportError:
+                raise EngineError("--scheduler needs Dask distributed: pip install 'hexlink[campaign]'") from None
 
             try:
                 client = Client(scheduler, timeout="30s")

@@ -64,8 +64,7 @@ class CrashMonitor:
         """Feed one period's true state; True when the flight must stop (crash or fly-away)."""
         x, y, z = state[0], state[1], state[2]
         tilt = tilt_deg(*state[6:10])
-        if tilt > self.max_tilt:
-            self.max_tilt = tilt
+        self.max_tilt = max(self.max_tilt, tilt)
         h = -z
         if self.airborne_since is None and t_s >= self.window_from_s and h >= self.window_height_m:
             self.airborne_since = t_s

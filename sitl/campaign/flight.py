@@ -16,7 +16,6 @@ Runners (:data:`RUNNER`):
 
 from __future__ import annotations
 
-import math
 import os
 import shutil
 import tempfile
@@ -24,8 +23,6 @@ import time
 import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
-
-import numpy as np
 
 from hexlink.config import config_from_dict
 from sitl.campaign.channel import FeedbackChannel
@@ -194,7 +191,7 @@ def _fly_udp(run: RunSpec, record_dir: Path | None):
     class _M(Mission):
         stop = False
 
-        def _wait_for_daemon(self) -> None:
+        def wait_for_daemon(self) -> None:
             plant = self.server.plant
             produce = plant.feedback
             first = []
@@ -206,7 +203,7 @@ def _fly_udp(run: RunSpec, record_dir: Path | None):
                 out = channel.push(fb)
                 return out if out is not None else first[0]
             plant.feedback = delayed
-            super()._wait_for_daemon()
+            super().wait_for_daemon()
 
         def _on_period(self, plant) -> None:
             super()._on_period(plant)

@@ -17,7 +17,15 @@ from typing import Any
 import numpy as np
 
 from hexlink.config import MismatchConfig, RotorFault, ScenarioConfig, config_from_dict
-from sitl.campaign.spec import PARAMETERS, Choice, CrashConfig, LoadedSpec, Normal, Thresholds, Uniform
+from sitl.campaign.spec import (
+    PARAMETERS,
+    Choice,
+    CrashConfig,
+    LoadedSpec,
+    Normal,
+    Thresholds,
+    Uniform,
+)
 
 PARAM_INDEX = {p.name: k for k, p in enumerate(PARAMETERS)}
 

@@ -38,11 +38,11 @@ import hashlib
 import json
 import tomllib
 from pathlib import Path
-from typing import Annotated, Literal, Union
+from typing import Annotated, Literal
 
 from pydantic import Field, ValidationError, model_validator
 
-from hexlink.config.models import F, DofName, Frozen, Vec3
+from hexlink.config.models import DofName, F, Frozen, Vec3
 from hexlink.errors import ConfigError
 
 
@@ -69,7 +69,7 @@ class AttitudeEvent(Frozen):
     euler_deg: Vec3 = F(..., "deg", "roll, pitch, yaw; each in [-180, 180]")
 
 
-Event = Annotated[Union[ArmEvent, DisarmEvent, GotoEvent, AttitudeEvent], Field(discriminator="kind")]
+Event = Annotated[ArmEvent | DisarmEvent | GotoEvent | AttitudeEvent, Field(discriminator="kind")]
 
 
 class StepWindow(Frozen):
@@ -79,7 +79,7 @@ class StepWindow(Frozen):
     t_end_s: float = F(..., "s", "end of the measured window", ge=0.0, le=1e6)
 
     @model_validator(mode="after")
-    def _order(self) -> "StepWindow":
+    def _order(self) -> StepWindow:
         if self.t_end_s <= self.t_start_s:
             raise ValueError("t_end_s: must be after t_start_s")
         return self
@@ -91,7 +91,7 @@ class HoldWindow(Frozen):
     position_ned_m: Vec3 = F(..., "m", "the point to hold, NED")
 
     @model_validator(mode="after")
-    def _order(self) -> "HoldWindow":
+    def _order(self) -> HoldWindow:
         if self.t_end_s <= self.t_start_s:
             raise ValueError("t_end_s: must be after t_start_s")
         return self
@@ -107,7 +107,7 @@ class MissionScript(Frozen):
     hold: tuple[HoldWindow, ...] = F((), "-", "hold windows")
 
     @model_validator(mode="after")
-    def _check(self) -> "MissionScript":
+    def _check(self) -> MissionScript:
         if not self.event:
             raise ValueError("event: give at least one event")
         object.__setattr__(self, "event", tuple(sorted(self.event, key=lambda e: e.t_s)))

@@ -32,13 +32,12 @@ import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Literal
 
 from pydantic import Field, ValidationError, field_validator, model_validator
 
 from hexlink.config.models import F, Frozen, _field_path
 from hexlink.errors import ConfigError
-
 
 # --------------------------------------------------------------------------------------------
 # the parameters a campaign can sample
@@ -98,7 +97,7 @@ class Uniform(Frozen):
     high: float = F(..., "param unit", "upper end (≥ low)")
 
     @model_validator(mode="after")
-    def _order(self) -> "Uniform":
+    def _order(self) -> Uniform:
         _finite(self.low, self.high)
         if self.high < self.low:
             raise ValueError("high: must be ≥ low")
@@ -118,7 +117,7 @@ class Normal(Frozen):
     high: float | None = F(None, "param unit", "truncate above (default: the parameter's upper bound)")
 
     @model_validator(mode="after")
-    def _order(self) -> "Normal":
+    def _order(self) -> Normal:
         _finite(self.mean, self.std, self.low, self.high)
         if self.low is not None and self.high is not None and self.high < self.low:
             raise ValueError("high: must be ≥ low")
@@ -138,7 +137,7 @@ class Choice(Frozen):
     weights: tuple[float, ...] | None = F(None, "1", "relative weights, one per value, each ≥ 0, not all 0")
 
     @model_validator(mode="after")
-    def _check(self) -> "Choice":
+    def _check(self) -> Choice:
         if not self.values:
             raise ValueError("values: give at least one value")
         _finite(*self.values)
@@ -154,7 +153,7 @@ class Choice(Frozen):
         return min(self.values), max(self.values)
 
 
-Distribution = Annotated[Union[Uniform, Normal, Choice], Field(discriminator="kind")]
+Distribution = Annotated[Uniform | Normal | Choice, Field(discriminator="kind")]
 
 
 def _finite(*vals: float | None) -> None:
@@ -192,7 +191,7 @@ class CrashConfig(Frozen):
     geofence_max_ned_m: tuple[float, float, float] | None = F(None, "m", "fly-away box, upper corner (default: the base config's [geofence]); z is ignored (the ground is the lower limit)")
 
     @model_validator(mode="after")
-    def _box(self) -> "CrashConfig":
+    def _box(self) -> CrashConfig:
         if (self.geofence_min_ned_m is None) != (self.geofence_max_ned_m is None):
             raise ValueError("geofence_min_ned_m: give both corners or neither")
         if self.geofence_min_ned_m is not None:
@@ -228,7 +227,7 @@ class CampaignSpec(Frozen):
         return data
 
     @model_validator(mode="after")
-    def _supports(self) -> "CampaignSpec":
+    def _supports(self) -> CampaignSpec:
         for name, dist in self.distributions.items():
             p = PARAMETER_BY_NAME[name]
             lo, hi = dist.support()
@@ -257,7 +256,7 @@ class CampaignSpec(Frozen):
 
 
 def _normal_mass(mean: float, std: float, lo: float, hi: float) -> float:
-    cdf = lambda x: 0.5 * (1.0 + math.erf((x - mean) / (std * math.sqrt(2.0))))  # noqa: E731
+    cdf = lambda x: 0.5 * (1.0 + math.erf((x - mean) / (std * math.sqrt(2.0))))
     return cdf(hi) - cdf(lo)
 
 

@@ -85,7 +85,7 @@ class RunTable:
         self.done: dict[int, int] = {}  # run index → seed, of the finished runs
         self._fh = None
 
-    def __enter__(self) -> "RunTable":
+    def __enter__(self) -> RunTable:
         self.dir.mkdir(parents=True, exist_ok=True)
         meta_path = self.dir / META
         if meta_path.exists():
