@@ -46,7 +46,7 @@ def rank_biserial(x: np.ndarray, failed: np.ndarray) -> float:
         return math.nan
     r = average_ranks(x)
     u = r[failed].sum() - nf * (nf + 1) / 2.0
-    return 2.0 * u / (nf * npass) - 1.0
+    return float(2.0 * u / (nf * npass) - 1.0)
 
 
 def point_biserial(x: np.ndarray, failed: np.ndarray) -> float:
