@@ -105,6 +105,12 @@ def main(args: argparse.Namespace) -> int:
         if not (0 <= args.replay <= 2**32 - 1):
             raise ConfigError("--replay", "SEED", "must be a run seed (0 … 2³²−1; see the run table's seed column)")
         return replay(loaded, args.replay, out)
+    import signal
+
+    def _term(signum, frame):  # a killed job stops like Ctrl-C: workers stopped, table kept
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, _term)
     try:
         s = run_campaign(loaded, out, workers=args.workers, scheduler=args.scheduler, progress=not args.no_progress)
     except EngineError as exc:
@@ -113,6 +119,8 @@ def main(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print(f"\ninterrupted: the finished runs are kept in {out}; run the same command again to resume", file=sys.stderr)
         return 1
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     sys.stdout.write(report.render_terminal(s, loaded, s["engine"], s["wall_s"]))
     print(f"table: {out / 'runs.csv'}   summary: {out / 'summary.md'}   plots: {', '.join(str(p) for p in s['plots'])}")
     if not s["complete"]:

@@ -50,24 +50,32 @@ def run_local(runs: Iterable[RunSpec], workers: int, runner: str | None = None) 
     ctx = multiprocessing.get_context("spawn")
     fn = partial(fly_with, runner=runner)
     it = iter(runs)
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        pending = set()
-        try:
-            for run in it:
-                pending.add(pool.submit(fn, run))
-                if len(pending) >= workers * IN_FLIGHT_PER_WORKER:
-                    break
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for f in done:
-                    nxt = next(it, None)
-                    if nxt is not None:
-                        pending.add(pool.submit(fn, nxt))
-                    yield f.result()
-        except BaseException:
-            for f in pending:
-                f.cancel()
-            raise
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+    pending = set()
+    try:
+        for run in it:
+            pending.add(pool.submit(fn, run))
+            if len(pending) >= workers * IN_FLIGHT_PER_WORKER:
+                break
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for f in done:
+                nxt = next(it, None)
+                if nxt is not None:
+                    pending.add(pool.submit(fn, nxt))
+                yield f.result()
+    except BaseException:
+        # interrupted (Ctrl-C, SIGTERM, the consumer stopped): the finished runs are in the
+        # table already; stop the runs in flight instead of waiting for them
+        procs = list(getattr(pool, "_processes", {}).values())  # no public API before 3.14
+        pool.shutdown(wait=False, cancel_futures=True)
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            p.join(5)
+        raise
+    else:
+        pool.shutdown(wait=True)
 
 
 def run_dask(runs: Iterable[RunSpec], client, runner: str | None = None) -> Iterator[RunResult]:
