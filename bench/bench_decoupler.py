@@ -27,9 +27,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from hexlink.config import load_config  # noqa: E402
 from hexlink.core import decoupler as dc  # noqa: E402
 from hexlink.core import geometry  # noqa: E402
-from hexlink.config import load_config  # noqa: E402
 from hexlink.core.frames import DOF_NAMES  # noqa: E402
 
 try:

@@ -60,7 +60,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from hexlink.link.codec import Codec, dialect as mav  # noqa: E402
+from hexlink.link.codec import Codec  # noqa: E402
+from hexlink.link.codec import dialect as mav
 
 VEHICLE_SYSTEM, VEHICLE_COMPONENT = 1, 1
 GCS_SYSTEM, GCS_COMPONENT = 255, 190
@@ -87,7 +88,6 @@ def role_echo(port: int, out: str) -> None:
     stop = []
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     samples: list[int] = []
-    now = time.perf_counter_ns
     s.settimeout(0.05)
     while not stop:
         try:

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
+from hexlink.link.codec import Codec, dialect
 from hexlink.service.health import touch
 from hexlink.service.logs import setup_logging
-from hexlink.link.codec import Codec, dialect
 from hexlink.service.ticklog import TickLogWriter
 from hexlink.service.tlog import TlogWriter
 

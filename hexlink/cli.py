@@ -18,13 +18,10 @@ EXIT_CONFIG = 2
 
 def _cmd_check(args: argparse.Namespace) -> int:
     from hexlink.config import load_config
-    from hexlink.core.decoupler import build_decoupler
+    from hexlink.config.build import decoupler
 
     cfg = load_config(args.file)
-    try:
-        build_decoupler(cfg.vehicle, cfg.decoupler)
-    except HexlinkError as exc:
-        raise _config_error(args.file, exc) from None
+    decoupler(cfg, args.file)
     from hexlink.link.signing import key_from_config
 
     key_from_config(cfg.signing, args.file)  # the key file must exist, be owner-only and well formed
@@ -33,11 +30,21 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 
 def _config_error(path: str, exc: HexlinkError) -> HexlinkError:
-    from hexlink.errors import ConfigError, GeometryError
+    from hexlink.config.build import as_config_error
 
-    if isinstance(exc, GeometryError):
-        return ConfigError(path, exc.field, exc.problem)
-    return exc
+    return as_config_error(exc, path)
+
+
+def _need(module: str, extra: str, what: str) -> None:
+    """Exit 2 with one line naming the extra when an optional dependency is missing."""
+    import importlib.util
+
+    if importlib.util.find_spec(module) is None:
+        raise MissingExtra(f"{what} needs the '{extra}' extra: pip install 'hexlink[{extra}]' ({module} is not installed)")
+
+
+class MissingExtra(HexlinkError):
+    """An optional dependency is not installed (exit 2, one line)."""
 
 
 def _cmd_inspect(args: argparse.Namespace) -> int:
@@ -52,24 +59,32 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from hexlink.config.link_url import check_link_urls
     from hexlink.service.daemon import run_from_args
+
+    check_link_urls({"--vehicle": args.vehicle, "--gcs": args.gcs})  # exit 2, one line, before the config
 
     return run_from_args(args)
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
+    _need("matplotlib", "sim", "hexlink demo")
+    _need("tomli_w", "sim", "hexlink demo")
     from sitl.demo import run_demo
 
     return run_demo(args)
 
 
 def _cmd_campaign(args: argparse.Namespace) -> int:
+    for module in ("distributed", "pyarrow", "tqdm", "matplotlib"):
+        _need(module, "campaign", "hexlink campaign")
     from sitl.campaign.cli import main as campaign_main  # sitl only inside the handler
 
     return campaign_main(args)
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
+    _need("matplotlib", "plots", "hexlink plot")
     from hexlink.tools.plot import run_plot
 
     return run_plot(args)
@@ -120,8 +135,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("run", help="the companion-computer daemon")
     s.add_argument("--config", required=True)
-    s.add_argument("--vehicle", help="vehicle link URL (udpout:HOST:PORT or udpin:HOST:PORT)")
-    s.add_argument("--gcs", help="ground-station link URL")
+    s.add_argument("--vehicle", help="vehicle link URL: udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT, "
+                                      "/dev/ttyX,BAUD or serial:/dev/ttyX:BAUD")
+    s.add_argument("--gcs", help="ground-station link URL (the same forms as --vehicle)")
     s.add_argument("--log-format", choices=["text", "json"], help="override logging.format")
     s.set_defaults(func=_cmd_run)
 

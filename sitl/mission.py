@@ -10,7 +10,6 @@ exactly that feedback. Simulated time never depends on wall time.
 
 from __future__ import annotations
 
-import math
 import os
 import socket
 import subprocess
@@ -23,7 +22,8 @@ from pathlib import Path
 import tomli_w
 
 from hexlink.config import ScenarioConfig, config_from_dict
-from hexlink.link.codec import Codec, dialect as mav
+from hexlink.link.codec import Codec
+from hexlink.link.codec import dialect as mav
 from hexlink.service.transport import UdpLink
 from sitl.script import GCS_COMPONENT, GCS_SYSTEM, GroundStationScript, Trace  # noqa: F401  (re-exported)
 

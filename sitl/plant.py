@@ -22,8 +22,8 @@ from pathlib import Path
 from typing import IO
 
 from hexlink.config import RotorFault, ScenarioConfig, SimConfig, VehicleConfig
-from hexlink.errors import ConfigError
 from hexlink.core.frames import euler_to_quat, quat_to_euler
+from hexlink.errors import ConfigError
 from sitl import physics
 from sitl.physics import PlantParams, State
 
@@ -78,7 +78,7 @@ def efficiency_at(faults: tuple[RotorFault, ...], t_s: float, n_rotors: int = 6)
     return tuple(eff)
 
 
-def hover_speeds(params: PlantParams, quat_wxyz: tuple[float, float, float, float], wind_ned_m_s: Vec3 = (0.0, 0.0, 0.0), source: str = "<config>") -> tuple[float, ...]:
+def hover_speeds(params: PlantParams, quat_wxyz: tuple[float, float, float, float], wind_ned_m_s: Vec3 = (0.0, 0.0, 0.0), source: str = "<config>") -> tuple[float, ...]:  # noqa: E501
     """Rotor speeds (rad/s) holding the plant still at ``quat_wxyz``; ConfigError if it cannot."""
     w2, residual = physics.hover_omega_squared(params, quat_wxyz, wind_ned_m_s)
     wmax2 = params.omega_max_rad_s**2

@@ -49,12 +49,10 @@ or drive it yourself with :meth:`SimServer.poll_once`.
 from __future__ import annotations
 
 import logging
-import math
 import selectors
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
 from hexlink.config import Config, ScenarioConfig

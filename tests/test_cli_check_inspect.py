@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from hexlink import cli
-from hexlink.core import geometry
 from hexlink.config import load_config
+from hexlink.core import geometry
 
 ROOT = Path(__file__).resolve().parent.parent
 PATENT_HEX = ROOT / "config" / "patent-hex.toml"

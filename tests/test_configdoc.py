@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import Field, field_validator
 
-from hexlink.config.models import F, Config, Frozen
+from hexlink.config.models import Config, F, Frozen
 from hexlink.config.reference import field_docs, missing_metadata, render_markdown
 
 #: Fields of hexlink/config/models.py that break the rule today (a ratchet: a new offender fails the
@@ -37,7 +37,7 @@ def test_reference_lists_every_field_with_its_metadata():
         where = f"{d.section}.{d.key}" if d.section else d.key
         assert d.unit and d.default and d.description, f"{where}: unit, default and description shown"
         assert d.bound or where in KNOWN_GAPS, f"{where}: bound shown"
-    for section in ("## `[vehicle]`", "## `[[vehicle.rotors]]`", "## `[vehicle.preset]`", "## `[control.pitch]`", "## `[logging]`", "## `[sim.scenario.mismatch]`", "## `[[sim.scenario.faults]]`"):
+    for section in ("## `[vehicle]`", "## `[[vehicle.rotors]]`", "## `[vehicle.preset]`", "## `[control.pitch]`", "## `[logging]`", "## `[sim.scenario.mismatch]`", "## `[[sim.scenario.faults]]`"):  # noqa: E501
         assert section in md, f"section heading {section}"
     assert "| `mass_kg` | float | kg | (0.05, 500] | 2.0 |" in md, "a row shows type, unit, bound, default"
     assert '| `format` | "text" \\| "json" | - | "text" \\| "json" | "text" |' in md, "Literal choices are the bound"

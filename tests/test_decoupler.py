@@ -11,17 +11,18 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
+from hexlink.config import DecouplerConfig, PresetConfig, RotorConfig, VehicleConfig, load_config
 from hexlink.core import decoupler as dc
 from hexlink.core import geometry
-from hexlink.config import DecouplerConfig, PresetConfig, RotorConfig, VehicleConfig, load_config
-from hexlink.errors import GeometryError
 from hexlink.core.frames import DOF_INDEX, GRAVITY_M_S2
+from hexlink.errors import GeometryError
 
 ROOT = Path(__file__).resolve().parent.parent
 PATENT_HEX = ROOT / "config" / "patent-hex.toml"
 TILTED_HEX = ROOT / "config" / "tilted-hex.toml"
 
 from patent_example import PRINTED_M_REL as PRINTED  # noqa: E402
+
 # Hand-normalised null vectors of the printed example (rows orthogonal, so ξ_j ∝ a_j), with
 # the errata of PATENT.md for ξ_1 and ξ_4, and the hand values of a_j·ξ̂_j = ‖a_j‖.
 R12, R6 = math.sqrt(12.0), math.sqrt(6.0)

@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hexlink.core import geometry
 from hexlink.config import RotorConfig, VehicleConfig, load_config
-from hexlink.errors import GeometryError
+from hexlink.core import geometry
 from hexlink.core.frames import GRAVITY_M_S2
+from hexlink.errors import GeometryError
 
 ROOT = Path(__file__).resolve().parent.parent
 PATENT_HEX = ROOT / "config" / "patent-hex.toml"

@@ -10,9 +10,9 @@ import pytest
 
 from hexlink.core.frames import euler_to_quat
 from hexlink.link.codec import Codec, dialect
-from hexlink.tools.plot import PlotError, plot_log, run_plot
 from hexlink.service.ticklog import TickLogWriter
 from hexlink.service.tlog import TlogWriter
+from hexlink.tools.plot import PlotError, plot_log, run_plot
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 T0_US = 1_700_000_000_000_000

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from hexlink.link.codec import Codec, dialect as mav
+from hexlink.link.codec import Codec
+from hexlink.link.codec import dialect as mav
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench" / "robustness"))
 import common  # noqa: E402

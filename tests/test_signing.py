@@ -12,8 +12,8 @@ import pytest
 
 from hexlink import cli
 from hexlink.errors import ConfigError
-from hexlink.link.codec import Codec, dialect as mav
-from sitl.mission import Mission
+from hexlink.link.codec import Codec
+from hexlink.link.codec import dialect as mav
 from hexlink.link.signing import (
     NEW_STREAM_MAX_AGE,
     SigningCodec,
@@ -27,6 +27,7 @@ from hexlink.link.signing import (
     signature_fields,
     timestamp_now,
 )
+from sitl.mission import Mission
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench" / "robustness"))
 import common  # noqa: E402

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from hexlink.config import RotorConfig, ScenarioConfig, VehicleConfig, load_config
-from hexlink.errors import ConfigError
 from hexlink.core.frames import GRAVITY_M_S2, euler_to_quat, quat_to_euler, quat_to_rotmat, wrench_to_dof
+from hexlink.errors import ConfigError
 from sitl import physics
 from sitl.plant import Plant, plant_params
 
@@ -404,7 +404,7 @@ def test_thrust_coeff_mismatch_scales_the_rotor_force():
     B = hand_B(cfg.vehicle)
     w = [700.0] * 6
     got = np.array(physics.body_wrench(w, plant.params))
-    k1, k2 = cfg.vehicle.thrust_coeff, cfg.vehicle.drag_coeff
+    k2 = cfg.vehicle.drag_coeff
     # split B into its k1 and k2 parts by hand: force and p×f scale with k1, the reaction with k2
     spins = np.array([1.0 if r.spin == "ccw" else -1.0 for r in cfg.vehicle.rotors])
     n = np.array([r.thrust_axis for r in cfg.vehicle.rotors])

@@ -467,5 +467,5 @@ def test_cli_px4_flag_serves_and_stops_after_duration(tmp_path):
             p.kill()
             p.wait()
     assert len(log.read_text().splitlines()) == 1 + 26, "header + one row per period (t = 0 … 0.1 s)"
-    bad = subprocess.run([sys.executable, "-m", "sitl.cli", "--config", str(CONFIG), "--px4", "udp:1:2"], check=False, cwd=ROOT, capture_output=True, text=True, timeout=30)
+    bad = subprocess.run([sys.executable, "-m", "sitl.cli", "--config", str(CONFIG), "--px4", "udp:1:2"], check=False, cwd=ROOT, capture_output=True, text=True, timeout=30)  # noqa: E501
     assert bad.returncode == 2 and "--px4" in bad.stderr, bad.stderr

@@ -19,7 +19,7 @@ def _row(k: int):
 
 
 def test_header_names_carry_units():
-    for name in ("t_s", "sp_x_m", "sp_pitch_rad", "yaw_rad", "u_x_n", "u_roll_n_m", "du_yaw_n_m", "omega_1_rad_s", "omega_6_rad_s", "sat", "scale_x", "scale_yaw"):
+    for name in ("t_s", "sp_x_m", "sp_pitch_rad", "yaw_rad", "u_x_n", "u_roll_n_m", "du_yaw_n_m", "omega_1_rad_s", "omega_6_rad_s", "sat", "scale_x", "scale_yaw"):  # noqa: E501
         assert name in COLUMNS, f"column {name} present"
     assert len(COLUMNS) == 1 + 6 * 4 + 6 + 1 + 6, f"column count {len(COLUMNS)}"
     assert COLUMNS.index("sp_pitch_rad") == 4, "DOF order x, y, z, pitch, roll, yaw"

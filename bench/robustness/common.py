@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hexlink.link.codec import Codec, dialect as mav
+from hexlink.link.codec import Codec
+from hexlink.link.codec import dialect as mav
 from sitl.mission import Mission
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -11,10 +11,10 @@ import math
 from hexlink.config.models import Config
 from hexlink.core import limits
 from hexlink.core.control import ControlParams, Gains
+from hexlink.core.decoupler import DecouplerModel, build_decoupler
 from hexlink.core.frames import DOF_NAMES
 from hexlink.core.hover_estimator import HoverEstimatorParams
 from hexlink.core.reference import AxisLimits
-from hexlink.core.decoupler import DecouplerModel, build_decoupler
 from hexlink.errors import ConfigError, GeometryError, HexlinkError
 
 

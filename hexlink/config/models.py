@@ -14,13 +14,13 @@ from __future__ import annotations
 import math
 import tomllib
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from hexlink.config.link_url import parse_link_url, parse_udp_url
-from hexlink.errors import ConfigError
 from hexlink.core.frames import DOF_NAMES
+from hexlink.errors import ConfigError
 
 DofName = Literal["x", "y", "z", "pitch", "roll", "yaw"]
 

@@ -37,8 +37,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from hexlink.core import geometry
-from hexlink.errors import GeometryError
 from hexlink.core.frames import DOF_INDEX, DOF_NAMES
+from hexlink.errors import GeometryError
 
 if TYPE_CHECKING:  # pragma: no cover
     from hexlink.config import DecouplerConfig, VehicleConfig

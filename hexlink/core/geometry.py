@@ -28,8 +28,8 @@ from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
-from hexlink.errors import GeometryError
 from hexlink.core.frames import DOF_NAMES, GRAVITY_M_S2
+from hexlink.errors import GeometryError
 
 if TYPE_CHECKING:  # pragma: no cover
     from hexlink.config import VehicleConfig

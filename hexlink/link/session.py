@@ -49,7 +49,8 @@ from hexlink.core.modes import (
 from hexlink.link import params as paramtable
 from hexlink.link import signing
 from hexlink.link.autopilot import Autopilot, PendingArm
-from hexlink.link.codec import Codec, dialect as mav
+from hexlink.link.codec import Codec
+from hexlink.link.codec import dialect as mav
 from hexlink.link.setpoints import attitude_target, position_target
 
 log = logging.getLogger("hexlink.daemon")

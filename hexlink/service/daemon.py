@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import selectors
 import signal
 import time
 
@@ -20,9 +19,10 @@ from hexlink.config import Config, load_config
 from hexlink.config.build import control_params, decoupler
 from hexlink.link import signing
 from hexlink.link.session import GCS, VEHICLE, DaemonSession, settings_from_config
+from hexlink.service.links import LinkSelector, open_link
 from hexlink.service.logs import RateLimiter
 from hexlink.service.sdnotify import watchdog_interval_s
-from hexlink.service.links import open_link
+from hexlink.service.transport import LinkOpenError
 
 log = logging.getLogger("hexlink.daemon")
 
@@ -56,8 +56,7 @@ class Daemon:
         self.stop_requested: str | None = None
         self.vehicle = None
         self.gcs = None
-        self._sel: selectors.BaseSelector | None = None
-        self._registered: dict[int, object] = {}
+        self._sel: LinkSelector | None = None
         self._bad_log = RateLimiter(cfg.logging.repeat_interval_s)
         self._next_silence_warning = None
 
@@ -74,8 +73,7 @@ class Daemon:
         self.session = DaemonSession(settings_from_config(self.cfg), self._model, self._params,
                                      signing_key=self._key, signing_link_id=self.cfg.signing.link_id,
                                      framing=framing, observer=self.hooks)
-        self._sel = selectors.DefaultSelector()
-        self._sync_selector()
+        self._sel = LinkSelector([self.gcs, self.vehicle])  # the ground station first
         self._next_silence_warning = self.clock() + self.cfg.link.no_vehicle_warning_s
         log.info("links open: vehicle %s, gcs %s", self.vehicle_url, self.gcs_url)
         return self
@@ -119,13 +117,8 @@ class Daemon:
         now = self.clock()
         deadline = min(self.session.poll(now), self.vehicle.service(now), self.gcs.service(now))
         self._flush()
-        self._sync_selector()
-        events = self._sel.select(max(0.0, min(max_wait_s, deadline - now)))
-        ready = {key.data for key, _ in events}
-        if self.gcs in ready:
-            self._drain(self.gcs, GCS)
-        if self.vehicle in ready:
-            self._drain(self.vehicle, VEHICLE)
+        for link in self._sel.select(max(0.0, min(max_wait_s, deadline - now))):
+            self._drain(link, GCS if link is self.gcs else VEHICLE)
         now = self.clock()
         self.session.poll(now)
         self._flush()
@@ -148,27 +141,6 @@ class Daemon:
     def _flush(self) -> None:
         for side, data in self.session.outgoing():
             (self.gcs if side == GCS else self.vehicle).send(data)
-
-    def _sync_selector(self) -> None:
-        """Keep the selector in step with the links' descriptors (a TCP client's changes when
-        it reconnects)."""
-        want = {}
-        for link in (self.gcs, self.vehicle):
-            for fd in link.filenos():
-                want[fd] = link
-        if want == self._registered:
-            return
-        for fd in self._registered.keys() - want.keys():
-            try:
-                self._sel.unregister(fd)
-            except (KeyError, ValueError):
-                pass
-        for fd, link in want.items():
-            if self._registered.get(fd) is not link:
-                if fd in self._registered:
-                    self._sel.unregister(fd)
-                self._sel.register(fd, selectors.EVENT_READ, link)
-        self._registered = want
 
     def _warn_if_silent(self, now: float) -> None:
         """While nothing is heard on the vehicle link, say so every ``no_vehicle_warning_s``."""
@@ -260,6 +232,8 @@ def run_from_args(args: argparse.Namespace) -> int:
         daemon.hooks = Recorder(tlog, ticklog, HealthBeat(health_path) if health_path else None, notifier)
         try:
             stack.enter_context(daemon)
+        except LinkOpenError as exc:  # one line, exit 2 (hexlink.cli), naming the flag or the config field
+            raise exc.with_flag(f"--{exc.name}" if getattr(args, exc.name, None) else f"link.{exc.name}_url") from None
         except OSError as exc:
             log.error("cannot open links: %s", exc)
             return 1

@@ -143,7 +143,7 @@ def _plot_tlog(records: list[tuple[int, Any]], out_dir: Path, omega_min: float |
     written: list[Path] = []
 
     counts = Counter({k: len(v) for k, v in by.items()})
-    fig, axes = _figure(1, 1, f"messages in the tlog ({len(records)} records, {records[-1][0] / 1e6 - t0 / 1e6:.1f} s)", height=max(3.0, 0.3 * len(counts) + 1.0))
+    fig, axes = _figure(1, 1, f"messages in the tlog ({len(records)} records, {records[-1][0] / 1e6 - t0 / 1e6:.1f} s)", height=max(3.0, 0.3 * len(counts) + 1.0))  # noqa: E501
     ax = axes[0][0]
     names = sorted(counts, key=counts.get)
     ax.barh(names, [counts[n] for n in names])

@@ -8,8 +8,8 @@ import time
 import numpy as np
 import pytest
 
-from sitl.mission import Mission
 from hexlink.link.codec import dialect as mav
+from sitl.mission import Mission
 
 from .conftest import AIRFRAMES
 

@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 
 from hexlink import cli
-from sitl import demo
 from hexlink.link.codec import dialect as mav
-from sitl.mission import Mission
 from hexlink.service.ticklog import read_tick_log
+from sitl import demo
+from sitl.mission import Mission
 
 from .conftest import AIRFRAMES, OVERRIDES
 

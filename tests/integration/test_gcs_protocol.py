@@ -21,9 +21,10 @@ import pytest
 import tomli_w
 
 from hexlink.link import params as paramtable
-from hexlink.link.codec import Codec, dialect as mav
-from sitl.mission import GCS_COMPONENT, GCS_SYSTEM, Mission, free_udp_port
+from hexlink.link.codec import Codec
+from hexlink.link.codec import dialect as mav
 from hexlink.service.transport import UdpLink
+from sitl.mission import GCS_COMPONENT, GCS_SYSTEM, Mission, free_udp_port
 
 from .conftest import AIRFRAMES, OVERRIDES
 
