@@ -87,6 +87,23 @@ class Observer(Protocol):
     def tick(self, session: "DaemonSession", fb: Feedback, result: flight.TickResult) -> None: ...
 
 
+class VehicleBackend(Protocol):
+    """A vehicle link that is not MAVLink (e.g. PX4 over uXRCE-DDS, :mod:`hexlink.service.px4`).
+
+    With one, the session sends nothing on the "vehicle" side: each tick's motor command and
+    each forwarded arm/disarm go to these methods instead, and the back end feeds the session
+    through :meth:`DaemonSession.feedback_sample`, :meth:`DaemonSession.autopilot_state` and
+    :meth:`DaemonSession.autopilot_arm_result`.
+    """
+
+    def command(self, t_ms: int, controls: list[float], armed: bool) -> None:
+        """One tick's answer: controls[i−1] = Ω_cmd,i / Ω_max (rotors 1..6, in [0, 1]), then 0, 0;
+        ``armed`` is False while the daemon does not drive the motors (all controls 0)."""
+
+    def arm(self, arm: bool) -> None:
+        """Ask the autopilot to arm (True) or disarm (False)."""
+
+
 @dataclass
 class Counters:
     """What the daemon saw and did; exposed for tests, benchmarks and the log."""
@@ -170,13 +187,15 @@ class DaemonSession:
 
     def __init__(self, settings: SessionSettings, model: DecouplerModel, control_params: ControlParams,
                  *, signing_key: bytes | None = None, signing_link_id: int = 0,
-                 framing: dict[str, str] | None = None, observer: Observer | None = None):
+                 framing: dict[str, str] | None = None, observer: Observer | None = None,
+                 vehicle_backend: VehicleBackend | None = None):
         s = self.settings = settings
         self.model = model
         self.control_params = control_params
         self.omega_max = model.omega_max_rad_s
         self.omega_min = model.omega_min_rad_s
         self.observer = observer
+        self.backend = vehicle_backend
         self.codec = Codec(s.system_id, s.component_id)
         self.verifier = None if signing_key is None else signing.Verifier(signing_key)
         self.gcs_codec = self.codec if signing_key is None else signing.SigningCodec(
@@ -276,6 +295,33 @@ class DaemonSession:
         out, self._out = self._out, []
         return out
 
+    # ------------------------------------------------------------------ a non-MAVLink vehicle
+    def feedback_sample(self, t_ms: int, pos, vel, q, rates, now_s: float) -> None:
+        """One feedback sample from a :class:`VehicleBackend` (NED m, m/s; q w,x,y,z body→NED;
+        body FRD rad/s): one tick, answered through ``backend.command``; invalid values are
+        rejected and counted as on MAVLink."""
+        self._now = now_s
+        self.vehicle_heard_s = now_s
+        self.position = (t_ms, pos, vel)
+        self._tick(t_ms, pos, vel, q, rates)
+
+    def autopilot_state(self, now_s: float, armed: bool, boot_ms: int | None = None) -> None:
+        """The autopilot's state from a :class:`VehicleBackend` (what a HEARTBEAT says on MAVLink)."""
+        self._now = now_s
+        self.vehicle_heard_s = now_s
+        ap = self.autopilot
+        was_present, was_armed = ap.present, ap.armed
+        rebooted = ap.present and ap.last_heartbeat_s is not None and now_s - ap.last_heartbeat_s > ap.timeout_s
+        ap.present, ap.armed, ap.last_heartbeat_s = True, armed, now_s
+        if not was_present:
+            log.info("autopilot appeared on the vehicle back end")
+        self._after_autopilot_state(was_armed, "rebooted" if rebooted else None)
+
+    def autopilot_arm_result(self, result: int, now_s: float) -> None:
+        """The autopilot's answer (MAV_RESULT) to a forwarded arm, from a :class:`VehicleBackend`."""
+        self._now = now_s
+        self._on_arm_ack(result)
+
     # ------------------------------------------------------------------ public views
     @property
     def state(self) -> Mode:
@@ -365,7 +411,7 @@ class DaemonSession:
             self._forward_arm(command)
         elif action is Do.FORWARD_DISARM:
             if self.autopilot.present:
-                self._send(VEHICLE, self._arm_command(False))
+                self._ask_autopilot_to_arm(False)
         elif action is Do.LAND_SETPOINT:
             if self.setpoint is not None:
                 x, y, _ = self.setpoint.position_ned_m
@@ -391,7 +437,13 @@ class DaemonSession:
             self._ack(command, mav.MAV_RESULT_TEMPORARILY_REJECTED)
             return
         self.pending_arm = PendingArm(command, self._now + self.settings.arm_timeout_s)
-        self._send(VEHICLE, self._arm_command(True))
+        self._ask_autopilot_to_arm(True)
+
+    def _ask_autopilot_to_arm(self, arm: bool) -> None:
+        if self.backend is not None:
+            self.backend.arm(arm)
+        else:
+            self._send(VEHICLE, self._arm_command(arm))
 
     def _on_autopilot_ack(self, msg) -> None:
         if msg.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
@@ -400,14 +452,17 @@ class DaemonSession:
                 name = mav.mavlink_map.get(req.msg_id, None)
                 what = name.msgname if name is not None else str(req.msg_id)
                 self.statustext(mav.MAV_SEVERITY_WARNING, f"autopilot refused stream {what}"[:50])
-        elif msg.command == mav.MAV_CMD_COMPONENT_ARM_DISARM and self.pending_arm is not None:
-            if msg.result == mav.MAV_RESULT_IN_PROGRESS:
-                return
-            self.pending_arm.ack_result = msg.result
-            if msg.result != mav.MAV_RESULT_ACCEPTED:
-                self._resolve_arm(refused=f"autopilot refused arm ({_result_name(msg.result)})", result=msg.result)
-            elif self.autopilot.armed:
-                self._resolve_arm()
+        elif msg.command == mav.MAV_CMD_COMPONENT_ARM_DISARM:
+            self._on_arm_ack(msg.result)
+
+    def _on_arm_ack(self, result: int) -> None:
+        if self.pending_arm is None or result == mav.MAV_RESULT_IN_PROGRESS:
+            return
+        self.pending_arm.ack_result = result
+        if result != mav.MAV_RESULT_ACCEPTED:
+            self._resolve_arm(refused=f"autopilot refused arm ({_result_name(result)})", result=result)
+        elif self.autopilot.armed:
+            self._resolve_arm()
 
     def _resolve_arm(self, refused: str | None = None, result: int = mav.MAV_RESULT_DENIED) -> None:
         pending, self.pending_arm = self.pending_arm, None
@@ -423,6 +478,10 @@ class DaemonSession:
         change = ap.on_heartbeat(msg, self._now)
         if change is not None:
             self._request_streams(change)
+        self._after_autopilot_state(was_armed, change)
+
+    def _after_autopilot_state(self, was_armed: bool, change: str | None) -> None:
+        ap = self.autopilot
         if self.pending_arm is not None and ap.armed and self.pending_arm.ack_result == mav.MAV_RESULT_ACCEPTED:
             self._resolve_arm()
         elif was_armed and not ap.armed and self.mode.armed:
@@ -431,6 +490,8 @@ class DaemonSession:
             self._apply(AutopilotDisarmed("autopilot rebooted"))
 
     def _request_streams(self, why: str) -> None:
+        if self.backend is not None:
+            return  # a back end gets its feedback by its own means (e.g. DDS topics)
         ids = [mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED]
         if self.settings.measured_speeds:
             ids += [mav.MAVLINK_MSG_ID_ESC_TELEMETRY_1_TO_4, mav.MAVLINK_MSG_ID_ESC_TELEMETRY_5_TO_8]
@@ -536,10 +597,13 @@ class DaemonSession:
 
     def _command(self, t_ms: int, controls) -> None:
         self.last_controls = controls
+        self.counters.commands_sent += 1
+        if self.backend is not None:
+            self.backend.command(t_ms, controls, self.mode.armed)
+            return
         s = self.settings
         self._send(VEHICLE, mav.MAVLink_set_actuator_control_target_message(
             t_ms * 1000, 0, s.vehicle_system_id, s.vehicle_component_id, controls))
-        self.counters.commands_sent += 1
 
     def _fly(self, fb: Feedback, dt: float) -> np.ndarray:
         measured = self.measured_omega if self.settings.measured_speeds else None
