@@ -128,5 +128,5 @@ def test_partial_axis_section_keeps_that_axis_defaults():
     pitch = config_from_dict(data).control.pitch
     default = ControlConfig().pitch
     assert pitch.kp == 50.0, "the given key is used"
-    assert (pitch.kd, pitch.output_limit, pitch.ref_omega_rad_s) == (default.kd, default.output_limit, default.ref_omega_rad_s), (
+    assert (pitch.kd, pitch.output_limit, pitch.integral_limit) == (default.kd, default.output_limit, default.integral_limit), (
         f"the omitted keys keep pitch's defaults: {pitch}")

@@ -237,9 +237,11 @@ def test_no_ready_when_a_link_cannot_open(start):
         except subprocess.TimeoutExpired:
             pytest.fail(f"the daemon exits when its vehicle port is taken:\n{d.output()}")
         msgs = d.drain()
-        assert rc != 0, f"a link that cannot open is an error exit, got {rc}:\n{d.output()}"
+        assert rc == 2, f"a link that cannot open is a usage error (exit 2), got {rc}:\n{d.output()}"
         assert not any("READY=1" in m.splitlines() for m in msgs), f"READY=1 is never sent when a link cannot open: {msgs}"
-        assert "cannot open links" in d.output(), f"the daemon says why:\n{d.output()}"
+        out = d.output()
+        assert "--vehicle: vehicle link" in out and "Address already in use" in out, f"the daemon says why, in one line:\n{out}"
+        assert "Traceback" not in out, out
     finally:
         taken.close()
 
