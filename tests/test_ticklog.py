@@ -15,13 +15,13 @@ def _row(k: int):
     du = u * 0.1
     om = np.array([500.0, 510, 520, 530, 540, 550])
     sc = [1.0, 1.0, 1.0, 0.8, 0.8, 0.5]
-    return k * 0.004, sp, st, u, du, om, k % 2 == 1, sc
+    return k * 0.004, sp, st, u, du, om, k % 2 == 1, sc, 1.0 + 0.01 * k
 
 
 def test_header_names_carry_units():
-    for name in ("t_s", "sp_x_m", "sp_pitch_rad", "yaw_rad", "u_x_n", "u_roll_n_m", "du_yaw_n_m", "omega_1_rad_s", "omega_6_rad_s", "sat", "scale_x", "scale_yaw"):  # noqa: E501
+    for name in ("t_s", "sp_x_m", "sp_pitch_rad", "yaw_rad", "u_x_n", "u_roll_n_m", "du_yaw_n_m", "omega_1_rad_s", "omega_6_rad_s", "sat", "scale_x", "scale_yaw", "hover_thrust_scale"):  # noqa: E501
         assert name in COLUMNS, f"column {name} present"
-    assert len(COLUMNS) == 1 + 6 * 4 + 6 + 1 + 6, f"column count {len(COLUMNS)}"
+    assert len(COLUMNS) == 1 + 6 * 4 + 6 + 1 + 6 + 1, f"column count {len(COLUMNS)}"
     assert COLUMNS.index("sp_pitch_rad") == 4, "DOF order x, y, z, pitch, roll, yaw"
 
 
@@ -39,6 +39,7 @@ def test_roundtrip_with_metadata(tmp_path):
     assert list(log.columns["sat"][:4]) == [0, 1, 0, 1], "saturation flags"
     assert log.columns["scale_yaw"][0] == pytest.approx(0.5), "channel scale"
     assert log.columns["omega_6_rad_s"][9] == pytest.approx(550.0), "rotor speeds"
+    assert log.columns["hover_thrust_scale"][7] == pytest.approx(1.07), "hover-thrust estimate per row"
     assert looks_like_tick_log(path), "recognised by its first line"
 
 
@@ -59,7 +60,7 @@ def test_buffered_and_flushed_every_second_of_data(tmp_path):
 
 def test_bad_input(tmp_path):
     with TickLogWriter(tmp_path / "t.csv") as w:
-        t, sp, st, u, du, om, sat, sc = _row(0)
+        t, sp, st, u, du, om, sat, sc, _ = _row(0)
         with pytest.raises(ValueError, match="six"):
             w.write(t, sp[:5], st, u, du, om, sat, sc)
     with pytest.raises(ValueError, match="not open"):
@@ -78,3 +79,15 @@ def test_truncated_last_row_is_dropped(tmp_path):
     with open(path, "a") as f:
         f.write("0.02,1,2,")  # crash mid-row
     assert len(read_tick_log(path)) == 3, "the partial row is ignored"
+
+
+def test_hover_thrust_scale_unknown_is_nan_and_version_1_files_still_read(tmp_path):
+    path = tmp_path / "ticks.csv"
+    with TickLogWriter(path) as w:
+        w.write(*_row(0)[:8])  # a writer that does not know the estimate
+    assert np.isnan(read_tick_log(path).columns["hover_thrust_scale"][0]), "not given → nan, not a made-up 1"
+    old = tmp_path / "v1.csv"
+    v1_columns = [c for c in COLUMNS if c != "hover_thrust_scale"]
+    old.write_text("# hexlink tick log v1\n" + ",".join(v1_columns) + "\n" + ",".join(["0.5"] * len(v1_columns)) + "\n")
+    log = read_tick_log(old)
+    assert len(log) == 1 and "hover_thrust_scale" not in log.columns, "a v1 log reads without the new column"

@@ -187,7 +187,7 @@ class Recorder:
         if self.ticklog is not None:
             out, dout = result.control, result.decoupler
             self.ticklog.write(fb.time_s, session.setpoint.as_dof(), fb.as_dof(), out.u, dout.du,
-                               dout.omega_rad_s, dout.saturated, dout.channel_scale)
+                               dout.omega_rad_s, dout.saturated, dout.channel_scale, out.hover_thrust_scale)
 
     def loop(self, daemon: "Daemon") -> None:
         now = self.clock()
