@@ -55,7 +55,8 @@ class Mission(GroundStationScript):
     def __init__(self, config_path: str | Path, *, overrides: dict | None = None,
                  scenario: ScenarioConfig | dict | None = None, workdir: str | Path | None = None,
                  daemon_args: tuple[str, ...] = (), sim_log: str | Path | None = None,
-                 wall_timeout_s: float = 600.0, gcs_heartbeat_period_s: float | None = 1.0):
+                 wall_timeout_s: float = 600.0, gcs_heartbeat_period_s: float | None = 1.0,
+                 sim_port: int | None = None):
         raw = tomllib.loads(Path(config_path).read_text("utf-8"))
         self.config_dict = _merge(raw, overrides or {})
         super().__init__(config_from_dict(self.config_dict, str(config_path)), gcs_heartbeat_period_s)
@@ -67,6 +68,8 @@ class Mission(GroundStationScript):
         self.sim_log = sim_log
         self.wall_timeout_s = wall_timeout_s
         self.daemon_address: tuple[str, int] | None = None
+        #: the simulator's UDP port (None: a free one); a relay in front of it needs to know it
+        self.sim_port = sim_port
         self.proc: subprocess.Popen | None = None
 
     # ------------------------------------------------------------------ lifecycle
@@ -74,7 +77,7 @@ class Mission(GroundStationScript):
         from sitl.server import SimServer  # the bundled simulator; imported here, not at module load
 
         self.workdir.mkdir(parents=True, exist_ok=True)
-        sim_port, gcs_port = free_udp_port(), free_udp_port()
+        sim_port, gcs_port = self.sim_port or free_udp_port(), free_udp_port()
         self.config_file = self.workdir / "mission.toml"
         self.config_file.write_text(tomli_w.dumps(self.config_dict), "utf-8")
         mission = self

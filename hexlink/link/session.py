@@ -557,10 +557,20 @@ class DaemonSession:
             if rate is not None:
                 self.statustext(mav.MAV_SEVERITY_INFO,
                                 f"feedback {rate:.0f} Hz (asked {self.settings.feedback_rate_hz:g})")
-        self.counters.ticks += 1
         t_s = t_ms / 1000.0
-        dt = 1.0 / self.settings.feedback_rate_hz if self.last_tick_t_s is None else t_s - self.last_tick_t_s
-        dt = min(max(dt, 0.0), MAX_DT_S)
+        if self.last_tick_t_s is not None and t_s == self.last_tick_t_s:
+            # the same sample again (a lockstep plant resending after a lost answer, a link
+            # that reconnected): answer it with the same command, the controllers do not step
+            self.counters.count("feedback_repeated")
+            self.last_feedback_s = self._now
+            if self.mode is not Mode.FAILSAFE or self.settings.failsafe_action == "descend":
+                self._command(t_ms, self.last_controls)
+            return
+        self.counters.ticks += 1
+        if self.last_tick_t_s is None or t_s < self.last_tick_t_s:  # first, or the clock went back
+            dt = 1.0 / self.settings.feedback_rate_hz
+        else:
+            dt = min(t_s - self.last_tick_t_s, MAX_DT_S)
         self.last_tick_t_s = t_s
         self.last_feedback_s = self._now
         # Tuples of Python floats (as pymavlink decoded them), not numpy arrays: the

@@ -1,0 +1,57 @@
+"""DaemonSession without sockets: edge cases of the vehicle feed."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from hexlink.core.modes import Mode
+from hexlink.link.codec import dialect as mav
+from hexlink.link.session import VEHICLE
+from sitl.inprocess import from_file
+
+PATENT = Path(__file__).resolve().parent.parent / "config" / "patent-hex.toml"
+
+
+def _hovering():
+    f = from_file(PATENT)
+    f.__enter__()
+    f.arm(0.5)
+    f.goto(1.0, 0.0, 0.0, -2.0)
+    f.run_until(4.0)
+    assert f.session.mode is Mode.FLYING
+    return f
+
+
+def _commands(out):
+    return [m for side, data in out if side == VEHICLE for m in mav.MAVLink(None).parse_buffer(data) or []
+            if m.get_type() == "SET_ACTUATOR_CONTROL_TARGET"]
+
+
+def test_a_repeated_feedback_sample_is_answered_again_without_stepping_the_controllers():
+    f = _hovering()
+    s = f.session
+    data = f.vehicle.feedback()
+    s.receive_bytes(VEHICLE, data, f.now_s)
+    first = _commands(s.outgoing())
+    state_after_first = s.flight
+    ticks = s.counters.ticks
+    s.receive_bytes(VEHICLE, data, f.now_s + 0.5)  # the same time_boot_ms again (a resend)
+    again = _commands(s.outgoing())
+    assert len(first) == 1 and len(again) == 1, "every sample is answered, the repeat too"
+    assert list(again[0].controls) == list(first[0].controls), "the repeat gets the same command"
+    assert s.flight is state_after_first and s.counters.ticks == ticks, "the controllers did not step"
+    assert s.counter_summary()["feedback_repeated"] == 1
+
+
+def test_time_going_back_does_not_divide_by_zero():
+    f = _hovering()
+    s = f.session
+    later = f.vehicle.feedback()
+    f.plant.step_feedback_period()
+    f.plant.step_feedback_period()
+    newer = f.vehicle.feedback()
+    s.receive_bytes(VEHICLE, newer, f.now_s)
+    s.receive_bytes(VEHICLE, later, f.now_s)  # an older sample after a newer one
+    cmds = _commands(s.outgoing())
+    assert len(cmds) == 2 and all(0.0 <= c <= 1.0 for m in cmds for c in m.controls)
+    assert s.mode is Mode.FLYING
