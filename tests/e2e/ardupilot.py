@@ -15,6 +15,7 @@ Ports: instance ``-I n`` serves MAVLink on TCP 5760 + 10 n and sends physics to 
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import signal
@@ -307,3 +308,283 @@ class ArduPilotSitl:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+# ---------------------------------------------------------------------------------------------
+# The whole chain: ground station -> hexlink daemon -> ArduPilot (bridge) -> JSON physics
+# ---------------------------------------------------------------------------------------------
+
+#: SITL's SERIAL1 (TCP 5762 + 10 n): a second MAVLink port, used by the test as a direct line to
+#: ArduPilot (flight mode, script parameters) beside the daemon on SERIAL0.
+SERIAL1_OFFSET = 2
+COPTER_GUIDED, COPTER_LAND = 4, 9
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+
+
+class _PlantAtMissionTime:
+    """What :meth:`GroundStationScript._on_period` reads of a plant, on the mission's clock
+    (physics time minus the moment the mission started)."""
+
+    __slots__ = ("t_s", "state", "omega", "omega_cmd")
+
+    def __init__(self, t_s: float, plant) -> None:
+        self.t_s, self.state, self.omega, self.omega_cmd = t_s, plant.state, plant.omega, plant.omega_cmd
+
+
+class ChainFlight:
+    """The real chain in one context manager; everything it starts is stopped on exit.
+
+    - the JSON physics (:class:`sitl.ardupilot_json.ArduPilotJsonSim` on UDP 9002 + 10 n) in a
+      thread of this process, so the true state is at hand each frame;
+    - ArduCopter SITL (``--model JSON:127.0.0.1 --speedup speedup``) with ``scripts`` in
+      ``scripts/`` and ``defaults`` (+ ``extra_params``) after copter.parm;
+    - the real daemon, ``python -m hexlink.cli run --vehicle tcp:127.0.0.1:5760+10n --gcs
+      udpout:127.0.0.1:P`` (a subprocess; :meth:`kill_daemon` kills it in flight);
+    - a scripted ground station (:class:`sitl.script.GroundStationScript`) on UDP P whose clock
+      is physics time from :meth:`start_mission` on; its trace is sampled at ``trace_rate_hz``
+      of physics time (true state);
+    - ``ap``: a :class:`MavlinkPeer` (255/190) on SITL's SERIAL1 for what a ground station tells
+      ArduPilot itself (mode, PARAM_SET).
+
+    ``samples`` keeps (physics t, z, vz, tilt°) of the true state every frame after
+    :meth:`record_samples` (for the fallback's touchdown).
+    """
+
+    def __init__(self, workdir: Path, config_path: Path, *, binary: Path | None = None, speedup: float = 1.0,
+                 scripts: tuple[Path, ...] = (BRIDGE,), defaults: tuple[Path, ...] = (BRIDGE_PARM,),
+                 extra_params: dict[str, float] | None = None, overrides: dict | None = None,
+                 trace_rate_hz: float = 250.0, wall_timeout_s: float = 300.0):
+        import tomllib
+
+        from hexlink.config import config_from_dict
+
+        self.workdir = Path(workdir)
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        raw = tomllib.loads(Path(config_path).read_text("utf-8"))
+        self.config_dict = _merge(raw, overrides or {})
+        self.cfg = config_from_dict(self.config_dict, str(config_path))
+        self.sitl = ArduPilotSitl(self.workdir, binary=binary, speedup=speedup, scripts=scripts,
+                                  defaults=defaults, extra_params=extra_params)
+        self.trace_period_s = 1.0 / trace_rate_hz
+        self.wall_deadline = time.monotonic() + wall_timeout_s
+        self.t0_s: float | None = None  # physics time of mission t = 0
+        self._next_trace_s = 0.0
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self.samples: list[tuple[float, float, float, float]] = []
+        self._record = False
+        self.daemon: subprocess.Popen | None = None
+        self.ap: MavlinkPeer | None = None
+        self.gcs_messages: list[Received] = []
+        self.loop_error: BaseException | None = None
+
+    # -- lifecycle -------------------------------------------------------------------------------
+    def __enter__(self) -> Self:
+        import tomli_w
+
+        from hexlink.link.codec import Codec
+        from hexlink.service.transport import UdpLink
+        from sitl.ardupilot_json import ArduPilotJsonServer, ArduPilotJsonSim
+        from sitl.mission import free_udp_port
+        from sitl.script import GCS_COMPONENT, GCS_SYSTEM, GroundStationScript
+
+        chain = self
+
+        class _Script(GroundStationScript):
+            def send(self, msg) -> None:
+                chain._gcs_send(msg)
+
+            def on_gcs_message(self, msg) -> None:
+                super().on_gcs_message(msg)
+
+        self.script = _Script(self.cfg)
+        self.sim = ArduPilotJsonSim(self.cfg, observer=self._observe)
+        self.server = ArduPilotJsonServer(self.sim, f"udpin:127.0.0.1:{self.sitl.physics_port}").__enter__()
+        try:
+            gcs_port = free_udp_port()
+            self.gcs = UdpLink(f"udpin:127.0.0.1:{gcs_port}").__enter__()
+            self.codec = Codec(GCS_SYSTEM, GCS_COMPONENT)
+            self.daemon_address = None
+            self._thread = threading.Thread(target=self._loop, name="chain-physics-gcs", daemon=True)
+            self._thread.start()
+            self.sitl.start()
+            cfg_file = self.workdir / "daemon.toml"
+            cfg_file.write_text(tomli_w.dumps(self.config_dict), "utf-8")
+            self.daemon_log_path = self.workdir / "daemon.log"
+            self._daemon_log = open(self.daemon_log_path, "w")  # noqa: SIM115 -- closed in __exit__
+            import sys
+
+            cmd = [sys.executable, "-m", "hexlink.cli", "run", "--config", str(cfg_file),
+                   "--vehicle", f"tcp:127.0.0.1:{self.sitl.mavlink_port}", "--gcs", f"udpout:127.0.0.1:{gcs_port}"]
+            self.daemon_cmd = cmd
+            self.daemon = subprocess.Popen(cmd, stdout=self._daemon_log, stderr=subprocess.STDOUT, cwd=ROOT,
+                                           env=dict(os.environ, PYTHONUNBUFFERED="1"), start_new_session=True)
+            self.ap = MavlinkPeer(self.sitl.mavlink_port + SERIAL1_OFFSET, sysid=255, compid=190, connect_timeout_s=60.0)
+            self._beat = threading.Thread(target=self._ap_heartbeat, name="ap-heartbeat", daemon=True)
+            self._beat.start()
+        except BaseException:
+            self.__exit__(None, None, None)
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self.kill_daemon()
+        if self.ap is not None:
+            self.ap.close()
+        self.sitl.stop()
+        if getattr(self, "_thread", None) is not None:
+            self._thread.join(timeout=2.0)
+        if getattr(self, "gcs", None) is not None:
+            self.gcs.__exit__(None, None, None)
+        self.server.__exit__(None, None, None)
+        if getattr(self, "_daemon_log", None) is not None:
+            self._daemon_log.close()
+            self._daemon_log = None
+
+    def kill_daemon(self) -> None:
+        """SIGKILL the daemon (as a crash would) and reap it; nothing if it is not running."""
+        if self.daemon is not None and self.daemon.poll() is None:
+            self._daemon_killed = True
+            self.daemon.kill()
+            self.daemon.wait(timeout=5.0)
+
+    # -- the physics/GCS thread ------------------------------------------------------------------
+    def _loop(self) -> None:
+        try:
+            while not self._stop.is_set():
+                self.server.poll_once(0.005)
+                self._drain_gcs()
+        except BaseException as e:  # surfaced by check()
+            self.loop_error = e
+
+    def _drain_gcs(self) -> None:
+        for data, addr in self.gcs.receive():
+            t = time.monotonic()
+            for m in self.codec.decode(data):
+                if m.get_srcComponent() == self.cfg.link.component_id:
+                    self.daemon_address = addr
+                self.gcs_messages.append(Received(t, m))
+                self.script.on_gcs_message(m)
+
+    def _gcs_send(self, msg) -> None:
+        if self.daemon_address is not None:
+            self.gcs.send(self.codec.encode(msg), self.daemon_address)
+
+    def _observe(self, sim) -> None:
+        t = sim.t_s
+        if self._record:
+            s = sim.plant.state
+            c = max(-1.0, min(1.0, 1.0 - 2.0 * (s[7] * s[7] + s[8] * s[8])))
+            self.samples.append((t, s[2], s[5], math.degrees(math.acos(c))))
+        if self.t0_s is None:
+            # before the mission: keep the daemon's GCS link alive (1 Hz of physics time)
+            if t >= self._next_trace_s and self.daemon_address is not None:
+                self._next_trace_s = t + 1.0
+                self._gcs_send(self.script.gcs_heartbeat())
+            return
+        if t - self.t0_s >= self._next_trace_s - 1e-9:
+            self._next_trace_s += self.trace_period_s
+            self.script._on_period(_PlantAtMissionTime(t - self.t0_s, sim.plant))
+
+    def _ap_heartbeat(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self.ap.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3))
+            except OSError:
+                return
+            self._stop.wait(1.0)
+
+    # -- what a test does ------------------------------------------------------------------------
+    def check(self) -> None:
+        """Raise if the physics thread died, the daemon exited or the wall budget is spent."""
+        if self.loop_error is not None:
+            raise RuntimeError(f"physics/GCS thread failed: {self.loop_error!r}")
+        if self.daemon is not None and self.daemon.poll() is not None and not getattr(self, "_daemon_killed", False):
+            raise RuntimeError(f"daemon exited with {self.daemon.returncode}:\n{self.daemon_log_tail()}")
+        if time.monotonic() > self.wall_deadline:
+            raise TimeoutError("chain flight exceeded its wall-clock budget")
+
+    def daemon_log_tail(self, n: int = 3000) -> str:
+        try:
+            return self.daemon_log_path.read_text(errors="replace")[-n:]
+        except OSError:
+            return ""
+
+    def gcs_texts(self, since_s: float = 0.0) -> list[str]:
+        return [r.msg.text for r in list(self.gcs_messages) if r.t_s >= since_s and r.msg.get_type() == "STATUSTEXT"]
+
+    def wait(self, predicate, timeout_s: float, what: str, poll_s: float = 0.02) -> None:
+        """Wait (wall time) until ``predicate()``; RuntimeError naming ``what`` and the logs if not."""
+        deadline = time.monotonic() + timeout_s
+        while not predicate():
+            self.check()
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"timed out ({timeout_s:g} s) waiting for {what}\n--- daemon:\n"
+                                   f"{self.daemon_log_tail()}\n--- SITL:\n{self.sitl.log_tail()}")
+            time.sleep(poll_s)
+
+    def wait_ap_text(self, fragment: str, timeout_s: float) -> Received:
+        r = self.ap.wait_for(lambda m: m.get_type() == "STATUSTEXT" and fragment in m.text, timeout_s)
+        if r is None:
+            raise RuntimeError(f"no STATUSTEXT with {fragment!r} from ArduPilot within {timeout_s:g} s\n"
+                               f"{self.sitl.log_tail()}")
+        return r
+
+    def ap_command(self, cmd: int, *params: float, timeout_s: float = 10.0) -> int | None:
+        """COMMAND_LONG to ArduPilot 1/1 on SERIAL1; its COMMAND_ACK result (None: none)."""
+        p = list(params) + [0.0] * (7 - len(params))
+        since = time.monotonic()
+        self.ap.send(mav.MAVLink_command_long_message(1, 1, cmd, 0, *p))
+        ack = self.ap.wait_for(lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd,
+                               timeout_s=timeout_s, since_s=since)
+        return None if ack is None else ack.msg.result
+
+    def set_mode(self, custom_mode: int, timeout_s: float = 10.0) -> None:
+        """ArduCopter flight mode (MAV_CMD_DO_SET_MODE), confirmed by its HEARTBEAT."""
+        result = self.ap_command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode)
+        if result != mav.MAV_RESULT_ACCEPTED:
+            raise RuntimeError(f"ArduPilot refused mode {custom_mode}: result {result}")
+        since = time.monotonic()
+        if self.ap.wait_for(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1
+                            and m.custom_mode == custom_mode, timeout_s, since_s=since) is None:
+            raise RuntimeError(f"HEARTBEAT never showed mode {custom_mode}")
+
+    def set_param(self, name: str, value: float, timeout_s: float = 10.0) -> float:
+        """PARAM_SET on SERIAL1; the PARAM_VALUE ArduPilot answers with (RuntimeError if none)."""
+        since = time.monotonic()
+        self.ap.send(mav.MAVLink_param_set_message(1, 1, name.encode(), float(value), mav.MAV_PARAM_TYPE_REAL32))
+        r = self.ap.wait_for(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name, timeout_s, since_s=since)
+        if r is None:
+            raise RuntimeError(f"no PARAM_VALUE for {name} after PARAM_SET")
+        return r.msg.param_value
+
+    def arm_through_daemon(self, timeout_s: float = 30.0) -> None:
+        """The ground station's arm to the daemon (it forwards to ArduPilot); waits for IDLE."""
+        link = self.cfg.link
+        since = time.monotonic()
+        self._gcs_send(mav.MAVLink_command_long_message(link.system_id, link.component_id,
+                                                        mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+        self.wait(lambda: any("->IDLE" in t for t in self.gcs_texts(since)), timeout_s, "the daemon to go IDLE after arm")
+
+    def start_mission(self) -> None:
+        """Mission time 0 is now (physics time); the trace starts."""
+        self._next_trace_s = 0.0
+        self.t0_s = self.sim.t_s
+
+    def mission_t_s(self) -> float:
+        return -math.inf if self.t0_s is None else self.sim.t_s - self.t0_s
+
+    def run_until(self, t_s: float) -> None:
+        """Wait until mission time ``t_s`` (physics runs at ArduPilot's pace)."""
+        self.wait(lambda: self.mission_t_s() >= t_s, self.wall_deadline - time.monotonic(), f"mission t = {t_s:g} s")
+
+    def record_samples(self, on: bool = True) -> None:
+        self._record = on
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
