@@ -201,7 +201,8 @@ class DaemonSession:
         self.gcs_codec = self.codec if signing_key is None else signing.SigningCodec(
             s.system_id, s.component_id, signing_key, signing_link_id)
         framing = framing or {}
-        self._decoders = {side: self._decoder(framing.get(side, "datagram")) for side in (VEHICLE, GCS)}
+        #: per side, a StreamDecoder for byte streams; datagram sides parse each datagram alone
+        self._streams = {side: self._stream_decoder(framing.get(side, "datagram")) for side in (VEHICLE, GCS)}
         self.counters = Counters()
         self.mode = Mode.DISARMED
         self.setpoint: Setpoint | None = None
@@ -228,20 +229,27 @@ class DaemonSession:
         self._out: list[tuple[str, bytes]] = []
         self._now = 0.0
 
-    def _decoder(self, framing: str):
+    def reset_stream(self, side: str) -> None:
+        """A byte-stream link reconnected: drop the partial frame of the old connection."""
+        stream = self._streams[side]
+        if stream is not None:
+            stream.reset()
+
+    def _stream_decoder(self, framing: str):
         if framing == "stream":
             from hexlink.link.stream import StreamDecoder
 
-            return StreamDecoder(self.codec.stats).feed
+            return StreamDecoder(self.codec.stats)
         if framing != "datagram":
             raise ValueError(f"framing must be 'datagram' or 'stream', not {framing!r}")
-        return self.codec.decode
+        return None
 
     # ------------------------------------------------------------------ the three calls
     def receive_bytes(self, side: str, data: bytes, now_s: float) -> None:
         """Handle what arrived on ``side`` ("vehicle" or "gcs"): one datagram, or any part
         of a byte stream."""
-        for msg in self._decoders[side](data):
+        stream = self._streams[side]
+        for msg in (self.codec.decode(data) if stream is None else stream.feed(data)):
             self.handle(side, msg, now_s)
 
     def handle(self, side: str, msg, now_s: float) -> None:

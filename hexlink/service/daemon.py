@@ -56,13 +56,21 @@ class Daemon:
         self.stop_requested: str | None = None
         self.vehicle = None
         self.gcs = None
+        self.backend = None  # the vehicle back end when [link] vehicle is not "mavlink"
         self._sel: LinkSelector | None = None
+        self._connects: dict[str, int] = {}  # per side: link.counters.connects at the last drain
         self._bad_log = RateLimiter(cfg.logging.repeat_interval_s)
         self._next_silence_warning = None
 
     # ------------------------------------------------------------------ lifecycle
     def __enter__(self) -> "Daemon":
-        self.vehicle = open_link(self.vehicle_url, name="vehicle", peer_only=self.cfg.link.peer_address_only).__enter__()
+        if self.cfg.link.vehicle == "px4-dds":  # PX4 over uXRCE-DDS instead of a MAVLink vehicle link
+            from hexlink.service.px4.backend import Px4Link
+
+            self.vehicle = Px4Link(self.cfg).__enter__()
+            self.backend, self.vehicle_url = self.vehicle.backend, self.vehicle.url
+        else:
+            self.vehicle = open_link(self.vehicle_url, name="vehicle", peer_only=self.cfg.link.peer_address_only).__enter__()
         try:
             self.gcs = open_link(self.gcs_url, name="gcs", peer_only=self.cfg.link.peer_address_only).__enter__()
         except BaseException:
@@ -72,7 +80,9 @@ class Daemon:
                    GCS: "stream" if self.gcs.is_stream else "datagram"}
         self.session = DaemonSession(settings_from_config(self.cfg), self._model, self._params,
                                      signing_key=self._key, signing_link_id=self.cfg.signing.link_id,
-                                     framing=framing, observer=self.hooks)
+                                     framing=framing, observer=self.hooks, vehicle_backend=self.backend)
+        if self.backend is not None:
+            self.backend.attach(self.session)
         self._sel = LinkSelector([self.gcs, self.vehicle])  # the ground station first
         self._next_silence_warning = self.clock() + self.cfg.link.no_vehicle_warning_s
         log.info("links open: vehicle %s, gcs %s", self.vehicle_url, self.gcs_url)
@@ -99,6 +109,8 @@ class Daemon:
         for link in (self.vehicle, self.gcs):
             c[f"{link.name}_foreign_address"] = link.counters.foreign
         c["foreign_address"] = self.vehicle.counters.foreign + self.gcs.counters.foreign
+        if self.backend is not None:
+            c.update(self.backend.summary())
         return c
 
     # ------------------------------------------------------------------ the loop
@@ -127,7 +139,14 @@ class Daemon:
             self.hooks.loop(self)
 
     def _drain(self, link, side: str) -> None:
+        if link is self.vehicle and self.backend is not None:
+            link.drain(self.clock)  # DDS samples, straight into the back end
+            return
         session = self.session
+        connects = link.counters.connects
+        if connects != self._connects.get(side, connects):
+            session.reset_stream(side)  # a new connection: no half frame of the old one
+        self._connects[side] = connects
         stats = session.codec.stats
         bad_before = stats.bad_datagrams + stats.bad_frames
         for data, _source in link.receive():
