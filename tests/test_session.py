@@ -55,3 +55,22 @@ def test_time_going_back_does_not_divide_by_zero():
     cmds = _commands(s.outgoing())
     assert len(cmds) == 2 and all(0.0 <= c <= 1.0 for m in cmds for c in m.controls)
     assert s.mode is Mode.FLYING
+
+
+def test_the_hover_thrust_estimate_reaches_the_ground_station():
+    """Mismatch: the plant is 20 % heavier with 10 % weaker rotors, so it needs 1.2 / 0.9 of the
+    collective thrust the config predicts; HOVER_THR reports the estimate at 1 Hz in flight."""
+    from hexlink.config import ScenarioConfig
+
+    scenario = ScenarioConfig.model_validate({"mismatch": {"mass_scale": 1.2, "thrust_coeff_scale": 0.9}})
+    f = from_file(PATENT, scenario=scenario)
+    with f:
+        f.arm(0.5)
+        f.goto(1.0, 0.0, 0.0, -2.0)
+        f.run_until(20.0)
+    vals = [(m.time_boot_ms, m.value) for m in f.gcs_messages
+            if m.get_type() == "NAMED_VALUE_FLOAT" and m.name == "HOVER_THR"]
+    assert len(vals) >= 15, f"about one a second in flight: {len(vals)}"
+    gaps = [b - a for (a, _), (b, _) in zip(vals, vals[1:])]
+    assert all(990 <= g <= 1010 for g in gaps), f"1 Hz of feedback time: {gaps}"
+    assert abs(vals[-1][1] - 1.2 / 0.9) < 0.05, f"the estimate settles near 1.333: {vals[-1][1]:.3f}"

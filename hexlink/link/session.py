@@ -60,6 +60,8 @@ RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 #: dt of a tick is clamped to this (s): a long gap must not kick the integrators.
 MAX_DT_S = 0.05
 VEHICLE, GCS = "vehicle", "gcs"
+#: NAMED_VALUE_FLOAT "HOVER_THR" (the hover-thrust estimate) at most once per this much feedback time (s)
+HOVER_REPORT_PERIOD_S = 1.0
 
 _REPLY = {
     Reply.ACCEPTED: mav.MAV_RESULT_ACCEPTED,
@@ -220,6 +222,7 @@ class DaemonSession:
         self.last_result: flight.TickResult | None = None
         self.last_controls = [0.0] * 8
         self.last_status_t_s = -math.inf
+        self.last_hover_report_t_s = -math.inf
         self.gcs_heartbeat_s: float | None = None
         self.gcs_lost = False
         self.next_heartbeat_s = 0.0
@@ -612,6 +615,11 @@ class DaemonSession:
             self.last_status_t_s = t_s
             self._send(GCS, mav.MAVLink_actuator_output_status_message(
                 t_ms * 1000, 0b111111, omega.tolist() + [0.0] * 26))
+        if (self.mode is Mode.FLYING and self.last_result is not None
+                and t_s - self.last_hover_report_t_s >= HOVER_REPORT_PERIOD_S - 1e-9):
+            self.last_hover_report_t_s = t_s
+            self._send(GCS, mav.MAVLink_named_value_float_message(
+                t_ms, b"HOVER_THR", float(self.last_result.control.hover_thrust_scale)))
 
     def _command(self, t_ms: int, controls) -> None:
         self.last_controls = controls
