@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from hexlink.config import DecouplerConfig, PresetConfig, RotorConfig, VehicleConfig, load_config
 from hexlink.core import decoupler as dc
 from hexlink.core import geometry
+from hexlink.core import saturation as sat
 from hexlink.core.frames import DOF_INDEX, GRAVITY_M_S2
 from hexlink.errors import GeometryError
 
@@ -208,7 +209,7 @@ def _model_for(pos, axes, spins, policy: str) -> dc.DecouplerModel | None:
     )
     v = VehicleConfig(rotors=rotors)
     B = geometry.effectiveness_matrix(v)
-    w1 = np.linalg.solve(B, geometry.hover_wrench(1.0))
+    w1 = np.linalg.solve(B, geometry.hover_wrench_at_tilt(1.0))
     if np.min(w1) <= 0:
         return None
     mass = 0.4 * v.omega_max_rad_s**2 / np.max(w1)
@@ -499,3 +500,62 @@ def test_airmode_trades_altitude_for_attitude(path: Path) -> None:
             n_exact_needed += 1
             assert e_air < 1e-9, f"tick {t}: the top group fits with a free collective but was not exact ({e_air})"
     assert n_exact_needed > 300 and n_better > 100, f"the mix must exercise the trade: {n_exact_needed}, {n_better}"
+
+
+# --------------------------------------------------------------------------------------------
+# saturation policies: chosen once at build, one signature
+
+
+@pytest.mark.parametrize(("name", "cls"), [("clip", sat.ClipSaturation), ("prioritized", sat.PrioritizedSaturation),
+                                           ("airmode", sat.AirmodeSaturation)])
+def test_policy_is_chosen_once_at_build(name: str, cls: type) -> None:
+    m = _model(PATENT_HEX, name)
+    assert isinstance(m.saturation, cls), f"{name}: built {type(m.saturation).__name__}"
+    assert m.policy == name, f"model.policy names the policy object: {m.policy}"
+
+
+def test_unknown_policy_is_a_clear_error() -> None:
+    m = _model(PATENT_HEX)
+    with pytest.raises(ValueError, match="unknown saturation policy 'nope'"):
+        sat.build_policy("nope", Map=m.Map, xi_hat=m.xi_hat, a_dot_xi=m.a_dot_xi, M_co=m.M_co,
+                         omega2_min=m.omega2_min, omega2_max=m.omega2_max, omega2_hover=m.omega2_hover,
+                         u_hover=m.u_hover, priority=m.priority)
+
+
+def test_tick_uses_the_policy_object_not_the_name() -> None:
+    """Swapping the policy object changes what the tick does: it never branches on a name."""
+    from dataclasses import replace
+
+    pri, clip = _model(PATENT_HEX, "prioritized"), _model(PATENT_HEX, "clip")
+    swapped = replace(pri, saturation=clip.saturation)
+    u = np.array(pri.u_hover) + np.array([0, 0, 0, 0, 0, 40.0])  # far beyond the yaw authority
+    _, o_pri = dc.decoupler_step(pri, dc.initial_state(pri), u)
+    _, o_clip = dc.decoupler_step(clip, dc.initial_state(clip), u)
+    _, o_sw = dc.decoupler_step(swapped, dc.initial_state(swapped), u)
+    assert o_pri.saturated and o_clip.saturated, "the demand must leave the box"
+    assert not np.allclose(o_pri.omega2, o_clip.omega2), "clip and prioritized must differ on this demand"
+    np.testing.assert_array_equal(o_sw.omega2, o_clip.omega2, err_msg="swapped policy object not used")
+    # clip by hand: clamp Map⁻¹U into the box
+    np.testing.assert_allclose(o_clip.omega2, np.clip(np.linalg.solve(pri.Map, u), pri.omega2_min, pri.omega2_max),
+                               rtol=1e-9, err_msg="clip = clamp(Map⁻¹U)")
+
+
+@pytest.mark.parametrize("name", ["clip", "prioritized", "airmode"])
+def test_policy_signature_returns_box_command_and_its_wrench(name: str) -> None:
+    """Called directly with the tick's data, every policy returns Ω² in the box, Map·Ω² and a
+    per-DOF scale, and leaves its inputs untouched."""
+    m = _model(TILTED_HEX, name)
+    rng = np.random.default_rng(3)
+    for u in _random_demands(m, rng, 200):
+        s = dc.initial_state(m)
+        k = dc.channel_gains(u - s.u_prev, m.a_dot_xi)
+        cand = s.omega2 + dc.superpose(k, m.xi_hat)
+        if np.all((cand >= m.omega2_min) & (cand <= m.omega2_max)):
+            continue
+        before = (cand.copy(), k.copy(), s.u_prev.copy(), u.copy())
+        w2, u_ach, scale = m.saturation(cand, k, s.u_prev, u)
+        assert np.all(w2 >= m.omega2_min) and np.all(w2 <= m.omega2_max), f"{name}: outside the box {w2}"
+        np.testing.assert_allclose(u_ach, m.Map @ w2, rtol=1e-12, err_msg=f"{name}: u_achieved = Map·Ω²")
+        assert scale.shape == (6,) and np.all(np.isfinite(scale)), f"{name}: scale {scale}"
+        for a, b in zip(before, (cand, k, s.u_prev, u)):
+            np.testing.assert_array_equal(a, b, err_msg=f"{name}: an input was modified")

@@ -16,10 +16,10 @@ actually commanded (``DecouplerOutput.u_achieved``). Ω²(t) in module 110 is th
 the previous demand and the stream is anchored once, at take-off, by
 ``initial_state(model, omega2=measured²)``).
 
-Saturation policies, chosen at build time: ``clip`` clamps Ω² into [Ω²_min, Ω²_max] rotor by
-rotor (patent-literal); ``prioritized`` scales the channel groups of ``priority``, highest first,
-by one factor α_g ∈ [0, 1] each around hover; ``airmode`` is ``prioritized`` with the collective
-free while groups above z are fitted. ``channel_scale`` reports the factor per DOF.
+Saturation: when the candidate Ω²(t) + ΔΩ² leaves [Ω²_min, Ω²_max], module 110 hands it to the
+policy chosen once by :func:`build_decoupler` (``DecouplerModel.saturation``; ``clip`` |
+``prioritized`` | ``airmode``, one signature, each with its own precomputed data:
+:mod:`hexlink.core.saturation`). ``channel_scale`` reports the factor per DOF.
 
 Non-finite (or absurdly large, > 1e12) ``u_demand`` / ``omega2_now`` raise ValueError; the output
 is never NaN and every Ω lies in [Ω_min, Ω_max].
@@ -38,6 +38,7 @@ import numpy as np
 
 from hexlink.core import geometry
 from hexlink.core.frames import DOF_INDEX, DOF_NAMES
+from hexlink.core.saturation import SaturationPolicy, build_policy
 from hexlink.errors import GeometryError
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -147,7 +148,8 @@ class DecouplerModel:
     """Everything modules 101–106 produce, plus the motor box and the hover anchor.
 
     ``xi_hat`` row j = ξ̂_j; ``a_dot_xi[j]`` = a_j·ξ̂_j; Ω² bounds in rad²/s²; ``priority`` =
-    groups of DOF indices (0 = x … 5 = yaw), highest first; ``policy`` "clip" | "prioritized".
+    groups of DOF indices (0 = x … 5 = yaw), highest first; ``saturation`` = the policy module
+    110 applies when the candidate leaves the box (:mod:`hexlink.core.saturation`).
     """
 
     B: np.ndarray
@@ -161,16 +163,14 @@ class DecouplerModel:
     omega2_max: float
     omega2_hover: np.ndarray
     u_hover: np.ndarray
-    policy: str
     priority: tuple[tuple[int, ...], ...]
+    saturation: SaturationPolicy
     warnings: tuple[str, ...]
-    # per-tick helpers (derived, read-only)
-    _inv_a: np.ndarray
-    _group_matrix: np.ndarray  # (groups × 6) 0/1: row g selects the channels of group g
-    _hover_list: tuple[float, ...]
-    _xi_z: tuple[float, ...]  # ξ̂ of the z channel (airmode's collective)
-    _z_group: int  # index of the priority group holding z
-    _channel_tol: np.ndarray  # 1e-9 of each channel's single-rotor range M_co,jj·Ω²_max
+
+    @property
+    def policy(self) -> str:
+        """The saturation policy's name: "clip" | "prioritized" | "airmode"."""
+        return self.saturation.name
 
     @property
     def omega_min_rad_s(self) -> float:
@@ -231,35 +231,31 @@ def build_decoupler(vehicle: "VehicleConfig", dec: "DecouplerConfig") -> Decoupl
 
     omega2_min = float(vehicle.omega_min_rad_s) ** 2
     omega2_max = float(vehicle.omega_max_rad_s) ** 2
-    u_hover = geometry.hover_wrench(vehicle.mass_kg)
+    u_hover = geometry.hover_wrench_at_tilt(vehicle.mass_kg)
     omega2_hover = geometry.hover_omega2(Map, u_hover)
     _check_hover(omega2_hover, omega2_min, omega2_max, dec.source)
 
     priority = tuple(tuple(DOF_INDEX[name] for name in group) for group in dec.priority)
-    group_matrix = np.zeros((len(priority), 6))
-    for gi, g in enumerate(priority):
-        group_matrix[gi, list(g)] = 1.0
+    xi_hat, a_dot_xi, omega2_hover, u_hover = _ro(xi_hat), _ro(a_dot_xi), _ro(omega2_hover), _ro(u_hover)
+    saturation = build_policy(  # chosen once: the tick never looks at the name
+        dec.saturation, Map=Map, xi_hat=xi_hat, a_dot_xi=a_dot_xi, M_co=M_co, omega2_min=omega2_min,
+        omega2_max=omega2_max, omega2_hover=omega2_hover, u_hover=u_hover, priority=priority,
+    )
     return DecouplerModel(
         B=_ro(B),
         M_rel=M_rel,
         M_co=M_co,
         Map=Map,
         reduced=reduced,
-        xi_hat=_ro(xi_hat),
-        a_dot_xi=_ro(a_dot_xi),
+        xi_hat=xi_hat,
+        a_dot_xi=a_dot_xi,
         omega2_min=omega2_min,
         omega2_max=omega2_max,
-        omega2_hover=_ro(omega2_hover),
-        u_hover=_ro(u_hover),
-        policy=dec.saturation,
+        omega2_hover=omega2_hover,
+        u_hover=u_hover,
         priority=priority,
+        saturation=saturation,
         warnings=tuple(warnings),
-        _inv_a=_ro(1.0 / a_dot_xi),
-        _group_matrix=_ro(group_matrix),
-        _hover_list=tuple(float(x) for x in omega2_hover),
-        _xi_z=tuple(float(x) for x in xi_hat[DOF_INDEX["z"]]),
-        _z_group=next(i for i, g in enumerate(priority) if DOF_INDEX["z"] in g),
-        _channel_tol=_ro(1e-9 * np.diag(M_co) * omega2_max),
     )
 
 
@@ -305,123 +301,6 @@ def superpose(k: np.ndarray, xi_hat: np.ndarray) -> np.ndarray:
     return k @ xi_hat
 
 
-def _ray_alpha(c: list[float], v: list[float], lo: float, hi: float) -> float:
-    """Largest α in [0, 1] with c + α v inside [lo, hi] (c assumed inside)."""
-    a = 1.0
-    for ci, vi in zip(c, v):
-        t = ci + vi
-        if t > hi and vi > 0.0:
-            a = min(a, (hi - ci) / vi)
-        elif t < lo and vi < 0.0:
-            a = min(a, (lo - ci) / vi)
-    return a if a > 0.0 else 0.0
-
-
-def saturate(
-    model: DecouplerModel, candidate: np.ndarray, base: np.ndarray, u_base: np.ndarray, k: np.ndarray
-) -> tuple[np.ndarray, bool, np.ndarray | None]:
-    """Module 110, saturation part: (Ω² inside the box, saturated?, channel_scale or None).
-
-    ``candidate`` = base + ΔΩ²; ``u_base`` = Map·base (the wrench of Ω²(t)). ``None`` for the
-    channel scale means "compute it from the achieved wrench" (clip) or "all 1.0".
-    """
-    lo, hi = model.omega2_min, model.omega2_max
-    cl = candidate.tolist()
-    if lo <= min(cl) and max(cl) <= hi:
-        return candidate, False, None
-    if model.policy == "clip":
-        return np.minimum(np.maximum(candidate, lo), hi), True, None
-    if model.policy == "airmode":
-        w2, scale = saturate_airmode(model, k + (u_base - model.u_hover) * model._inv_a)
-        return w2, True, scale
-    # prioritized: coordinates relative to hover, one factor per group, highest first.
-    # D_j = K_j + (U_j(t1) − U_hover,j)/(a_j·ξ̂_j); row g of V = Σ_{j∈g} D_j ξ̂_j.
-    d = k + (u_base - model.u_hover) * model._inv_a
-    rows = ((model._group_matrix * d) @ model.xi_hat).tolist()
-    c = list(model._hover_list)
-    alphas = []
-    for v in rows:
-        a = _ray_alpha(c, v, lo, hi)
-        if a > 0.0:
-            c = [ci + a * vi for ci, vi in zip(c, v)]
-        alphas.append(a)
-    w2 = np.minimum(np.maximum(np.array(c), lo), hi)  # rounding only: c is inside by construction
-    return w2, True, np.array(alphas) @ model._group_matrix
-
-
-def _ray_alpha_free(c: list[float], v: list[float], x: list[float], lo: float, hi: float
-                    ) -> tuple[float, float, float]:
-    """Largest α in [0, 1] such that some β puts c + α v + β x inside [lo, hi]; returns
-    (α, β_min, β_max) — the β that work at that α. c is inside (α = β = 0 works).
-
-    Exact: rotor i bounds β to [A_i + B_i α, A'_i + B'_i α] (its lower and upper limit divided
-    by x_i); some β exists iff every lower bound stays below every upper bound, i.e. 36 linear
-    inequalities in α, each giving α ≤ (A'_j − A_i)/(B_i − B'_j) where B_i > B'_j.
-    """
-    alpha = 1.0
-    lows: list[tuple[float, float]] = []  # β ≥ a + b·α
-    highs: list[tuple[float, float]] = []  # β ≤ a + b·α
-    for ci, vi, xi in zip(c, v, x):
-        if abs(xi) < 1e-12:  # a rotor the collective does not move: a plain ray limit on α
-            alpha = min(alpha, _ray_alpha([ci], [vi], lo, hi))
-            continue
-        lo_i, hi_i, b = (lo - ci) / xi, (hi - ci) / xi, -vi / xi
-        if xi < 0.0:
-            lo_i, hi_i = hi_i, lo_i
-        lows.append((lo_i, b))
-        highs.append((hi_i, b))
-    for a_l, b_l in lows:  # (b_l − b_h) α ≤ a_h − a_l for every pair
-        for a_h, b_h in highs:
-            slope = b_l - b_h
-            if slope > 0.0:
-                alpha = min(alpha, max(a_h - a_l, 0.0) / slope)
-    alpha = max(0.0, alpha)
-    b_min = max(a + b * alpha for a, b in lows) if lows else 0.0
-    b_max = min(a + b * alpha for a, b in highs) if highs else 0.0
-    return alpha, b_min, max(b_min, b_max)
-
-
-def saturate_airmode(model: "DecouplerModel", d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``airmode``: like ``prioritized``, but while a group above z is being fitted the
-    collective (the z channel) may move anywhere — altitude is traded for attitude, as PX4's
-    airmode does — and z is then brought as close to its own demand as the room left allows.
-
-    ``d``: the channel coordinates relative to hover (D_j of :func:`saturate`). Returns
-    (Ω² inside the box, channel_scale).
-    """
-    lo, hi = model.omega2_min, model.omega2_max
-    z = DOF_INDEX["z"]
-    xz = model._xi_z
-    rows = ((model._group_matrix * d) @ model.xi_hat).tolist()  # row g: Σ_{j∈g} D_j ξ̂_j
-    c = list(model._hover_list)
-    shift = 0.0  # z coordinate given by the collective so far
-    alphas = []
-    z_group = model._z_group
-    dz = float(d[z])
-    got_z = 0.0
-    for gi, v in enumerate(rows):
-        if gi < z_group:
-            a, b_lo, b_hi = _ray_alpha_free(c, v, xz, lo, hi)
-            beta = min(max(dz - shift, b_lo), b_hi)  # toward z's own demand where there is room
-            c = [ci + a * vi + beta * xi for ci, vi, xi in zip(c, v, xz)]
-            shift += beta
-        else:
-            if gi == z_group:  # the collective is already at `shift`
-                v = [vi - shift * xi for vi, xi in zip(v, xz)]
-            a = _ray_alpha(c, v, lo, hi)
-            if a > 0.0:
-                c = [ci + a * vi for ci, vi in zip(c, v)]
-            if gi == z_group:
-                got_z = shift + a * (dz - shift)
-        alphas.append(a)
-    scale = np.array(alphas) @ model._group_matrix
-    if abs(got_z - dz) <= 1e-9 * (abs(dz) + 1.0):
-        scale[z] = 1.0
-    else:
-        scale[z] = min(1.0, max(0.0, got_z / dz)) if dz != 0.0 else 0.0
-    return np.minimum(np.maximum(np.array(c), lo), hi), scale
-
-
 def _check_finite(x: np.ndarray, what: str) -> np.ndarray:
     x = np.asarray(x, dtype=float)
     if x.shape != (6,):
@@ -454,10 +333,14 @@ def decoupler_step(
     else:
         base = _check_finite(omega2_now, "omega2_now")
         u_base = model.Map @ base
-    w2, saturated, scale = saturate(model, base + dw2, base, u_base, k)  # 110
-    u_ach = model.Map @ w2
-    if scale is None:
-        scale = _ONES if not saturated else _clip_scale(model, u, u_ach)
+    w2 = base + dw2  # 110: the candidate Ω²(t) + ΔΩ²
+    cl = w2.tolist()
+    saturated = not (model.omega2_min <= min(cl) and max(cl) <= model.omega2_max)
+    if saturated:  # 110: the policy chosen at build brings it into the motor box
+        w2, u_ach, scale = model.saturation(w2, k, u_base, u)
+    else:
+        u_ach = model.Map @ w2
+        scale = _ONES
     omega = np.sqrt(w2)  # 110: Ω(t+Δt) = √(Ω²(t) + ΔΩ²)
     # U(t1) of the next tick: with the command as base, the wrench commanded (back-calculation);
     # with the measured speed as base, the demand itself (the patent's successive samples) —
@@ -475,14 +358,3 @@ def decoupler_step(
 _ONES = np.ones(6)
 _ONES.setflags(write=False)
 
-
-def _clip_scale(model: DecouplerModel, u: np.ndarray, u_ach: np.ndarray) -> np.ndarray:
-    """Per channel: 1.0 if delivered (to 1e-9 of the channel's range), else the delivered
-    fraction of the demanded deviation from hover (may be < 0 or > 1 under clipping; 0.0 when
-    no deviation was demanded but some was delivered)."""
-    tol = model._channel_tol
-    dem = u - model.u_hover
-    ach = u_ach - model.u_hover
-    big = np.abs(dem) > tol
-    ratio = np.divide(ach, dem, out=np.zeros(6), where=big)
-    return np.where(np.abs(u_ach - u) > tol, ratio, 1.0)
