@@ -12,6 +12,7 @@ line naming the file and the field.
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from pathlib import Path
 from typing import Any, Literal
@@ -377,6 +378,7 @@ class LinkConfig(Frozen):
     feedback_rate_hz: float = F(250.0, "Hz", "feedback rate asked of an autopilot (MAV_CMD_SET_MESSAGE_INTERVAL); the controllers run at the rate that arrives (dt from time_boot_ms), this is only the first tick's dt", ge=10.0, le=1000.0)
     autopilot_arm_timeout_s: float = F(3.0, "s", "a forwarded arm command must be acknowledged and the autopilot's HEARTBEAT show armed within this", gt=0.0, le=30.0)
     no_vehicle_warning_s: float = F(5.0, "s", "while nothing is heard on the vehicle link, warn this often (naming the link)", gt=0.0, le=600.0)
+    vehicle: Literal["mavlink", "px4-dds"] = F("mavlink", "-", "vehicle back end: mavlink (vehicle_url: ArduPilot, the bundled simulator) or px4-dds (PX4 ≥ 1.15 over uXRCE-DDS, settings in [px4]; vehicle_url unused)")
 
     @field_validator("vehicle_url", "gcs_url")
     @classmethod
@@ -389,6 +391,24 @@ class LinkConfig(Frozen):
     def _ids(cls, v: tuple[int, ...]) -> tuple[int, ...]:
         if not v or any(not (1 <= i <= 255) for i in v):
             raise ValueError("give at least one system id, each in [1, 255]")
+        return v
+
+
+class Px4Config(Frozen):
+    """The PX4 back end (``[link] vehicle = "px4-dds"``): DDS through the Micro XRCE-DDS Agent."""
+
+    domain_id: int = F(0, "-", "DDS domain id (PX4's UXRCE_DDS_DOM_ID)", ge=0, le=232)
+    namespace: str = F("", "-", "topic namespace of the PX4 instance ('' for /fmu/..., 'px4_1' for /px4_1/fmu/...)")
+    offboard_rate_hz: float = F(10.0, "Hz", "OffboardControlMode rate in PX4's time (sent with the motor commands); PX4 leaves offboard after COM_OF_LOSS_T without one", ge=2.0, le=200.0)
+    target_system_id: int = F(1, "-", "PX4's system id (MAV_SYS_ID): target of VehicleCommand", ge=1, le=255)
+    max_odometry_age_s: float = F(0.05, "s", "odometry whose sample is older than this when PX4 publishes it is stale (rejected, counted)", gt=0.0, le=1.0)
+    dds_loopback_only: bool = F(True, "-", "join DDS on 127.0.0.1 only, unicast, no multicast (the agent runs on the same computer); false: cyclonedds defaults / CYCLONEDDS_URI")
+
+    @field_validator("namespace")
+    @classmethod
+    def _namespace(cls, v: str) -> str:
+        if v and not re.fullmatch(r"[A-Za-z][A-Za-z0-9_]*", v):
+            raise ValueError("a namespace is letters, digits and _ (starting with a letter), or empty")
         return v
 
 
@@ -581,6 +601,7 @@ class Config(Frozen):
     decoupler: DecouplerConfig = F(DecouplerConfig(), "-", "modules 101–110")
     control: ControlConfig = F(ControlConfig(), "-", "the six controllers")
     link: LinkConfig = F(LinkConfig(), "-", "MAVLink links and ids")
+    px4: Px4Config = F(Px4Config(), "-", "PX4 back end (uXRCE-DDS)")
     failsafe: FailsafeConfig = F(FailsafeConfig(), "-", "link-loss behaviour")
     geofence: GeofenceConfig = F(GeofenceConfig(), "-", "setpoint box")
     signing: SigningConfig = F(SigningConfig(), "-", "MAVLink 2 signing")
@@ -655,6 +676,7 @@ __all__ = [
     "ControlConfig",
     "HoverEstimatorConfig",
     "LinkConfig",
+    "Px4Config",
     "FailsafeConfig",
     "GeofenceConfig",
     "SigningConfig",
