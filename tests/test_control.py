@@ -20,7 +20,7 @@ from hexlink.core.control import (
     Gains,
     Setpoint,
     controller_step,
-    hover_wrench,
+    hover_controls_at_attitude,
     initial_state,
 )
 from hexlink.core.frames import euler_to_quat, quat_to_rotvec
@@ -60,8 +60,8 @@ def test_level_hover_wrench_is_weight_along_body_up(params) -> None:
     _, out = _step(params, sp, _fb())
     # level: body z = NED z, so U = (0, 0, −m g, 0, 0, 0) with m g = 19.6133 N
     np.testing.assert_allclose(out.u, [0, 0, -19.6133, 0, 0, 0], atol=1e-9, err_msg="level hover wrench")
-    np.testing.assert_allclose(hover_wrench(2.0, np.array([1.0, 0, 0, 0])), [0, 0, -19.6133, 0, 0, 0],
-                               atol=1e-12, err_msg="hover_wrench at level")
+    np.testing.assert_allclose(hover_controls_at_attitude(2.0, np.array([1.0, 0, 0, 0])), [0, 0, -19.6133, 0, 0, 0],
+                               atol=1e-12, err_msg="hover_controls_at_attitude at level")
 
 
 def test_hover_wrench_at_10deg_pitch_is_weight_rotated_into_body(params) -> None:
@@ -72,8 +72,8 @@ def test_hover_wrench_at_10deg_pitch_is_weight_rotated_into_body(params) -> None
     _, out = _step(params, sp, _fb(rpy=(0.0, th, 0.0)))
     np.testing.assert_allclose(out.u, [3.405814, 0, -19.315330, 0, 0, 0], atol=1e-5,
                                err_msg="tilted hover: body force = Rᵀ(0, 0, −mg), no moment")
-    np.testing.assert_allclose(hover_wrench(2.0, euler_to_quat(0.0, th, 0.0)), out.u, atol=1e-9,
-                               err_msg="hover_wrench agrees with the controller at rest")
+    np.testing.assert_allclose(hover_controls_at_attitude(2.0, euler_to_quat(0.0, th, 0.0)), out.u, atol=1e-9,
+                               err_msg="hover_controls_at_attitude agrees with the controller at rest")
 
 
 # ------------------------------------------------------------------------------ signs

@@ -100,7 +100,7 @@ def test_level_hover_speeds_patent_hex_by_hand() -> None:
     cfg = load_config(PATENT_HEX)
     v = cfg.vehicle
     B = geometry.effectiveness_matrix(v)
-    w2 = geometry.hover_omega2(B, geometry.hover_wrench(v.mass_kg))
+    w2 = geometry.hover_omega2(B, geometry.hover_wrench_at_tilt(v.mass_kg))
     # symmetric: each rotor carries m g / 6 along z: k1 Ω² cos 20° = m g / 6
     expected = v.mass_kg * GRAVITY_M_S2 / (6 * v.thrust_coeff * math.cos(math.radians(20.0)))
     np.testing.assert_allclose(w2, expected, rtol=1e-12, err_msg="hover Ω² of the symmetric patent hexarotor")
@@ -108,11 +108,24 @@ def test_level_hover_speeds_patent_hex_by_hand() -> None:
 
 def test_hover_wrench_tilted() -> None:
     m, g = 2.0, GRAVITY_M_S2
-    u = geometry.hover_wrench(m, pitch_rad=math.radians(30.0))
+    u = geometry.hover_wrench_at_tilt(m, pitch_rad=math.radians(30.0))
     # nose up 30°: gravity in body = (-sin30, 0, cos30) g, thrust = -m × that
     np.testing.assert_allclose(u, [m * g * 0.5, 0, -m * g * math.sqrt(3) / 2, 0, 0, 0], atol=1e-12, err_msg="pitched hover wrench")
-    u = geometry.hover_wrench(m, roll_rad=math.radians(30.0))
+    u = geometry.hover_wrench_at_tilt(m, roll_rad=math.radians(30.0))
     np.testing.assert_allclose(u, [0, -m * g * 0.5, -m * g * math.sqrt(3) / 2, 0, 0, 0], atol=1e-12, err_msg="rolled hover wrench")
+
+
+@pytest.mark.parametrize(("roll_deg", "pitch_deg", "yaw_deg"), [(0, 0, 0), (12, -7, 0), (-25, 18, 140), (5, 40, -90)])
+def test_hover_wrench_at_tilt_matches_controls_at_attitude(roll_deg: float, pitch_deg: float, yaw_deg: float) -> None:
+    """The two parametrisations of one quantity agree: roll/pitch (geometry, yaw-free) and a
+    quaternion (control); yaw does not change the body force that balances gravity."""
+    from hexlink.core.control import hover_controls_at_attitude
+    from hexlink.core.frames import euler_to_quat
+
+    r, p, y = (math.radians(a) for a in (roll_deg, pitch_deg, yaw_deg))
+    np.testing.assert_allclose(geometry.hover_wrench_at_tilt(1.7, roll_rad=r, pitch_rad=p),
+                               hover_controls_at_attitude(1.7, euler_to_quat(r, p, y)), atol=1e-12,
+                               err_msg=f"roll {roll_deg}°, pitch {pitch_deg}°, yaw {yaw_deg}°")
 
 
 def _fits(B: np.ndarray, u: np.ndarray, lo: float, hi: float) -> bool:
@@ -132,7 +145,7 @@ def test_max_static_hover_angle_is_the_edge(path: Path, axis: str, sign: float) 
 
     def wrench(deg: float) -> np.ndarray:
         r = math.radians(sign * deg)
-        return geometry.hover_wrench(v.mass_kg, **({"pitch_rad": r} if axis == "pitch" else {"roll_rad": r}))
+        return geometry.hover_wrench_at_tilt(v.mass_kg, **({"pitch_rad": r} if axis == "pitch" else {"roll_rad": r}))
 
     assert all(_fits(B, wrench(d), lo, hi) for d in np.linspace(0, a - 1e-3, 50)), "every angle up to the edge must fit"
     assert not _fits(B, wrench(a + 1e-2), lo, hi), f"just past {a:.4f}° the hover must not fit"
@@ -142,7 +155,7 @@ def test_hover_authority_is_the_edge() -> None:
     v = load_config(PATENT_HEX).vehicle
     B = geometry.effectiveness_matrix(v)
     lo, hi = v.omega_min_rad_s**2, v.omega_max_rad_s**2
-    u0 = geometry.hover_wrench(v.mass_kg)
+    u0 = geometry.hover_wrench_at_tilt(v.mass_kg)
     auth = geometry.hover_authority(B, np.linalg.solve(B, u0), lo, hi)
     for j in range(6):
         for sgn, t in ((1.0, auth.plus[j]), (-1.0, auth.minus[j])):

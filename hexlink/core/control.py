@@ -414,7 +414,8 @@ def _rotvec(w: float, x: float, y: float, z: float) -> tuple[float, float, float
     return x * k, y * k, z * k
 
 
-def hover_wrench(mass_kg: float, q: np.ndarray) -> np.ndarray:
-    """Virtual controls that hold the vehicle still at attitude q (gravity only)."""
+def hover_controls_at_attitude(mass_kg: float, q: np.ndarray) -> np.ndarray:
+    """The virtual controls U (DOF order, body frame; N, N·m) that hold the vehicle still at
+    attitude q (w, x, y, z; body → NED): the force Rᵀ(−m·g_NED) balancing gravity, zero moment."""
     f = quat_to_rotmat(q).T @ (-mass_kg * GRAVITY_NED)
     return np.array([f[0], f[1], f[2], 0.0, 0.0, 0.0])

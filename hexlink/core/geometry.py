@@ -125,8 +125,8 @@ def given_structure(
 # hover
 
 
-def hover_wrench(mass_kg: float, roll_rad: float = 0.0, pitch_rad: float = 0.0) -> np.ndarray:
-    """Body wrench (DOF order) that holds the vehicle still at the given roll/pitch.
+def hover_wrench_at_tilt(mass_kg: float, roll_rad: float = 0.0, pitch_rad: float = 0.0) -> np.ndarray:
+    """Body wrench U (DOF order; N, N·m) that holds the vehicle still at the given roll/pitch (rad).
 
     Level: force (0, 0, −m g) in FRD, zero moment. Tilted: the thrust must cancel gravity
     rotated into the body, F_body = −m · Rᵀ g_ned (R body → NED, ZYX with yaw 0).
@@ -173,7 +173,7 @@ def max_static_hover_angle(
 
     def ok(deg: float) -> bool:
         a = math.radians(sign * deg)
-        u = hover_wrench(mass_kg, roll_rad=a if axis == "roll" else 0.0, pitch_rad=a if axis == "pitch" else 0.0)
+        u = hover_wrench_at_tilt(mass_kg, roll_rad=a if axis == "roll" else 0.0, pitch_rad=a if axis == "pitch" else 0.0)
         return in_box(Minv @ u, omega2_min, omega2_max)
 
     if not ok(0.0):

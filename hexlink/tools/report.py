@@ -73,7 +73,7 @@ def weak_rotor_hover(model: Any, mass_kg: float, efficiency: float) -> list[dict
     which largest rotor speed (rad/s)? (Map with that rotor's column scaled; static check only —
     the decoupler does not know the fault, the integrators must find it.)"""
     out = []
-    u = geometry.hover_wrench(mass_kg)
+    u = geometry.hover_wrench_at_tilt(mass_kg)
     for i in range(model.Map.shape[1]):
         M = np.array(model.Map, dtype=float)
         M[:, i] *= efficiency
