@@ -131,8 +131,20 @@ def _motors(rig):
     return rig.bus.of(bk.MOTORS)
 
 
+def test_no_actuator_motors_outside_offboard_but_offboard_mode_streams():
+    rig = Rig()
+    rig.status()  # POSCTL, disarmed
+    for _ in range(100):
+        rig.odometry()
+    assert rig.session.counters.ticks == 100 and not _motors(rig), "PX4's own allocator owns actuator_motors"
+    assert 9 <= len(rig.bus.of(bk.OFFBOARD)) <= 11, "the offboard signal flows before the switch"
+    assert rig.backend.summary()["px4_motors_not_offboard"] == 100
+
+
 def test_one_actuator_motors_per_odometry_all_nan_while_disarmed_and_offboard_mode_at_its_rate():
     rig = Rig()
+    rig.nav = VS.NAVIGATION_STATE_OFFBOARD
+    rig.status()
     n = 200  # 2 s of PX4 time at 100 Hz
     for _ in range(n):
         rig.odometry()
@@ -168,6 +180,8 @@ def test_body_frd_velocity_is_rotated_to_ned():
 ])
 def test_bad_odometry_is_rejected_counted_and_still_answered(bad):
     rig = Rig()
+    rig.nav = VS.NAVIGATION_STATE_OFFBOARD
+    rig.status()
     for _ in range(5):
         rig.odometry()
     ticks, rejected = rig.session.counters.ticks, rig.session.counters.feedback_rejected
@@ -203,9 +217,11 @@ def test_arm_goes_offboard_then_arms_and_only_then_commands_motors():
     assert [(c.command, c.param1) for c in rig.commands()[1:]] == [(400, 1.0)], "then arm"
     rig.nav = VS.NAVIGATION_STATE_OFFBOARD
     rig.status()
+    n_before = len(_motors(rig))
     rig.ack(VC.VEHICLE_CMD_COMPONENT_ARM_DISARM)
     assert rig.session.mode is Mode.DISARMED, "PX4 acknowledged, but its status does not say armed yet"
     rig.odometry()
+    assert n_before == 0 and len(_motors(rig)) == 1, "ActuatorMotors from the switch to OFFBOARD on"
     assert all(math.isnan(x) for x in _motors(rig)[-1].control)
     rig.armed = True
     rig.status()
@@ -253,8 +269,9 @@ def test_px4_leaving_offboard_is_the_autopilot_disarmed_path(caplog):
     assert rig.session.mode is Mode.DISARMED
     assert "IDLE->DISARMED: autopilot disarmed" in rig.texts(), rig.texts()
     assert any("left OFFBOARD" in r.message and "AUTO_LOITER" in r.message for r in caplog.records), caplog.text
+    n = len(_motors(rig))
     rig.odometry()
-    assert all(math.isnan(x) for x in _motors(rig)[-1].control), "never command motors PX4 has not armed"
+    assert len(_motors(rig)) == n, "never command motors PX4 has not armed in OFFBOARD (PX4's own modes own them)"
 
 
 def test_px4_disarming_is_the_autopilot_disarmed_path(caplog):
@@ -344,7 +361,11 @@ def test_take_off_through_the_back_end_on_the_bundled_plant():
     for k in range(100 * 8):  # 8 s at 100 Hz
         o = sim.odometry()
         rig.now_s = sim.plant.t_s
+        n = len(_motors(rig))
         rig.backend.receive(bk.ODOMETRY, o, rig.now_s)
+        if len(_motors(rig)) == n:  # not in OFFBOARD: PX4's own allocator paces (motors off, disarmed)
+            sim.plant.set_command([0.0] * 6)
+            sim.plant.step_feedback_period()
         rig.poll()
         if k % 20 == 0:
             rig.status()
@@ -363,7 +384,7 @@ def test_take_off_through_the_back_end_on_the_bundled_plant():
             rig.ack(cmd.command)
         heights.append(-sim.plant.state[2])
     assert rig.session.mode is Mode.FLYING, rig.texts()
-    assert len(_motors(rig)) == rig.session.counters.ticks == 800
+    assert rig.session.counters.ticks == 800 and len(_motors(rig)) > 600, "one per tick from OFFBOARD on"
     assert abs(heights[-1] - 2.0) < 0.05, f"at {heights[-1]:.3f} m after 7 s (set 2 m)"
     assert max(heights) < 2.2, "no big overshoot"
 

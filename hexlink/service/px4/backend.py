@@ -15,10 +15,12 @@ PX4 → daemon (``/fmu/out/...``)                 session
 ==============================================  =====================================================
 session → PX4 (``/fmu/in/...``)                 when
 ==============================================  =====================================================
-``actuator_motors``                             once per tick (i.e. per odometry sample): rotors 1..6 =
-                                                Ω_cmd/Ω_max in [0, 1], NaN for 7..12; all NaN (motors
-                                                stopped) unless the session drives the motors *and*
-                                                PX4 reports armed in OFFBOARD
+``actuator_motors``                             once per tick (i.e. per odometry sample) while PX4 is
+                                                in OFFBOARD: rotors 1..6 = Ω_cmd/Ω_max in [0, 1], NaN
+                                                for 7..12; all NaN (motors stopped) unless the session
+                                                drives the motors *and* PX4 reports armed. Not at all
+                                                outside OFFBOARD: there PX4's own control allocator
+                                                publishes that topic (and paces lockstep)
 ``offboard_control_mode`` (direct_actuator)     with the motor command, at most ``offboard_rate_hz``
                                                 of PX4's time — so it stops when the session stops
                                                 answering (failsafe "stop", daemon dead) and PX4's
@@ -154,6 +156,7 @@ class Px4Backend:
         self.latency = LatencyStats()
         self._t_taken: float | None = None
         self.sent = {MOTORS: 0, OFFBOARD: 0, COMMAND: 0}
+        self.withheld_not_offboard = 0  #: ticks answered without ActuatorMotors: PX4 not in OFFBOARD
 
     def attach(self, session) -> None:
         self.session = session
@@ -281,6 +284,12 @@ class Px4Backend:
             self.last_offboard_us = now_us
             self.bus.publish(OFFBOARD, msgs.OffboardControlMode(timestamp=now_us, direct_actuator=True))
             self.sent[OFFBOARD] += 1
+        if self.nav_state != VS.NAVIGATION_STATE_OFFBOARD:
+            # Outside OFFBOARD PX4's own control allocator publishes actuator_motors (and paces
+            # lockstep): a second publisher would double its outputs and, were PX4 armed in
+            # another mode, our NaN would stop the motors between its commands.
+            self.withheld_not_offboard += 1
+            return
         self.bus.publish(MOTORS, msgs.ActuatorMotors(timestamp=now_us, timestamp_sample=sample_us,
                                                      control=list(controls)))
         self.sent[MOTORS] += 1
@@ -299,7 +308,7 @@ class Px4Backend:
     def summary(self) -> dict[str, int]:
         """Counts and the latency percentiles (µs), flat, for the daemon's counter summary."""
         out = {"px4_actuator_motors": self.sent[MOTORS], "px4_offboard_control_mode": self.sent[OFFBOARD],
-               "px4_vehicle_command": self.sent[COMMAND]}
+               "px4_vehicle_command": self.sent[COMMAND], "px4_motors_not_offboard": self.withheld_not_offboard}
         out.update({f"px4_latency_us_{k}": v for k, v in self.latency.summary().items()})
         return out
 
