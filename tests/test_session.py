@@ -74,3 +74,25 @@ def test_the_hover_thrust_estimate_reaches_the_ground_station():
     gaps = [b - a for (a, _), (b, _) in zip(vals, vals[1:])]
     assert all(990 <= g <= 1010 for g in gaps), f"1 Hz of feedback time: {gaps}"
     assert abs(vals[-1][1] - 1.2 / 0.9) < 0.05, f"the estimate settles near 1.333: {vals[-1][1]:.3f}"
+
+
+def test_tilt_setpoints_beyond_the_airframes_envelope_are_rejected_per_direction():
+    """patent-hex holds about 17° nose up but under 9° nose down (hexlink inspect); a 12° demand
+    is taken nose up and refused nose down, with the direction named."""
+    import math
+
+    from hexlink.core.frames import euler_to_quat
+    from hexlink.link.codec import Codec
+
+    f = _hovering()
+    up, down, _, _ = f.session.control_params.tilt_limits_rad
+    assert math.radians(12) < up and math.radians(12) > down, "the airframe's envelope is lopsided as expected"
+    gcs = Codec(255, 190)
+    for pitch_deg in (12.0, -12.0):
+        q = [float(c) for c in euler_to_quat(0.0, math.radians(pitch_deg), 0.0)]
+        f.session.receive_bytes("gcs", gcs.encode(mav.MAVLink_set_attitude_target_message(0, 1, 191, 71, q, 0, 0, 0, 0)),
+                                f.now_s)
+    texts = [m.text for side, data in f.session.outgoing() if side == "gcs"
+             for m in (gcs.decode(data)) if m.get_type() == "STATUSTEXT"]
+    assert abs(f.session.setpoint.pitch_rad - math.radians(12)) < 1e-6, "12° nose up is taken (float32 quaternion)"
+    assert any(t.startswith("rejected: nose down over") for t in texts), texts

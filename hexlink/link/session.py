@@ -705,7 +705,7 @@ class DaemonSession:
 
     def _on_attitude_target(self, msg) -> None:
         self._apply_setpoint(*attitude_target(self._setpoint_base(), msg.type_mask, tuple(msg.q),
-                                              self.settings.max_tilt_rad))
+                                              self.settings.max_tilt_rad, self.control_params.tilt_limits_rad))
 
     def _setpoint_base(self) -> Setpoint:
         if self.setpoint is not None:
