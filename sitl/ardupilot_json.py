@@ -67,7 +67,6 @@ from typing import Self
 from hexlink.config import Config, ScenarioConfig
 from hexlink.service.transport import Address, UdpLink
 from sitl import physics
-from sitl.physics import PlantParams, State
 from sitl.plant import Plant, StateCsvLog
 
 log = logging.getLogger(__name__)
@@ -155,36 +154,8 @@ def pwm_to_omega(
     return tuple(out), missing
 
 
-def specific_force_frd(state: State, omega_rad_s: tuple[float, ...], params: PlantParams, wind_ned_m_s: Vec3) -> Vec3:
-    """What an ideal accelerometer at the centre of mass reads, body FRD, m/s².
-
-    ``f = Rᵀ·(dv/dt − g_ned)`` with dv/dt from :func:`sitl.physics.body_derivatives` at this
-    state and rotor speeds — or 0 when the ground holds the vehicle (:func:`sitl.physics.is_resting`),
-    so at rest it is exactly ``Rᵀ·(0, 0, −g)``.
-    """
-    wrench = physics.body_wrench(omega_rad_s, params)
-    g = params.gravity_m_s2
-    if physics.is_resting(state, wrench, params, wind_ned_m_s):
-        fx, fy, fz = 0.0, 0.0, -g
-    else:
-        d = physics.body_derivatives(state, wrench, params, wind_ned_m_s)
-        fx, fy, fz = d[physics.IVX], d[physics.IVY], d[physics.IVZ] - g
-    qw, qx, qy, qz = state[physics.IQW : physics.IQZ + 1]
-    # Rᵀ·f with R(q) body → NED (hexlink.core.frames convention, as in sitl.physics)
-    r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-    r01 = 2.0 * (qx * qy - qw * qz)
-    r02 = 2.0 * (qx * qz + qw * qy)
-    r10 = 2.0 * (qx * qy + qw * qz)
-    r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-    r12 = 2.0 * (qy * qz - qw * qx)
-    r20 = 2.0 * (qx * qz - qw * qy)
-    r21 = 2.0 * (qy * qz + qw * qx)
-    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
-    return (
-        r00 * fx + r10 * fy + r20 * fz,
-        r01 * fx + r11 * fy + r21 * fz,
-        r02 * fx + r12 * fy + r22 * fz,
-    )
+#: What the IMU's accelerometer reads (body FRD, m/s²); one implementation for every face.
+specific_force_frd = physics.specific_force_frd
 
 
 def encode_sensor_json(

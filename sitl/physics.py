@@ -330,3 +330,36 @@ def hover_omega_squared(
     a = np.array(params.rotor_coeffs, dtype=float).T  # 6 × n
     sol, *_ = np.linalg.lstsq(a, target, rcond=None)
     return tuple(float(v) for v in sol), float(np.linalg.norm(a @ sol - target))
+
+
+def ned_to_body(quat_wxyz, v_ned: Vec3) -> Vec3:
+    """``Rᵀ(q)·v``: a NED vector in body FRD (q rotates body into NED, hexlink.core.frames)."""
+    qw, qx, qy, qz = quat_wxyz
+    r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
+    r01 = 2.0 * (qx * qy - qw * qz)
+    r02 = 2.0 * (qx * qz + qw * qy)
+    r10 = 2.0 * (qx * qy + qw * qz)
+    r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
+    r12 = 2.0 * (qy * qz - qw * qx)
+    r20 = 2.0 * (qx * qz - qw * qy)
+    r21 = 2.0 * (qy * qz + qw * qx)
+    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    x, y, z = v_ned
+    return (r00 * x + r10 * y + r20 * z, r01 * x + r11 * y + r21 * z, r02 * x + r12 * y + r22 * z)
+
+
+def acceleration_ned(state: State, omega_rad_s, params: PlantParams, wind_ned_m_s: Vec3) -> Vec3:
+    """The acceleration (NED, m/s²) in ``state`` with these rotor speeds: the state's own
+    derivative, or exactly 0 while the ground holds the vehicle (:func:`is_resting`)."""
+    wrench = body_wrench(omega_rad_s, params)
+    if is_resting(state, wrench, params, wind_ned_m_s):
+        return (0.0, 0.0, 0.0)
+    d = body_derivatives(state, wrench, params, wind_ned_m_s)
+    return (d[IVX], d[IVY], d[IVZ])
+
+
+def specific_force_frd(state: State, omega_rad_s, params: PlantParams, wind_ned_m_s: Vec3) -> Vec3:
+    """What an accelerometer reads (body FRD, m/s²): ``Rᵀ·(a − g)``, g = (0, 0, g) NED — so
+    exactly ``Rᵀ·(0, 0, −g)`` at rest."""
+    a = acceleration_ned(state, omega_rad_s, params, wind_ned_m_s)
+    return ned_to_body(state[IQW : IQZ + 1], (a[0], a[1], a[2] - params.gravity_m_s2))

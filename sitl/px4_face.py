@@ -146,20 +146,7 @@ def mag_field_ned_gauss(declination_deg: float, inclination_deg: float, strength
     return (h * math.cos(d), h * math.sin(d), strength_gauss * math.sin(i))
 
 
-def ned_to_body(quat_wxyz: tuple[float, ...], v_ned: Vec3) -> Vec3:
-    """``Rᵀ(q)·v``: a NED vector in body FRD (q rotates body into NED, hexlink.core.frames)."""
-    qw, qx, qy, qz = quat_wxyz
-    r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-    r01 = 2.0 * (qx * qy - qw * qz)
-    r02 = 2.0 * (qx * qz + qw * qy)
-    r10 = 2.0 * (qx * qy + qw * qz)
-    r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-    r12 = 2.0 * (qy * qz - qw * qx)
-    r20 = 2.0 * (qx * qz - qw * qy)
-    r21 = 2.0 * (qy * qz + qw * qx)
-    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
-    x, y, z = v_ned
-    return (r00 * x + r10 * y + r20 * z, r01 * x + r11 * y + r21 * z, r02 * x + r12 * y + r22 * z)
+ned_to_body = physics.ned_to_body
 
 
 def isa_pressure_hpa(altitude_m: float) -> float:
@@ -194,16 +181,9 @@ def specific_force_body(quat_wxyz: tuple[float, ...], accel_ned_m_s2: Vec3, grav
 
 
 def plant_accel_ned(plant: Plant) -> Vec3:
-    """The plant's acceleration (NED, m/s²) in its current state: its own derivative, or 0 while
-    the ground holds it."""
-    s, p = plant.state, plant.params
-    g = plant.gust_ned_m_s
-    wind = (plant.wind_ned_m_s[0] + g[0], plant.wind_ned_m_s[1] + g[1], plant.wind_ned_m_s[2] + g[2])
-    wrench = physics.body_wrench(plant.omega, p)
-    if physics.is_resting(s, wrench, p, wind):
-        return (0.0, 0.0, 0.0)
-    d = physics.body_derivatives(s, wrench, p, wind)
-    return (d[physics.IVX], d[physics.IVY], d[physics.IVZ])
+    """The plant's acceleration (NED, m/s²) in its current state (0 while the ground holds it)."""
+    g, w = plant.gust_ned_m_s, plant.wind_ned_m_s
+    return physics.acceleration_ned(plant.state, plant.omega, plant.params, (w[0] + g[0], w[1] + g[1], w[2] + g[2]))
 
 
 # -- a MAVLink byte stream ------------------------------------------------------------------------
