@@ -17,10 +17,26 @@ import numpy as np
 from hexlink.core.frames import euler_to_quat, quat_to_euler
 from hexlink.link.codec import dialect as mav
 
-GCS_SYSTEM, GCS_COMPONENT = 255, 190
-POSITION_ONLY_MASK = 2552 | 1024  # ignore velocity, acceleration, force, yaw, yaw rate
-POSITION_YAW_MASK = 2552
-ATTITUDE_ONLY_MASK = 71
+#: The ground station's ids: system 255 (the GCS convention; MAVLink has no enum for system
+#: ids) and component MAV_COMP_ID_MISSIONPLANNER (190).
+GCS_SYSTEM, GCS_COMPONENT = 255, mav.MAV_COMP_ID_MISSIONPLANNER
+#: SET_POSITION_TARGET_LOCAL_NED type_mask: position and yaw used; velocity, acceleration and
+#: yaw rate ignored (= 2552; force/accel flag clear).
+POSITION_YAW_MASK = (
+    mav.POSITION_TARGET_TYPEMASK_VX_IGNORE | mav.POSITION_TARGET_TYPEMASK_VY_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_VZ_IGNORE | mav.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_AY_IGNORE | mav.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+)
+#: The same with yaw ignored too: position only (= 3576).
+POSITION_ONLY_MASK = POSITION_YAW_MASK | mav.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+#: SET_ATTITUDE_TARGET type_mask: attitude used; body rates and throttle ignored (= 71).
+ATTITUDE_ONLY_MASK = (
+    mav.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE | mav.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+    | mav.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE | mav.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
+)
+#: HEARTBEAT.mavlink_version: 3 for every MAVLink since 1.0 (the spec fixes the value; pymavlink has no enum).
+HEARTBEAT_MAVLINK_VERSION = 3
 
 
 @dataclass
@@ -109,7 +125,8 @@ class GroundStationScript:
         self.at(t_s, act)
 
     def gcs_heartbeat(self):
-        return mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
+        return mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_UNINIT,
+                                             HEARTBEAT_MAVLINK_VERSION)
 
     # -- each period
     def _on_period(self, plant) -> None:

@@ -12,10 +12,12 @@ import math
 from hexlink.config import AxisGains
 from hexlink.core.control import ControlParams
 from hexlink.core.frames import DOF_NAMES
+from hexlink.link.codec import dialect as mav
 
 AXES = ("X", "Y", "Z", "PITCH", "ROLL", "YAW")  # DOF order
 GAINS = {"KP": "kp", "KI": "ki", "KD": "kd"}
-MAV_PARAM_TYPE_REAL32 = 9
+#: The one parameter type the table holds and accepts (MAV_PARAM_TYPE enum, = 9).
+MAV_PARAM_TYPE_REAL32 = mav.MAV_PARAM_TYPE_REAL32
 
 #: All parameter names, in index order.
 NAMES: tuple[str, ...] = tuple(f"{a}_{g}" for a in AXES for g in GAINS)
