@@ -191,6 +191,19 @@ def test_bad_odometry_is_rejected_counted_and_still_answered(bad):
     assert len(_motors(rig)) == 6, "answered all the same (PX4 in lockstep waits for it)"
 
 
+def test_tick_time_counts_from_the_first_sample_and_a_restart_starts_again():
+    rig = Rig()
+    rig.t_us = 1_797_350_266_058_191  # the agent's Unix time in µs (PX4's timesync on)
+    rig.odometry()
+    t_first = rig.session.feedback.time_s
+    rig.odometry()
+    assert rig.session.feedback.time_s - t_first == pytest.approx(PERIOD_US / 1e6)
+    assert t_first < 1.0, "small enough for MAVLink's uint32 time_boot_ms"
+    rig.t_us = 5_000_000  # PX4 restarted: its clock from 5 s
+    rig.odometry()
+    assert rig.session.counters.extra["px4_clock_restart"] == 1 and rig.session.counters.ticks == 3
+
+
 def test_repeated_or_older_sample_is_stale():
     rig = Rig()
     rig.odometry()
@@ -214,9 +227,10 @@ def test_arm_goes_offboard_then_arms_and_only_then_commands_motors():
     assert c.source_system == rig.cfg.link.system_id and c.source_component == rig.cfg.link.component_id
     assert not rig.acks(), "the ground station waits"
     rig.ack(VC.VEHICLE_CMD_DO_SET_MODE)
-    assert [(c.command, c.param1) for c in rig.commands()[1:]] == [(400, 1.0)], "then arm"
+    assert len(rig.commands()) == 1, "accepted, but not in OFFBOARD yet"
     rig.nav = VS.NAVIGATION_STATE_OFFBOARD
     rig.status()
+    assert [(c.command, c.param1) for c in rig.commands()[1:]] == [(400, 1.0)], "in OFFBOARD: then arm"
     n_before = len(_motors(rig))
     rig.ack(VC.VEHICLE_CMD_COMPONENT_ARM_DISARM)
     assert rig.session.mode is Mode.DISARMED, "PX4 acknowledged, but its status does not say armed yet"
@@ -233,6 +247,20 @@ def test_arm_goes_offboard_then_arms_and_only_then_commands_motors():
     idle = model.omega_min_rad_s / model.omega_max_rad_s
     assert m[:6] == pytest.approx([idle] * 6, rel=1e-6), "IDLE: Ω_min / Ω_max on rotors 1..6"
     assert all(math.isnan(x) for x in m[6:]), "rotors 7..12 unused: NaN"
+
+
+def test_a_lost_offboard_ack_does_not_stop_the_arm():
+    rig = Rig()
+    rig.odometry()
+    rig.status()
+    rig.arm_command()
+    rig.nav = VS.NAVIGATION_STATE_OFFBOARD  # PX4 switched; its ack never arrived
+    rig.status()
+    assert [c.command for c in rig.commands()] == [176, 400]
+    rig.ack(VC.VEHICLE_CMD_COMPONENT_ARM_DISARM)
+    rig.armed = True
+    rig.status()
+    assert rig.session.mode is Mode.IDLE and len(rig.commands()) == 2
 
 
 def test_refused_offboard_refuses_the_arm():

@@ -28,7 +28,8 @@ session → PX4 (``/fmu/in/...``)                 when
 ``vehicle_command`` DO_SET_MODE (1, 6)          on a forwarded arm, if PX4 is not in OFFBOARD yet
                                                 (param1 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, param2 6 =
                                                 PX4_CUSTOM_MAIN_MODE_OFFBOARD)
-``vehicle_command`` COMPONENT_ARM_DISARM        after OFFBOARD is acknowledged; and on a disarm
+``vehicle_command`` COMPONENT_ARM_DISARM        once PX4 is in OFFBOARD (its ack, or vehicle_status
+                                                showing it); and on a disarm
 ==============================================  =====================================================
 
 For the session "armed" means PX4's ``arming_state`` is ARMED *and* its ``nav_state`` is
@@ -38,7 +39,10 @@ autopilot-disarmed path ("autopilot disarmed"), with a log line saying which of 
 Odometry (``msg/versioned/VehicleOdometry.msg``): ``pose_frame`` must be NED (FRD has an
 arbitrary heading offset: rejected); velocity in NED or body FRD (rotated to NED with ``q``);
 ``q`` is w, x, y, z body → NED; ``angular_velocity`` body FRD, rad/s; ``timestamp_sample`` µs of
-PX4's clock (the tick's time). NaN fields (PX4's "invalid") go to the session, which rejects
+PX4's clock — or of the agent's Unix clock when PX4's timesync is on (UXRCE_DDS_SYNCT, the
+default) — is the tick's time, counted from the first sample (a jump back of more than 1 s is a
+restarted PX4: the count starts again). Outgoing timestamps are the newest PX4 timestamp
+received, in the same clock (PX4's client maps them back). NaN fields (PX4's "invalid") go to the session, which rejects
 and counts them; a sample not newer than the last one, or older than ``max_odometry_age_s``
 when PX4 published it, is rejected here (``px4_odometry_stale``). A rejected sample is still
 answered with the last motor command (PX4 in lockstep waits for it). Silence is the session's
@@ -83,6 +87,9 @@ CUSTOM_MODE_ENABLED = 1.0
 PX4_CUSTOM_MAIN_MODE_OFFBOARD = 6.0
 NAN = float("nan")
 N_MOTORS = 6
+#: an odometry sample this much older than the last one is PX4 restarted, not a stale sample (µs)
+CLOCK_RESTART_US = 1_000_000
+_COMMAND_NAMES = {176: "DO_SET_MODE", 400: "COMPONENT_ARM_DISARM"}
 
 _NAV_NAMES = {v: k.removeprefix("NAVIGATION_STATE_") for k, v in vars(VS).items()
               if k.startswith("NAVIGATION_STATE_") and isinstance(v, int)}
@@ -150,10 +157,14 @@ class Px4Backend:
         self.nav_state: int | None = None
         self.px4_time_us = 0  #: PX4's clock: the newest timestamp it sent
         self.last_sample_us: int | None = None
+        #: PX4's time of the session's t = 0 (µs): with timesync (UXRCE_DDS_SYNCT) PX4's
+        #: timestamps are the agent's Unix time, too large for MAVLink's time_boot_ms
+        self.origin_us: int | None = None
         self.last_offboard_us: int | None = None
         self.arm_step: str | None = None  # None, "mode" (waiting for OFFBOARD's ack), "arm"
         self.last_controls = [NAN] * 12
         self.latency = LatencyStats()
+        self.age = LatencyStats()  #: odometry timestamp − timestamp_sample, µs of PX4's time
         self._t_taken: float | None = None
         self.sent = {MOTORS: 0, OFFBOARD: 0, COMMAND: 0}
         self.withheld_not_offboard = 0  #: ticks answered without ActuatorMotors: PX4 not in OFFBOARD
@@ -184,6 +195,12 @@ class Px4Backend:
             why = "px4_odometry_frame"
         elif o.velocity_frame not in (VO.VELOCITY_FRAME_NED, VO.VELOCITY_FRAME_BODY_FRD):
             why = "px4_odometry_frame"
+        elif self.last_sample_us is not None and o.timestamp_sample + CLOCK_RESTART_US < self.last_sample_us:
+            log.warning("PX4's clock went back %.1f s (a restarted PX4): the tick clock starts again",
+                        (self.last_sample_us - o.timestamp_sample) / 1e6)
+            self._count("px4_clock_restart")
+            self.origin_us = None
+            self.last_sample_us = None
         elif self.last_sample_us is not None and o.timestamp_sample <= self.last_sample_us:
             why = "px4_odometry_stale"
         elif o.timestamp - o.timestamp_sample > self.max_odometry_age_us:
@@ -196,11 +213,14 @@ class Px4Backend:
             self._publish_motors(self.last_controls, int(o.timestamp_sample))  # answer it: lockstep waits
             return
         self.last_sample_us = int(o.timestamp_sample)
+        self.age.add(float(o.timestamp - o.timestamp_sample))
+        if self.origin_us is None:
+            self.origin_us = self.last_sample_us - 1000  # the first tick at t = 1 ms
         q = tuple(float(c) for c in o.q)
         vel = tuple(float(c) for c in o.velocity)
         if o.velocity_frame == VO.VELOCITY_FRAME_BODY_FRD:
             vel = rotate_body_to_ned(q, vel)
-        self.session.feedback_sample(int(o.timestamp_sample) // 1000, tuple(float(c) for c in o.position), vel, q,
+        self.session.feedback_sample((self.last_sample_us - self.origin_us) // 1000, tuple(float(c) for c in o.position), vel, q,
                                      tuple(float(c) for c in o.angular_velocity), now_s)
 
     @property
@@ -224,6 +244,9 @@ class Px4Backend:
             else:
                 log.warning("PX4 nav_state left OFFBOARD (now %s, failsafe %s): stop commanding",
                             nav_state_name(self.nav_state), bool(s.failsafe))
+        if self.arm_step == "mode" and self.nav_state == VS.NAVIGATION_STATE_OFFBOARD:
+            self.arm_step = "arm"  # in OFFBOARD: arm, whether or not DO_SET_MODE's ack came through
+            self._command(VC.VEHICLE_CMD_COMPONENT_ARM_DISARM, 1.0)
         self.session.autopilot_state(now_s, self.offboard_armed)
         if self.arm_step == "arm" and self.offboard_armed and self.session.pending_arm is None:
             self.arm_step = None
@@ -239,8 +262,10 @@ class Px4Backend:
                 self.arm_step = None
                 self.session.autopilot_arm_result(int(a.result), now_s)
                 return
-            self.arm_step = "arm"
-            self._command(VC.VEHICLE_CMD_COMPONENT_ARM_DISARM, 1.0)
+            if self.nav_state == VS.NAVIGATION_STATE_OFFBOARD:
+                self.arm_step = "arm"
+                self._command(VC.VEHICLE_CMD_COMPONENT_ARM_DISARM, 1.0)
+            # else: accepted; the arm follows when vehicle_status shows OFFBOARD
         elif a.command == VC.VEHICLE_CMD_COMPONENT_ARM_DISARM:
             if a.result != msgs.VehicleCommandAck.VEHICLE_CMD_RESULT_ACCEPTED:
                 log.warning("PX4 answered arm/disarm with result %d", a.result)
@@ -297,7 +322,8 @@ class Px4Backend:
             self.latency.add((self.clock() - self._t_taken) * 1e6)
 
     def _command(self, command: int, p1: float = 0.0, p2: float = 0.0) -> None:
-        log.info("PX4 command %d (%g, %g)", command, p1, p2)
+        # one template per command: the daemon's log limiter keys on the template
+        log.info("PX4 VehicleCommand " + _COMMAND_NAMES.get(command, str(command)) + " (%g, %g)", p1, p2)
         self.bus.publish(COMMAND, msgs.VehicleCommand(
             timestamp=self.px4_time_us, param1=p1, param2=p2, param3=0.0, param4=0.0, param5=0.0, param6=0.0,
             param7=0.0, command=command, target_system=self.target_system_id, target_component=1,
@@ -310,6 +336,7 @@ class Px4Backend:
         out = {"px4_actuator_motors": self.sent[MOTORS], "px4_offboard_control_mode": self.sent[OFFBOARD],
                "px4_vehicle_command": self.sent[COMMAND], "px4_motors_not_offboard": self.withheld_not_offboard}
         out.update({f"px4_latency_us_{k}": v for k, v in self.latency.summary().items()})
+        out.update({f"px4_odometry_age_us_{k}": v for k, v in self.age.summary().items() if k != "n"})
         return out
 
 
