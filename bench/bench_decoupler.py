@@ -1,10 +1,11 @@
 """Benchmark of the decoupler tick (modules 107–110) and of its saturation policies.
 
-Run from the repository root:  /tmp/venv/bin/python bench/bench_decoupler.py [--n N] [--config FILE]
+Run from the repository root:  python bench/bench_decoupler.py [--n N] [--config FILE]
 
 Prints, per airframe:
 1. per-tick wall time (median, p99, µs) of ``decoupler_step`` with demands inside and outside
-   the attainable set, for clip and prioritized, beside ``numpy.linalg.solve(Map, U)`` on the
+   the attainable set, for each saturation policy of :mod:`hexlink.core.saturation` (clip,
+   prioritized, airmode), beside ``numpy.linalg.solve(Map, U)`` on the
    same demands and a box-constrained QP with daqp (optional: skipped with a message if missing):
    minimize ‖W (Map Ω² − U)‖² subject to Ω²_min ≤ Ω² ≤ Ω²_max;
 2. the wrench error under saturation over random demands outside the attainable set, rows
