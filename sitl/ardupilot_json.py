@@ -46,7 +46,11 @@ rates as on the MAVLink face; the specific force carries none.
 
 Specific force comes from the plant's own derivative at the reported state (rotor force plus
 drag over mass, i.e. dv/dt − g), not from differences of velocities; resting on the ground it
-is exactly R(q)ᵀ·(0, 0, −g) — (0, 0, −g) since the ground holds the vehicle level.
+is exactly R(q)ᵀ·(0, 0, −g) — (0, 0, −g) since the ground holds the vehicle level. One
+exception: in the frame where the vehicle touches down the ground removes the downward velocity
+at once (an impulse no derivative holds), and the face reports that frame's mean acceleration
+``Δv/Δt − g`` instead (counted in ``JsonStats.touchdowns``), so ArduPilot's EKF, which integrates
+the IMU, sees the vehicle stop.
 """
 
 from __future__ import annotations
@@ -191,6 +195,7 @@ class JsonStats:
     bad_frame_rate: int = 0
     missing_channels: int = 0  #: packets that lacked a configured rotor channel (those rotors: 0)
     nonfinite_state: int = 0  #: states that could not be encoded (no answer)
+    touchdowns: int = 0  #: frames in which the vehicle touched down (specific force = the frame's Δv/Δt − g)
     rate_changes: int = 0  #: frame_rate differed from the previous packet's
     frame_rate_hz: int = 0  #: the latest packet's frame_rate
     channels: int = 0  #: PWM channels in the latest packet (16 or 32)
@@ -286,11 +291,22 @@ class ArduPilotJsonSim:
         self._last_count = None
         self.last_reply = None
 
-    def _answer(self) -> bytes | None:
+    def _answer(self, before: State | None = None, frame_s: float = 0.0) -> bytes | None:
         plant = self.plant
         fb = plant.feedback()
         wind = tuple(w + g for w, g in zip(plant.wind_ned_m_s, plant.gust_ned_m_s))
-        accel = specific_force_frd(plant.state, plant.omega, plant.params, wind)
+        s = plant.state
+        if before is not None and frame_s > 0.0 and plant.params.ground and before[physics.IZ] < 0.0 and s[physics.IZ] == 0.0:
+            # touchdown in this frame: the ground took the downward velocity at once (inelastic,
+            # sitl.physics.step), an impulse the state's derivative does not contain. Report the
+            # frame's mean acceleration Δv/Δt instead, so an estimator integrating the IMU sees
+            # the stop (otherwise ArduPilot's EKF keeps the descent speed and believes the
+            # vehicle sinks below the ground while it rests on it).
+            a = tuple((s[physics.IVX + k] - before[physics.IVX + k]) / frame_s for k in range(3))
+            accel = physics.ned_to_body(s[physics.IQW : physics.IQZ + 1], (a[0], a[1], a[2] - plant.params.gravity_m_s2))
+            self.stats.touchdowns += 1
+        else:
+            accel = specific_force_frd(s, plant.omega, plant.params, wind)
         try:
             return encode_sensor_json(self.t_s, fb.rate_frd_rad_s, accel, fb.position_ned_m, fb.quat_wxyz, fb.velocity_ned_m_s)
         except ValueError:
@@ -349,11 +365,12 @@ class ArduPilotJsonSim:
             st.missing_channels += 1
             self._warn("channels", "a configured rotor channel is beyond the packet's %d channels: that rotor gets 0", len(pkt.pwm_us))
         self.plant.set_command(cmd)
+        before = self.plant.state
         self.plant.step(self._substeps)
         self._t += Fraction(1, pkt.frame_rate_hz)
         self._last_count = pkt.frame_count
         st.frames += 1
-        self.last_reply = self._answer()
+        self.last_reply = self._answer(before, 1.0 / pkt.frame_rate_hz)
         if self.observer is not None:
             self.observer(self)
         return self.last_reply

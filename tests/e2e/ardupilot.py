@@ -483,9 +483,12 @@ class ChainFlight:
                 self._next_trace_s = t + 1.0
                 self._gcs_send(self.script.gcs_heartbeat())
             return
-        if t - self.t0_s >= self._next_trace_s - 1e-9:
+        # rounded to the ns: physics time is k/frame_rate exactly, t − t0 in floats is not, and a
+        # sample at 28.999999999999993 would carry the setpoint commanded at 29 into the window before
+        t_mission = round(t - self.t0_s, 9)
+        if t_mission >= self._next_trace_s - 1e-9:
             self._next_trace_s += self.trace_period_s
-            self.script._on_period(_PlantAtMissionTime(t - self.t0_s, sim.plant))
+            self.script._on_period(_PlantAtMissionTime(t_mission, sim.plant))
 
     def _ap_heartbeat(self) -> None:
         while not self._stop.is_set():
@@ -573,7 +576,7 @@ class ChainFlight:
         self.t0_s = self.sim.t_s
 
     def mission_t_s(self) -> float:
-        return -math.inf if self.t0_s is None else self.sim.t_s - self.t0_s
+        return -math.inf if self.t0_s is None else round(self.sim.t_s - self.t0_s, 9)
 
     def run_until(self, t_s: float) -> None:
         """Wait until mission time ``t_s`` (physics runs at ArduPilot's pace)."""

@@ -1,0 +1,320 @@
+"""The whole chain in ArduCopter SITL: ground station → hexlink daemon → ArduPilot (the Lua
+bridge) → Motor1..6 PWM → hexlink's physics → ArduPilot's EKF → feedback → daemon (issue 11 §2),
+and ArduPilot's own LAND on the exported 6DoF frame when the daemon dies (§3).
+
+Everything is real except the physics: ``arducopter`` from ``$HEXLINK_ARDUPILOT_SITL`` with
+``--model JSON:127.0.0.1`` and ``fc/ardupilot/hexlink-sitl.parm``; the daemon is ``python -m
+hexlink.cli run --vehicle tcp:127.0.0.1:5760+10n --gcs udpout:127.0.0.1:P`` as a user runs it;
+the physics is :mod:`sitl.ardupilot_json` (the same plant as the bundled simulator) in this
+process, so the metrics are computed from the *true* state, not from ArduPilot's estimate the
+daemon flies on. The ground station is :class:`sitl.script.GroundStationScript` over UDP flying
+:func:`sitl.demo.script` (the standard mission) on the physics clock, which ArduPilot drives in
+lockstep (``--speedup`` :data:`SPEEDUP`). See :class:`e2e.ardupilot.ChainFlight`.
+
+Thresholds are tests/integration/test_flight.py's; where the chain cannot meet one, the limit
+here is relaxed to what was measured plus margin, and the comment at it says why (ArduPilot's
+estimator, not the 250 Hz feedback — that arrives in full, see test_feedback_rate).
+
+Measured and printed (``-s``): per step settling/overshoot/coupling, the tilted hover, the
+feedback rate the daemon reports ("feedback N Hz (asked M)"), the wall time; for the fallback
+tilt, climb, touchdown speed and time to disarm.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+
+from e2e.ardupilot import BRIDGE, COPTER_GUIDED, ROOT, ChainFlight, mav
+from hexlink.core.frames import DOF_INDEX
+from hexlink.core.metrics import StepMetrics
+from sitl import demo
+
+CONFIG = ROOT / "config" / "patent-hex.toml"
+#: ArduPilot's --speedup. Physics and ArduPilot's clock run this much faster than the wall, but
+#: the daemon answers in wall time, so every ms it takes (and every scheduling stall on a loaded
+#: machine) is SPEEDUP ms of ArduPilot's time. 1 flies the chain as it runs on a vehicle
+#: (measured: ~40 s boot to GPS, 66 s mission); 2 halves that and flies the same, but a 60 ms
+#: stall of the daemon on a loaded 2-core machine then already trips the bridge's 100 ms timeout
+#: (seen once). HEXLINK_CHAIN_SPEEDUP overrides it.
+SPEEDUP = float(os.environ.get("HEXLINK_CHAIN_SPEEDUP", "1"))
+#: wall budget for a whole flight, boot included (the test must end < 6 min on a loaded machine)
+WALL_BUDGET_S = 240.0
+#: wall time to wait for ArduPilot's EKF origin and GPS use (measured 20 s and 41 s at speedup 1)
+EKF_TIMEOUT_WALL_S = 150.0
+#: The bridge's HXL_TIMEOUT_MS in these tests (its default is 100): the daemon shares two loaded
+#: cores with ArduPilot, the physics and other jobs, and a scheduling stall there is not a link
+#: loss. 250 ms still ends the fallback flight's hover 0.25 s after the kill.
+HXL_TIMEOUT_MS = 250
+# --- the integration test's thresholds (tests/integration/test_flight.py) -----------------------
+SETTLE_LIMIT_S = {"x": 4.0, "y": 4.0, "z": 4.0, "pitch": 1.5, "roll": 1.5, "yaw": 2.5}
+COUPLING_M, COUPLING_RAD = 0.02, math.radians(0.5)
+OVERSHOOT = 0.10
+TILTED_HOVER_M = 0.05
+
+# --- relaxed, each with its reason -------------------------------------------------------------
+# The feedback itself is not the cause: it arrives at the 250 Hz asked (test_feedback_rate...).
+# What differs from the bundled simulator is that the daemon flies on ArduPilot's *estimate*
+# (EKF3 fusing SITL's GPS, baro, compass and the IMU this physics sends), and the metrics here
+# are computed from the *true* state. The daemon holds the estimate on the setpoint; the truth
+# sits wherever the estimate is off.
+#: Translation coupling: EKF3's horizontal position follows SITL's GPS and wanders 1–3 cm from
+#: the truth (measured from the tick log against the physics: |x̂ − x| up to 3.2 cm); the
+#: bundled simulator's exact feedback keeps < 2 cm. Measured in the chain: up to 2.9 cm.
+CHAIN_COUPLING_M = 0.05
+#: Rotation coupling: the attitude estimate is off by 0.1–0.2° in roll/pitch and up to ~0.7° in
+#: yaw (compass-fused heading, measured rms 0.7°); the daemon holds the estimate, so the true yaw
+#: sits that far from the setpoint. Measured in the chain: up to 0.73°.
+CHAIN_COUPLING_RAD = math.radians(1.0)
+#: Position settling into the 2 % band (2 cm for a 1 m step): the estimate settles as in the
+#: bundled flight, but the truth carries the GPS error above and may enter a 2 cm band late
+#: (measured x +1 m: 4.7 s). Position steps are judged in a band as wide as that estimator
+#: error — 2 % of the step or CHAIN_BAND_M, the larger — with the same time limits.
+CHAIN_BAND_M = 0.05
+
+
+@dataclass
+class ChainResult:
+    t: np.ndarray
+    pose: np.ndarray
+    sp: np.ndarray
+    metrics: dict[str, StepMetrics]
+    wide: dict[str, StepMetrics]  # position steps in the CHAIN_BAND_M band
+    texts: list[str]
+    ap_texts: list[str]
+    feedback_rates_hz: list[float]
+    wall_s: float
+    boot_wall_s: float
+    mission_wall_s: float
+    json_stats: object
+    hxl_fps: list[float] = field(default_factory=list)
+    workdir: object = None
+    t0_s: float = 0.0  # physics time of mission t = 0
+
+
+def _evaluate_wide(t, pose, sp) -> dict[str, StepMetrics]:
+    from hexlink.core.metrics import step_metrics
+
+    out = {}
+    for seg in demo.STEPS:
+        if seg.dof not in ("x", "y", "z"):
+            continue
+        sel = (t >= seg.t_start - 1e-9) & (t < seg.t_end)
+        target = sp[sel][-1, DOF_INDEX[seg.dof]]
+        step = abs(target - seg.start_value)
+        band = max(0.02, CHAIN_BAND_M / step)
+        out[seg.name] = step_metrics(t[sel], pose[sel], sp[sel], DOF_INDEX[seg.dof], seg.t_start, seg.start_value, band)
+    return out
+
+
+def _feedback_rates(texts: list[str]) -> list[float]:
+    out = []
+    for s in texts:
+        if s.startswith("feedback ") and "Hz (asked" in s:
+            out.append(float(s.split()[1]))
+    return out
+
+
+def boot_and_arm(c: ChainFlight) -> None:
+    """Wait until ArduPilot's EKF uses GPS (GUIDED needs a position), GUIDED, arm through the daemon."""
+    c.wait_ap_text("EKF3 IMU0 origin set", EKF_TIMEOUT_WALL_S)
+    c.wait_ap_text("is using GPS", EKF_TIMEOUT_WALL_S)
+    # GUIDED: it arms from a ground station with no RC and zero pilot throttle, never takes the
+    # throttle from RC, and is the mode LAND can be entered from (hexlink-sitl.parm says why).
+    assert c.set_param("HXL_TIMEOUT_MS", HXL_TIMEOUT_MS) == HXL_TIMEOUT_MS
+    c.set_mode(COPTER_GUIDED)
+    c.arm_through_daemon()
+
+
+@pytest.fixture(scope="module")
+def chain(ardupilot_binary, tmp_path_factory) -> ChainResult:
+    t_start = time.monotonic()
+    workdir = tmp_path_factory.mktemp("chain")
+    with ChainFlight(workdir, CONFIG, binary=ardupilot_binary, speedup=SPEEDUP, wall_timeout_s=WALL_BUDGET_S,
+                     overrides={"logging": {"tick_log_path": str(workdir / "ticks.csv")}}) as c:
+        boot_and_arm(c)
+        t_mission = time.monotonic()
+        c.start_mission()
+        demo.script(c.script)  # its arm at 0.5 s finds the daemon armed already: ACCEPTED, no change
+        c.run_until(demo.END_S)
+        time.sleep(0.5)
+        t_end = time.monotonic()
+    # the physics thread has stopped: the trace is complete and consistent
+    t, pose, sp, _ = c.script.trace.arrays()
+    fps = [r.msg.value for r in c.ap.of_type("NAMED_VALUE_FLOAT") if r.msg.name == "HXL_FPS"]
+    texts = c.gcs_texts()
+    print(f"\nchain flight: workdir {workdir} (daemon.log, ticks.csv = the daemon's view, arducopter.log)")
+    return ChainResult(
+        t, pose, sp, {s.name: m for s, m in zip(demo.STEPS, demo.evaluate(t, pose, sp))}, _evaluate_wide(t, pose, sp),
+        texts, c.ap.texts(), _feedback_rates(texts), time.monotonic() - t_start, t_mission - t_start, t_end - t_mission,
+        c.sim.stats, fps, workdir, c.t0_s,
+    )
+
+
+def estimator_error(chain: ChainResult) -> dict[str, tuple[float, float]]:
+    """ArduPilot's estimate (the daemon's tick log: what it flew on) against the true state, per
+    DOF over the flight (mission 2..55 s): (rms, max) in m or rad. Tick time is ArduPilot's
+    time_boot_ms, which in JSON lockstep is physics time (checked: the z error is smallest at
+    zero offset)."""
+    from hexlink.core.frames import DOF_NAMES
+    from hexlink.service.ticklog import read_tick_log
+
+    cols = read_tick_log(chain.workdir / "ticks.csv").columns
+    ts = cols["t_s"] - chain.t0_s
+    sel = (ts > 2.0) & (ts < 55.0)
+    out = {}
+    for j, d in enumerate(DOF_NAMES):
+        est = cols[f"{d}_{'m' if j < 3 else 'rad'}"][sel]
+        true = np.interp(ts[sel], chain.t, chain.pose[:, j])
+        e = est - true
+        if d == "yaw":
+            e = (e + math.pi) % (2 * math.pi) - math.pi
+        out[d] = (float(np.sqrt(np.mean(e * e))), float(np.max(np.abs(e))))
+    return out
+
+
+def test_report(chain):
+    """Print what was measured (always passes once the flight flew; the other tests judge)."""
+    print(f"\nArduPilot chain (speedup {SPEEDUP:g}): wall {chain.wall_s:.1f} s (boot to armed {chain.boot_wall_s:.1f} s, "
+          f"mission {demo.END_S:.0f} s physics in {chain.mission_wall_s:.1f} s)")
+    for seg in demo.STEPS:
+        line = f"  {seg.name:11} {chain.metrics[seg.name].row()}"
+        if seg.name in chain.wide:
+            line += f"  | settle in ±{CHAIN_BAND_M * 100:.0f} cm {chain.wide[seg.name].settling_s:5.2f} s"
+        print(line)
+    for seg in demo.STEPS:
+        m = chain.metrics[seg.name]
+        print(f"    {seg.name:11} coupling: " + ", ".join(
+            f"{d} {v * 100:.2f} cm" if d in ("x", "y", "z") else f"{d} {math.degrees(v):.2f}°" for d, v in m.coupling.items()))
+    try:
+        err = estimator_error(chain)
+        print("  ArduPilot's estimate vs the truth (rms / max): " + ", ".join(
+            f"{d} {100 * r:.1f}/{100 * mx:.1f} cm" if d in ("x", "y", "z") else f"{d} {math.degrees(r):.2f}/{math.degrees(mx):.2f}°"
+            for d, (r, mx) in err.items()))
+    except Exception as e:  # the report must not hide the flight's numbers
+        print(f"  (estimator error not computed: {e!r})")
+    print(f"  tilted hover: position held within {100 * demo.tilted_hover_position_error(chain.t, chain.pose):.2f} cm")
+    print(f"  feedback through ArduPilot: {chain.feedback_rates_hz} Hz (asked 250); bridge HXL_FPS "
+          f"median {np.median(chain.hxl_fps) if chain.hxl_fps else float('nan'):.0f}; JSON face {chain.json_stats}")
+    print("  daemon said:", "; ".join(chain.texts))
+    assert len(chain.t) > 0
+
+
+def test_feedback_rate_through_ardupilot(chain):
+    """The daemon asked for 250 Hz with SET_MESSAGE_INTERVAL and reports what arrives."""
+    assert chain.feedback_rates_hz, f"no 'feedback N Hz' STATUSTEXT from the daemon: {chain.texts}"
+    assert min(chain.feedback_rates_hz) > 0.9 * 250, f"feedback rates {chain.feedback_rates_hz} Hz (asked 250)"
+
+
+def test_take_off_to_two_metres(chain):
+    m = chain.metrics["take-off"]
+    assert m.overshoot < OVERSHOOT, f"take-off overshoot {m.overshoot:.1%}"
+    assert chain.wide["take-off"].settling_s <= SETTLE_LIMIT_S["z"], f"take-off settled (±{CHAIN_BAND_M} m) in {chain.wide['take-off'].settling_s:.2f} s"
+    assert abs(m.final_error) < 0.02, f"take-off ends {m.final_error:+.3f} m off"
+
+
+@pytest.mark.parametrize("step", [s.name for s in demo.STEPS[1:]])
+def test_step_is_fast_and_decoupled(chain, step):
+    m = chain.metrics[step]
+    assert m.overshoot < OVERSHOOT, f"{step}: overshoot {m.overshoot:.1%}"
+    settle = chain.wide[step].settling_s if step in chain.wide else m.settling_s
+    assert settle <= SETTLE_LIMIT_S[m.dof], f"{step}: settled in {settle:.2f} s"
+    for other, dev in m.coupling.items():
+        limit = CHAIN_COUPLING_M if other in ("x", "y", "z") else CHAIN_COUPLING_RAD
+        assert dev <= limit, f"{step}: {other} moved {dev:.4f} (limit {limit:.4f})"
+
+
+def test_tilted_hover_holds_position(chain):
+    err = demo.tilted_hover_position_error(chain.t, chain.pose)
+    assert err < TILTED_HOVER_M, f"position error {100 * err:.2f} cm during tilted hover"
+    at = lambda ts: chain.pose[np.argmin(np.abs(chain.t - ts))]  # noqa: E731
+    # the vehicle really tilted: the integration test's 0.2° on the true attitude
+    assert abs(math.degrees(at(38.5)[DOF_INDEX["pitch"]]) - 10.0) < 0.2, "not at 10° pitch during tilted hover"
+    assert abs(math.degrees(at(44.5)[DOF_INDEX["roll"]]) - 8.0) < 0.2, "not at 8° roll during tilted hover"
+
+
+def test_lands_and_disarms_ardupilot_too(chain):
+    assert chain.pose[-1][2] == pytest.approx(0.0, abs=1e-6), "should end resting on the ground"
+    assert "FLYING->IDLE: landed" in chain.texts, chain.texts
+    assert "IDLE->DISARMED: disarm command" in chain.texts, chain.texts
+    assert "Disarming motors" in chain.ap_texts, f"ArduPilot did not disarm with the daemon: {chain.ap_texts[-8:]}"
+    assert not any(t.startswith("hexlink: no frame") for t in chain.ap_texts), \
+        f"the bridge timed out during the flight: {chain.ap_texts}"
+
+
+# ------------------------------------------------------------------------------------------------
+# §3: the daemon dies in a hover at 2 m; ArduPilot lands the exported 6DoF frame itself
+# ------------------------------------------------------------------------------------------------
+HOVER_M = 2.0
+HXL_ACTION_LAND = 2
+MAX_TILT_DEG = 30.0
+MAX_TOUCHDOWN_M_S = 1.0
+
+
+def test_daemon_killed_in_hover_ardupilot_lands(ardupilot_binary, tmp_path):
+    import tomllib
+
+    from hexlink.config import config_from_dict
+    from hexlink.tools.ardupilot_frame import export_frame
+
+    t_start = time.monotonic()
+    frame = tmp_path / "hexlink-frame.lua"  # what `hexlink export ardupilot-frame` writes
+    frame.write_text(export_frame(config_from_dict(tomllib.loads(CONFIG.read_text())), source=str(CONFIG)))
+    with ChainFlight(tmp_path, CONFIG, binary=ardupilot_binary, speedup=SPEEDUP, scripts=(BRIDGE, frame),
+                     extra_params={"FRAME_CLASS": 16}, wall_timeout_s=WALL_BUDGET_S) as c:
+        c.wait_ap_text("EKF3 IMU0 origin set", EKF_TIMEOUT_WALL_S)
+        c.wait_ap_text("is using GPS", EKF_TIMEOUT_WALL_S)
+        # script parameters: not reachable from --defaults, so over MAVLink (as a GCS would)
+        assert c.set_param("HXL_ACTION", HXL_ACTION_LAND) == HXL_ACTION_LAND
+        assert c.set_param("HXL_TIMEOUT_MS", HXL_TIMEOUT_MS) == HXL_TIMEOUT_MS
+        c.set_mode(COPTER_GUIDED)
+        c.arm_through_daemon()
+        c.start_mission()
+        c.script.goto(0.5, 0.0, 0.0, -HOVER_M)
+        # ArduPilot's own take-off to the same height, at the same time: without it ArduPilot's
+        # land detector says "landed" all flight (its throttle stays at zero while hexlink's PWM
+        # flies) and LAND disarms at once -- measured: disarm 0.11 s after the hand-over and a
+        # free fall onto the ground at 6.1 m/s. With it, ArduPilot believes it is flying.
+        assert c.ap_command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, HOVER_M) == mav.MAV_RESULT_ACCEPTED
+        c.run_until(8.0)
+        z_hover = -c.sim.plant.state[2]
+        c.record_samples()
+        t_kill = c.sim.t_s
+        since = time.monotonic()
+        c.kill_daemon()
+        land = c.ap.wait_for(lambda m: m.get_type() == "STATUSTEXT" and m.text.startswith("hexlink: no frame"), 10.0, since_s=since)
+        disarmed = c.ap.wait_for(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1
+                                 and not m.base_mode & 128, 90.0, since_s=since)
+        t_disarm = c.sim.t_s
+        time.sleep(0.5)
+        c.record_samples(False)
+        samples = list(c.samples)
+        ap_texts = c.ap.texts(since_s=since)
+        modes = [r.msg.custom_mode for r in c.ap.of_type("HEARTBEAT", since_s=since) if r.msg.get_srcComponent() == 1]
+    wall_s = time.monotonic() - t_start
+
+    assert land is not None and land.msg.text.endswith(": LAND"), f"the bridge's timeout text: {ap_texts}"
+    assert 9 in modes, f"ArduPilot never reported LAND mode after the hand-over: modes {sorted(set(modes))}"
+    assert disarmed is not None, f"ArduPilot did not land and disarm: {ap_texts}"
+    t = np.array([s[0] for s in samples])
+    z = np.array([s[1] for s in samples])
+    vz = np.array([s[2] for s in samples])
+    tilt = np.array([s[3] for s in samples])
+    ground = np.nonzero(z == 0.0)[0]
+    assert ground.size, "never touched the ground"
+    touch = int(ground[0])
+    v_touch = float(vz[touch - 1])
+    print(f"\nfallback (speedup {SPEEDUP:g}, FRAME_CLASS 16 exported frame, HXL_ACTION 2): hover at {z_hover:.2f} m; "
+          f"daemon killed at physics {t_kill:.2f} s; bridge: {land.msg.text!r}; touchdown after {t[touch] - t_kill:.2f} s "
+          f"at {v_touch:.2f} m/s; highest {-z.min():.2f} m (climb {-z.min() - z_hover:+.2f} m after the hand-over); "
+          f"fastest descent {vz.max():.2f} m/s; tilt ≤ {tilt.max():.2f}°; disarmed {t_disarm - t_kill:.1f} s after the kill; "
+          f"wall {wall_s:.1f} s; ArduPilot said: {ap_texts}")
+    assert abs(z_hover - HOVER_M) < 0.1, f"hexlink hovered at {z_hover:.2f} m"
+    assert tilt.max() < MAX_TILT_DEG, f"tilted {tilt.max():.1f}° during the fallback"
+    assert 0.0 < v_touch < MAX_TOUCHDOWN_M_S, f"touchdown at {v_touch:.2f} m/s"
+    assert np.all(z[touch:] == 0.0) or z[-1] == 0.0, "stays on the ground"
