@@ -168,7 +168,7 @@ class _TimingHooks:
     def frame_out(self, from_gcs: bool, data: bytes) -> None:
         pass
 
-    def tick(self, daemon, fb, out, dout) -> None:
+    def tick(self, session, fb, result) -> None:
         pass
 
     def loop(self, daemon) -> None:

@@ -71,6 +71,7 @@ from typing import Self
 from hexlink.config import Config, ScenarioConfig
 from hexlink.service.transport import Address, UdpLink
 from sitl import physics
+from sitl.physics import State
 from sitl.plant import Plant, StateCsvLog
 
 log = logging.getLogger(__name__)

@@ -55,7 +55,12 @@ from hexlink.link.setpoints import attitude_target, position_target
 
 log = logging.getLogger("hexlink.daemon")
 
+#: MAV_CMD_COMPONENT_ARM_DISARM param2 that forces a disarm in flight (MAVLink's value; no enum)
 FORCE_DISARM_MAGIC = 21196
+#: ACTUATOR_OUTPUT_STATUS.active: rotors 1..6 (bit i−1 for actuator i)
+ACTIVE_ROTORS_MASK = 0b111111
+#: HEARTBEAT.mavlink_version (MAVLink's own value; no enum)
+HEARTBEAT_MAVLINK_VERSION = 3
 RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 #: dt of a tick is clamped to this (s): a long gap must not kick the integrators.
 MAX_DT_S = 0.05
@@ -369,7 +374,7 @@ class DaemonSession:
     def _heartbeat(self) -> None:
         base_mode = mav.MAV_MODE_FLAG_SAFETY_ARMED if self.mode.armed else 0
         hb = mav.MAVLink_heartbeat_message(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID,
-                                           base_mode, 0, _STATUS[self.mode], 3)
+                                           base_mode, 0, _STATUS[self.mode], HEARTBEAT_MAVLINK_VERSION)
         self._send(GCS, hb)
         self._send(VEHICLE, hb)
 
@@ -614,7 +619,7 @@ class DaemonSession:
         if t_s - self.last_status_t_s >= 1.0 / self.settings.actuator_status_rate_hz - 1e-9:
             self.last_status_t_s = t_s
             self._send(GCS, mav.MAVLink_actuator_output_status_message(
-                t_ms * 1000, 0b111111, omega.tolist() + [0.0] * 26))
+                t_ms * 1000, ACTIVE_ROTORS_MASK, omega.tolist() + [0.0] * 26))
         if (self.mode is Mode.FLYING and self.last_result is not None
                 and t_s - self.last_hover_report_t_s >= HOVER_REPORT_PERIOD_S - 1e-9):
             self.last_hover_report_t_s = t_s
@@ -746,7 +751,7 @@ class DaemonSession:
 
     def _param_value(self, name: str, index: int) -> None:
         self._send(GCS, mav.MAVLink_param_value_message(
-            name.encode(), paramtable.get(self.control_params, name), paramtable.MAV_PARAM_TYPE_REAL32,
+            name.encode(), paramtable.get(self.control_params, name), mav.MAV_PARAM_TYPE_REAL32,
             len(paramtable.NAMES), index))
 
     # -- commands

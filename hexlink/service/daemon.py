@@ -18,6 +18,7 @@ import time
 from hexlink.config import Config, load_config
 from hexlink.config.build import control_params, decoupler
 from hexlink.link import signing
+from hexlink.link.codec import dialect as mav
 from hexlink.link.session import GCS, VEHICLE, DaemonSession, settings_from_config
 from hexlink.service.links import LinkSelector, open_link
 from hexlink.service.logs import RateLimiter
@@ -119,7 +120,7 @@ class Daemon:
         while self.stop_requested is None and not should_stop():
             self.poll(0.05)
         reason = self.stop_requested or "stop requested"
-        self.session.statustext(6, f"hexlink stopping: {reason}"[:50])  # MAV_SEVERITY_INFO
+        self.session.statustext(mav.MAV_SEVERITY_INFO, f"hexlink stopping: {reason}"[:50])
         self._flush()
         log.info("stopping: %s; counters %s", reason, self.counter_summary())
         return 0
