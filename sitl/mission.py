@@ -28,7 +28,7 @@ from hexlink.service.transport import UdpLink
 from sitl.script import GCS_COMPONENT, GCS_SYSTEM, GroundStationScript, Trace  # noqa: F401  (re-exported)
 
 #: An id no daemon supports (MAV_CMD_USER_5): its COMMAND_ACK (UNSUPPORTED) marks "all handled".
-SYNC_COMMAND = 31014
+SYNC_COMMAND = mav.MAV_CMD_USER_5  # 31014
 
 
 def free_udp_port() -> int:

@@ -74,7 +74,7 @@ Vec3 = tuple[float, float, float]
 DEFAULT_PORT = 4560
 SYSTEM_ID = 1
 COMPONENT_ID = 51  #: not the autopilot's 1: the physics is a peripheral of PX4's system
-MAV_MODE_FLAG_SAFETY_ARMED = 128
+MAV_MODE_FLAG_SAFETY_ARMED = dialect.MAV_MODE_FLAG_SAFETY_ARMED  # 128
 #: PX4's spherical earth for its local projection (CONSTANTS_RADIUS_OF_EARTH), m
 EARTH_RADIUS_M = 6371000.0
 #: HIL_SENSOR.fields_updated: accel xyz, gyro xyz, mag xyz (bits 0–8), abs_pressure (9),

@@ -22,7 +22,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2  # noqa: E402
 #: The generated dialect module: message classes and enums (``mavlink2.MAV_TYPE_GCS`` …).
 dialect = mavlink2
 
-MAV_COMP_ID_ONBOARD_COMPUTER = 191
+MAV_COMP_ID_ONBOARD_COMPUTER = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 
 #: Largest MAVLink 2 frame: 10 header + 255 payload + 2 CRC + 13 signature.
 MAX_FRAME_BYTES = 280

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from hexlink.core.frames import DOF_NAMES, quat_to_euler
+from hexlink.link.codec import dialect
 from hexlink.service.ticklog import TickLog, TickLogError, looks_like_tick_log, read_tick_log
 from hexlink.service.tlog import TlogError, looks_like_tlog, read_tlog
 
@@ -155,8 +156,8 @@ def _plot_tlog(records: list[tuple[int, Any]], out_dir: Path, omega_min: float |
         by.get("ATTITUDE_QUATERNION", []),
         lambda m: _pitch_roll_yaw(quat_to_euler(np.array([m.q1, m.q2, m.q3, m.q4]))),
     )
-    sp_pos = [(t, m) for t, m in by.get("SET_POSITION_TARGET_LOCAL_NED", []) if m.coordinate_frame == 1]
-    sp_att = [(t, m) for t, m in by.get("SET_ATTITUDE_TARGET", []) if not (m.type_mask & 128)]
+    sp_pos = [(t, m) for t, m in by.get("SET_POSITION_TARGET_LOCAL_NED", []) if m.coordinate_frame == dialect.MAV_FRAME_LOCAL_NED]
+    sp_att = [(t, m) for t, m in by.get("SET_ATTITUDE_TARGET", []) if not (m.type_mask & dialect.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE)]
     if len(pos_t) or len(att_t):
         sp = _setpoint_steps(sp_pos, sp_att)
         fig, axes = _figure(3, 2, "DOFs against their setpoints (tlog)")
@@ -219,7 +220,9 @@ def _setpoint_steps(sp_pos: list, sp_att: list) -> dict[str, list[tuple[float, f
     events = [(t, 0, m) for t, m in sp_pos] + [(t, 1, m) for t, m in sp_att]
     for t, kind, m in sorted(events, key=lambda e: e[0]):
         if kind == 0:
-            for bit, d, v in ((1, "x", m.x), (2, "y", m.y), (4, "z", m.z), (1024, "yaw", m.yaw)):
+            for bit, d, v in ((dialect.POSITION_TARGET_TYPEMASK_X_IGNORE, "x", m.x), (dialect.POSITION_TARGET_TYPEMASK_Y_IGNORE, "y", m.y),
+                             (dialect.POSITION_TARGET_TYPEMASK_Z_IGNORE, "z", m.z),
+                             (dialect.POSITION_TARGET_TYPEMASK_YAW_IGNORE, "yaw", m.yaw)):
                 if not (m.type_mask & bit):
                     out[d].append((t, v))
         else:
