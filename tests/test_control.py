@@ -5,6 +5,7 @@ law (kept here)."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -14,10 +15,12 @@ from hexlink.config import load_config
 from hexlink.config.build import control_params
 from hexlink.core import hover_estimator
 from hexlink.core.control import (
+    TAU_JERK_TOLERANCE,
     ControllerState,
     ControlParams,
     Feedback,
     Gains,
+    RotationObserver,
     Setpoint,
     controller_step,
     hover_controls_at_attitude,
@@ -115,7 +118,9 @@ def test_reference_inside_the_controller_is_time_optimal(params, dof, step) -> N
     sp = Setpoint(tuple(tgt[:3]), roll_rad=tgt[4], pitch_rad=tgt[3], yaw_rad=tgt[5])
     fb = _fb()
     state = ControllerState(tuple(base), (0.0,) * 6, (0.0,) * 6)
-    p = replace_hover(params, enabled=False)  # a frozen feedback would make the estimator move the limits
+    # a frozen feedback would make the hover estimator move the limits and the motor-lag fit
+    # see motors that never answer
+    p = replace(replace_hover(params, enabled=False), tau_memory_s=0.0)
     xs = []
     for _ in range(int(3.0 / DT)):
         state, out = controller_step(state, sp, fb, DT, p)
@@ -276,13 +281,18 @@ def reference_controller(state, sp: Setpoint, fb: Feedback, dt, p: ControlParams
     target[3] = np.clip(target[3], -down, up)
     target[4] = np.clip(target[4], -left, right)
     s0 = state.hover.scale
+    obs = state.observer
+    lead, jerk_k = p.lead_s, 1.0
+    if obs.tau_s is not None:  # the fitted motor time constant replaces the configured one
+        lead = obs.tau_s if p.lead_s else 0.0
+        jerk_k = min(1.0, TAU_JERK_TOLERANCE * p.dob_motor_time_constant_s / obs.tau_s)
     pos, vel, acc, jerk = np.zeros(6), np.zeros(6), np.zeros(6), np.zeros(6)
     for j in range(6):  # the reference itself is tested in tests/test_reference.py
         lim = p.limits[j]
-        if j < 3 and s0 != 1.0:
-            lim = AxisLimits(lim.accel_pos / s0, lim.accel_neg / s0, lim.jerk / s0, lim.velocity)
+        lim = AxisLimits(lim.accel_pos / (s0 if j < 3 else 1.0), lim.accel_neg / (s0 if j < 3 else 1.0),
+                         lim.jerk * jerk_k / (s0 if j < 3 else 1.0), lim.velocity)
         pos[j], vel[j], acc[j], jerk[j] = reference_step(rp[j], rv[j], ra[j], target[j], dt, lim, j == 5)
-    ff = acc + p.lead_s * jerk
+    ff = acc + lead * jerk
     q = np.array(fb.q)
     integral = np.array(state.integral, float)
     accel, error = np.zeros(6), np.zeros(6)
@@ -305,7 +315,7 @@ def reference_controller(state, sp: Setpoint, fb: Feedback, dt, p: ControlParams
     s = hover.scale
     f = _rotmat(q).T @ (p.mass_kg * s * (accel[:3] - np.array([0.0, 0.0, G])))
     rates = np.array(fb.rates_frd_rad_s)
-    f = f - p.lead_s * np.cross(rates, f)
+    f = f - lead * np.cross(rates, f)
     q_err = _qmul(q * np.array([1, -1, -1, -1]), euler_to_quat(pos[4], pos[3], pos[5]))
     e_body = quat_to_rotvec(q_err)
     R_err = _rotmat(q_err)
@@ -315,7 +325,19 @@ def reference_controller(state, sp: Setpoint, fb: Feedback, dt, p: ControlParams
     for j, ax in ((3, 1), (4, 0), (5, 2)):
         alpha[ax], integral[j] = _pid_ref(p.gains[j], e_body[ax], w_ref[ax] - rates[ax], integral[j], a_ref[ax], dt,
                                           bool(freeze[j]) or vel[j] != 0.0)
-        accel[j], error[j] = alpha[ax], e_body[ax]
+        error[j] = e_body[ax]
+    if p.dob_time_constant_s > 0.0 and obs.rates is not None:
+        # the observer, written from the continuous model: over the last tick the lag model
+        # moved from l0 toward the held command u; its mean over the tick is what Δω/dt measures
+        tau = obs.tau_s if obs.tau_s is not None else p.dob_motor_time_constant_s
+        u, l0, d = np.array(obs.command), np.array(obs.lag), np.array(obs.estimate)
+        mean = u + (l0 - u) * tau * -np.expm1(-dt / tau) / dt  # (1/dt)∫₀^dt u + (l0 − u)e^(−t/τ) dt
+        innovation = (rates - np.array(obs.rates)) / dt - mean - d
+        hold = np.array([freeze[4], freeze[3], freeze[5]], bool)
+        d = np.where(hold, d, np.clip(d + innovation * dt / (p.dob_time_constant_s + dt),
+                                      -p.dob_limit_rad_s2, p.dob_limit_rad_s2))
+        alpha = alpha - d
+    accel[3], accel[4], accel[5] = alpha[1], alpha[0], alpha[2]
     J = np.array(p.inertia_kg_m2)
     m = J * alpha + np.cross(rates, J * rates)
     u = np.array([f[0], f[1], f[2], m[1], m[0], m[2]])
@@ -336,9 +358,12 @@ def test_float_hot_path_matches_numpy_reference(params) -> None:
         moving = rng.random() < 0.7
         hov = hover_estimator.initial(float(rng.normal(0, 1)), float(rng.normal(0, 1)), float(rng.uniform(0.8, 1.4)))
         hov = hov._replace(airborne=bool(rng.random() < 0.8), asked_lag=float(rng.normal(-G, 2)))
+        obs = RotationObserver(tuple(rng.normal(0, 1, 3).tolist()), tuple(rng.normal(0, 5, 3).tolist()),
+                               tuple(rng.normal(0, 5, 3).tolist()), tuple(rng.normal(0, 2, 3).tolist()),
+                               tau_s=None if rng.random() < 0.3 else float(rng.uniform(0.015, 0.12)))
         state = ControllerState(tuple(rng.normal(0, 1, 6).tolist()), tuple((rng.normal(0, 1, 6) * moving).tolist()),
                                 tuple(rng.normal(0, 0.3, 6).tolist()), tuple((rng.normal(0, 1, 6) * moving).tolist()),
-                                hov)
+                                hov, obs)
         freeze = rng.random(6) < 0.2
         new_state, out = controller_step(state, sp, fb, DT, p, freeze)
         (pos, vel, acc, integral, scale), (u, accel, error, ref_pos, ref_acc) = reference_controller(state, sp, fb, DT, p, freeze)
@@ -348,3 +373,92 @@ def test_float_hot_path_matches_numpy_reference(params) -> None:
                                 ("state.integral", new_state.integral, integral), ("state.ref_acc", new_state.ref_acc, acc),
                                 ("hover_thrust_scale", [out.hover_thrust_scale], [scale])):
             np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12, err_msg=f"case {i}: {name}")
+
+
+# ------------------------------------------------------------------------------ disturbance observer, motor lag
+
+
+def _roll_flight(params: ControlParams, disturbance_rad_s2: float, tau_s: float = 0.03, t_end: float = 2.0):
+    """Roll only, closed loop: the controller's roll command through a first-order motor lag
+    (τ) into a rigid body, plus a step of angular acceleration at t = 0.5 s (a rotor that
+    loses thrust). Returns (t, roll, d̂ about body x)."""
+    sp = Setpoint((0.0, 0.0, -2.0))
+    state = _at_rest(sp, _fb())
+    roll = rate = delivered = 0.0
+    rows = []
+    n_sub = 8
+    h = DT / n_sub
+    for k in range(int(t_end / DT)):
+        t = k * DT
+        fb = Feedback(t, (0.0, 0.0, -2.0), (0.0, 0.0, 0.0), tuple(euler_to_quat(roll, 0.0, 0.0).tolist()),
+                      (rate, 0.0, 0.0))
+        state, out = controller_step(state, sp, fb, DT, params)
+        rows.append((t, roll, out.disturbance_rad_s2[0]))
+        cmd = out.accel_cmd[4]
+        d = disturbance_rad_s2 if t >= 0.5 else 0.0
+        for _ in range(n_sub):
+            delivered += (cmd - delivered) * (1.0 - math.exp(-h / tau_s))
+            rate += (delivered + d) * h
+            roll += rate * h
+    return np.array(rows)
+
+
+def test_disturbance_observer_rejects_a_step_moment_in_tens_of_ms(params) -> None:
+    # −8 rad/s² about roll ≈ rotor 1 of patent-hex at 70 % (0.3 × its hover thrust × its roll arm / Ixx)
+    d = -8.0
+    on = replace(params, tau_memory_s=0.0)
+    off = replace(params, dob_time_constant_s=0.0, tau_memory_s=0.0)
+    assert on.dob_time_constant_s > 0.0, "the observer is on by default"
+    with_dob = _roll_flight(on, d, t_end=6.0)
+    without = _roll_flight(off, d, t_end=6.0)
+    peak_on, peak_off = (math.degrees(float(np.max(np.abs(r[:, 1])))) for r in (with_dob, without))
+    # the PID alone: the error needed to push back is about d / kp, the integrator takes seconds
+    assert peak_off > 0.5 * math.degrees(abs(d) / params.gains[4].kp), f"PID alone peaks at {peak_off:.2f}°"
+    # the observer answers after its filter, the motor lag and a tick: ½·d·(T + τ + dt)² ≈ 0.6°,
+    # about doubled by the body's own swing; the issue asks 2° for this fault
+    assert peak_on < 2.0 and peak_on < peak_off / 3, f"with the observer {peak_on:.2f}° (without {peak_off:.2f}°)"
+    assert with_dob[-1, 2] == pytest.approx(d, abs=0.05), f"estimate {with_dob[-1, 2]:.3f} rad/s², true {d}"
+    late = with_dob[with_dob[:, 0] >= 1.0, 1]
+    assert np.max(np.abs(late)) < math.radians(0.2), "within half a second it is back within 0.2°"
+    assert abs(with_dob[-1, 1]) < math.radians(0.02), "and it settles (the integrator hands back what it took)"
+
+
+def _fit(tau_true_s: float, noise_rad_s: float, excite: bool, gains=(0.8, 0.9), seconds: float = 12.0):
+    """The motor-lag fit alone on six synthetic channels: commands held per tick, each through
+    an exact first-order lag (τ_true) with a gain, integrated into a measured rate/velocity."""
+    from hexlink.core.control import OBSERVER_AT_REST, _fit_motor_lag
+
+    p = replace(control_params(load_config(ROOT / "config" / "patent-hex.toml")), tau_memory_s=60.0)
+    tau0 = p.dob_motor_time_constant_s
+    rng = np.random.default_rng(7)
+    obs = OBSERVER_AT_REST
+    g = np.array([gains[0]] * 3 + [gains[1]] * 3)
+    lag = np.full(6, 2.0) * g
+    u = np.full(6, 2.0)
+    target = u.copy()
+    obs = obs._replace(force_command=tuple(u[:3].tolist()), command=tuple(u[3:].tolist()))
+    w = np.zeros(6)
+    e = math.exp(-DT / tau_true_s)
+    mean_w = tau_true_s / DT * (1.0 - e)
+    for k in range(int(seconds / DT)):
+        w = w + (g * u + (lag - g * u) * mean_w) * DT  # the interval mean, exactly, integrated
+        lag = g * u + (lag - g * u) * e
+        obs = _fit_motor_lag(obs, tuple((w + rng.normal(0.0, noise_rad_s, 6)).tolist()), (True,) * 6, DT, p)
+        if excite and k % 100 == 0 and k * DT < 4.0:  # a step every 0.4 s for the first 4 s
+            target = rng.normal(0.0, 5.0, 6)
+        u = u + 0.2 * (target - u)  # smoothed, like a jerk-limited reference
+        obs = obs._replace(force_command=tuple(u[:3].tolist()), command=tuple(u[3:].tolist()))
+    return obs.tau_s, tau0
+
+
+@pytest.mark.parametrize("tau_true_s", [0.03, 0.06, 0.09])
+def test_motor_lag_fit_finds_the_time_constant(tau_true_s) -> None:
+    tau, _ = _fit(tau_true_s, 0.0, True)
+    assert tau == pytest.approx(tau_true_s, rel=0.08), f"τ̂ {tau:.4f} s, true {tau_true_s} s"
+    noisy, _ = _fit(tau_true_s, 0.003, True)  # gyro-like noise, 0.003 rad/s per sample
+    assert noisy == pytest.approx(tau_true_s, rel=0.15), f"with noise τ̂ {noisy:.4f} s, true {tau_true_s} s"
+
+
+def test_motor_lag_fit_keeps_the_configured_value_without_excitation() -> None:
+    tau, tau0 = _fit(0.09, 0.003, False)  # steady commands: nothing tells the lag, only noise
+    assert tau == pytest.approx(tau0, rel=0.1), f"τ̂ {tau:.4f} s moved away from the configured {tau0} s"

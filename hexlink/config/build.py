@@ -79,4 +79,8 @@ def control_params(cfg: Config, model: DecouplerModel | None = None) -> ControlP
                                  motor_time_constant_s=v.motor_time_constant_s)
     return ControlParams(gains=gains, limits=axis_limits, mass_kg=v.mass_kg, inertia_kg_m2=tuple(v.inertia_kg_m2),
                          tilt_limits_rad=tilt, hover=hover,
-                         lead_s=v.motor_time_constant_s if c.motor_lead else 0.0)
+                         lead_s=v.motor_time_constant_s if c.motor_lead else 0.0,
+                         dob_time_constant_s=c.disturbance_observer_s,
+                         dob_motor_time_constant_s=v.motor_time_constant_s,
+                         dob_limit_rad_s2=c.disturbance_limit_rad_s2,
+                         tau_memory_s=c.motor_lag_memory_s if c.estimate_motor_lag else 0.0)

@@ -339,6 +339,10 @@ class ControlConfig(Frozen):
     tilt_roll_right_deg: float | None = F(None, "deg", "largest right-side-down (roll +) reference; as above", gt=0.0, le=90.0)
     tilt_roll_left_deg: float | None = F(None, "deg", "largest left-side-down (roll −) reference; as above", gt=0.0, le=90.0)
     motor_lead: bool = F(True, "-", "add motor_time_constant_s × the reference's jerk to the acceleration feed-forward (inverts the first-order motor lag)")
+    disturbance_observer_s: float = F(0.02, "s", "time constant of the rotation disturbance observer (angular acceleration measured from the body rates against the commanded one through the motor lag, fed back; rejects a weak rotor's moment in tens of ms); 0 = off", ge=0.0, le=10.0)
+    estimate_motor_lag: bool = F(True, "-", "estimate the motors' time constant in flight (a least-squares fit of the body rates and NED velocity against the commands, pulled toward vehicle.motor_time_constant_s until take-off and steps excite it); the estimate replaces the configured one in the motor-lag lead, the disturbance observer and the reference jerk")
+    motor_lag_memory_s: float = F(60.0, "s", "memory (forgetting time) of the motor time-constant fit", gt=0.0, le=3600.0)
+    disturbance_limit_rad_s2: float = F(50.0, "rad/s²", "bound on each axis's estimated angular-acceleration disturbance", gt=0.0, le=1000.0)
     hover_estimator: HoverEstimatorConfig = F(HoverEstimatorConfig(), "-", "hover-thrust scale estimation")
 
     @model_validator(mode="before")

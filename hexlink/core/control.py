@@ -27,6 +27,16 @@ velocity or rate, tracking a smoothed reference of its setpoint:
   jerk), and the body force is taken τ ahead on the current body rate, f − τ·ω × f, because the
   rotors deliver it when the body has turned by ω·τ. Without them the 0.2 s attitude steps
   overshoot 20 % and a 10° tilt moves the position 1–3 cm.
+- **Disturbance observer** (rotation, ``dob_time_constant_s`` > 0): the body's measured
+  angular acceleration against the commanded one through the motor lag; the difference
+  (a weak rotor's moment, wrong inertia or k1), low-passed, is subtracted from the next
+  command (:class:`RotationObserver`). The PIDs alone reject a step moment with an error of
+  about d/kp (8° for a rotor at 70 %: the integrator takes a second); the observer takes tens
+  of milliseconds.
+- **Motor time constant** (``tau_memory_s`` > 0): fitted in flight from the commands and the
+  measured rates and velocities (:class:`RotationObserver`); τ̂ replaces the configured τ in
+  the leads, the observer and — when the motors are slower than configured — the reference
+  jerk. A motor twice as slow as configured otherwise makes the rotation steps overshoot 10–20 %.
 - The six virtual controls U (DOF order, body frame) go to the decoupler.
 - **Hover-thrust scale** s: estimated each tick (:func:`hexlink.core.hover_estimator.step`),
   held while the decoupler saturates; reported as ``ControlOutput.hover_thrust_scale``. The
@@ -63,6 +73,16 @@ from hexlink.core.reference import AxisLimits
 from hexlink.core.reference import reference_step as reference_axis_step
 
 TRANSLATION = (0, 1, 2)  # x, y, z (NED)
+#: The motor-lag fit scatters by ±10 % on a nominal flight; the reference jerk is lowered only
+#: for a τ̂ above this factor times the configured τ (and then by τ·factor/τ̂).
+TAU_JERK_TOLERANCE = 1.15
+#: The motor-lag fit's low-pass F = 1/(T s + 1)⁴ has T = this × the configured τ: slower
+#: filters make the forward-Euler-like state updates more exact (at T = τ the fit reads τ ~10 %
+#: high), faster ones follow the steps better; 2 reads a 0.03–0.09 s lag within 4 %.
+FIT_FILTER_TIME_CONSTANTS = 2.0
+#: A channel enters the fit after this many filter time constants of being usable (airborne,
+#: not saturated): the fourth-order filter's memory of the ground or a saturation is gone then.
+FIT_SETTLE_FILTER_CONSTANTS = 10.0
 ROTATION = (3, 4, 5)  # pitch, roll, yaw
 
 
@@ -135,6 +155,16 @@ class ControlParams:
     hover: HoverEstimatorParams = HoverEstimatorParams(enabled=False)  # noqa: RUF009 (immutable)
     #: motor-lag lead of the feed-forward (s): a_ff = a_ref + lead_s · jerk_ref (0 = none)
     lead_s: float = 0.0
+    #: rotation disturbance observer (:class:`RotationObserver`): its filter time constant (s,
+    #: 0 = off), the motor time constant its model of the command's lag uses (s) and the bound
+    #: on each axis's estimate (rad/s²)
+    dob_time_constant_s: float = 0.0
+    dob_motor_time_constant_s: float = 0.0
+    dob_limit_rad_s2: float = 50.0
+    #: motor-lag estimate (:class:`RotationObserver`): memory of its fit (s, 0 = off, keep the
+    #: configured τ) and the weight of its prior (the configured τ), (rad/s²)²
+    tau_memory_s: float = 0.0
+    tau_prior_weight: float = 20.0
     #: Derived once (also after :meth:`with_gain`, which goes through ``__init__``): per DOF
     #: the plain floats the tick needs, so the hot path does no attribute lookups and no numpy
     #: scalar arithmetic. See :class:`_Axis`.
@@ -172,16 +202,69 @@ class _Axis(NamedTuple):
     integral_bound: float
 
 
+class RotationObserver(NamedTuple):
+    """Memory of the rotation disturbance observer and of the motor-lag estimate; body axes
+    (x = roll, y = pitch, z = yaw).
+
+    **Disturbance.** The plant answers the commanded angular acceleration α_cmd (the tick asks
+    the moment J·α_cmd + ω × Jω) through the motors' first-order lag; whatever else accelerates
+    the body (a weak rotor, a wrong inertia or k1, a gust's moment) is the disturbance d:
+    ω̇ = lag(α_cmd) + d. Per tick: ω̇ measured from successive body rates, minus the lag model's
+    mean over the same interval, low-passed (``dob_time_constant_s``) → d̂; the command becomes
+    α_pid − d̂. Held per axis while the decoupler scales that channel (an asked moment that was
+    not delivered is not a disturbance); bounded by ``dob_limit_rad_s2``.
+
+    **Motor lag.** A first-order lag τ between a command u and the acceleration it produces,
+    ẍ... written for a measured rate or velocity w: τ·ẅ + ẇ = g·u + d. Both sides through the
+    same fourth-order low-pass F = 1/(T s + 1)⁴ (a state-variable filter, T = 2× the configured τ;
+    it gives sF, s²F and s³F of its input from its states, without differentiating noise), and once more
+    differentiated so a steady d drops out: s²F[w] = τ·(−s³F[w]) + g·sF[u]. The regressor
+    −s³F[w] carries the measurement noise, which would pull a plain least-squares τ toward 0, so
+    the fit uses the command's −s²F[u] as its instrument (instrumental variables). Six channels
+    feed one fit of τ (the motors are the same for all) with one gain g for the three
+    forces (NED velocity against the asked specific force s·(a_cmd − g), only when airborne)
+    and one for the three moments (body rates against α_cmd); channels the decoupler scaled
+    are left out. The sums forget with ``tau_memory_s`` and a prior (the configured τ, gains 1)
+    of weight ``tau_prior_weight`` keeps the fit there until the commands change (take-off,
+    steps): a steady hover teaches nothing. The sampled command acts half a tick late (zero-order
+    hold), which the fit sees as τ + dt/2; that is taken off. τ̂ bounded to [½, 4]× the
+    configured τ replaces it in the feed-forward lead, the force lead, this observer's model
+    and the reference jerk (the jerk the motors can follow scales with 1/τ).
+    """
+
+    rates: tuple[float, float, float] | None  # last sample's body rates (rad/s); None before the first
+    lag: tuple[float, float, float]  # lag model of α_cmd at the last sample (rad/s²)
+    command: tuple[float, float, float]  # α_cmd sent after the last sample, u_{k−1} (rad/s²)
+    estimate: tuple[float, float, float]  # d̂ (rad/s²)
+    # motor-lag fit, six channels (NED x, y, z velocity; body x, y, z rates):
+    force_command: tuple[float, float, float] = (0.0, 0.0, 0.0)  # s·(a_cmd − g) sent last tick (m/s²)
+    #: per channel the filter states (w₁ … w₄, u₁ … u₄); None until the first sample
+    filters: tuple | None = None
+    #: forgotten sums Σz·x, Σz·t, Σz·r, Σt·x, Σt², Σr·x, Σr², Σz·y, Σt·y, Σr·y with x = −s³F[w],
+    #: y = s²F[w], z = −s²F[u], t = sF[u] on force channels (0 on moment channels), r = sF[u] on
+    #: moment channels
+    sums: tuple[float, ...] = (0.0,) * 10
+    tau_s: float | None = None  # τ̂ (s); None: the configured τ
+    #: per channel, how long it has been usable without a break (s): it enters the sums only
+    #: after FIT_SETTLE_FILTER_CONSTANTS filter time constants, once the filters have forgotten
+    #: what the ground or a saturation did to it
+    usable_s: tuple[float, ...] = (0.0,) * 6
+
+
+OBSERVER_AT_REST = RotationObserver(None, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+
+
 @dataclass(frozen=True)
 class ControllerState:
     """The controllers' memory: reference (position, velocity, acceleration) and integrators,
-    DOF order (6 floats each), and the hover-thrust estimate."""
+    DOF order (6 floats each), the hover-thrust estimate and the rotation disturbance observer."""
 
     ref_pos: Sequence[float]  # reference position (m) / Euler angle (rad)
     ref_vel: Sequence[float]  # its rate
     integral: Sequence[float]  # ∫e dt per DOF
     ref_acc: Sequence[float] = (0.0,) * 6  # its acceleration
     hover: HoverEstimate = hover_estimator.initial(0.0, 0.0)  # noqa: RUF009 (immutable)
+    observer: RotationObserver = OBSERVER_AT_REST
 
 
 @dataclass(frozen=True)
@@ -197,6 +280,8 @@ class ControlOutput:
     #: the hover-thrust (collective) scale s in use: 1 = config mass and k1 right, 1.2 = the
     #: vehicle needs 20 % more collective thrust than the config predicts (log and report it)
     hover_thrust_scale: float = 1.0
+    #: the rotation disturbance observer's estimate d̂, body (x, y, z) = (roll, pitch, yaw) axes, rad/s²
+    disturbance_rad_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 def initial_state(feedback: Feedback, hover_thrust_scale: float = 1.0) -> ControllerState:
@@ -280,6 +365,15 @@ def controller_step(state: ControllerState, setpoint: Setpoint, fb: Feedback, dt
     ref_acc = [0.0] * 6
     ff = [0.0] * 6  # feed-forward: a_ref + τ·jerk_ref, the first-order motor lag inverted
     lead = params.lead_s
+    tau_hat = state.observer.tau_s
+    # slower motors than configured (τ̂ > τ): the lead follows τ̂ and the jerk the motors can
+    # follow scales with τ/τ̂ (faster motors keep the configured jerk; within the fit's own
+    # scatter, TAU_JERK_TOLERANCE, it is left alone)
+    jerk_k = 1.0
+    if tau_hat is not None and params.dob_motor_time_constant_s > 0.0:
+        if lead:
+            lead = tau_hat
+        jerk_k = min(1.0, TAU_JERK_TOLERANCE * params.dob_motor_time_constant_s / tau_hat)
     s = state.hover.scale
     for j in range(6):
         if rv[j] == 0.0 and ra[j] == 0.0 and rp[j] == targets[j]:  # at rest on target: skip the call
@@ -289,7 +383,9 @@ def controller_step(state: ControllerState, setpoint: Setpoint, fb: Feedback, dt
         if j < 3 and s != 1.0:
             # a vehicle needing s times the configured collective has about 1/s of the
             # configured acceleration to spare
-            lim = AxisLimits(lim.accel_pos / s, lim.accel_neg / s, lim.jerk / s, lim.velocity)
+            lim = AxisLimits(lim.accel_pos / s, lim.accel_neg / s, lim.jerk * jerk_k / s, lim.velocity)
+        elif jerk_k != 1.0:
+            lim = AxisLimits(lim.accel_pos, lim.accel_neg, lim.jerk * jerk_k, lim.velocity)
         ref_pos[j], ref_vel[j], ref_acc[j], jerk = reference_axis_step(rp[j], rv[j], ra[j], targets[j], dt, lim, j == 5)
         ff[j] = ref_acc[j] + lead * jerk
 
@@ -365,8 +461,24 @@ def controller_step(state: ControllerState, setpoint: Setpoint, fb: Feedback, dt
         e = e_body[axis]
         alpha[axis], integral[j] = _pid(ax[j], e, w_ref[axis] - w[axis], integral[j], a_ref[axis], dt,
                                         bool(freeze[j]) or ref_vel[j] != 0.0)
-        accel[j] = alpha[axis]
         error[j] = e
+    obs = state.observer
+    if params.dob_time_constant_s > 0.0 or params.tau_memory_s > 0.0:
+        held = (bool(freeze[4]), bool(freeze[3]), bool(freeze[5]))
+        obs = _observe(obs, w, dt, params, held)
+        if params.tau_memory_s > 0.0 and params.dob_motor_time_constant_s > 0.0 and dt > 0.0:
+            # only in the air (the ground holds position and attitude whatever the motors do)
+            # and only channels the decoupler delivered as asked
+            airborne = hover.airborne and pos[2] < hover.z0_m - params.hover.airborne_height_m
+            ok = airborne and not freeze_translation
+            obs = _fit_motor_lag(obs, (vel[0], vel[1], vel[2], wx, wy, wz),
+                                 (ok, ok, ok, airborne and not held[0], airborne and not held[1],
+                                  airborne and not held[2]), dt, params)
+            obs = obs._replace(force_command=(s * accel[0], s * accel[1], s * (accel[2] - GRAVITY_M_S2)))
+        d0, d1, d2 = obs.estimate
+        alpha = [alpha[0] - d0, alpha[1] - d1, alpha[2] - d2]
+        obs = obs._replace(command=(alpha[0], alpha[1], alpha[2]))
+    accel[3], accel[4], accel[5] = alpha[1], alpha[0], alpha[2]
     # M = J α + ω × J ω (J diagonal)
     jx, jy, jz = params.inertia
     hx, hy_, hz = jx * wx, jy * wy, jz * wz
@@ -377,9 +489,106 @@ def controller_step(state: ControllerState, setpoint: Setpoint, fb: Feedback, dt
     ref_pos_t = tuple(ref_pos)
     ref_vel_t = tuple(ref_vel)
     ref_acc_t = tuple(ref_acc)
-    new_state = ControllerState(ref_pos_t, ref_vel_t, tuple(integral), ref_acc_t, hover)
+    new_state = ControllerState(ref_pos_t, ref_vel_t, tuple(integral), ref_acc_t, hover, obs)
     return new_state, ControlOutput((f_x, f_y, f_z, m_y, m_x, m_z), tuple(accel), tuple(error), ref_pos_t,
-                                    ref_acc_t, ref_vel_t, s)
+                                    ref_acc_t, ref_vel_t, s, obs.estimate)
+
+
+def _observe(obs: RotationObserver, rates, dt: float, params: ControlParams,
+             hold: tuple[bool, bool, bool]) -> RotationObserver:
+    """One update of the rotation disturbance observer from this sample's body rates (rad/s);
+    ``hold`` per body axis (x, y, z). See :class:`RotationObserver`."""
+    w0, w1, w2 = rates
+    if obs.rates is None or dt <= 0.0:
+        return obs._replace(rates=(w0, w1, w2))
+    tau0 = params.dob_motor_time_constant_s
+    tau = obs.tau_s if obs.tau_s is not None else tau0
+    # the lag model over the interval the last command drove, with that command held: its end
+    # value, and its mean (what the rate difference measures)
+    if tau > 0.0:
+        decay = math.exp(-dt / tau)
+        mean_w = tau / dt * (1.0 - decay)
+    else:
+        decay = mean_w = 0.0
+    T = params.dob_time_constant_s
+    k = dt / (T + dt) if T > 0.0 else 0.0
+    bound = params.dob_limit_rad_s2
+    lag, est = [0.0] * 3, [0.0] * 3
+    for i, (w_now, w_prev) in enumerate(((w0, obs.rates[0]), (w1, obs.rates[1]), (w2, obs.rates[2]))):
+        u, l0, d = obs.command[i], obs.lag[i], obs.estimate[i]
+        lag[i] = u + (l0 - u) * decay
+        if k and not hold[i]:
+            m = (w_now - w_prev) / dt
+            d += (m - (u + (l0 - u) * mean_w) - d) * k
+            d = d if -bound <= d <= bound else (bound if d > bound else -bound)
+        est[i] = d
+    return obs._replace(rates=(w0, w1, w2), lag=(lag[0], lag[1], lag[2]), estimate=(est[0], est[1], est[2]))
+
+
+def _fit_motor_lag(obs: RotationObserver, signals: Sequence[float], active: Sequence[bool], dt: float,
+                   params: ControlParams) -> RotationObserver:
+    """One step of the motor time-constant fit (:class:`RotationObserver`): ``signals`` this
+    sample's NED velocity (m/s) and body rates (rad/s), driven by the commands stored in
+    ``obs`` (the last tick's); ``active`` which channels enter the sums this tick."""
+    u_last = obs.force_command + obs.command
+    tau0 = params.dob_motor_time_constant_s
+    T = FIT_FILTER_TIME_CONSTANTS * tau0
+    if obs.filters is None:  # start at rest on this sample: nothing jumps
+        return obs._replace(filters=tuple((w, w, w, w, u, u, u, u) for w, u in zip(signals, u_last)))
+    k = 1.0 - math.exp(-dt / T)
+    iT, iT2, iT3 = 1.0 / T, 1.0 / (T * T), 1.0 / (T * T * T)
+    f = math.exp(-dt / params.tau_memory_s)
+    szx, szt, szr, stx, stt, srx, srr, szy, sty, sry = (c * f for c in obs.sums)
+    filters = []
+    usable = []
+    settle = FIT_SETTLE_FILTER_CONSTANTS * T
+    for i in range(6):
+        w1, w2, w3, w4, u1, u2, u3, u4 = obs.filters[i]
+        w, u = signals[i], u_last[i]
+        w1 += (w - w1) * k
+        w2 += (w1 - w2) * k
+        w3 += (w2 - w3) * k
+        w4 += (w3 - w4) * k
+        u1 += (u - u1) * k
+        u2 += (u1 - u2) * k
+        u3 += (u2 - u3) * k
+        u4 += (u3 - u4) * k
+        filters.append((w1, w2, w3, w4, u1, u2, u3, u4))
+        since = obs.usable_s[i] + dt if active[i] else 0.0
+        usable.append(since)
+        if since < settle:
+            continue
+        y = (w2 - 2.0 * w3 + w4) * iT2  # s²F[w]
+        x = -(w1 - 3.0 * w2 + 3.0 * w3 - w4) * iT3  # −s³F[w]
+        g = (u3 - u4) * iT  # sF[u]
+        z = -(u2 - 2.0 * u3 + u4) * iT2  # −s²F[u]: the instrument for x (no measurement noise in it)
+        szx += z * x
+        szy += z * y
+        if i < 3:
+            szt += z * g
+            stx += g * x
+            stt += g * g
+            sty += g * y
+        else:
+            szr += z * g
+            srx += g * x
+            srr += g * g
+            sry += g * y
+    sums = (szx, szt, szr, stx, stt, srx, srr, szy, sty, sry)
+    # instrumental-variable normal equations Σζφᵀ·(τ, g_t, g_r) = Σζy, ζ = (z, t, r), φ = (x, t, r),
+    # with the prior (τ0 + dt/2, 1, 1) of weight P; t and r never share a channel, so the
+    # gains eliminate and τ comes in closed form
+    P = params.tau_prior_weight
+    Pt = P / (tau0 * tau0)
+    a11, a22, a33 = szx + Pt, stt + P, srr + P
+    r1, r2, r3 = szy + Pt * (tau0 + 0.5 * dt), sty + P, sry + P
+    den = a11 - szt * stx / a22 - szr * srx / a33
+    tau_s = obs.tau_s
+    if den > 0.0:
+        tau = (r1 - szt * r2 / a22 - szr * r3 / a33) / den - 0.5 * dt
+        lo, hi = 0.5 * tau0, 4.0 * tau0
+        tau_s = tau if lo <= tau <= hi else (hi if tau > hi else lo)
+    return obs._replace(filters=tuple(filters), sums=sums, tau_s=tau_s, usable_s=tuple(usable))
 
 
 def _rotmat(w: float, x: float, y: float, z: float) -> tuple[float, ...]:
