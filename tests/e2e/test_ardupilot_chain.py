@@ -318,3 +318,33 @@ def test_daemon_killed_in_hover_ardupilot_lands(ardupilot_binary, tmp_path):
     assert tilt.max() < MAX_TILT_DEG, f"tilted {tilt.max():.1f}° during the fallback"
     assert 0.0 < v_touch < MAX_TOUCHDOWN_M_S, f"touchdown at {v_touch:.2f} m/s"
     assert np.all(z[touch:] == 0.0) or z[-1] == 0.0, "stays on the ground"
+
+
+# ------------------------------------------------------------------------------------------------
+# The JSON face's touchdown (no SITL needed): found by the chain's landing, fixed in sitl/ardupilot_json.py
+# ------------------------------------------------------------------------------------------------
+def test_touchdown_frame_reports_the_stop_to_the_imu():
+    """The ground stops a falling vehicle within one frame (inelastic); the accelerometer must
+    show that stop, or ArduPilot's EKF keeps integrating the descent (what the chain's landing
+    showed: the estimate went 13 cm below/above the truth and the daemon never saw the touchdown)."""
+    import json
+    import tomllib
+
+    from hexlink.config import config_from_dict
+    from sitl import physics
+    from sitl.ardupilot_json import ArduPilotJsonSim, encode_servo_packet
+
+    sim = ArduPilotJsonSim(config_from_dict(tomllib.loads(CONFIG.read_text())))
+    rate_hz, vz0 = 1200, 1.0
+    s = list(sim.plant.state)
+    s[physics.IZ], s[physics.IVZ] = -0.0005, vz0  # 0.5 mm up, falling at 1 m/s, level, motors off
+    sim.plant.state = tuple(s)
+    reply = json.loads(sim.handle_packet(encode_servo_packet(rate_hz, 1, [1000] * 6)))
+    assert sim.plant.state[physics.IZ] == 0.0 and sim.plant.state[physics.IVZ] == 0.0, "the ground took the fall"
+    g = sim.plant.params.gravity_m_s2
+    # level: body = NED; the frame's Δv is −vz0 in 1/rate: a = −vz0·rate, specific force a − g
+    assert reply["imu"]["accel_body"] == pytest.approx([0.0, 0.0, -vz0 * rate_hz - g], abs=1e-6)
+    assert sim.stats.touchdowns == 1
+    reply = json.loads(sim.handle_packet(encode_servo_packet(rate_hz, 2, [1000] * 6)))
+    assert reply["imu"]["accel_body"] == pytest.approx([0.0, 0.0, -g], abs=1e-12), "resting: (0, 0, −g) again"
+    assert sim.stats.touchdowns == 1
