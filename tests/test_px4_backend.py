@@ -263,6 +263,21 @@ def test_a_lost_offboard_ack_does_not_stop_the_arm():
     assert rig.session.mode is Mode.IDLE and len(rig.commands()) == 2
 
 
+def test_an_unanswered_arm_step_is_sent_again_every_half_second_of_px4_time_at_most_five_times():
+    rig = Rig()
+    rig.odometry()
+    rig.status()
+    rig.arm_command()
+    for _ in range(49):
+        rig.odometry()
+    assert len(rig.commands()) == 1
+    rig.odometry()  # 0.5 s of PX4 time after the first
+    assert [c.command for c in rig.commands()] == [176, 176]
+    for _ in range(500):
+        rig.odometry()
+    assert len(rig.commands()) == 5 and rig.session.counters.extra["px4_command_retries"] == 4
+
+
 def test_refused_offboard_refuses_the_arm():
     rig = Rig()
     for _ in range(5):

@@ -89,6 +89,9 @@ NAN = float("nan")
 N_MOTORS = 6
 #: an odometry sample this much older than the last one is PX4 restarted, not a stale sample (µs)
 CLOCK_RESTART_US = 1_000_000
+#: an arm step not answered within this much PX4 time is sent again (µs), at most RETRIES times
+RETRY_US = 500_000
+RETRIES = 5
 _COMMAND_NAMES = {176: "DO_SET_MODE", 400: "COMPONENT_ARM_DISARM"}
 
 _NAV_NAMES = {v: k.removeprefix("NAVIGATION_STATE_") for k, v in vars(VS).items()
@@ -162,6 +165,7 @@ class Px4Backend:
         self.origin_us: int | None = None
         self.last_offboard_us: int | None = None
         self.arm_step: str | None = None  # None, "mode" (waiting for OFFBOARD's ack), "arm"
+        self.last_command: tuple | None = None  # (command, p1, p2, PX4 time sent µs, tries)
         self.last_controls = [NAN] * 12
         self.latency = LatencyStats()
         self.age = LatencyStats()  #: odometry timestamp − timestamp_sample, µs of PX4's time
@@ -277,6 +281,7 @@ class Px4Backend:
     # ------------------------------------------------------------------ out (VehicleBackend)
     def command(self, t_ms: int, controls: list[float], armed: bool) -> None:
         """The session's answer to one tick: OffboardControlMode when due, then ActuatorMotors."""
+        self._retry_due()
         sample_us = self.last_sample_us if self.last_sample_us is not None else t_ms * 1000
         if armed and not self.offboard_armed:
             self._count("px4_motors_withheld")  # the session drives, PX4 has not armed in OFFBOARD
@@ -302,6 +307,20 @@ class Px4Backend:
             self.arm_step = "mode"
             self._command(VC.VEHICLE_CMD_DO_SET_MODE, CUSTOM_MODE_ENABLED, PX4_CUSTOM_MAIN_MODE_OFFBOARD)
 
+    def _retry_due(self) -> None:
+        """Repeat the pending step of an arm (a VehicleCommand can be lost, e.g. sent before DDS
+        matched PX4's reader) every :data:`RETRY_US` of PX4's time, at most :data:`RETRIES` times;
+        the session's arm timeout ends it otherwise."""
+        if self.arm_step is None or self.last_command is None:
+            return
+        if self.session.pending_arm is None:  # the session gave up (its arm timeout) or it is done
+            self.arm_step = None
+            return
+        command, p1, p2, sent_us, tries = self.last_command
+        if self.px4_time_us - sent_us >= RETRY_US and tries < RETRIES:
+            self._count("px4_command_retries")
+            self._command(command, p1, p2, tries=tries + 1)
+
     # ------------------------------------------------------------------ publishing
     def _publish_motors(self, controls: list[float], sample_us: int) -> None:
         now_us = self.px4_time_us
@@ -321,7 +340,8 @@ class Px4Backend:
         if self._t_taken is not None:
             self.latency.add((self.clock() - self._t_taken) * 1e6)
 
-    def _command(self, command: int, p1: float = 0.0, p2: float = 0.0) -> None:
+    def _command(self, command: int, p1: float = 0.0, p2: float = 0.0, tries: int = 1) -> None:
+        self.last_command = (command, p1, p2, self.px4_time_us, tries)
         # one template per command: the daemon's log limiter keys on the template
         log.info("PX4 VehicleCommand " + _COMMAND_NAMES.get(command, str(command)) + " (%g, %g)", p1, p2)
         self.bus.publish(COMMAND, msgs.VehicleCommand(
