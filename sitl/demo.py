@@ -182,5 +182,52 @@ def run_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+#: The plants issue 12 measures against: the config's own, a heavier, weaker, slower one than
+#: its config (mass +20 %, k1 −10 %, motor τ ×2) and one whose rotor 1 drops to 70 % at 20 s.
+SCENARIOS: dict[str, dict] = {
+    "nominal": {},
+    "mismatch": {"mismatch": {"mass_scale": 1.2, "thrust_coeff_scale": 0.9, "motor_time_constant_scale": 2.0}},
+    "rotor 1 at 70 % from 20 s": {"faults": [{"time_s": 20.0, "rotor": 1, "efficiency": 0.7}]},
+}
+#: The hover after the fault: from the fault to the next setpoint change.
+FAULT_HOLD = (20.0, 25.0)
+
+
+def compare_scenarios(config: str | Path, out=sys.stdout, overrides: dict | None = None) -> dict[str, list]:
+    """Fly the standard mission in process (no sockets, simulated clock; a few seconds each)
+    on every plant of :data:`SCENARIOS` and print the step table of each, with the bound, and
+    for the fault the largest position and attitude error over :data:`FAULT_HOLD`. Returns
+    the metrics per scenario."""
+    from hexlink.config import ScenarioConfig
+    from sitl.inprocess import from_file
+
+    results = {}
+    for name, scenario in SCENARIOS.items():
+        ov = {"failsafe": {"feedback_timeout_s": 2.0}, **(overrides or {})}
+        with from_file(config, overrides=ov, scenario=ScenarioConfig(**scenario)) as f:
+            script(f)
+            f.run_until(END_S)
+        t, pose, sp, _ = f.trace.arrays()
+        bounds = step_bounds(f.cfg)
+        metrics = evaluate(t, pose, sp)
+        results[name] = metrics
+        print(f"{Path(config).name}, {name}:", file=out)
+        for seg, metric in zip(STEPS, metrics):
+            print(f"  {seg.name:11} {metric.row()}  bound {bounds[seg.name]:.2f} s", file=out)
+        print(f"  tilted hover: position held within {100 * tilted_hover_position_error(t, pose):.2f} cm", file=out)
+        if scenario.get("faults"):
+            sel = (t >= FAULT_HOLD[0]) & (t < FAULT_HOLD[1])
+            dpos = float(np.max(np.linalg.norm(pose[sel, :3] - sp[sel, :3], axis=1)))
+            datt = np.degrees(np.max(np.abs(pose[sel, 3:] - sp[sel, 3:]), axis=0))
+            print(f"  after the fault ({FAULT_HOLD[0]:g}–{FAULT_HOLD[1]:g} s): position within {100 * dpos:.2f} cm, "
+                  f"pitch {datt[0]:.2f}°, roll {datt[1]:.2f}°, yaw {datt[2]:.2f}°", file=out)
+    return results
+
+
 if __name__ == "__main__":
+    if "--scenarios" in sys.argv[1:]:
+        # python -m sitl.demo --scenarios [config.toml ...]: nominal, mismatch and fault, in process
+        for path in [a for a in sys.argv[1:] if a != "--scenarios"] or [str(DEFAULT_CONFIG)]:
+            compare_scenarios(path)
+        sys.exit(0)
     sys.exit(run_demo(argparse.Namespace(config=None, out="demo-out")))

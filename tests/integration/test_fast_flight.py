@@ -29,10 +29,9 @@ GOAL_S = {
     "roll +10°": (0.4, 0.4), "pitch +10°": (0.4, 0.4), "yaw +30°": (0.9, 0.6),
 }
 FAST_COUPLING_M, FAST_COUPLING_RAD = 0.005, math.radians(0.1)
-#: Measured where the goal is not met (see the README table): the 10° roll step on patent-hex
-#: uses 90 % of that airframe's static roll envelope (11.2°), where its roll authority is a
-#: tenth of the level one; braking there saturates for a few ticks and pitch moves ≈ 0.2°.
-KNOWN_SHORTFALL = {("patent-hex", "roll +10°", "pitch")}
+# No known shortfall left: the 10° roll step on patent-hex (90 % of its 11.2° static roll
+# envelope, where the braking saturates a few ticks) moved pitch 0.18° with the PIDs alone;
+# the rotation disturbance observer takes the cross-coupling out (0.09°).
 
 
 @pytest.mark.parametrize("step", list(GOAL_S))
@@ -47,8 +46,6 @@ def test_step_meets_the_fast_goal(flight, step):
     assert m.overshoot < 0.05, f"{flight.name} {step}: overshoot {m.overshoot:.1%}"
     for other, dev in m.coupling.items():
         limit = FAST_COUPLING_M if other in ("x", "y", "z") else FAST_COUPLING_RAD
-        if (flight.name, step, other) in KNOWN_SHORTFALL:
-            limit = math.radians(0.3)
         assert dev <= limit, f"{flight.name} {step}: {other} moved {dev:.5f} (limit {limit:.5f})"
 
 

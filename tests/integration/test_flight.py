@@ -136,14 +136,59 @@ def test_model_mismatch_meets_the_nominal_thresholds(mismatched_flight, nominal_
     for seg in demo.STEPS[1:]:
         m = f.metrics[seg.name]
         assert m.settling_s <= SETTLE_LIMIT_S[m.dof], f"{f.name} mismatch {seg.name}: settled in {m.settling_s:.2f} s"
+        # the first issue's overshoot bound; with the motor time constant fitted in flight the
+        # rotation steps overshoot 3–5 % (10–22 % when the lead assumed the configured τ)
+        assert m.overshoot < 0.10, f"{f.name} mismatch {seg.name}: overshoot {m.overshoot:.1%}"
         for other, dev in m.coupling.items():
             limit = COUPLING_M if other in ("x", "y", "z") else COUPLING_RAD
-            if (f.name, seg.name, other) in MISMATCH_SHORTFALL:
-                limit = MISMATCH_SHORTFALL[(f.name, seg.name, other)]
             assert dev <= limit, f"{f.name} mismatch {seg.name}: {other} moved {dev:.4f} (limit {limit:.4f})"
 
 
-#: Measured, not met (README table): with motors twice as slow as configured, the 10° roll
-#: step on patent-hex (90 % of its static roll envelope, where roll authority is a tenth of the
-#: level one) overshoots 11 % and moves pitch 0.59°.
-MISMATCH_SHORTFALL = {("patent-hex", "roll +10°", "pitch"): math.radians(0.7)}
+#: Issue 12: one rotor at 70 % from t = 20 s (during the hover at z = −3 m that follows the
+#: z step at 19 s; the step has settled by 20 s). `hexlink inspect` says both airframes can
+#: hover level so (patent-hex: the weak rotor at 765 of 1100 rad/s).
+ROTOR_FAULT = {"faults": [{"time_s": 20.0, "rotor": 1, "efficiency": 0.7}]}
+FAULT_POSITION_M, FAULT_ATTITUDE_RAD = 0.10, math.radians(2.0)
+
+
+def _fly_in_process(name: str, scenario: dict, overrides: dict | None = None):
+    from hexlink.config import ScenarioConfig
+    from sitl.inprocess import from_file
+
+    from .conftest import AIRFRAMES, OVERRIDES
+
+    with from_file(AIRFRAMES[name], overrides={**OVERRIDES, **(overrides or {})},
+                   scenario=ScenarioConfig(**scenario)) as f:
+        demo.script(f)
+        f.run_until(56.0)
+    return f.trace.arrays()[:3]
+
+
+def _fault_errors(t, pose, sp, t0: float, t1: float) -> tuple[float, float]:
+    sel = (t >= t0) & (t < t1)
+    position = float(np.max(np.linalg.norm(pose[sel, :3] - sp[sel, :3], axis=1)))
+    attitude = float(np.max(np.abs(pose[sel, 3:] - sp[sel, 3:])))
+    return position, attitude
+
+
+@pytest.mark.parametrize("name", ["patent-hex", "tilted-hex"])
+def test_rotor_at_70_percent_keeps_position_and_attitude(name):
+    """In process (no sockets), the whole mission with the fault: through the hover after the
+    fault within 10 cm and 2°, and the position stays within 10 cm of the setpoint for the
+    rest of the mission (tilt steps included; their attitude transients are larger)."""
+    t, pose, sp = _fly_in_process(name, ROTOR_FAULT)
+    position, attitude = _fault_errors(t, pose, sp, 20.0, 25.0)
+    assert position <= FAULT_POSITION_M, f"{name}, rotor 1 at 70 %: position off by {100 * position:.1f} cm"
+    assert attitude <= FAULT_ATTITUDE_RAD, f"{name}, rotor 1 at 70 %: attitude off by {math.degrees(attitude):.2f}°"
+    rest, _ = _fault_errors(t, pose, sp, 25.0, 56.0)
+    assert rest <= FAULT_POSITION_M, f"{name}, rotor 1 at 70 %: later {100 * rest:.1f} cm off"
+
+
+def test_rotor_fault_without_the_disturbance_observer_breaks_the_attitude_goal():
+    """The same fault with the observer off (the PIDs' integrators alone): patent-hex tilts
+    past its static envelope, the decoupler saturates and the vehicle drifts away — the
+    observer is what meets the goal above."""
+    t, pose, sp = _fly_in_process("patent-hex", ROTOR_FAULT, {"control": {"disturbance_observer_s": 0.0}})
+    position, attitude = _fault_errors(t, pose, sp, 20.0, 25.0)
+    assert attitude > 3 * FAULT_ATTITUDE_RAD and position > FAULT_POSITION_M, (
+        f"without the observer: {math.degrees(attitude):.1f}°, {100 * position:.1f} cm")
