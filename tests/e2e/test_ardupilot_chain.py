@@ -156,26 +156,33 @@ def chain(ardupilot_binary, tmp_path_factory) -> ChainResult:
     )
 
 
-def estimator_error(chain: ChainResult) -> dict[str, tuple[float, float]]:
-    """ArduPilot's estimate (the daemon's tick log: what it flew on) against the true state, per
-    DOF over the flight (mission 2..55 s): (rms, max) in m or rad. Tick time is ArduPilot's
-    time_boot_ms, which in JSON lockstep is physics time (checked: the z error is smallest at
-    zero offset)."""
+def estimator_error(chain: ChainResult) -> tuple[float, dict[str, tuple[float, float]]]:
+    """ArduPilot's estimate (the daemon's tick log: what it flew on) against the true state.
+
+    Tick time is ArduPilot's time_boot_ms, which runs on the physics clock in JSON lockstep but
+    from a different zero: the two are aligned by the shift that best matches the estimated
+    roll to the true roll over the roll step (that shift is clock offset minus estimator delay,
+    inseparable here). Returns (shift s, {dof: (rms, max)} over mission 2..55 s, m or rad).
+    """
     from hexlink.core.frames import DOF_NAMES
     from hexlink.service.ticklog import read_tick_log
 
     cols = read_tick_log(chain.workdir / "ticks.csv").columns
     ts = cols["t_s"] - chain.t0_s
+    j_roll = DOF_INDEX["roll"]
+    w = (ts > 24.8) & (ts < 27.0)
+    shifts = np.arange(-0.3, 0.1, 0.001)
+    cost = [np.mean((cols["roll_rad"][w] - np.interp(ts[w] - L, chain.t, chain.pose[:, j_roll])) ** 2) for L in shifts]
+    shift = float(shifts[int(np.argmin(cost))])
     sel = (ts > 2.0) & (ts < 55.0)
     out = {}
     for j, d in enumerate(DOF_NAMES):
         est = cols[f"{d}_{'m' if j < 3 else 'rad'}"][sel]
-        true = np.interp(ts[sel], chain.t, chain.pose[:, j])
-        e = est - true
+        e = est - np.interp(ts[sel] - shift, chain.t, chain.pose[:, j])
         if d == "yaw":
             e = (e + math.pi) % (2 * math.pi) - math.pi
         out[d] = (float(np.sqrt(np.mean(e * e))), float(np.max(np.abs(e))))
-    return out
+    return shift, out
 
 
 def test_report(chain):
@@ -192,10 +199,18 @@ def test_report(chain):
         print(f"    {seg.name:11} coupling: " + ", ".join(
             f"{d} {v * 100:.2f} cm" if d in ("x", "y", "z") else f"{d} {math.degrees(v):.2f}°" for d, v in m.coupling.items()))
     try:
-        err = estimator_error(chain)
-        print("  ArduPilot's estimate vs the truth (rms / max): " + ", ".join(
+        shift, err = estimator_error(chain)
+        print(f"  ArduPilot's estimate vs the truth (clocks aligned by {1000 * shift:+.0f} ms; rms / max): " + ", ".join(
             f"{d} {100 * r:.1f}/{100 * mx:.1f} cm" if d in ("x", "y", "z") else f"{d} {math.degrees(r):.2f}/{math.degrees(mx):.2f}°"
             for d, (r, mx) in err.items()))
+        from hexlink.service.ticklog import read_tick_log
+
+        t_boot = read_tick_log(chain.workdir / "ticks.csv").columns["t_s"]
+        gaps_ms = np.round(np.diff(t_boot) * 1000).astype(int)
+        kinds, counts = np.unique(gaps_ms, return_counts=True)
+        top = sorted(zip(counts, kinds), reverse=True)[:4]
+        print(f"  feedback intervals (ArduPilot's time_boot_ms): {len(t_boot)} ticks, "
+              + ", ".join(f"{k} ms ×{n}" for n, k in top) + f", longest {gaps_ms.max()} ms")
     except Exception as e:  # the report must not hide the flight's numbers
         print(f"  (estimator error not computed: {e!r})")
     print(f"  tilted hover: position held within {100 * demo.tilted_hover_position_error(chain.t, chain.pose):.2f} cm")
