@@ -462,3 +462,25 @@ def test_motor_lag_fit_finds_the_time_constant(tau_true_s) -> None:
 def test_motor_lag_fit_keeps_the_configured_value_without_excitation() -> None:
     tau, tau0 = _fit(0.09, 0.003, False)  # steady commands: nothing tells the lag, only noise
     assert tau == pytest.approx(tau0, rel=0.1), f"τ̂ {tau:.4f} s moved away from the configured {tau0} s"
+
+
+@pytest.mark.parametrize("dt", [0.0, -0.004, float("nan")])
+def test_no_time_passed_moves_nothing(params, dt) -> None:
+    """The same feedback sample twice (dt = 0), a clock that went back, or NaN: the references
+    hold, the integrators, the hover estimate and the observer keep their values, and the
+    output is finite (it was a ZeroDivisionError in the hover estimator)."""
+    sp = Setpoint((1.0, 0.0, -2.0), roll_rad=0.1)
+    moving = ControllerState((0.2, 0.0, -2.0, 0.0, 0.02, 0.0), (0.5, 0.0, 0.0, 0.0, 0.3, 0.0),
+                             (0.01, -0.02, 0.03, 0.001, -0.002, 0.0), (1.0, 0.0, 0.0, 0.0, 2.0, 0.0),
+                             hover_estimator.initial(0.0, 0.0, 1.1)._replace(airborne=True))
+    fb = _fb(pos=(0.19, 0.0, -2.0), vel=(0.4, 0.0, 0.0), rates=(0.2, 0.0, 0.0))
+    state, _ = controller_step(moving, sp, fb, DT, params)  # one real tick: the observer has a sample
+    again, out = controller_step(state, sp, fb, dt, params)
+    assert all(math.isfinite(v) for v in out.u + out.accel_cmd), f"output {out.u}"
+    assert again.ref_pos == state.ref_pos and again.ref_vel == state.ref_vel and again.ref_acc == state.ref_acc
+    assert again.integral == state.integral, "nothing integrates"
+    assert again.hover == state.hover, "the hover estimate does not move"
+    assert again.observer.estimate == state.observer.estimate and again.observer.sums == state.observer.sums
+    est = hover_estimator.initial(-2.0, 0.0, 1.2)._replace(airborne=True)
+    assert hover_estimator.step(est, -1.0, -2.0, 0.5, dt, params.hover, -2.0) == est
+    assert reference_step(0.1, 0.2, 0.3, 1.0, dt, params.limits[0]) == (0.1, 0.2, 0.3, 0.0)

@@ -339,13 +339,20 @@ def controller_step(state: ControllerState, setpoint: Setpoint, fb: Feedback, dt
     """One control tick: setpoint + feedback → the six virtual controls U (body frame).
 
     ``freeze[j]`` true stops integrator j (the decoupler scaled that channel last tick).
+    ``dt`` (s) not > 0 (the same sample again, a clock that went back, NaN): no time passes —
+    the references hold, nothing integrates or estimates; the output is computed from the
+    state as it is.
 
     Written out on Python floats with :mod:`math`: on 3- and 6-vectors each numpy call costs
     about a microsecond, more than the arithmetic it does, and this runs once per feedback
     datagram (up to 1 kHz). ``tests/test_control.py`` keeps a straightforward numpy version
     of the same law and checks that both agree to 1e-12.
     """
-    if freeze is None:
+    still = not dt > 0.0  # also NaN
+    if still:
+        dt = 0.0
+        freeze = (True,) * 6
+    elif freeze is None:
         freeze = (False,) * 6
     elif type(freeze) is np.ndarray:
         freeze = freeze.tolist()  # numpy bools are slow to index and test
@@ -379,6 +386,10 @@ def controller_step(state: ControllerState, setpoint: Setpoint, fb: Feedback, dt
         if rv[j] == 0.0 and ra[j] == 0.0 and rp[j] == targets[j]:  # at rest on target: skip the call
             ref_pos[j] = rp[j]
             continue
+        if still:  # no time passed: the reference stays where it is, its acceleration the feed-forward
+            ref_pos[j], ref_vel[j], ref_acc[j] = rp[j], rv[j], ra[j]
+            ff[j] = ra[j]
+            continue
         lim = lims[j]
         if j < 3 and s != 1.0:
             # a vehicle needing s times the configured collective has about 1/s of the
@@ -404,7 +415,7 @@ def controller_step(state: ControllerState, setpoint: Setpoint, fb: Feedback, dt
         error[j] = e
     # hover-thrust scale s: estimated from this sample, then F_ned = m s (a − g)
     hover = state.hover
-    if params.hover.enabled:
+    if params.hover.enabled and not still:
         s_old = hover.scale
         hover = hover_estimator.step(hover, accel[2], pos[2], vel[2], dt, params.hover, ref_pos[2],
                                      freeze[0] or freeze[1] or freeze[2] or freeze[3] or freeze[4] or freeze[5])

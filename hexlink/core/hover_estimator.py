@@ -76,7 +76,10 @@ def step(est: HoverEstimate, accel_cmd_z: float, z_m: float, vz_m_s: float, dt: 
     """One tick: this sample's height and vertical velocity (NED), the vertical acceleration
     command a_cmd,z (NED, m/s²) the controller computes from it, and the reference height
     ``ref_z_m`` (NED; for the take-off rule). ``hold``: the last command was not delivered as
-    asked (the decoupler scaled a channel): the filters run, the scale does not move."""
+    asked (the decoupler scaled a channel): the filters run, the scale does not move.
+    ``dt`` (s) not > 0 (the same sample again, NaN): nothing happened, ``est`` is returned."""
+    if not dt > 0.0:
+        return est
     g = GRAVITY_M_S2
     s = est.scale
     measured = (vz_m_s - est.prev_vz_m_s) / dt - g

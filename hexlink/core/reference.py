@@ -103,7 +103,10 @@ def reference_step(p: float, v: float, a: float, target: float, dt: float, lim: 
     ``coast``: the vehicle cannot follow right now (its channel saturates): the reference may
     not speed up toward the target (acceleration toward it brought to ≤ 0 at the jerk limit);
     braking is untouched, so the no-overshoot guarantee holds.
+    ``dt`` not > 0: the state comes back unchanged (jerk 0).
     """
+    if not dt > 0.0:  # no time passed (the same sample again, NaN): nothing moves
+        return p, v, a, 0.0
     e = target - p
     if wrap:
         e = (e + math.pi) % (2.0 * math.pi) - math.pi
