@@ -192,3 +192,30 @@ def test_rotor_fault_without_the_disturbance_observer_breaks_the_attitude_goal()
     position, attitude = _fault_errors(t, pose, sp, 20.0, 25.0)
     assert attitude > 3 * FAULT_ATTITUDE_RAD and position > FAULT_POSITION_M, (
         f"without the observer: {math.degrees(attitude):.1f}°, {100 * position:.1f} cm")
+
+
+def test_tick_log_reports_the_hover_thrust_estimate(tmp_path):
+    """The daemon's Recorder writes the estimate into the tick log: on a plant 20 % heavier
+    with rotors 10 % weaker than its config, the vehicle needs 1.2 / 0.9 = 1.33 times the
+    configured collective, and that is what the column settles to after the take-off."""
+    from hexlink.config import ScenarioConfig
+    from hexlink.service.daemon import Recorder
+    from hexlink.service.ticklog import TickLogWriter, read_tick_log
+    from sitl.inprocess import from_file
+
+    from .conftest import AIRFRAMES, OVERRIDES
+
+    path = tmp_path / "ticks.csv"
+    with TickLogWriter(path) as w:
+        scenario = ScenarioConfig(mismatch={"mass_scale": 1.2, "thrust_coeff_scale": 0.9})
+        with from_file(AIRFRAMES["patent-hex"], overrides=OVERRIDES, scenario=scenario,
+                       observer=Recorder(ticklog=w)) as f:
+            f.arm(0.5)
+            f.goto(1.0, 0.0, 0.0, -2.0)
+            f.run_until(8.0)
+    log = read_tick_log(path)
+    t, s = log.columns["t_s"], log.columns["hover_thrust_scale"]
+    assert len(t) > 1000 and not np.isnan(s).any(), "one estimate per tick in flight"
+    assert s[0] == pytest.approx(1.0), "a flight starts from the config (scale 1)"
+    late = s[t >= 6.0]
+    assert np.all(np.abs(late - 1.2 / 0.9) < 0.02), f"hover at 2 m: {late.min():.3f}..{late.max():.3f}, want 1.333"
