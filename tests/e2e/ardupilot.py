@@ -394,9 +394,6 @@ class ChainFlight:
             def send(self, msg) -> None:
                 chain._gcs_send(msg)
 
-            def on_gcs_message(self, msg) -> None:
-                super().on_gcs_message(msg)
-
         self.script = _Script(self.cfg)
         self.sim = ArduPilotJsonSim(self.cfg, observer=self._observe)
         self.server = ArduPilotJsonServer(self.sim, f"udpin:127.0.0.1:{self.sitl.physics_port}").__enter__()

@@ -43,10 +43,12 @@ CONFIG = ROOT / "config" / "patent-hex.toml"
 #: stall of the daemon on a loaded 2-core machine then already trips the bridge's 100 ms timeout
 #: (seen once). HEXLINK_CHAIN_SPEEDUP overrides it.
 SPEEDUP = float(os.environ.get("HEXLINK_CHAIN_SPEEDUP", "1"))
-#: wall budget for a whole flight, boot included (the test must end < 6 min on a loaded machine)
-WALL_BUDGET_S = 240.0
+#: wall budgets, boot included, so the file ends in < 6 min even on a loaded machine (measured at
+#: speedup 1: 116 s and 63 s); over budget, the flight fails with TimeoutError and all is killed
+WALL_BUDGET_S = 230.0
+FALLBACK_WALL_BUDGET_S = 120.0
 #: wall time to wait for ArduPilot's EKF origin and GPS use (measured 20 s and 41 s at speedup 1)
-EKF_TIMEOUT_WALL_S = 150.0
+EKF_TIMEOUT_WALL_S = 120.0
 #: The bridge's HXL_TIMEOUT_MS in these tests (its default is 100): the daemon shares two loaded
 #: cores with ArduPilot, the physics and other jobs, and a scheduling stall there is not a link
 #: loss. 250 ms still ends the fallback flight's hover 0.25 s after the kill.
@@ -281,7 +283,7 @@ def test_daemon_killed_in_hover_ardupilot_lands(ardupilot_binary, tmp_path):
     frame = tmp_path / "hexlink-frame.lua"  # what `hexlink export ardupilot-frame` writes
     frame.write_text(export_frame(config_from_dict(tomllib.loads(CONFIG.read_text())), source=str(CONFIG)))
     with ChainFlight(tmp_path, CONFIG, binary=ardupilot_binary, speedup=SPEEDUP, scripts=(BRIDGE, frame),
-                     extra_params={"FRAME_CLASS": 16}, wall_timeout_s=WALL_BUDGET_S) as c:
+                     extra_params={"FRAME_CLASS": 16}, wall_timeout_s=FALLBACK_WALL_BUDGET_S) as c:
         c.wait_ap_text("EKF3 IMU0 origin set", EKF_TIMEOUT_WALL_S)
         c.wait_ap_text("is using GPS", EKF_TIMEOUT_WALL_S)
         # script parameters: not reachable from --defaults, so over MAVLink (as a GCS would)
@@ -304,7 +306,7 @@ def test_daemon_killed_in_hover_ardupilot_lands(ardupilot_binary, tmp_path):
         c.kill_daemon()
         land = c.ap.wait_for(lambda m: m.get_type() == "STATUSTEXT" and m.text.startswith("hexlink: no frame"), 10.0, since_s=since)
         disarmed = c.ap.wait_for(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1
-                                 and not m.base_mode & 128, 90.0, since_s=since)
+                                 and not m.base_mode & 128, 30.0, since_s=since)
         t_disarm = c.sim.t_s
         time.sleep(0.5)
         c.record_samples(False)
