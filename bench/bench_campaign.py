@@ -73,27 +73,32 @@ def bench_rtf(args) -> None:
 
 
 def bench_scaling(args) -> None:
-    import tempfile
+    """Throughput of the local pool with two workers against one (serial), same runs.
 
-    from sitl.campaign.cli import run_campaign
-
-    spec = ROOT / "examples" / "campaign-patent-hex.toml"
+    Also prints the cores the workers actually got: the CPU seconds of all flights divided by
+    the wall time. On a machine shared with other work that number, not the engine, bounds
+    the speed-up.
+    """
     import tomllib
 
-    data = tomllib.loads(spec.read_text("utf-8"))
-    data["runs"] = args.runs
-    data["base_config"] = str(ROOT / "config" / "patent-hex.toml")
-    data["mission"] = str(ROOT / "examples" / "campaign-mission-margin.toml")
+    from sitl.campaign import engine
+    from sitl.campaign.sampling import make_run
+
+    data = tomllib.loads((ROOT / "examples" / "campaign-patent-hex.toml").read_text("utf-8"))
+    data.update(runs=args.runs, base_config=str(ROOT / "config" / "patent-hex.toml"),
+                mission=str(ROOT / "examples" / "campaign-mission-margin.toml"))
     loaded = spec_from_dict(data, ROOT / "examples" / "bench.toml")
+    runs = [make_run(loaded, i) for i in range(args.runs)]
     rates = {}
     for workers in (1, 2):
-        with tempfile.TemporaryDirectory() as d:
-            t = time.perf_counter()
-            run_campaign(loaded, Path(d), workers=workers, progress=False)
-            wall = time.perf_counter() - t
+        desc, start, close = engine.results(runs, workers=workers)
+        t = time.perf_counter()
+        cpu = sum(r.cpu_s for r in start())
+        wall = time.perf_counter() - t
+        close()
         rates[workers] = args.runs / wall
-        print(f"{workers} worker(s): {args.runs} runs of the 20 s margin mission in {wall:.1f} s = "
-              f"{rates[workers]:.2f} runs/s  ({load()})")
+        print(f"{desc}: {args.runs} runs of the 20 s margin mission in {wall:.1f} s = {rates[workers]:.2f} runs/s; "
+              f"flights used {cpu:.1f} CPU-s = {cpu / wall:.2f} cores on average ({load()})", flush=True)
     print(f"two workers / one: {rates[2] / rates[1]:.2f}×")
 
 

@@ -47,6 +47,7 @@ class RunResult:
     checks: dict[str, bool] = field(default_factory=dict)
     error: str = ""
     wall_s: float = 0.0  # not part of the table (it is not reproducible)
+    cpu_s: float = 0.0  # CPU time of the flight's process (not in the table either)
 
     @property
     def passed(self) -> bool:
@@ -74,7 +75,7 @@ def fly(run: RunSpec, record_dir: str | Path | None = None, runner: str | None =
 
     ``record_dir``: also write the demo's logs and plots there (``--replay``).
     """
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = RunResult(run.index, run.seed, dict(run.params))
     try:
         impl = runner or RUNNER
@@ -92,6 +93,7 @@ def fly(run: RunSpec, record_dir: str | Path | None = None, runner: str | None =
         if os.environ.get("HEXLINK_CAMPAIGN_DEBUG"):
             traceback.print_exc()
     res.wall_s = time.perf_counter() - t0
+    res.cpu_s = time.process_time() - c0
     return res
 
 
