@@ -333,7 +333,9 @@ def reference_controller(state, sp: Setpoint, fb: Feedback, dt, p: ControlParams
         u, l0, d = np.array(obs.command), np.array(obs.lag), np.array(obs.estimate)
         mean = u + (l0 - u) * tau * -np.expm1(-dt / tau) / dt  # (1/dt)∫₀^dt u + (l0 − u)e^(−t/τ) dt
         innovation = (rates - np.array(obs.rates)) / dt - mean - d
-        hold = np.array([freeze[4], freeze[3], freeze[5]], bool)
+        # on the ground (not yet airborne_height_m above the start) the observer holds
+        on_ground = not (hover.airborne or fb.position_ned_m[2] < hover.z0_m - p.hover.airborne_height_m)
+        hold = np.array([freeze[4], freeze[3], freeze[5]], bool) | on_ground
         d = np.where(hold, d, np.clip(d + innovation * dt / (p.dob_time_constant_s + dt),
                                       -p.dob_limit_rad_s2, p.dob_limit_rad_s2))
         alpha = alpha - d
@@ -484,3 +486,20 @@ def test_no_time_passed_moves_nothing(params, dt) -> None:
     est = hover_estimator.initial(-2.0, 0.0, 1.2)._replace(airborne=True)
     assert hover_estimator.step(est, -1.0, -2.0, 0.5, dt, params.hover, -2.0) == est
     assert reference_step(0.1, 0.2, 0.3, 1.0, dt, params.limits[0]) == (0.1, 0.2, 0.3, 0.0)
+
+
+def test_disturbance_observer_holds_on_the_ground(params) -> None:
+    """Before the vehicle has left the ground the ground holds its attitude whatever is asked:
+    the observer must not learn that as a disturbance (it would cancel the controller and
+    let go at lift-off)."""
+    on = replace(params, tau_memory_s=0.0)
+    sp = Setpoint((0.0, 0.0, -2.0))
+    state = initial_state(_fb(pos=(0.0, 0.0, 0.0)))  # flight starts on the ground at z = 0
+    tilted = _fb(pos=(0.0, 0.0, 0.0), rpy=(math.radians(3.0), 0.0, 0.0))  # resting on a slope
+    for _ in range(200):
+        state, out = controller_step(state, sp, tilted, DT, on)
+    assert out.disturbance_rad_s2 == (0.0, 0.0, 0.0), f"learned {out.disturbance_rad_s2} on the ground"
+    airborne = _fb(pos=(0.0, 0.0, -1.0), rpy=(math.radians(3.0), 0.0, 0.0))
+    for _ in range(50):
+        state, out = controller_step(state, sp, airborne, DT, on)
+    assert abs(out.disturbance_rad_s2[0]) > 1.0, "in the air a body that does not answer is a disturbance"

@@ -475,12 +475,15 @@ def controller_step(state: ControllerState, setpoint: Setpoint, fb: Feedback, dt
         error[j] = e
     obs = state.observer
     if params.dob_time_constant_s > 0.0 or params.tau_memory_s > 0.0:
-        held = (bool(freeze[4]), bool(freeze[3]), bool(freeze[5]))
+        # the ground holds position and attitude whatever the motors do: before the vehicle has
+        # risen airborne_height_m above where the flight started the observer holds (it would
+        # learn the ground's push as a disturbance and cancel the controller), and the fit only
+        # ever uses samples taken that high; both use only channels the decoupler delivered
+        airborne = pos[2] < hover.z0_m - params.hover.airborne_height_m
+        on_ground = not (airborne or hover.airborne)
+        held = (on_ground or bool(freeze[4]), on_ground or bool(freeze[3]), on_ground or bool(freeze[5]))
         obs = _observe(obs, w, dt, params, held)
         if params.tau_memory_s > 0.0 and params.dob_motor_time_constant_s > 0.0 and dt > 0.0:
-            # only in the air (the ground holds position and attitude whatever the motors do)
-            # and only channels the decoupler delivered as asked
-            airborne = hover.airborne and pos[2] < hover.z0_m - params.hover.airborne_height_m
             ok = airborne and not freeze_translation
             obs = _fit_motor_lag(obs, (vel[0], vel[1], vel[2], wx, wy, wz),
                                  (ok, ok, ok, airborne and not held[0], airborne and not held[1],
