@@ -76,7 +76,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_campaign(args: argparse.Namespace) -> int:
-    for module in ("distributed", "pyarrow", "tqdm", "matplotlib"):
+    for module in ("distributed", "tqdm", "matplotlib"):
         _need(module, "campaign", "hexlink campaign")
     from sitl.campaign.cli import main as campaign_main  # sitl only inside the handler
 

@@ -96,3 +96,12 @@ def test_tilt_setpoints_beyond_the_airframes_envelope_are_rejected_per_direction
              for m in (gcs.decode(data)) if m.get_type() == "STATUSTEXT"]
     assert abs(f.session.setpoint.pitch_rad - math.radians(12)) < 1e-6, "12° nose up is taken (float32 quaternion)"
     assert any(t.startswith("rejected: nose down over") for t in texts), texts
+
+
+def test_every_frame_sent_has_the_next_sequence_number():
+    from hexlink.link.codec import Codec
+
+    c = Codec(1, 191)
+    hb = mav.MAVLink_heartbeat_message(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
+    seqs = [c.decode(c.encode(hb))[0].get_seq() for _ in range(300)]
+    assert seqs == [i % 256 for i in range(300)], f"seq counts 0..255 and wraps: {seqs[:5]}…{seqs[-5:]}"

@@ -129,5 +129,9 @@ class Codec:
 
     # -- encoding ---------------------------------------------------------------------------
     def encode(self, msg: mavlink2.MAVLink_message) -> bytes:
-        """Pack one message with this endpoint's ids and sequence number."""
-        return msg.pack(self.mav)
+        """Pack one message with this endpoint's ids and sequence number; the sequence advances
+        (mod 256) with every frame, so a receiver can count what it lost. (pymavlink's ``pack``
+        alone does not advance it; its ``send`` does, which we do not use.)"""
+        data = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return data
