@@ -76,8 +76,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_campaign(args: argparse.Namespace) -> int:
-    for module in ("distributed", "tqdm", "matplotlib"):
-        _need(module, "campaign", "hexlink campaign")
+    _need("matplotlib", "campaign", "hexlink campaign")  # its plots; Dask and tqdm are asked for where used
     from sitl.campaign.cli import main as campaign_main  # sitl only inside the handler
 
     return campaign_main(args)
