@@ -89,8 +89,8 @@ COUPLING_M, COUPLING_RAD = 0.02, math.radians(0.5)
 #: (``InProcessFlight(feedback_delay_periods=…)``, pitch 4 / 8 / 12 %). Through PX4 SITL each
 #: command waits in PX4's uXRCE-DDS client until its next outgoing topic (the next sensor period
 #: in lockstep), on top of the odometry's age (p99 12–28 ms), with jitter: roll overshoot 12–67 %
-#: and pitch 6–12 % over six runs here, the other steps within the relaxed thresholds in most
-#: runs. Their metrics are printed and not asserted; every other step's are.
+#: and pitch 6–16 % over nine runs here (docs/autopilots.md has the table). Their metrics are
+#: printed and not asserted; every other step's are.
 DELAY_SENSITIVE = ("roll +10°", "pitch +10°")
 
 
