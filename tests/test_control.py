@@ -445,7 +445,9 @@ def _fit(tau_true_s: float, noise_rad_s: float, excite: bool, gains=(0.8, 0.9), 
     for k in range(int(seconds / DT)):
         w = w + (g * u + (lag - g * u) * mean_w) * DT  # the interval mean, exactly, integrated
         lag = g * u + (lag - g * u) * e
-        obs = _fit_motor_lag(obs, tuple((w + rng.normal(0.0, noise_rad_s, 6)).tolist()), (True,) * 6, DT, p)
+        filters, sums, tau_s, usable = _fit_motor_lag(obs, tuple((w + rng.normal(0.0, noise_rad_s, 6)).tolist()),
+                                                      (True,) * 6, DT, p)
+        obs = obs._replace(filters=filters, sums=sums, tau_s=tau_s, usable_s=usable)
         if excite and k % 100 == 0 and k * DT < 4.0:  # a step every 0.4 s for the first 4 s
             target = rng.normal(0.0, 5.0, 6)
         u = u + 0.2 * (target - u)  # smoothed, like a jerk-limited reference

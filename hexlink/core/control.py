@@ -482,16 +482,18 @@ def controller_step(state: ControllerState, setpoint: Setpoint, fb: Feedback, dt
         airborne = pos[2] < hover.z0_m - params.hover.airborne_height_m
         on_ground = not (airborne or hover.airborne)
         held = (on_ground or bool(freeze[4]), on_ground or bool(freeze[3]), on_ground or bool(freeze[5]))
-        obs = _observe(obs, w, dt, params, held)
+        lag3, est3 = _observe(obs, w, dt, params, held)
+        filters, sums, tau_s, usable, force_cmd = obs.filters, obs.sums, obs.tau_s, obs.usable_s, obs.force_command
         if params.tau_memory_s > 0.0 and params.dob_motor_time_constant_s > 0.0 and dt > 0.0:
             ok = airborne and not freeze_translation
-            obs = _fit_motor_lag(obs, (vel[0], vel[1], vel[2], wx, wy, wz),
-                                 (ok, ok, ok, airborne and not held[0], airborne and not held[1],
-                                  airborne and not held[2]), dt, params)
-            obs = obs._replace(force_command=(s * accel[0], s * accel[1], s * (accel[2] - GRAVITY_M_S2)))
-        d0, d1, d2 = obs.estimate
+            filters, sums, tau_s, usable = _fit_motor_lag(
+                obs, (vel[0], vel[1], vel[2], wx, wy, wz),
+                (ok, ok, ok, airborne and not held[0], airborne and not held[1], airborne and not held[2]), dt, params)
+            force_cmd = (s * accel[0], s * accel[1], s * (accel[2] - GRAVITY_M_S2))
+        d0, d1, d2 = est3
         alpha = [alpha[0] - d0, alpha[1] - d1, alpha[2] - d2]
-        obs = obs._replace(command=(alpha[0], alpha[1], alpha[2]))
+        obs = RotationObserver((wx, wy, wz), lag3, (alpha[0], alpha[1], alpha[2]), est3, force_cmd, filters, sums,
+                               tau_s, usable)
     accel[3], accel[4], accel[5] = alpha[1], alpha[0], alpha[2]
     # M = J α + ω × J ω (J diagonal)
     jx, jy, jz = params.inertia
@@ -509,12 +511,13 @@ def controller_step(state: ControllerState, setpoint: Setpoint, fb: Feedback, dt
 
 
 def _observe(obs: RotationObserver, rates, dt: float, params: ControlParams,
-             hold: tuple[bool, bool, bool]) -> RotationObserver:
+             hold: tuple[bool, bool, bool]) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
     """One update of the rotation disturbance observer from this sample's body rates (rad/s);
-    ``hold`` per body axis (x, y, z). See :class:`RotationObserver`."""
+    ``hold`` per body axis (x, y, z). Returns the new (lag model, estimate); see
+    :class:`RotationObserver`."""
     w0, w1, w2 = rates
     if obs.rates is None or dt <= 0.0:
-        return obs._replace(rates=(w0, w1, w2))
+        return obs.lag, obs.estimate
     tau0 = params.dob_motor_time_constant_s
     tau = obs.tau_s if obs.tau_s is not None else tau0
     # the lag model over the interval the last command drove, with that command held: its end
@@ -536,19 +539,20 @@ def _observe(obs: RotationObserver, rates, dt: float, params: ControlParams,
             d += (m - (u + (l0 - u) * mean_w) - d) * k
             d = d if -bound <= d <= bound else (bound if d > bound else -bound)
         est[i] = d
-    return obs._replace(rates=(w0, w1, w2), lag=(lag[0], lag[1], lag[2]), estimate=(est[0], est[1], est[2]))
+    return (lag[0], lag[1], lag[2]), (est[0], est[1], est[2])
 
 
 def _fit_motor_lag(obs: RotationObserver, signals: Sequence[float], active: Sequence[bool], dt: float,
-                   params: ControlParams) -> RotationObserver:
+                   params: ControlParams) -> tuple[tuple, tuple, float | None, tuple]:
     """One step of the motor time-constant fit (:class:`RotationObserver`): ``signals`` this
     sample's NED velocity (m/s) and body rates (rad/s), driven by the commands stored in
-    ``obs`` (the last tick's); ``active`` which channels enter the sums this tick."""
+    ``obs`` (the last tick's); ``active`` which channels enter the sums this tick. Returns the
+    new (filters, sums, τ̂, usable_s)."""
     u_last = obs.force_command + obs.command
     tau0 = params.dob_motor_time_constant_s
     T = FIT_FILTER_TIME_CONSTANTS * tau0
     if obs.filters is None:  # start at rest on this sample: nothing jumps
-        return obs._replace(filters=tuple((w, w, w, w, u, u, u, u) for w, u in zip(signals, u_last)))
+        return tuple((w, w, w, w, u, u, u, u) for w, u in zip(signals, u_last)), obs.sums, obs.tau_s, obs.usable_s
     k = 1.0 - math.exp(-dt / T)
     iT, iT2, iT3 = 1.0 / T, 1.0 / (T * T), 1.0 / (T * T * T)
     f = math.exp(-dt / params.tau_memory_s)
@@ -602,7 +606,7 @@ def _fit_motor_lag(obs: RotationObserver, signals: Sequence[float], active: Sequ
         tau = (r1 - szt * r2 / a22 - szr * r3 / a33) / den - 0.5 * dt
         lo, hi = 0.5 * tau0, 4.0 * tau0
         tau_s = tau if lo <= tau <= hi else (hi if tau > hi else lo)
-    return obs._replace(filters=tuple(filters), sums=sums, tau_s=tau_s, usable_s=tuple(usable))
+    return tuple(filters), sums, tau_s, tuple(usable)
 
 
 def _rotmat(w: float, x: float, y: float, z: float) -> tuple[float, ...]:
