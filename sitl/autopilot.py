@@ -7,6 +7,7 @@ flight controller answers them on the vehicle link.
   ACCEPTED and the feedback period follows (a whole number of physics steps, the nearest to the
   interval asked); ESC telemetry ids → ACCEPTED (it rides with the feedback); others →
   UNSUPPORTED. param2 = −1 (disable) → DENIED: the feedback pair cannot be switched off.
+- COMMAND_LONG MAV_CMD_DO_SET_MODE → ACCEPTED; param2 goes into the HEARTBEAT's custom_mode.
 - Scenario events at simulated times: ``autopilot_disarm_at_s`` (it disarms itself, as
   ArduPilot does on a failsafe) and ``autopilot_reboot_at_s`` (disarmed, time_boot_ms restarts
   from 0 — the physics goes on).
@@ -17,6 +18,7 @@ daemon's own interlock is what is tested.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from hexlink.link.codec import dialect as mav
@@ -37,6 +39,7 @@ class AutopilotRole:
     armed: bool = False
     boot_offset_ms: int = 0  # plant time at the last reboot (time_boot_ms = plant ms − this)
     reboots: int = 0
+    custom_mode: int = 0  # MAV_CMD_DO_SET_MODE param2, reported in HEARTBEAT.custom_mode
 
     def base_mode(self) -> int:
         return mav.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0
@@ -57,6 +60,9 @@ class AutopilotRole:
                 result = mav.MAV_RESULT_DENIED
         elif cmd == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
             result = self._interval(int(msg.param1), msg.param2)
+        elif cmd == mav.MAV_CMD_DO_SET_MODE and math.isfinite(msg.param2) and 0 <= msg.param2 < 2**32:
+            self.custom_mode = int(msg.param2)  # any mode: the simulator flies the same in all
+            result = mav.MAV_RESULT_ACCEPTED
         else:
             result = mav.MAV_RESULT_UNSUPPORTED
         return [mav.MAVLink_command_ack_message(cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())]

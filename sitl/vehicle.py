@@ -71,7 +71,7 @@ class VehicleProtocol:
     def heartbeat(self) -> bytes:
         self.stats.heartbeats_sent += 1
         return self.codec.encode(dialect.MAVLink_heartbeat_message(
-            dialect.MAV_TYPE_HEXAROTOR, dialect.MAV_AUTOPILOT_GENERIC, self.autopilot.base_mode(), 0,
+            dialect.MAV_TYPE_HEXAROTOR, dialect.MAV_AUTOPILOT_GENERIC, self.autopilot.base_mode(), self.autopilot.custom_mode,
             dialect.MAV_STATE_ACTIVE, 3))
 
     def scenario_events(self) -> bytes:

@@ -116,3 +116,16 @@ def test_a_disarm_from_the_ground_station_disarms_the_autopilot_too():
     f = _fly(250.0, end_s=3.0, script=lambda f: (f.arm(0.5), f.arm(2.0, arm=False)))
     assert not f.vehicle.autopilot.armed, "the autopilot was asked to disarm"
     assert f.session.mode is Mode.DISARMED
+
+
+def test_a_mode_change_is_relayed_to_the_autopilot_and_its_answer_back():
+    """The daemon itself answers DO_SET_MODE UNSUPPORTED; relayed, the simulated autopilot
+    accepts it (ACCEPTED reaches the ground station, one ACK for one command) and reports the
+    new custom_mode in its HEARTBEAT."""
+    link = lambda f: f.cfg.link  # noqa: E731
+    f = _fly(250.0, end_s=2.0, script=lambda f: f.at(1.0, lambda: f.send(mav.MAVLink_command_long_message(
+        link(f).system_id, link(f).component_id, mav.MAV_CMD_DO_SET_MODE, 0, 1, 4, 0, 0, 0, 0, 0))))
+    acks = _acks(f, mav.MAV_CMD_DO_SET_MODE)
+    assert [a.result for a in acks] == [mav.MAV_RESULT_ACCEPTED], acks
+    assert not f.session.relayed, "nothing left waiting"
+    assert f.vehicle.autopilot.custom_mode == 4, "the autopilot got the mode (param2)"

@@ -65,6 +65,9 @@ RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 #: dt of a tick is clamped to this (s): a long gap must not kick the integrators.
 MAX_DT_S = 0.05
 VEHICLE, GCS = "vehicle", "gcs"
+#: Ground-station commands passed to the autopilot (target 1/1) with its COMMAND_ACK relayed back:
+#: the flight mode is the autopilot's (ArduPilot arms in GUIDED), so one ground-station link suffices
+RELAYED_COMMANDS = frozenset({mav.MAV_CMD_DO_SET_MODE})
 #: NAMED_VALUE_FLOAT "HOVER_THR" (the hover-thrust estimate) at most once per this much feedback time (s)
 HOVER_REPORT_PERIOD_S = 1.0
 
@@ -233,6 +236,8 @@ class DaemonSession:
         self.next_heartbeat_s = 0.0
         self.autopilot = Autopilot(s.vehicle_system_id, s.vehicle_component_id, s.peer_timeout_s)
         self.pending_arm: PendingArm | None = None
+        #: commands relayed to the autopilot: command id → (the ground station's message, deadline s)
+        self.relayed: dict[int, tuple[object, float]] = {}
         self.vehicle_heard_s: float | None = None  # when the vehicle link last gave a valid frame
         self._out: list[tuple[str, bytes]] = []
         self._now = 0.0
@@ -293,6 +298,11 @@ class DaemonSession:
                 self._send(VEHICLE, cmd)
             if ap.silent(now_s) and self.mode.armed:
                 self._apply(AutopilotDisarmed("autopilot silent"))
+        for cmd, (gcs_msg, deadline) in list(self.relayed.items()):
+            if now_s >= deadline:
+                del self.relayed[cmd]
+                self._ack(gcs_msg, mav.MAV_RESULT_FAILED)
+                self.statustext(mav.MAV_SEVERITY_WARNING, "autopilot did not answer a relayed command")
         if self.pending_arm is not None and now_s >= self.pending_arm.deadline_s:
             self._resolve_arm(refused="autopilot did not arm in time", result=mav.MAV_RESULT_FAILED)
         deadlines = [self.next_heartbeat_s, self._failsafe_deadline()]
@@ -302,6 +312,7 @@ class DaemonSession:
                 deadlines.append(ap.last_heartbeat_s + ap.timeout_s + 1e-3)
         if self.pending_arm is not None:
             deadlines.append(self.pending_arm.deadline_s)
+        deadlines.extend(deadline for _, deadline in self.relayed.values())
         if self.gcs_heartbeat_s is not None and not self.gcs_lost:
             deadlines.append(self.gcs_heartbeat_s + s.gcs_timeout_s + 1e-3)
         return min(deadlines)
@@ -470,6 +481,20 @@ class DaemonSession:
                 self.statustext(mav.MAV_SEVERITY_WARNING, f"autopilot refused stream {what}"[:50])
         elif msg.command == mav.MAV_CMD_COMPONENT_ARM_DISARM:
             self._on_arm_ack(msg.result)
+        elif msg.command in self.relayed and msg.result != mav.MAV_RESULT_IN_PROGRESS:
+            gcs_msg, _ = self.relayed.pop(msg.command)
+            self._ack(gcs_msg, msg.result)
+
+    def _relay_command(self, msg) -> None:
+        """Pass a ground-station command to the autopilot; its ACK answers the ground station."""
+        if msg.command in self.relayed:  # one at a time per command: answer the newer one busy
+            self._ack(msg, mav.MAV_RESULT_TEMPORARILY_REJECTED)
+            return
+        s = self.settings
+        self.relayed[msg.command] = (msg, self._now + s.arm_timeout_s)
+        self._send(VEHICLE, mav.MAVLink_command_long_message(
+            s.vehicle_system_id, s.vehicle_component_id, msg.command, 0, msg.param1, msg.param2, msg.param3,
+            msg.param4, msg.param5, msg.param6, msg.param7))
 
     def _on_arm_ack(self, result: int) -> None:
         if self.pending_arm is None or result == mav.MAV_RESULT_IN_PROGRESS:
@@ -756,6 +781,9 @@ class DaemonSession:
 
     # -- commands
     def _on_command(self, msg) -> None:
+        if msg.command in RELAYED_COMMANDS and self.autopilot.present and self.backend is None:
+            self._relay_command(msg)
+            return
         if msg.command != mav.MAV_CMD_COMPONENT_ARM_DISARM:
             self._ack(msg, mav.MAV_RESULT_UNSUPPORTED)
             return
