@@ -219,3 +219,22 @@ def test_tick_log_reports_the_hover_thrust_estimate(tmp_path):
     assert s[0] == pytest.approx(1.0), "a flight starts from the config (scale 1)"
     late = s[t >= 6.0]
     assert np.all(np.abs(late - 1.2 / 0.9) < 0.02), f"hover at 2 m: {late.min():.3f}..{late.max():.3f}, want 1.333"
+
+
+@pytest.mark.parametrize("tau_scale", [1.0, 2.0])
+def test_motor_time_constant_is_learned_at_take_off(tau_scale):
+    """The motor-lag fit reads the plant's motors from the take-off alone (in process): the
+    configured 0.03 s on a nominal plant, 0.06 s on one whose motors are twice as slow."""
+    from hexlink.config import ScenarioConfig
+    from sitl.inprocess import from_file
+
+    from .conftest import AIRFRAMES, OVERRIDES
+
+    scenario = ScenarioConfig(mismatch={"motor_time_constant_scale": tau_scale})
+    with from_file(AIRFRAMES["patent-hex"], overrides=OVERRIDES, scenario=scenario) as f:
+        f.arm(0.5)
+        f.goto(1.0, 0.0, 0.0, -2.0)
+        f.run_until(5.0)
+        tau = f.session.flight.ctrl.observer.tau_s
+    true_tau = f.cfg.vehicle.motor_time_constant_s * tau_scale
+    assert tau is not None and tau == pytest.approx(true_tau, rel=0.1), f"τ̂ {tau} s, plant {true_tau} s"
