@@ -465,3 +465,62 @@ def test_dds_bus_loopback_round_trip():
         assert back and back[0].control[0] == 0.5 and math.isnan(back[0].control[1])
     finally:
         bus.close()
+
+
+def test_the_daemon_on_px4_dds_ticks_on_odometry_over_loopback_dds():
+    """``[link] vehicle = "px4-dds"``: the daemon's loop joins DDS instead of opening a vehicle
+    link; a peer participant playing PX4 (vehicle_status in OFFBOARD, odometry) gets one
+    ActuatorMotors per odometry sample (all NaN: disarmed) and the OffboardControlMode stream;
+    the ground station (MAVLink, UDP) is unchanged."""
+    from cyclonedds.domain import DomainParticipant
+    from cyclonedds.pub import DataWriter
+    from cyclonedds.qos import Policy, Qos
+    from cyclonedds.sub import DataReader
+    from cyclonedds.topic import Topic
+
+    from hexlink.service.daemon import Daemon
+    from sitl.mission import free_udp_port
+
+    ns, domain = "hexlinkd", 19
+    cfg = load_config(CONFIG)
+    cfg = cfg.model_copy(update={
+        "link": cfg.link.model_copy(update={"vehicle": "px4-dds", "gcs_url": f"udpout:127.0.0.1:{free_udp_port()}"}),
+        "px4": cfg.px4.model_copy(update={"domain_id": domain, "namespace": ns}),
+    })
+    with Daemon(cfg) as d:
+        assert d.backend is not None and d.vehicle.describe() == f"px4-dds:domain={domain},namespace={ns}"
+        peer = DomainParticipant(domain)
+        rel = Qos(Policy.Reliability.Reliable(0), Policy.History.KeepLast(50))
+        odo_w = DataWriter(peer, Topic(peer, bk.topic_name(bk.ODOMETRY, ns), VO), qos=rel)
+        st_w = DataWriter(peer, Topic(peer, bk.topic_name(bk.STATUS, ns), VS), qos=rel)
+        mot_r = DataReader(peer, Topic(peer, bk.topic_name(bk.MOTORS, ns), msgs.ActuatorMotors), qos=rel)
+        ocm_r = DataReader(peer, Topic(peer, bk.topic_name(bk.OFFBOARD, ns), msgs.OffboardControlMode), qos=rel)
+        deadline = time.monotonic() + 20.0
+        while not mot_r.read(N=1) and time.monotonic() < deadline:  # until the two sides matched
+            st_w.write(VS(timestamp=1_000_000, arming_state=VS.ARMING_STATE_DISARMED,
+                          nav_state=VS.NAVIGATION_STATE_OFFBOARD, system_id=1))
+            odo_w.write(VO(timestamp=1_000_000, timestamp_sample=1_000_000, pose_frame=1, velocity_frame=1,
+                           q=[1.0, 0.0, 0.0, 0.0]))
+            for _ in range(10):
+                d.poll(0.01)
+        assert mot_r.read(N=1), "no ActuatorMotors from the daemon within 20 s"
+        mot_r.take(N=1000)
+        ticks0 = d.counters.ticks
+        n = 50
+        for k in range(n):  # 0.5 s of PX4 time at 100 Hz
+            ts = 2_000_000 + k * PERIOD_US
+            odo_w.write(VO(timestamp=ts + 1000, timestamp_sample=ts, pose_frame=1, velocity_frame=1, q=[1.0, 0.0, 0.0, 0.0]))
+            for _ in range(20):
+                d.poll(0.005)
+                if d.counters.ticks > ticks0 + k:
+                    break
+        for _ in range(40):
+            d.poll(0.005)
+        got = mot_r.take(N=1000)
+        assert d.counters.ticks - ticks0 == n, f"one tick per odometry sample: {d.counters.ticks - ticks0} of {n}"
+        assert len(got) == n and all(all(math.isnan(c) for c in m.control) for m in got)
+        assert [m.timestamp_sample for m in got] == [2_000_000 + k * PERIOD_US for k in range(n)]
+        ocm = ocm_r.take(N=1000)
+        assert ocm and all(o.direct_actuator for o in ocm)
+        summary = d.counter_summary()
+        assert summary["px4_actuator_motors"] >= n and summary["px4_latency_us_n"] >= n

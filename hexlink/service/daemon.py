@@ -66,8 +66,10 @@ class Daemon:
     # ------------------------------------------------------------------ lifecycle
     def __enter__(self) -> "Daemon":
         if self.cfg.link.vehicle == "px4-dds":  # PX4 over uXRCE-DDS instead of a MAVLink vehicle link
-            from hexlink.service.px4.backend import Px4Link
-
+            try:
+                from hexlink.service.px4.backend import Px4Link
+            except ImportError as exc:  # the optional extra: one line, exit 2
+                raise LinkOpenError("vehicle", "px4-dds", f"needs the 'px4' extra: pip install 'hexlink[px4]' ({exc.name} is not installed)") from None
             self.vehicle = Px4Link(self.cfg).__enter__()
             self.backend, self.vehicle_url = self.vehicle.backend, self.vehicle.url
         else:
