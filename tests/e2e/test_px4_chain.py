@@ -88,8 +88,8 @@ COUPLING_M, COUPLING_RAD = 0.02, math.radians(0.5)
 #: 100 Hz roll overshoots 4 % with no added delay, 22 % with 2 periods (20 ms) and 28.5 % with 3
 #: (``InProcessFlight(feedback_delay_periods=…)``, pitch 4 / 8 / 12 %). Through PX4 SITL each
 #: command waits in PX4's uXRCE-DDS client until its next outgoing topic (the next sensor period
-#: in lockstep), on top of the odometry's age (p99 12–28 ms), with jitter: roll overshoot 12–67 %
-#: and pitch 6–16 % over nine runs here (docs/autopilots.md has the table). Their metrics are
+#: in lockstep), on top of the odometry's age (p99 12–28 ms), with jitter: roll overshoot 12–69 %
+#: and pitch 6–16 % over ten runs here (docs/autopilots.md has the table). Their metrics are
 #: printed and not asserted; every other step's are.
 DELAY_SENSITIVE = ("roll +10°", "pitch +10°")
 
@@ -254,10 +254,9 @@ def chain() -> Iterator[Chain]:
     raw.setdefault("sim", {})["feedback_rate_hz"] = SIM_RATE_HZ
     raw.setdefault("link", {}).update(vehicle="px4-dds", feedback_rate_hz=ODOMETRY_HZ, peer_timeout_s=10.0,
                                       autopilot_arm_timeout_s=10.0)
-    # PX4's DDS client lags in lockstep: samples reach DDS tens of ms of PX4 time after they
-    # were taken (measured, px4_odometry_age_us_*), so the staleness bound is relaxed to 0.2 s
-    raw["px4"] = {"domain_id": domain, "namespace": namespace, "target_system_id": 1 + instance,
-                  "max_odometry_age_s": 0.2}
+    # the default staleness bound (0.05 s): PX4 publishes samples up to ~28 ms late here
+    # (px4_odometry_age_us_*); a later one is rejected, counted and still answered
+    raw["px4"] = {"domain_id": domain, "namespace": namespace, "target_system_id": 1 + instance}
     raw.setdefault("logging", {}).update(level="INFO")
     # Relaxed for this machine: five processes (PX4, agent, face, daemon, pytest) on two shared
     # cores; a 0.2 s gap in odometry (wall) happens under load without any fault
