@@ -649,7 +649,7 @@ class DaemonSession:
                 and t_s - self.last_hover_report_t_s >= HOVER_REPORT_PERIOD_S - 1e-9):
             self.last_hover_report_t_s = t_s
             self._send(GCS, mav.MAVLink_named_value_float_message(
-                t_ms, b"HOVER_THR", float(self.last_result.control.hover_thrust_scale)))
+                t_ms & 0xFFFFFFFF, b"HOVER_THR", float(self.last_result.control.hover_thrust_scale)))
 
     def _command(self, t_ms: int, controls) -> None:
         self.last_controls = controls

@@ -207,9 +207,7 @@ class Recorder:
 
     def tick(self, session, fb, result) -> None:
         if self.ticklog is not None:
-            out, dout = result.control, result.decoupler
-            self.ticklog.write(fb.time_s, session.setpoint.as_dof(), fb.as_dof(), out.u, dout.du,
-                               dout.omega_rad_s, dout.saturated, dout.channel_scale, out.hover_thrust_scale)
+            self.ticklog.write_tick(session.setpoint.as_dof(), fb, result)
 
     def loop(self, daemon: "Daemon") -> None:
         now = self.clock()

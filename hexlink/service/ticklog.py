@@ -105,6 +105,13 @@ class TickLogWriter:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    def write_tick(self, setpoint6: Sequence[float], fb, result) -> None:
+        """One row from a flight tick: ``fb`` the tick's feedback (hexlink.core.control.Feedback),
+        ``result`` its hexlink.core.flight.TickResult — what the daemon's recorder writes."""
+        out, dout = result.control, result.decoupler
+        self.write(fb.time_s, setpoint6, fb.as_dof(), out.u, dout.du, dout.omega_rad_s, dout.saturated,
+                   dout.channel_scale, out.hover_thrust_scale)
+
     def write(
         self,
         t_s: float,

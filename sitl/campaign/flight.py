@@ -118,9 +118,7 @@ class _TickCounter:
     def tick(self, session, fb, result) -> None:
         self.ticks += 1
         if self.ticklog is not None:
-            out, dout = result.control, result.decoupler
-            self.ticklog.write(fb.time_s, session.setpoint.as_dof(), fb.as_dof(), out.u, dout.du,
-                               dout.omega_rad_s, dout.saturated, dout.channel_scale)
+            self.ticklog.write_tick(session.setpoint.as_dof(), fb, result)
 
 
 def _fly_inproc(run: RunSpec, record_dir: Path | None):

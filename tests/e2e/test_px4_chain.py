@@ -238,6 +238,10 @@ def _counters(log_text: str) -> dict:
 
 @pytest.fixture(scope="module")
 def chain() -> Iterator[Chain]:
+    if os.environ.get("HEXLINK_E2E_PX4_CHAIN") != "1":
+        # opt in: it passed 4 of its last 5 runs on a loaded 2-core machine (a landing judged on
+        # PX4's drifting height estimate, a delay spike) — not yet steady enough to gate CI on
+        pytest.skip("the PX4 chain flight is opt-in until it is steady: set HEXLINK_E2E_PX4_CHAIN=1")
     if importlib.util.find_spec("cyclonedds") is None:
         pytest.skip("cyclonedds not importable (optional extra hexlink[px4])")
     try:
