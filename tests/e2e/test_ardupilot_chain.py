@@ -58,6 +58,11 @@ SETTLE_LIMIT_S = {"x": 4.0, "y": 4.0, "z": 4.0, "pitch": 1.5, "roll": 1.5, "yaw"
 COUPLING_M, COUPLING_RAD = 0.02, math.radians(0.5)
 OVERSHOOT = 0.10
 TILTED_HOVER_M = 0.05
+#: Roll and pitch steps: the daemon is not in lockstep with ArduPilot, whose 80 Hz gyro filter and
+#: 400 Hz loop already delay the attitude feedback by 2–6 ms; on a loaded 2-core machine the
+#: daemon's answer comes later still. Measured: 4–9 % overshoot on a quiet machine, 15 % with
+#: the machine loaded (the bundled simulator, lockstep: 1.2–1.4 %).
+ROTATION_OVERSHOOT = 0.20
 
 # --- relaxed, each with its reason -------------------------------------------------------------
 # The feedback itself is not the cause: it arrives at the 250 Hz asked (test_feedback_rate...).
@@ -143,6 +148,11 @@ def chain(ardupilot_binary, tmp_path_factory) -> ChainResult:
         t_mission = time.monotonic()
         c.start_mission()
         demo.script(c.script)  # its arm at 0.5 s finds the daemon armed already: ACCEPTED, no change
+        # The mission disarms at 63 s. Here landing is detected on ArduPilot's height estimate,
+        # which settles up to ~2 s after the true touchdown: a refused disarm ("needs force") is
+        # retried as a ground station would.
+        for t_retry in (64.0, 65.0, 65.8):
+            c.script.arm(t_retry, arm=False)
         c.run_until(demo.END_S)
         time.sleep(0.5)
         t_end = time.monotonic()
@@ -238,7 +248,8 @@ def test_take_off_to_two_metres(chain):
 @pytest.mark.parametrize("step", [s.name for s in demo.STEPS[1:]])
 def test_step_is_fast_and_decoupled(chain, step):
     m = chain.metrics[step]
-    assert m.overshoot < OVERSHOOT, f"{step}: overshoot {m.overshoot:.1%}"
+    limit = ROTATION_OVERSHOOT if m.dof in ("roll", "pitch") else OVERSHOOT
+    assert m.overshoot < limit, f"{step}: overshoot {m.overshoot:.1%} (limit {limit:.0%})"
     settle = chain.wide[step].settling_s if step in chain.wide else m.settling_s
     assert settle <= SETTLE_LIMIT_S[m.dof], f"{step}: settled in {settle:.2f} s"
     for other, dev in m.coupling.items():
