@@ -25,6 +25,7 @@ from hexlink.core.control import (
 from hexlink.core.control import initial_state as controller_initial_state
 from hexlink.core.decoupler import DecouplerModel, DecouplerOutput, DecouplerState, decoupler_step
 from hexlink.core.decoupler import initial_state as decoupler_initial_state
+from hexlink.core.frames import GRAVITY_M_S2
 
 #: Within this of the ground reference (m) a setpoint or a vehicle counts as "on the ground".
 GROUND_BAND_M = 0.05
@@ -68,11 +69,33 @@ def fly(state: FlightState, model: DecouplerModel, params: ControlParams, setpoi
     return FlightState(ctrl, dec, freeze), TickResult(omega, out, dout)
 
 
-def landed(setpoint: Setpoint, fb: Feedback, ground_z_m: float) -> bool:
-    """Setpoint on the ground and the vehicle resting there (one sample; the caller times it)."""
-    on_ground_sp = setpoint.position_ned_m[2] >= ground_z_m - GROUND_BAND_M
-    resting = fb.position_ned_m[2] >= ground_z_m - GROUND_BAND_M and abs(fb.velocity_ned_m_s[2]) < REST_SPEED_M_S
-    return on_ground_sp and resting
+#: Ground contact seen through an estimator (a real autopilot's height can sit a few cm off
+#: after touchdown): within this of the ground reference (m) and ...
+CONTACT_BAND_M = 0.25
+#: ... pressing down with less than this fraction of the weight as collective thrust.
+PRESSING_THRUST_FRACTION = 0.5
+
+
+def landed(setpoint: Setpoint, fb: Feedback, ground_z_m: float, thrust_fraction: float | None = None) -> bool:
+    """Setpoint on the ground and the vehicle resting there (one sample; the caller times it).
+
+    Resting: vertically still and either within GROUND_BAND_M of the ground reference, or —
+    when the estimate sits higher than that after touchdown — within CONTACT_BAND_M while the
+    controllers ask for less than PRESSING_THRUST_FRACTION of the weight (``thrust_fraction``:
+    collective thrust / (m·g), None when not known): asking to go down and not moving is ground
+    contact."""
+    if setpoint.position_ned_m[2] < ground_z_m - GROUND_BAND_M or abs(fb.velocity_ned_m_s[2]) >= REST_SPEED_M_S:
+        return False
+    height_m = ground_z_m - fb.position_ned_m[2]
+    if height_m <= GROUND_BAND_M:
+        return True
+    return (height_m <= CONTACT_BAND_M and thrust_fraction is not None
+            and thrust_fraction < PRESSING_THRUST_FRACTION)
+
+
+def thrust_fraction(result: TickResult, mass_kg: float) -> float:
+    """The collective thrust the tick asked for, as a fraction of the weight (body −z force / m·g)."""
+    return -result.control.u[2] / (mass_kg * GRAVITY_M_S2)
 
 
 def descent_omega(model: DecouplerModel, elapsed_s: float, descend_time_s: float,

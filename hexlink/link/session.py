@@ -672,7 +672,8 @@ class DaemonSession:
         return result.omega_rad_s
 
     def _detect_landing(self, fb: Feedback, t_s: float) -> None:
-        if flight.landed(self.setpoint, fb, self.ground_z):
+        thrust = None if self.last_result is None else flight.thrust_fraction(self.last_result, self.control_params.mass_kg)
+        if flight.landed(self.setpoint, fb, self.ground_z, thrust):
             if self.landed_since is None:
                 self.landed_since = t_s
             elif t_s - self.landed_since >= self.settings.land_detect_s:
