@@ -60,7 +60,7 @@ OVERSHOOT = 0.10
 TILTED_HOVER_M = 0.05
 #: Roll and pitch steps: the daemon is not in lockstep with ArduPilot, whose 80 Hz gyro filter and
 #: 400 Hz loop already delay the attitude feedback by 2–6 ms; on a loaded 2-core machine the
-#: daemon's answer comes later still. Measured: 4–9 % overshoot on a quiet machine, 15 % with
+#: daemon's answer comes later still. Measured: 4–14 % overshoot on a quiet machine, 15 % with
 #: the machine loaded (the bundled simulator, lockstep: 1.2–1.4 %).
 ROTATION_OVERSHOOT = 0.20
 
