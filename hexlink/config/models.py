@@ -640,29 +640,28 @@ def config_from_dict(data: dict[str, Any], path: str = "<config>") -> Config:
         raise ConfigError(path, field, msg) from None
 
 
-def load_config(path: str | Path) -> Config:
-    """Read and validate one TOML config file."""
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """A TOML file as a dict; an unreadable or malformed file is one ConfigError line."""
     p = str(path)
     try:
         raw = Path(path).read_bytes()
     except OSError as exc:
         raise ConfigError(p, "(file)", f"cannot read: {exc.strerror or exc}") from None
     try:
-        data = tomllib.loads(raw.decode("utf-8"))
+        return tomllib.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise ConfigError(p, "(file)", f"not valid TOML: {exc}") from None
-    return config_from_dict(data, p)
+
+
+def load_config(path: str | Path) -> Config:
+    """Read and validate one TOML config file."""
+    return config_from_dict(read_toml(path), str(path))
 
 
 def load_scenario(path: str | Path) -> ScenarioConfig:
     """Read a separate scenario file (the keys of ``[sim.scenario]`` at top level, or under ``[scenario]``)."""
     p = str(path)
-    try:
-        data = tomllib.loads(Path(path).read_text("utf-8"))
-    except OSError as exc:
-        raise ConfigError(p, "(file)", f"cannot read: {exc.strerror or exc}") from None
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(p, "(file)", f"not valid TOML: {exc}") from None
+    data = read_toml(path)
     data = data.get("scenario", data)
     try:
         return ScenarioConfig.model_validate(data)
@@ -695,4 +694,5 @@ __all__ = [
     "config_from_dict",
     "load_config",
     "load_scenario",
+    "read_toml",
 ]

@@ -36,7 +36,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import Field, ValidationError, field_validator, model_validator
 
-from hexlink.config.models import F, Frozen, _field_path
+from hexlink.config.models import F, Frozen, _field_path, read_toml
 from hexlink.errors import ConfigError
 
 # --------------------------------------------------------------------------------------------
@@ -321,11 +321,4 @@ def spec_from_dict(data: dict, path: str | Path = "<spec>") -> LoadedSpec:
 
 def load_spec(path: str | Path) -> LoadedSpec:
     """Read and validate a campaign spec file."""
-    p = str(path)
-    try:
-        data = tomllib.loads(Path(path).read_text("utf-8"))
-    except OSError as exc:
-        raise ConfigError(p, "(file)", f"cannot read: {exc.strerror or exc}") from None
-    except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(p, "(file)", f"not valid TOML: {exc}") from None
-    return spec_from_dict(data, path)
+    return spec_from_dict(read_toml(path), path)
