@@ -1,7 +1,7 @@
 """Generate ``hexlink/service/px4/msgs.py`` from PX4's uORB ``.msg`` definitions and ``dds_topics.yaml``.
 
-    python -m hexlink.service.px4.gen_msgs --msg-dir /work/shared/px4/msg \\
-        --topics /work/shared/px4/dds_topics.yaml --out hexlink/service/px4/msgs.py
+    python -m hexlink.service.px4.gen_msgs --msg-dir PX4-Autopilot/msg \\
+        --topics PX4-Autopilot/src/modules/uxrce_dds_client/dds_topics.yaml --out hexlink/service/px4/msgs.py
 
 Why a generator: cyclonedds' bundled ``idlc`` crashed on this machine (exit 139), and PX4 ships
 ``.msg`` files, not IDL. The output is plain Python: one cyclonedds ``IdlStruct`` dataclass per
