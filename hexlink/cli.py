@@ -108,6 +108,12 @@ def _cmd_export_ardupilot_frame(args: argparse.Namespace) -> int:
     return run_export(args)
 
 
+def _cmd_export_px4_params(args: argparse.Namespace) -> int:
+    from hexlink.tools.px4_params import run_export
+
+    return run_export(args)
+
+
 def _campaign_arguments(p: argparse.ArgumentParser) -> None:
     """``hexlink campaign`` options (kept here so ``hexlink --help`` never imports sitl)."""
     p.add_argument("spec", help="campaign spec (TOML; see docs/campaigns.md)")
@@ -170,6 +176,14 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", help="write the Lua script here (default: standard output)")
     e.add_argument("--lateral-thrust", action="store_true", help="let ArduPilot move sideways with forward/right thrust instead of tilting")
     e.set_defaults(func=_cmd_export_ardupilot_frame)
+    e = exp.add_parser("px4-params", help="PX4 control-allocator (CA_ROTORn_*) and failsafe parameters from [vehicle]")
+    e.add_argument("--config", required=True, help="deployment TOML ([vehicle] is read)")
+    e.add_argument("--out", help="write the parameters here (default: standard output)")
+    e.add_argument("--format", choices=["params", "shell", "env"], default="params",
+                   help="params: QGroundControl parameter file; shell: `param set` lines; env: PX4_PARAM_* for SITL")
+    e.add_argument("--system-id", type=int, default=1, help="vehicle id in the params file (PX4's MAV_SYS_ID)")
+    e.add_argument("--no-failsafe", action="store_true", help="only the airframe, not COM_OF_LOSS_T / COM_OBL_RC_ACT")
+    e.set_defaults(func=_cmd_export_px4_params)
     return p
 
 

@@ -33,7 +33,8 @@ needs_px4 = pytest.mark.skipif(not HAVE_PX4_MSGS, reason=f"PX4 message definitio
 HAVE_CYCLONEDDS = importlib.util.find_spec("cyclonedds") is not None
 needs_dds = pytest.mark.skipif(not HAVE_CYCLONEDDS, reason="cyclonedds not importable (optional extra hexlink[px4])")
 
-WANTED = ("VehicleOdometry", "VehicleStatus", "OffboardControlMode", "ActuatorMotors", "VehicleCommand", "VehicleCommandAck")
+WANTED = ("VehicleOdometry", "VehicleStatus", "OffboardControlMode", "ActuatorMotors", "VehicleCommand", "VehicleCommandAck",
+          "VehicleThrustSetpoint")
 
 # -- an independent reading of a .msg file ----------------------------------------------------
 LINE = re.compile(r"^\s*(?P<type>[A-Za-z][\w/]*)(?:\[(?P<n>\d+)\])?\s+(?P<name>\w+)\s*(?:=\s*(?P<value>[^#]*?))?\s*(?:#.*)?$")

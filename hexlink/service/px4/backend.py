@@ -75,8 +75,9 @@ ACK = "/fmu/out/vehicle_command_ack"
 MOTORS = "/fmu/in/actuator_motors"
 OFFBOARD = "/fmu/in/offboard_control_mode"
 COMMAND = "/fmu/in/vehicle_command"
+THRUST = "/fmu/in/vehicle_thrust_setpoint"
 SUBSCRIBED = (ODOMETRY, STATUS, ACK)
-PUBLISHED = (MOTORS, OFFBOARD, COMMAND)
+PUBLISHED = (MOTORS, OFFBOARD, COMMAND, THRUST)
 
 VS = msgs.VehicleStatus
 VC = msgs.VehicleCommand
@@ -112,6 +113,17 @@ def rotate_body_to_ned(q_wxyz, v_body) -> tuple[float, float, float]:
         2 * (x * y + w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z - w * x) * vz,
         2 * (x * z - w * y) * vx + 2 * (y * z + w * x) * vy + (1 - 2 * (x * x + y * y)) * vz,
     )
+
+
+def collective_thrust(controls) -> float:
+    """The collective thrust PX4's allocator would have been asked for to give these motor
+    commands, in PX4's normalised units (``vehicle_thrust_setpoint.xyz[2]`` is minus it): the
+    mean of rotors 1..6's controls, NaN counted as 0. PX4 normalises its thrust axis so that a
+    pure collective demand T sets every motor to T; with ``THR_MDL_FAC`` 0 (what
+    ``hexlink export px4-params`` writes) PX4's motor command is that normalised thrust, so its
+    land detector compares this number with ``MPC_THR_HOVER`` in the same units."""
+    vals = [float(c) for c in list(controls)[:N_MOTORS]]
+    return sum(c for c in vals if math.isfinite(c)) / N_MOTORS
 
 
 def topic_name(key: str, namespace: str = "") -> str:
@@ -170,7 +182,7 @@ class Px4Backend:
         self.latency = LatencyStats()
         self.age = LatencyStats()  #: odometry timestamp − timestamp_sample, µs of PX4's time
         self._t_taken: float | None = None
-        self.sent = {MOTORS: 0, OFFBOARD: 0, COMMAND: 0}
+        self.sent = {MOTORS: 0, OFFBOARD: 0, COMMAND: 0, THRUST: 0}
         self.withheld_not_offboard = 0  #: ticks answered without ActuatorMotors: PX4 not in OFFBOARD
 
     def attach(self, session) -> None:
@@ -337,6 +349,12 @@ class Px4Backend:
         self.bus.publish(MOTORS, msgs.ActuatorMotors(timestamp=now_us, timestamp_sample=sample_us,
                                                      control=list(controls)))
         self.sent[MOTORS] += 1
+        # PX4's land detector judges "landed" on vehicle_thrust_setpoint, which nothing of PX4's
+        # publishes in direct-actuator offboard: without this it calls a steady hover landed, and
+        # on an offboard loss its position controller starts from "not taken off" with zero thrust
+        self.bus.publish(THRUST, msgs.VehicleThrustSetpoint(timestamp=now_us, timestamp_sample=sample_us,
+                                                            xyz=[0.0, 0.0, -collective_thrust(controls)]))
+        self.sent[THRUST] += 1
         if self._t_taken is not None:
             self.latency.add((self.clock() - self._t_taken) * 1e6)
 

@@ -36,6 +36,7 @@ DEFAULT_MESSAGES: tuple[str, ...] = (
     "ActuatorMotors",
     "VehicleCommand",
     "VehicleCommandAck",
+    "VehicleThrustSetpoint",
 )
 
 #: uORB primitive type → (cyclonedds.idl.types name or Python type, default literal)

@@ -10,6 +10,7 @@ PX4's ``msg/``:
 - ``versioned/VehicleCommandAck.msg``
 - ``versioned/VehicleOdometry.msg``
 - ``versioned/VehicleStatus.msg``
+- ``VehicleThrustSetpoint.msg``
 
 Fields are in ``.msg`` order (PX4's ucdr serialiser and ROS 2 px4_msgs agree, XCDR1); each
 class's constants are plain class attributes (not fields). :data:`TOPICS` maps the yaml topic
@@ -438,6 +439,18 @@ class VehicleStatus(IdlStruct, typename="px4_msgs::msg::dds_::VehicleStatus_"):
     pre_flight_checks_pass: bool = False  # true if all checks necessary to arm pass
 
 
+@dataclass
+class VehicleThrustSetpoint(IdlStruct, typename="px4_msgs::msg::dds_::VehicleThrustSetpoint_"):
+    """VehicleThrustSetpoint
+
+    (VehicleThrustSetpoint.msg, MESSAGE_VERSION 0)
+    """
+
+    timestamp: _idl.uint64 = 0  # time since system start (microseconds)
+    timestamp_sample: _idl.uint64 = 0  # timestamp of the data sample on which this message is based (microseconds)
+    xyz: _idl.array[_idl.float32, 3] = _field(default_factory=lambda: [0.0] * 3)  # thrust setpoint along X, Y, Z body axis [-1, 1]
+
+
 #: yaml topic name → (DDS topic name, message class, PX4's rate limit in Hz or None)
 TOPICS = {
     "/fmu/out/vehicle_command_ack": ("rt/fmu/out/vehicle_command_ack_v1", VehicleCommandAck, None),
@@ -448,7 +461,8 @@ TOPICS = {
     "/fmu/in/vehicle_visual_odometry": ("rt/fmu/in/vehicle_visual_odometry", VehicleOdometry, None),
     "/fmu/in/vehicle_command": ("rt/fmu/in/vehicle_command", VehicleCommand, None),
     "/fmu/in/vehicle_command_mode_executor": ("rt/fmu/in/vehicle_command_mode_executor", VehicleCommand, None),
+    "/fmu/in/vehicle_thrust_setpoint": ("rt/fmu/in/vehicle_thrust_setpoint", VehicleThrustSetpoint, None),
     "/fmu/in/actuator_motors": ("rt/fmu/in/actuator_motors", ActuatorMotors, None),
 }
 
-__all__ = ["TOPICS", "ActuatorMotors", "OffboardControlMode", "VehicleCommand", "VehicleCommandAck", "VehicleOdometry", "VehicleStatus"]
+__all__ = ["TOPICS", "ActuatorMotors", "OffboardControlMode", "VehicleCommand", "VehicleCommandAck", "VehicleOdometry", "VehicleStatus", "VehicleThrustSetpoint"]
