@@ -340,9 +340,15 @@ class Px4Session:
         *,
         source: str = "<config>",
         csv_log: StateCsvLog | None = None,
+        period_hooks: list[Callable[[Plant], None]] | None = None,
     ):
         self.cfg = cfg
         self.face = face
+        #: ``fn(plant)`` called once per period (t = 0 included) with the new state, after the
+        #: step and before that period's sensors are packed — a scripted ground station or a
+        #: recorder runs here on simulated time. Called on the face's thread: keep it short.
+        #: The list is used as given (not copied), so a hook appended later runs from then on.
+        self.period_hooks: list[Callable[[Plant], None]] = period_hooks if period_hooks is not None else []
         self.plant = Plant(cfg.vehicle, cfg.sim, scenario, source=source)
         self.omega_max_rad_s = cfg.vehicle.omega_max_rad_s
         self.n_rotors = len(self.plant.params.rotor_coeffs)
@@ -428,6 +434,8 @@ class Px4Session:
             self.stats.gps_sent += 1
         if self.csv_log is not None:
             self.csv_log.write(self.plant)
+        for hook in self.period_hooks:
+            hook(self.plant)
         return out
 
     # -- protocol -----------------------------------------------------------------------------
@@ -533,6 +541,9 @@ class Px4Face:
         self._conn: socket.socket | None = None
         self._sel: selectors.BaseSelector | None = None
         self._csv: StateCsvLog | None = None
+        #: per-period hooks, ``fn(plant)``: handed to every session (this very list; see
+        #: :attr:`Px4Session.period_hooks`), so hooks added before or after PX4 connects run
+        self.period_hooks: list[Callable[[Plant], None]] = []
         self.sessions: list[Px4Session] = []
         self.clock = clock
         self._period_s = 1.0 / cfg.sim.feedback_rate_hz
@@ -604,7 +615,8 @@ class Px4Face:
         self._conn = conn
         self._sel.register(conn, selectors.EVENT_READ, "conn")
         self.stats.connections += 1
-        self.session = Px4Session(self.cfg, self.face, self.scenario, source=self.source, csv_log=self._csv)
+        self.session = Px4Session(self.cfg, self.face, self.scenario, source=self.source, csv_log=self._csv,
+                                  period_hooks=self.period_hooks)
         self.sessions.append(self.session)
         if self.stats.connections > 1:
             self.stats.resets += 1
