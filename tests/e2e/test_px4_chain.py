@@ -63,6 +63,7 @@ from hexlink.link.codec import Codec
 from hexlink.link.codec import dialect as mav  # noqa: F401  (pymavlink with MAVLINK20 first)
 from hexlink.service.ticklog import read_tick_log
 from hexlink.service.transport import UdpLink
+from hexlink.tools.px4_params import export_params as PX4_PARAMS
 from sitl import demo
 from sitl.mission import free_udp_port
 from sitl.px4_face import Px4Face, Px4FaceConfig
@@ -93,6 +94,18 @@ COUPLING_M, COUPLING_RAD = 0.02, math.radians(0.5)
 #: printed and not asserted; every other step's are.
 DELAY_SENSITIVE = ("roll +10°", "pitch +10°")
 
+#: the daemon-death test: how long PX4 is followed (simulated s), and its bounds
+DEATH_FOLLOW_S = 40.0
+GROUND_Z_M = 0.01  #: touchdown: the plant within 1 cm of the ground
+TOUCHDOWN_LIMIT_M_S = 1.2  #: PX4's land speed MPC_LAND_SPEED is 0.7 m/s (the crawl below 1 m slower)
+DESCENT_LIMIT_M_S = 1.5
+TILT_LIMIT_DEG = 15.0
+CLIMB_LIMIT_M = 0.5
+#: at the hand-over PX4's first outputs are near zero for a few sensor periods (measured 16 ms,
+#: once per run); the motors' 30 ms lag makes that a dip, not a fall. Zero for longer is the old
+#: fault (PX4 taking a hover for "landed": zero thrust all the way down)
+CUT_LIMIT_S = 0.05
+
 
 def px4_mode_name(custom_mode: int) -> str:
     main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
@@ -101,7 +114,10 @@ def px4_mode_name(custom_mode: int) -> str:
 
 
 class _Shifted:
-    """The plant seen by the script on the mission's clock (t − t0)."""
+    """The plant seen by the script on the mission's clock (t − t0), rounded to the µs: t0 is
+    wherever the face's clock was, so t − t0 carries float error, and an action due at 7.0 s
+    fired at 6.999999999 s put the new setpoint into the previous step's window (which ends
+    before 7.0): "take-off: x moved 0.96 m" — a failure of the test's own clock, not the flight."""
 
     def __init__(self, plant, t0: float):
         self._p, self._t0 = plant, t0
@@ -111,7 +127,7 @@ class _Shifted:
 
     @property
     def t_s(self) -> float:
-        return self._p.t_s - self._t0
+        return round((self._p.t_s - self._t0) * 1e6) / 1e6
 
 
 class GroundStation(GroundStationScript):
@@ -129,8 +145,8 @@ class GroundStation(GroundStationScript):
         self.plant = None
         self.errors: list[str] = []
 
-    # the face calls this after each period, before its sensors go out (StateCsvLog's seat)
-    def write(self, plant) -> None:
+    # the face's period hook (Px4Face.period_hooks): after each period, before its sensors go out
+    def on_period(self, plant) -> None:
         self.plant = plant
         with self.lock:
             try:
@@ -139,9 +155,6 @@ class GroundStation(GroundStationScript):
                     self._on_period(_Shifted(plant, self.t0))
             except Exception as exc:  # never kill the face's thread; the test reports it
                 self.errors.append(repr(exc))
-
-    def __exit__(self, *exc) -> None:  # the face closes its "CSV log" on exit
-        pass
 
     def _drain(self) -> None:
         for data, addr in self.link.receive():
@@ -163,6 +176,22 @@ class GroundStation(GroundStationScript):
         self.link.__exit__(None, None, None)
 
 
+class Recorder:
+    """Per-period truth for the death test (a face period hook): when ``on`` is set, appends
+    (t, z, vz, tilt deg, largest rotor command / Ω_max) for every simulated period."""
+
+    def __init__(self, omega_max: float):
+        self.omega_max = omega_max
+        self.on = False
+        self.rows: list[tuple[float, float, float, float, float]] = []
+
+    def on_period(self, plant) -> None:
+        if self.on:
+            s = plant.state
+            c = max(-1.0, min(1.0, 1 - 2 * (s[7] ** 2 + s[8] ** 2)))  # body z against NED z
+            self.rows.append((plant.t_s, s[2], s[5], math.degrees(math.acos(c)), max(plant.omega_cmd) / self.omega_max))
+
+
 @dataclass
 class Chain:
     cfg: object
@@ -175,6 +204,7 @@ class Chain:
     gs: GroundStation
     gcs_port: int
     deadline: float
+    recorder: Recorder
     daemon: subprocess.Popen | None = None
     daemon_log: Path | None = None
     results: dict = field(default_factory=dict)
@@ -269,17 +299,17 @@ def chain() -> Iterator[Chain]:
     config_file = work / "chain.toml"
 
     env = {"PX4_UXRCE_DDS_PORT": str(agent_port), "PX4_UXRCE_DDS_NS": namespace, "ROS_DOMAIN_ID": str(domain),
-           "PX4_PARAM_PWM_MAIN_FUNC5": "105", "PX4_PARAM_PWM_MAIN_FUNC6": "106", "PX4_PARAM_CA_ROTOR_COUNT": "6",
            # lockstep: PX4's clock is the simulation's, not the agent's wall clock
            "PX4_PARAM_UXRCE_DDS_SYNCT": "0",
-           # PX4's land detector sees no thrust setpoint in direct-actuator offboard (its own
-           # controllers are off) and calls a hover "landed": no auto-disarm after landing
-           "PX4_PARAM_COM_DISARM_LAND": "-1",
-           "PX4_PARAM_SDLOG_MODE": "-1"}  # no ULog: arming would start writing one (disk, CPU)
+           "PX4_PARAM_SDLOG_BACKEND": "0"}  # no logger at all: arming would start a ULog (disk, CPU)
+    # the airframe for PX4's own allocator and the offboard-loss failsafe (Land), as a user sets them
+    env.update({f"PX4_PARAM_{p.name}": p.text() for p in PX4_PARAMS(cfg)})
     sitl = Px4Sitl(work, binary, etc, instance=instance, env=env)
     face = Px4Face(cfg, "127.0.0.1", sitl.sim_port, face=Px4FaceConfig(lockstep_timeout_s=LOCKSTEP_TIMEOUT_S))
     gs = GroundStation(cfg, gcs_port)
-    face._csv = gs  # the period hook: Px4Session calls csv_log.write(plant) each period, before the sensors go out
+    face.period_hooks.append(gs.on_period)
+    recorder = Recorder(cfg.vehicle.omega_max_rad_s)
+    face.period_hooks.append(recorder.on_period)
     stop = threading.Event()
     c = None
     with face:
@@ -287,7 +317,7 @@ def chain() -> Iterator[Chain]:
         thread.start()
         try:
             with XrceAgent(agent, work, agent_port), sitl, Gcs(sitl.gcs_port) as px4_gcs:
-                c = Chain(cfg, raw, config_file, work, face, sitl, px4_gcs, gs, gcs_port, deadline)
+                c = Chain(cfg, raw, config_file, work, face, sitl, px4_gcs, gs, gcs_port, deadline, recorder)
                 if not sitl.wait_for("Simulator connected", 60.0):
                     pytest.fail(f"PX4 did not connect to the face:\n{sitl.log_text()[-2000:]}")
                 c.start_daemon("daemon-mission")
@@ -450,11 +480,13 @@ def _estimator_error(c: Chain, gs: GroundStation, t: np.ndarray, pose: np.ndarra
 
 def test_daemon_dies_in_a_hover(chain):
     """SIGKILL the daemon in a 2 m hover: OffboardControlMode stops; PX4 leaves OFFBOARD after
-    COM_OF_LOSS_T of its time and runs COM_OBL_RC_ACT. Measured and printed; asserted: PX4
-    leaves OFFBOARD within COM_OF_LOSS_T + 1 s of simulated time and the face keeps running."""
+    COM_OF_LOSS_T of its time and runs COM_OBL_RC_ACT (Land, from ``hexlink export px4-params``)
+    with its own controllers on the exported airframe. Followed on every simulated period
+    until PX4 disarms: its modes, the descent, the touchdown speed, the largest tilt."""
     c = chain
     if c.left_s() < 60.0:
         pytest.skip(f"wall budget: {c.left_s():.0f} s left")
+    c.stop_daemon(signal.SIGTERM)  # the mission's, when this test runs alone
     gs = c.gs
     with gs.lock:
         gs._actions.clear()
@@ -477,40 +509,63 @@ def test_daemon_dies_in_a_hover(chain):
     z_before = c.plant.state[2]
     texts = gs.statustexts()
     assert abs(z_before + 2.0) < 0.3, f"hovering at 2 m (± PX4's height error) before the kill: z {z_before:.3f}; {texts}\n{c.tail()}"
+    rec = c.recorder
+    rec.rows.clear()
+    rec.on = True
     t_kill = c.plant.t_s
     wall_kill = time.monotonic()
-    n_act = c.face.session.stats.actuator_messages
     c.stop_daemon(signal.SIGKILL)
-    # follow PX4's mode over MAVLink and the vehicle for a while
-    modes, track, seen = [], [], 0
-    while c.plant.t_s < t_kill + 8.0 and time.monotonic() - wall_kill < 60.0 and c.left_s() > 5.0:
+    # follow PX4's mode over MAVLink until it disarms (and a little after), on simulated time
+    modes, seen, t_disarm = [], 0, None
+    while c.plant.t_s < t_kill + DEATH_FOLLOW_S and time.monotonic() - wall_kill < 90.0 and c.left_s() > 5.0:
         got = c.px4_gcs.snapshot(wall_kill)
         for r in got[seen:]:
             m = r.msg
             if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1:
-                name = px4_mode_name(m.custom_mode)
-                if not modes or modes[-1][1] != name:
-                    modes.append((round(c.plant.t_s - t_kill, 2), name, bool(m.base_mode & 128)))
+                name, armed = px4_mode_name(m.custom_mode), bool(m.base_mode & 128)
+                if not modes or modes[-1][1:] != (name, armed):
+                    modes.append((round(c.plant.t_s - t_kill, 2), name, armed))
+                if not armed and t_disarm is None:
+                    t_disarm = c.plant.t_s - t_kill
         seen = len(got)
-        s = c.plant.state
-        track.append((c.plant.t_s - t_kill, s[2], s[5], math.degrees(math.acos(max(-1.0, min(1.0, 1 - 2 * (s[7] ** 2 + s[8] ** 2))))),
-                      max(c.plant.omega_cmd) / c.cfg.vehicle.omega_max_rad_s))
-        time.sleep(0.02)
+        if t_disarm is not None and c.plant.t_s > t_kill + t_disarm + 1.0:
+            break
+        time.sleep(0.05)
+    rec.on = False
     px4_texts = [r.msg.text for r in c.px4_gcs.snapshot(wall_kill) if r.msg.get_type() == "STATUSTEXT"]
-    z = [p[1] for p in track]
+    rows = np.array(rec.rows)
+    t_rel, z, vz, tilt, cmd = rows[:, 0] - t_kill, rows[:, 1], rows[:, 2], rows[:, 3], rows[:, 4]
+    ground = np.nonzero(z >= -GROUND_Z_M)[0]
+    i_touch = int(ground[0]) if len(ground) else None
+    touch_v = float(np.max(vz[max(0, i_touch - 5):i_touch + 1])) if i_touch is not None else math.nan  # just before contact
+    airborne = slice(0, i_touch if i_touch is not None else len(z))
+    max_tilt = float(np.max(tilt[airborne]))
+    max_descent = float(np.max(vz[airborne]))
+    cut = np.nonzero(cmd[airborne] < 0.05)[0]
+    period_s = 1.0 / c.cfg.sim.feedback_rate_hz
+    longest_cut_s = period_s * max((len(r) for r in np.split(cut, np.nonzero(np.diff(cut) > 1)[0] + 1)), default=0)
+    np.savez(c.workdir / "death.npz", rows=rows, t_kill=t_kill)  # kept with HEXLINK_KEEP_PX4_DIR
     print(f"\ndaemon SIGKILLed in a hover at z {z_before:.2f} m (sim t {t_kill:.1f} s)")
     print(f"  PX4 modes after (sim s since the kill, mode, armed): {modes}")
     print(f"  PX4 said: {px4_texts}")
-    on_ground = next((p for p in track if p[1] >= -0.01), None)
-    cut = next((p for p in track if p[4] < 0.05), None)
-    print("  rotor commands at the face: " + (f"all below 5 % from {cut[0]:.2f} s after the kill" if cut else "never cut")
-          + f"; PX4's HIL_ACTUATOR_CONTROLS after the kill: {c.face.session.stats.actuator_messages - n_act} "
-          f"(largest control last {max(c.face.session.stats.last_controls):.2f})")
-    print(f"  vehicle over the next {track[-1][0]:.1f} s: z min {min(z):.2f} m, last {z[-1]:.2f} m; largest tilt "
-          f"{max(p[3] for p in track):.0f}°; largest descent rate {max(p[2] for p in track):.1f} m/s; "
-          + (f"on the ground {on_ground[0]:.1f} s after the kill" if on_ground else "still airborne"))
-    c.results["death"] = {"modes": modes, "px4_texts": px4_texts, "track_end": track[-1]}
+    touch = f"touchdown {t_rel[i_touch]:.2f} s after the kill at {touch_v:.2f} m/s" if i_touch is not None else "no touchdown"
+    print(f"  descent: {touch}"
+          f"; fastest descent {max_descent:.2f} m/s; largest tilt in the air {max_tilt:.1f}°; z min {z.min():.2f}, "
+          f"highest {-z.min():.2f} m; rotor commands " + (f"all below 5 % in the air from {t_rel[cut[0]]:.2f} s, "
+          f"{len(cut)} periods, longest {1e3 * longest_cut_s:.0f} ms" if len(cut) else "never all cut in the air")
+          + "; PX4 " + (f"disarmed {t_disarm:.2f} s after the kill" if t_disarm is not None else "still armed"))
+    c.results["death"] = {"modes": modes, "px4_texts": px4_texts, "touchdown_s": None if i_touch is None else float(t_rel[i_touch]),
+                          "touchdown_m_s": touch_v, "longest_cut_s": longest_cut_s,
+                          "max_tilt_deg": max_tilt, "max_descent_m_s": max_descent, "disarm_s": t_disarm}
     left = [m for m in modes if m[1] != "OFFBOARD"]
     assert left, f"PX4 stayed in OFFBOARD after the daemon died: {modes}\n{c.sitl.log_text()[-2000:]}"
     assert left[0][0] <= 1.0 + 1.0 + 0.5, f"PX4 left OFFBOARD {left[0][0]:.2f} s after the kill (COM_OF_LOSS_T 1 s)"
-
+    assert any(m[1] == "AUTO.LAND" for m in modes), f"COM_OBL_RC_ACT 4: PX4 lands: {modes}"
+    assert i_touch is not None, f"PX4 landed the vehicle within {DEATH_FOLLOW_S} s: z last {z[-1]:.2f} m; {modes}"
+    assert touch_v <= TOUCHDOWN_LIMIT_M_S, f"touchdown at {touch_v:.2f} m/s (limit {TOUCHDOWN_LIMIT_M_S}: MPC_LAND_SPEED 0.7 + margin)"
+    assert max_descent <= DESCENT_LIMIT_M_S, f"descended at up to {max_descent:.2f} m/s (limit {DESCENT_LIMIT_M_S})"
+    assert max_tilt <= TILT_LIMIT_DEG, f"tilted up to {max_tilt:.1f}° in the air (limit {TILT_LIMIT_DEG}°)"
+    assert longest_cut_s <= CUT_LIMIT_S, (f"PX4 cut every rotor in the air for {1e3 * longest_cut_s:.0f} ms "
+                                          f"from {t_rel[cut[0]]:.2f} s after the kill (limit {1e3 * CUT_LIMIT_S:.0f} ms)")
+    assert -z.min() <= -z_before + CLIMB_LIMIT_M, f"PX4 climbed to {-z.min():.2f} m (Land should not climb)"
+    assert t_disarm is not None and t_disarm >= t_rel[i_touch], f"PX4 disarmed after touching down: {modes}"
