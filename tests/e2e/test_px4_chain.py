@@ -303,7 +303,14 @@ def chain() -> Iterator[Chain]:
            "PX4_PARAM_UXRCE_DDS_SYNCT": "0",
            "PX4_PARAM_SDLOG_BACKEND": "0"}  # no logger at all: arming would start a ULog (disk, CPU)
     # the airframe for PX4's own allocator and the offboard-loss failsafe (Land), as a user sets them
-    env.update({f"PX4_PARAM_{p.name}": p.text() for p in PX4_PARAMS(cfg)})
+    if os.environ.get("HEXLINK_PX4_CHAIN_AIRFRAME", "exported") == "exported":
+        env.update({f"PX4_PARAM_{p.name}": p.text() for p in PX4_PARAMS(cfg)})
+    else:  # the comparison of docs/autopilots.md: none_iris's quad geometry with six outputs
+        env.update({"PX4_PARAM_PWM_MAIN_FUNC5": "105", "PX4_PARAM_PWM_MAIN_FUNC6": "106", "PX4_PARAM_CA_ROTOR_COUNT": "6"})
+    # more parameters for an experiment: HEXLINK_PX4_CHAIN_SET="COM_DISARM_LAND=-1,COM_OBL_RC_ACT=0"
+    for item in filter(None, os.environ.get("HEXLINK_PX4_CHAIN_SET", "").split(",")):
+        name, _, value = item.partition("=")
+        env[f"PX4_PARAM_{name.strip()}"] = value.strip()
     sitl = Px4Sitl(work, binary, etc, instance=instance, env=env)
     face = Px4Face(cfg, "127.0.0.1", sitl.sim_port, face=Px4FaceConfig(lockstep_timeout_s=LOCKSTEP_TIMEOUT_S))
     gs = GroundStation(cfg, gcs_port)
@@ -509,6 +516,10 @@ def test_daemon_dies_in_a_hover(chain):
     z_before = c.plant.state[2]
     texts = gs.statustexts()
     assert abs(z_before + 2.0) < 0.3, f"hovering at 2 m (± PX4's height error) before the kill: z {z_before:.3f}; {texts}\n{c.tail()}"
+    # PX4's own view of the hover: EXTENDED_SYS_STATE.landed_state (1 on ground, 2 in air)
+    ext = [r.msg for r in c.px4_gcs.snapshot(time.monotonic() - 3.0) if r.msg.get_type() == "EXTENDED_SYS_STATE"]
+    landed_state = ext[-1].landed_state if ext else None
+    print(f"\nPX4's landed_state in the hover before the kill: {landed_state} (1 on ground, 2 in air)")
     rec = c.recorder
     rec.rows.clear()
     rec.on = True
@@ -557,6 +568,8 @@ def test_daemon_dies_in_a_hover(chain):
     c.results["death"] = {"modes": modes, "px4_texts": px4_texts, "touchdown_s": None if i_touch is None else float(t_rel[i_touch]),
                           "touchdown_m_s": touch_v, "longest_cut_s": longest_cut_s,
                           "max_tilt_deg": max_tilt, "max_descent_m_s": max_descent, "disarm_s": t_disarm}
+    assert landed_state == 2, (f"PX4 took the hover for landed_state {landed_state} (2 = in air): on an offboard loss "
+                               "its position controller would start from 'not taken off', with zero thrust")
     left = [m for m in modes if m[1] != "OFFBOARD"]
     assert left, f"PX4 stayed in OFFBOARD after the daemon died: {modes}\n{c.sitl.log_text()[-2000:]}"
     assert left[0][0] <= 1.0 + 1.0 + 0.5, f"PX4 left OFFBOARD {left[0][0]:.2f} s after the kill (COM_OF_LOSS_T 1 s)"
