@@ -36,8 +36,6 @@ def load() -> str:
 def bench_rtf(args) -> None:
     """Standard mission in process, per airframe and physics rate; metric drift against the
     first rate (the airframes' own 1 kHz)."""
-    import tomllib
-
     from sitl.campaign.flight import fly
     from sitl.campaign.sampling import make_run
 
@@ -45,11 +43,10 @@ def bench_rtf(args) -> None:
     for cfg in ("config/patent-hex.toml", "config/tilted-hex.toml"):
         ref = None
         for rate in rates:
-            loaded = spec_from_dict({"base_config": str(ROOT / cfg), "mission": "standard", "runs": 1})
-            data = tomllib.loads((ROOT / cfg).read_text("utf-8"))
-            data.setdefault("sim", {})["physics_rate_hz"] = rate
-            loaded = type(loaded)(**{**loaded.__dict__, "config_dict": data})
+            loaded = spec_from_dict({"base_config": str(ROOT / cfg), "mission": "standard", "runs": 1,
+                                     "physics_rate_hz": rate})
             run = make_run(loaded, 0)
+            fly(run)  # warm-up: imports and first-call costs are not the flight's
             walls, cpus = [], []
             for _ in range(args.repeats):
                 t, c = time.perf_counter(), time.process_time()
@@ -128,7 +125,9 @@ def main() -> None:
     sub = p.add_subparsers(dest="what", required=True)
     s = sub.add_parser("rtf")
     s.add_argument("--repeats", type=int, default=3)
-    s.add_argument("--physics-rates", default="1000", help="comma-separated sim.physics_rate_hz values (first = reference)")
+    s.add_argument("--physics-rates", default="1000,250",
+                   help="comma-separated physics rates (Hz): the airframes' own 1000 first (the reference for the metric "
+                        "change), then the bundled campaigns' 250")
     s = sub.add_parser("scaling")
     s.add_argument("--runs", type=int, default=8)
     s = sub.add_parser("campaigns")

@@ -112,6 +112,7 @@ class InProcessFlight(GroundStationScript):
             out = self.session.outgoing()
             if not out:
                 break
+            replied = False  # without a reply the session has nothing new to say at this instant
             for side, data in out:
                 if side == GCS:
                     for m in self.gcs_codec.decode(data):
@@ -125,6 +126,9 @@ class InProcessFlight(GroundStationScript):
                         reply = self.vehicle.on_command(m)
                         if reply:
                             self.session.receive_bytes(VEHICLE, reply, self.now_s)
+                            replied = True
+            if not replied:
+                break
         return applied
 
     def _vehicle_to_daemon(self, data: bytes) -> None:

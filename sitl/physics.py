@@ -38,6 +38,7 @@ exact motor lag and plain floats, and the measured speed: docs/design-notes.md (
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -124,6 +125,8 @@ class PlantParams:
     ground: bool = True
     #: per rotor: η·(F, M) per Ω², derived in __post_init__
     rotor_coeffs: tuple[Wrench, ...] = field(init=False, repr=False, compare=False)
+    #: (m, Jx, Jy, Jz, linear drag, angular drag, g): what :func:`body_derivatives` reads, in one tuple
+    rigid_body: tuple[float, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         n = len(self.rotor_positions_m)
@@ -136,6 +139,8 @@ class PlantParams:
             c = rotor_wrench_per_omega2(p, a, s, self.thrust_coeff, self.drag_coeff)
             coeffs.append(tuple(eta * v for v in c))
         object.__setattr__(self, "rotor_coeffs", tuple(coeffs))
+        object.__setattr__(self, "rigid_body", (self.mass_kg, *self.inertia_kg_m2, self.linear_drag_n_s_m,
+                                                self.angular_drag_n_m_s_rad, self.gravity_m_s2))
 
 
 def body_wrench(omega_rad_s: tuple[float, ...] | list[float], params: PlantParams) -> Wrench:
@@ -156,10 +161,7 @@ def body_derivatives(state: State, wrench: Wrench, params: PlantParams, wind_ned
     """d(state)/dt given the rotor wrench (body FRD) — the rigid body, gravity and drag."""
     _, _, _, vx, vy, vz, qw, qx, qy, qz, p, q, r = state
     fbx, fby, fbz, mx, my, mz = wrench
-    m = params.mass_kg
-    jx, jy, jz = params.inertia_kg_m2
-    cv = params.linear_drag_n_s_m
-    cw = params.angular_drag_n_m_s_rad
+    m, jx, jy, jz, cv, cw, gravity = params.rigid_body
     # R(q), body → NED (as hexlink.core.frames.quat_to_rotmat)
     r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
     r01 = 2.0 * (qx * qy - qw * qz)
@@ -173,7 +175,7 @@ def body_derivatives(state: State, wrench: Wrench, params: PlantParams, wind_ned
     inv_m = 1.0 / m
     ax = (r00 * fbx + r01 * fby + r02 * fbz - cv * (vx - wind_ned_m_s[0])) * inv_m
     ay = (r10 * fbx + r11 * fby + r12 * fbz - cv * (vy - wind_ned_m_s[1])) * inv_m
-    az = (r20 * fbx + r21 * fby + r22 * fbz - cv * (vz - wind_ned_m_s[2])) * inv_m + params.gravity_m_s2
+    az = (r20 * fbx + r21 * fby + r22 * fbz - cv * (vz - wind_ned_m_s[2])) * inv_m + gravity
     # Euler's equations, diagonal J: J·dω = M − ω × Jω
     hx, hy, hz = jx * p, jy * q, jz * r
     dp = (mx - cw * p - (q * hz - r * hy)) / jx
@@ -198,6 +200,16 @@ def derivatives(
     return body_derivatives(state, body_wrench(omega_rad_s, params), params, wind_ned_m_s)
 
 
+#: (rotor speeds, params, wrench) at the end of the last :func:`step` — see there
+_last_end_wrench: tuple | None = None
+
+
+@functools.lru_cache(maxsize=64)
+def _decays(tau_s: float, dt_s: float) -> tuple[float, float]:
+    """:func:`motor_decay` over half a step and a whole step (cached: the same few pairs recur)."""
+    return motor_decay(tau_s, 0.5 * dt_s), motor_decay(tau_s, dt_s)
+
+
 def motor_decay(tau_s: float, dt_s: float) -> float:
     """e^{−dt/τ}: the fraction of the speed error left after ``dt_s`` (0 for τ = 0)."""
     if tau_s <= 0.0:
@@ -220,7 +232,7 @@ def rotor_speeds_after(
     omega_rad_s: tuple[float, ...] | list[float], omega_cmd_rad_s: tuple[float, ...] | list[float], decay: float
 ) -> tuple[float, ...]:
     """Exact first-order lag: Ω_c + (Ω − Ω_c)·decay, with ``decay`` from :func:`motor_decay`."""
-    return tuple(c + (w - c) * decay for w, c in zip(omega_rad_s, omega_cmd_rad_s))
+    return tuple([c + (w - c) * decay for w, c in zip(omega_rad_s, omega_cmd_rad_s)])
 
 
 def rk4_body(
@@ -286,14 +298,23 @@ def step(
     with the exact rotor speeds at the stage times; the ground is applied as described in the
     module docstring.
     """
+    global _last_end_wrench
     tau = params.motor_time_constant_s
-    wrench0 = body_wrench(omega_rad_s, params)
-    omega_mid = rotor_speeds_after(omega_rad_s, omega_cmd_rad_s, motor_decay(tau, 0.5 * dt_s))
-    omega_end = rotor_speeds_after(omega_rad_s, omega_cmd_rad_s, motor_decay(tau, dt_s))
+    decay_mid, decay_end = _decays(tau, dt_s)
+    # the wrench at the end of the last step is this step's start wrench when the rotor speeds
+    # are that step's result (the same tuple) on the same airframe: reuse it, bit for bit
+    last = _last_end_wrench
+    if last is not None and last[0] is omega_rad_s and last[1] is params:
+        wrench0 = last[2]
+    else:
+        wrench0 = body_wrench(omega_rad_s, params)
+    omega_mid = rotor_speeds_after(omega_rad_s, omega_cmd_rad_s, decay_mid)
+    omega_end = rotor_speeds_after(omega_rad_s, omega_cmd_rad_s, decay_end)
     if is_resting(state, wrench0, params, wind_ned_m_s):
         return rest_on_ground(state), omega_end
-    wrenches = (wrench0, body_wrench(omega_mid, params), body_wrench(omega_end, params))
-    new = rk4_body(state, wrenches, params, wind_ned_m_s, dt_s)
+    wrench1 = body_wrench(omega_end, params)
+    _last_end_wrench = (omega_end, params, wrench1)  # one tuple: read and written atomically
+    new = rk4_body(state, (wrench0, body_wrench(omega_mid, params), wrench1), params, wind_ned_m_s, dt_s)
     if params.ground and new[IZ] > 0.0:
         s = list(new)
         s[IZ] = 0.0

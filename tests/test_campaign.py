@@ -11,11 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from hexlink.config import config_from_dict
 from hexlink.errors import ConfigError
 from sitl.campaign.channel import FeedbackChannel
 from sitl.campaign.cli import replay, run_campaign
 from sitl.campaign.evaluate import CrashMonitor, judge
-from sitl.campaign.flight import fly
+from sitl.campaign.flight import fly, run_config_dict
 from sitl.campaign.report import average_ranks, point_biserial, rank_biserial, summarize
 from sitl.campaign.sampling import make_run, run_seed, sample_parameters
 from sitl.campaign.spec import CrashConfig, Thresholds, load_spec, spec_from_dict
@@ -95,6 +96,8 @@ def write_spec(tmp_path: Path, runs: int = 4, seed: int = 11, extra: str = DISTR
     ('runs = 3\n[thresholds]\nmax_tilt_deg = -1', "thresholds.max_tilt_deg"),
     ('runs = 3\n[thresholds]\nmax_tilts = 10', "thresholds.max_tilts"),
     ('runs = 3\nmission = "nope.toml"', "mission"),
+    ('runs = 3\nphysics_rate_hz = 300', "physics_rate_hz"),  # 1.2 steps per 250 Hz feedback period
+    ('runs = 3\nphysics_rate_hz = 0', "physics_rate_hz"),
 ], ids=lambda v: v if isinstance(v, str) and "\n" not in v else None)
 def test_bad_spec_names_the_field(tmp_path, body, field):
     p = tmp_path / "s.toml"
@@ -122,6 +125,16 @@ def test_cli_bad_spec_exits_2_with_one_line(tmp_path):
     assert r.returncode == 2, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "distributions.wind_speed_m_s" in lines[0], r.stderr
+
+
+def test_physics_rate_reaches_every_run_and_the_fingerprint(tmp_path):
+    base = {"base_config": str(PATENT), "runs": 2}
+    own, fast = spec_from_dict(base), spec_from_dict({**base, "physics_rate_hz": 250.0})
+    # the airframe's own rate (the config default, 1 kHz) when not given
+    assert config_from_dict(run_config_dict(make_run(own, 0)), "run").sim.physics_rate_hz == 1000.0
+    assert own.fingerprint != fast.fingerprint  # a resumed campaign cannot mix the two
+    cfg = config_from_dict(run_config_dict(make_run(fast, 0)), "run")
+    assert cfg.sim.physics_rate_hz == 250.0
 
 
 def test_hexlink_cli_does_not_import_sitl():

@@ -466,3 +466,43 @@ def test_feedback_period_must_be_whole_physics_steps():
     assert plant.steps_per_feedback == 10, f"2 kHz / 200 Hz gives {plant.steps_per_feedback} steps"
     plant.step_feedback_period()
     assert plant.time_boot_ms == 5, f"one 200 Hz period is 5 ms, got {plant.time_boot_ms}"
+
+
+def test_one_step_per_feedback_period_tracks_the_1khz_integration():
+    """Campaigns integrate at 250 Hz (one RK4 step per 4 ms feedback period, the motor lag
+    exact), the airframe configs at 1 kHz. Over 1 s of random rotor commands held 4 ms each,
+    from a spinning, moving, tilted start, the two agree to 1e-6 in every state variable and
+    1e-9 rad/s in the rotor speeds (measured 4.1e-7 and 2e-13); the metric change over a whole
+    standard mission is printed by ``bench/bench_campaign.py rtf``."""
+    import random
+
+    params = Plant(load("patent-hex.toml").vehicle, load("patent-hex.toml").sim).params
+    rnd = random.Random(1)
+    fine = coarse = (0.0, 0.0, -5.0, 0.5, -0.3, 0.2, math.cos(0.1), math.sin(0.1), 0.0, 0.0, 0.5, -0.4, 0.3)
+    w_fine = w_coarse = tuple(rnd.uniform(300.0, 600.0) for _ in range(6))
+    worst = worst_w = 0.0
+    for _ in range(250):
+        cmd = tuple(rnd.uniform(200.0, 700.0) for _ in range(6))
+        for _ in range(4):
+            fine, w_fine = physics.step(fine, w_fine, cmd, params, (0.0, 0.0, 0.0), 0.001)
+        coarse, w_coarse = physics.step(coarse, w_coarse, cmd, params, (0.0, 0.0, 0.0), 0.004)
+        worst = max(worst, max(abs(a - b) for a, b in zip(fine, coarse)))
+        worst_w = max(worst_w, max(abs(a - b) for a, b in zip(w_fine, w_coarse)))
+    moved = max(abs(a - b) for a, b in zip(fine[:3], (0.0, 0.0, -5.0)))
+    assert moved > 0.1, "the commands must really move the vehicle"
+    assert worst < 1e-6, worst
+    assert worst_w < 1e-9, worst_w
+
+
+def test_reused_end_wrench_gives_the_same_state_as_recomputing_it():
+    """physics.step reuses the last step's end wrench as the next start wrench (same rotor
+    speeds tuple, same params); a step whose inputs are copies (so nothing can be reused)
+    must give the identical state."""
+    params = Plant(load("tilted-hex.toml").vehicle, load("tilted-hex.toml").sim).params
+    state, w = (0.0, 0.0, -3.0, 0.1, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.2, 0.1, 0.0), (400.0,) * 6
+    cmd = (450.0, 380.0, 420.0, 410.0, 390.0, 430.0)
+    for _ in range(20):
+        reused = physics.step(state, w, cmd, params, (0.0, 0.0, 0.0), 0.001)
+        fresh = physics.step(tuple(state), tuple(list(w)), cmd, dataclasses.replace(params), (0.0, 0.0, 0.0), 0.001)
+        assert reused == fresh
+        state, w = reused

@@ -61,10 +61,10 @@ def fly(state: FlightState, model: DecouplerModel, params: ControlParams, setpoi
         fb: Feedback, dt_s: float, measured_omega_rad_s: np.ndarray | None = None
         ) -> tuple[FlightState, TickResult]:
     """One tick: controllers → decoupler → rotor speeds (rad/s)."""
-    ctrl, out = controller_step(state.ctrl, setpoint, fb, dt_s, params, np.asarray(state.freeze))
+    ctrl, out = controller_step(state.ctrl, setpoint, fb, dt_s, params, state.freeze)
     omega2_now = None if measured_omega_rad_s is None else measured_omega_rad_s ** 2
     dec, dout = decoupler_step(model, state.dec, out.u, omega2_now)
-    freeze = tuple(s < 1.0 for s in dout.channel_scale)
+    freeze = tuple((dout.channel_scale < 1.0).tolist())
     omega = np.asarray(dout.omega_rad_s, dtype=float)
     return FlightState(ctrl, dec, freeze), TickResult(omega, out, dout)
 
@@ -110,7 +110,9 @@ def descent_omega(model: DecouplerModel, elapsed_s: float, descend_time_s: float
 
 def controls_from_omega(omega_rad_s: np.ndarray, omega_max_rad_s: float) -> list[float]:
     """SET_ACTUATOR_CONTROL_TARGET controls: Ω/Ω_max in [0, 1] for rotors 1..6, then 0, 0."""
-    return [min(1.0, max(0.0, w / omega_max_rad_s)) for w in omega_rad_s.tolist()] + [0.0, 0.0]
+    out = [w / omega_max_rad_s for w in omega_rad_s.tolist()]
+    # clamps as comparisons (builtin min/max calls cost more here); NaN → 0 as with min(max())
+    return [c if 0.0 <= c <= 1.0 else (1.0 if c > 1.0 else 0.0) for c in out] + [0.0, 0.0]
 
 
 def feedback_valid(pos, vel, q, rates) -> bool:

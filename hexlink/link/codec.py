@@ -19,6 +19,8 @@ from dataclasses import dataclass, field  # noqa: E402
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2  # noqa: E402
 
+from hexlink.link import wire  # noqa: E402
+
 #: The generated dialect module: message classes and enums (``mavlink2.MAV_TYPE_GCS`` …).
 dialect = mavlink2
 
@@ -93,6 +95,8 @@ class Codec:
             st.bad_datagrams += 1
             st.bad_frames += 1
             return out
+        if type(datagram) is not bytes:  # bytearray, memoryview: the fast path slices bytes
+            datagram = bytes(datagram)
         view = memoryview(datagram)
         p = self._parser
         while pos < n:
@@ -106,6 +110,11 @@ class Codec:
             if attempts > MAX_RESYNC:
                 bad += 1
                 break
+            fast = wire.unpack_frame(datagram, idx)
+            if fast is not None:  # a whole valid frame of a struct-packable message
+                out.append(fast[0])
+                pos = fast[1]
+                continue
             self._reset_parser()
             chunk = view[idx : idx + MAX_FRAME_BYTES]
             try:
@@ -131,7 +140,15 @@ class Codec:
     def encode(self, msg: mavlink2.MAVLink_message) -> bytes:
         """Pack one message with this endpoint's ids and sequence number; the sequence advances
         (mod 256) with every frame, so a receiver can count what it lost. (pymavlink's ``pack``
-        alone does not advance it; its ``send`` does, which we do not use.)"""
-        data = msg.pack(self.mav)
-        self.mav.seq = (self.mav.seq + 1) % 256
+        alone does not advance it; its ``send`` does, which we do not use.)
+
+        Unsigned frames of messages without string fields are packed by :mod:`hexlink.link.wire`
+        (the same bytes, about five times faster); the rest by pymavlink."""
+        mav = self.mav
+        lay = None if mav.signing.sign_outgoing else wire.layout_of(msg)
+        if lay is not None:
+            data = wire.pack_frame(lay, msg, mav.seq, mav.srcSystem, mav.srcComponent)
+        else:
+            data = msg.pack(mav)
+        mav.seq = (mav.seq + 1) % 256
         return data

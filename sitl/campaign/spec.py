@@ -212,6 +212,9 @@ class CampaignSpec(Frozen):
     mission: str = F("standard", "-", "'standard' (the demo's 66 s mission) or a mission file (relative to the spec file)")
     runs: int = F(..., "-", "number of flights", ge=1, le=10_000_000)
     seed: int = F(0, "-", "campaign seed: run i's seed and parameters derive from (seed, i)", ge=0, le=2**63 - 1)
+    physics_rate_hz: float | None = F(None, "Hz", "the simulator's integration rate in every run, a whole multiple of the "
+                                      "base config's feedback rate (default: the base config's [sim] physics_rate_hz; "
+                                      "see docs/campaigns.md for what the rate changes)", gt=0.0, le=100_000.0)
     distributions: dict[str, Distribution] = F({}, "-", "parameter = distribution (see PARAMETERS)")
     thresholds: Thresholds = F(Thresholds(), "-", "pass/fail limits")
     crash: CrashConfig = F(CrashConfig(), "-", "crash and fly-away detection")
@@ -307,7 +310,15 @@ def spec_from_dict(data: dict, path: str | Path = "<spec>") -> LoadedSpec:
     cfg = config_from_dict(config_dict, str(base))  # the base config must itself be valid
     from sitl.plant import feedback_period_steps
 
-    feedback_period_steps(cfg.sim, str(base))
+    if spec.physics_rate_hz is not None:
+        config_dict = {**config_dict, "sim": {**config_dict.get("sim", {}), "physics_rate_hz": spec.physics_rate_hz}}
+        cfg = config_from_dict(config_dict, str(base))
+        try:
+            feedback_period_steps(cfg.sim, str(base))
+        except ConfigError as exc:
+            raise ConfigError(str(path), "physics_rate_hz", exc.problem) from None
+    else:
+        feedback_period_steps(cfg.sim, str(base))
     mission = load_mission(spec.mission, here, str(path))
     if spec.crash.geofence_min_ned_m is None:
         spec = spec.model_copy(update={"crash": CrashConfig(geofence_min_ned_m=cfg.geofence.min_ned_m,
