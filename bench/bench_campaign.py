@@ -1,7 +1,7 @@
 """Campaign throughput and the published margin of the bundled airframes.
 
     python bench/bench_campaign.py rtf [--repeats 3]          # one standard-mission flight in process
-    python bench/bench_campaign.py scaling [--runs 8]         # two workers vs one
+    python bench/bench_campaign.py scaling [--runs 100]       # two workers vs one
     python bench/bench_campaign.py campaigns [--runs 1000]    # examples/campaign-{patent,tilted}-hex.toml
 
 Goals (issue 13): ≥ 30× real time per worker for the standard mission in process; two
@@ -129,7 +129,9 @@ def main() -> None:
                    help="comma-separated physics rates (Hz): the airframes' own 1000 first (the reference for the metric "
                         "change), then the bundled campaigns' 250")
     s = sub.add_parser("scaling")
-    s.add_argument("--runs", type=int, default=8)
+    # enough runs that starting the worker processes (spawn: each imports numpy and pymavlink,
+    # about a second) is amortised as it is in a real campaign
+    s.add_argument("--runs", type=int, default=100)
     s = sub.add_parser("campaigns")
     s.add_argument("--runs", type=int, default=1000)
     s.add_argument("--workers", type=int, default=2)
