@@ -149,8 +149,10 @@ def _backend(nav_offboard: bool):
 
     bus = _Bus()
     b = bk.Px4Backend(bus)
-    b.session = SimpleNamespace(counters=SimpleNamespace(count=lambda name: None), pending_arm=None)
+    b.session = SimpleNamespace(counters=SimpleNamespace(count=lambda name: None), pending_arm=None,
+                                autopilot_state=lambda now_s, armed: None)
     b.px4_armed = True
+    b.armed_by_us = True  # as after the daemon's own arm
     b.nav_state = bk.VS.NAVIGATION_STATE_OFFBOARD if nav_offboard else bk.VS.NAVIGATION_STATE_POSCTL
     return bk, bus, b
 
@@ -175,3 +177,25 @@ def test_no_thrust_setpoint_outside_offboard():
     bk, bus, b = _backend(False)
     b.command(10, [0.5] * 12, armed=True)
     assert not [s for k, s in bus.out if k in (bk.THRUST, bk.MOTORS)]
+
+
+def test_a_px4_armed_by_someone_else_gets_nothing_until_it_disarms():
+    """A daemon restarted while PX4 lands on its offboard-loss failsafe: OffboardControlMode
+    would end that failsafe (PX4 returns to OFFBOARD) and the new daemon's all-NaN
+    ActuatorMotors would stop the motors in the air. It publishes nothing until PX4 disarms."""
+    bk, bus, b = _backend(True)
+    b.armed_by_us = False
+    b.px4_armed = False
+    for nav in (bk.VS.NAVIGATION_STATE_AUTO_LAND, bk.VS.NAVIGATION_STATE_OFFBOARD):
+        b._status(bk.VS(timestamp=1, arming_state=bk.VS.ARMING_STATE_ARMED, nav_state=nav, system_id=1), 0.0)
+        b.command(10, [float("nan")] * 12, armed=False)
+    assert bus.out == [] and b.summary()["px4_foreign_armed"] == 2
+    b._status(bk.VS(timestamp=2, arming_state=bk.VS.ARMING_STATE_DISARMED, nav_state=bk.VS.NAVIGATION_STATE_AUTO_LOITER,
+                    system_id=1), 0.0)
+    b.command(20, [float("nan")] * 12, armed=False)
+    assert [k for k, _ in bus.out] == [bk.OFFBOARD], "disarmed PX4: the offboard stream again (arming needs it)"
+    b.arm(True)  # our own arm: from here on we drive
+    b._status(bk.VS(timestamp=3, arming_state=bk.VS.ARMING_STATE_ARMED, nav_state=bk.VS.NAVIGATION_STATE_OFFBOARD,
+                    system_id=1), 0.0)
+    b.command(30, [0.5] * 12, armed=True)
+    assert {k for k, _ in bus.out[-3:]} >= {bk.MOTORS, bk.THRUST}

@@ -184,6 +184,9 @@ class Px4Backend:
         self._t_taken: float | None = None
         self.sent = {MOTORS: 0, OFFBOARD: 0, COMMAND: 0, THRUST: 0}
         self.withheld_not_offboard = 0  #: ticks answered without ActuatorMotors: PX4 not in OFFBOARD
+        #: this back end sent the arm PX4 is armed by (reset when PX4 reports disarmed)
+        self.armed_by_us = False
+        self.withheld_foreign_armed = 0  #: ticks with nothing published: PX4 armed by someone else
 
     def attach(self, session) -> None:
         self.session = session
@@ -248,7 +251,10 @@ class Px4Backend:
         self.px4_time_us = max(self.px4_time_us, int(s.timestamp))
         was = self.offboard_armed
         was_nav = self.nav_state
+        was_armed = self.px4_armed
         self.px4_armed = s.arming_state == VS.ARMING_STATE_ARMED
+        if was_armed and not self.px4_armed:
+            self.armed_by_us = False  # the next arm must be ours again
         self.nav_state = int(s.nav_state)
         if s.system_id:
             self.target_system_id = int(s.system_id)
@@ -312,6 +318,7 @@ class Px4Backend:
             self.arm_step = None
             self._command(VC.VEHICLE_CMD_COMPONENT_ARM_DISARM, 0.0)
             return
+        self.armed_by_us = True
         if self.nav_state == VS.NAVIGATION_STATE_OFFBOARD:
             self.arm_step = "arm"
             self._command(VC.VEHICLE_CMD_COMPONENT_ARM_DISARM, 1.0)
@@ -336,6 +343,16 @@ class Px4Backend:
     # ------------------------------------------------------------------ publishing
     def _publish_motors(self, controls: list[float], sample_us: int) -> None:
         now_us = self.px4_time_us
+        if self.px4_armed and not self.armed_by_us:
+            # PX4 is flying on an arm this daemon did not give: a restarted daemon during PX4's
+            # offboard-loss landing, or a pilot's. OffboardControlMode now would end PX4's
+            # failsafe (it returns to the OFFBOARD it was in) and our all-NaN ActuatorMotors would
+            # then stop the motors in the air: publish nothing until PX4 disarms.
+            if self.withheld_foreign_armed == 0:
+                log.warning("PX4 is armed (nav_state %s) by an arm this daemon did not send: publishing "
+                            "nothing to it until it disarms", nav_state_name(self.nav_state or 0))
+            self.withheld_foreign_armed += 1
+            return
         if self.last_offboard_us is None or now_us - self.last_offboard_us >= self.offboard_period_us - 1:
             self.last_offboard_us = now_us
             self.bus.publish(OFFBOARD, msgs.OffboardControlMode(timestamp=now_us, direct_actuator=True))
@@ -372,7 +389,8 @@ class Px4Backend:
     def summary(self) -> dict[str, int]:
         """Counts and the latency percentiles (µs), flat, for the daemon's counter summary."""
         out = {"px4_actuator_motors": self.sent[MOTORS], "px4_offboard_control_mode": self.sent[OFFBOARD],
-               "px4_vehicle_command": self.sent[COMMAND], "px4_motors_not_offboard": self.withheld_not_offboard}
+               "px4_vehicle_command": self.sent[COMMAND], "px4_motors_not_offboard": self.withheld_not_offboard,
+               "px4_foreign_armed": self.withheld_foreign_armed}
         out.update({f"px4_latency_us_{k}": v for k, v in self.latency.summary().items()})
         out.update({f"px4_odometry_age_us_{k}": v for k, v in self.age.summary().items() if k != "n"})
         return out
