@@ -91,17 +91,17 @@ class VehicleProtocol:
         fb = self.plant.feedback()
         t = self.autopilot.boot_ms(fb.time_boot_ms) & 0xFFFFFFFF
         p, v, q, w = fb.position_ned_m, fb.velocity_ned_m_s, fb.quat_wxyz, fb.rate_frd_rad_s
-        enc = self.codec.encode
-        data = enc(dialect.MAVLink_local_position_ned_message(t, p[0], p[1], p[2], v[0], v[1], v[2]))
+        enc = self.codec.encode_new
+        data = enc(dialect.MAVLink_local_position_ned_message, t, p[0], p[1], p[2], v[0], v[1], v[2])
         if self.esc_telemetry:
             rpm = [min(65535, max(0, round(o * RAD_S_TO_RPM))) for o in fb.omega_rad_s]
             rpm += [0] * (8 - len(rpm))
             count = [self.stats.feedback_sent & 0xFFFF] * 4
             z4 = [0, 0, 0, 0]
-            data += enc(dialect.MAVLink_esc_telemetry_1_to_4_message(z4, z4, z4, z4, rpm[0:4], count))
-            data += enc(dialect.MAVLink_esc_telemetry_5_to_8_message(z4, z4, z4, z4, rpm[4:8], count))
-        data += enc(dialect.MAVLink_attitude_quaternion_message(t, q[0], q[1], q[2], q[3], w[0], w[1], w[2],
-                                                                (0.0, 0.0, 0.0, 0.0)))
+            data += enc(dialect.MAVLink_esc_telemetry_1_to_4_message, z4, z4, z4, z4, rpm[0:4], count)
+            data += enc(dialect.MAVLink_esc_telemetry_5_to_8_message, z4, z4, z4, z4, rpm[4:8], count)
+        data += enc(dialect.MAVLink_attitude_quaternion_message, t, q[0], q[1], q[2], q[3], w[0], w[1], w[2],
+                    (0.0, 0.0, 0.0, 0.0))
         self.stats.feedback_sent += 1
         return data
 

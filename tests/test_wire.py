@@ -104,6 +104,8 @@ def test_pack_and_unpack_match_pymavlink(lay):
         ours = wire.pack_frame(lay, msg, seq, sysid, compid)
         theirs = _pymavlink_pack(msg, seq, sysid, compid)
         assert ours == theirs
+        args = tuple(getattr(msg, f) for f in lay.cls.fieldnames)
+        assert wire.pack_args(lay, args, seq, sysid, compid) == theirs
         got = wire.unpack_frame(b"\x00junk" + ours + b"\xfdmore", 5)
         assert got is not None and got[1] == 5 + len(ours)
         _same_message(got[0], _pymavlink_decode(ours))
@@ -177,6 +179,10 @@ def test_codec_encodes_through_the_fast_path_and_advances_the_sequence():
     a, b = c.encode(msg), c.encode(msg)
     assert a == _pymavlink_pack(msg, 0, 1, 191) and b == _pymavlink_pack(msg, 1, 1, 191)
     assert bytes(msg.get_msgbuf()) == b  # the tlog writer reads the frame off the message
+    args = (7, 0, 1, 1, [0.5] * 6 + [math.nan, math.nan])
+    assert c.encode_new(mav.MAVLink_set_actuator_control_target_message, *args) == _pymavlink_pack(msg, 2, 1, 191)
+    text = c.encode_new(mav.MAVLink_statustext_message, 6, b"hi")  # not on the fast path: pymavlink packs it
+    assert text == _pymavlink_pack(mav.MAVLink_statustext_message(6, b"hi"), 3, 1, 191)
 
 
 @settings(max_examples=300, deadline=None)

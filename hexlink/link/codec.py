@@ -152,3 +152,14 @@ class Codec:
             data = msg.pack(mav)
         mav.seq = (mav.seq + 1) % 256
         return data
+
+    def encode_new(self, cls: type, *args) -> bytes:
+        """``encode(cls(*args))`` without building the message when the fast path takes it (the
+        same bytes; the per-tick senders use this)."""
+        mav = self.mav
+        lay = None if mav.signing.sign_outgoing else wire.layout_of_class(cls)
+        if lay is None:
+            return self.encode(cls(*args))
+        data = wire.pack_args(lay, args, mav.seq, mav.srcSystem, mav.srcComponent)
+        mav.seq = (mav.seq + 1) % 256
+        return data

@@ -382,6 +382,13 @@ class DaemonSession:
         if self.observer is not None:
             self.observer.frame_out(side == GCS, data)
 
+    def _send_new(self, side: str, cls: type, *args) -> None:
+        """``_send(side, cls(*args))``, without building the message where the codec need not."""
+        data = (self.gcs_codec if side == GCS else self.codec).encode_new(cls, *args)
+        self._out.append((side, data))
+        if self.observer is not None:
+            self.observer.frame_out(side == GCS, data)
+
     def _heartbeat(self) -> None:
         base_mode = mav.MAV_MODE_FLAG_SAFETY_ARMED if self.mode.armed else 0
         hb = mav.MAVLink_heartbeat_message(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID,
@@ -658,8 +665,8 @@ class DaemonSession:
             self.backend.command(t_ms, controls, self.mode.armed)
             return
         s = self.settings
-        self._send(VEHICLE, mav.MAVLink_set_actuator_control_target_message(
-            t_ms * 1000, 0, s.vehicle_system_id, s.vehicle_component_id, controls))
+        self._send_new(VEHICLE, mav.MAVLink_set_actuator_control_target_message,
+                       t_ms * 1000, 0, s.vehicle_system_id, s.vehicle_component_id, controls)
 
     def _fly(self, fb: Feedback, dt: float) -> np.ndarray:
         measured = self.measured_omega if self.settings.measured_speeds else None

@@ -65,6 +65,8 @@ class Layout:
     #: (``_type``, ``_fieldnames``, …); a decoded message starts as a copy of these
     template: dict
     fieldnames: tuple[str, ...]
+    #: per wire field, the index of its constructor argument
+    ctor_of_wire: tuple[int, ...]
 
 
 def _layout(cls: type) -> Layout | None:
@@ -81,7 +83,8 @@ def _layout(cls: type) -> Layout | None:
     template = {k: v for k, v in vars(blank).items() if k not in cls.fieldnames}
     return Layout(cls, cls.id, cls.crc_extra, cls.unpacker, tuple(zip(wire, arrays)), ctor,
                   operator.attrgetter(*wire) if len(wire) > 1 else (lambda m, _n=wire[0]: (getattr(m, _n),)),
-                  any(arrays), bytes((cls.crc_extra,)), template, tuple(cls.fieldnames))
+                  any(arrays), bytes((cls.crc_extra,)), template, tuple(cls.fieldnames),
+                  tuple(cls.orders.index(j) for j in range(len(wire))))
 
 
 def _layouts() -> dict[int, Layout]:
@@ -105,14 +108,9 @@ def layout_of(msg: mavlink2.MAVLink_message) -> Layout | None:
     return _BY_CLASS.get(type(msg))
 
 
-def pack_frame(lay: Layout, msg: mavlink2.MAVLink_message, seq: int, system_id: int, component_id: int) -> bytes:
-    """One unsigned MAVLink 2 frame of ``msg``, byte for byte what pymavlink's ``pack`` gives.
-
-    Like pymavlink it also leaves the frame on the message (``get_msgbuf()``, header, CRC),
-    which the tlog writer reads. Raises ``struct.error`` for a value that does not fit its
-    field, as pymavlink does.
-    """
-    values = lay.getter(msg)
+def _frame(lay: Layout, values, seq: int, system_id: int, component_id: int) -> tuple[bytes, bytes, int]:
+    """(frame, truncated payload, CRC) of one unsigned MAVLink 2 frame; ``values`` the wire
+    fields in wire order, arrays as sequences."""
     if lay.has_arrays:
         flat: list = []
         for v, (_, count) in zip(values, lay.wire_fields):
@@ -123,17 +121,36 @@ def pack_frame(lay: Layout, msg: mavlink2.MAVLink_message, seq: int, system_id: 
         values = flat
     # MAVLink 2 drops trailing zero bytes of the payload, keeping at least one
     payload = lay.payload.pack(*values).rstrip(b"\0") or b"\0"
-    plen = len(payload)
     mid = lay.msg_id
-    header = _HEADER.pack(_MAGIC_V2, plen, 0, 0, seq, system_id, component_id, mid & 0xFFFF, mid >> 16)
-    body = header + payload
+    body = _HEADER.pack(_MAGIC_V2, len(payload), 0, 0, seq, system_id, component_id, mid & 0xFFFF, mid >> 16) + payload
     crc = _mcrf4xx(body[1:] + lay.crc_extra_byte, 0xFFFF)
-    frame = body + _CRC.pack(crc)
-    msg._header = mavlink2.MAVLink_header(mid, 0, 0, plen, seq, system_id, component_id)
+    return body + _CRC.pack(crc), payload, crc
+
+
+def pack_frame(lay: Layout, msg: mavlink2.MAVLink_message, seq: int, system_id: int, component_id: int) -> bytes:
+    """One unsigned MAVLink 2 frame of ``msg``, byte for byte what pymavlink's ``pack`` gives.
+
+    Like pymavlink it also leaves the frame on the message (``get_msgbuf()``, header, CRC),
+    which the tlog writer reads. Raises ``struct.error`` for a value that does not fit its
+    field, as pymavlink does.
+    """
+    frame, payload, crc = _frame(lay, lay.getter(msg), seq, system_id, component_id)
+    msg._header = mavlink2.MAVLink_header(lay.msg_id, 0, 0, len(payload), seq, system_id, component_id)
     msg._payload = payload
     msg._crc = crc
     msg._msgbuf = bytearray(frame)
     return frame
+
+
+def pack_args(lay: Layout, args: tuple, seq: int, system_id: int, component_id: int) -> bytes:
+    """The frame of ``lay.cls(*args)`` without building the message object (the hot senders:
+    the daemon's motor command, the simulator's feedback). ``args`` in the constructor's order."""
+    return _frame(lay, [args[i] for i in lay.ctor_of_wire], seq, system_id, component_id)[0]
+
+
+def layout_of_class(cls: type) -> Layout | None:
+    """The fast layout for message class ``cls``, or None."""
+    return _BY_CLASS.get(cls)
 
 
 def unpack_frame(data: bytes, start: int) -> tuple[mavlink2.MAVLink_message, int] | None:
