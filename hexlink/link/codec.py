@@ -33,6 +33,7 @@ MAX_DATAGRAM_BYTES = 8192
 #: Frame starts tried per datagram before the rest of it is dropped.
 MAX_RESYNC = 16
 _MAGIC = re.compile(rb"[\xfd\xfe]")
+_MAGIC_BYTES = (0xFD, 0xFE)
 
 
 def _next_magic(data: bytes, start: int) -> int:
@@ -97,10 +98,10 @@ class Codec:
             return out
         if type(datagram) is not bytes:  # bytearray, memoryview: the fast path slices bytes
             datagram = bytes(datagram)
-        view = memoryview(datagram)
+        view = None
         p = self._parser
         while pos < n:
-            idx = _next_magic(datagram, pos)
+            idx = pos if datagram[pos] in _MAGIC_BYTES else _next_magic(datagram, pos)
             if idx < 0:
                 bad += 1  # trailing bytes that hold no frame
                 break
@@ -116,6 +117,8 @@ class Codec:
                 pos = fast[1]
                 continue
             self._reset_parser()
+            if view is None:
+                view = memoryview(datagram)
             chunk = view[idx : idx + MAX_FRAME_BYTES]
             try:
                 m = p.parse_char(chunk)

@@ -67,6 +67,8 @@ class Layout:
     fieldnames: tuple[str, ...]
     #: per wire field, the index of its constructor argument
     ctor_of_wire: tuple[int, ...]
+    #: without arrays: the unpacked tuple → the constructor's arguments, in order
+    arrange: operator.itemgetter | None
 
 
 def _layout(cls: type) -> Layout | None:
@@ -84,7 +86,15 @@ def _layout(cls: type) -> Layout | None:
     return Layout(cls, cls.id, cls.crc_extra, cls.unpacker, tuple(zip(wire, arrays)), ctor,
                   operator.attrgetter(*wire) if len(wire) > 1 else (lambda m, _n=wire[0]: (getattr(m, _n),)),
                   any(arrays), bytes((cls.crc_extra,)), template, tuple(cls.fieldnames),
-                  tuple(cls.orders.index(j) for j in range(len(wire))))
+                  tuple(cls.orders.index(j) for j in range(len(wire))),
+                  None if any(arrays) else _getter(*(start for start, _ in ctor)))
+
+
+def _getter(*indices: int):
+    """itemgetter that always returns a tuple (itemgetter(i) alone returns the item)."""
+    if len(indices) == 1:
+        return lambda t, _i=indices[0]: (t[_i],)
+    return operator.itemgetter(*indices)
 
 
 def _layouts() -> dict[int, Layout]:
@@ -158,13 +168,12 @@ def unpack_frame(data: bytes, start: int) -> tuple[mavlink2.MAVLink_message, int
     when this fast path does not fully accept the frame there (the caller then asks pymavlink,
     which decides and counts exactly as before)."""
     n = len(data)
-    if n - start < _HEADER_LEN + 2 or data[start] != _MAGIC_V2:
+    if n - start < _HEADER_LEN + 2:
         return None
-    mlen = data[start + 1]
-    flags = data[start + 2]
-    if flags & ~_IFLAG_SIGNED:
+    magic, mlen, flags, compat, seq, system_id, component_id, id_low, id_high = _HEADER.unpack_from(data, start)
+    if magic != _MAGIC_V2 or flags & ~_IFLAG_SIGNED:
         return None
-    lay = LAYOUTS.get(data[start + 7] | (data[start + 8] << 8) | (data[start + 9] << 16))
+    lay = LAYOUTS.get(id_low | (id_high << 16))
     if lay is None:
         return None
     sig = _SIGNATURE_LEN if flags else 0
@@ -176,20 +185,22 @@ def unpack_frame(data: bytes, start: int) -> tuple[mavlink2.MAVLink_message, int
     if _mcrf4xx(data[start + 1 : crc_at] + lay.crc_extra_byte, 0xFFFF) != crc:
         return None
     size = lay.payload.size
-    body = data[start + _HEADER_LEN : crc_at]
-    if mlen < size:
-        body = body + bytes(size - mlen)  # MAVLink 2 truncation: the dropped bytes were zeros
-    t = lay.payload.unpack_from(body)
+    if mlen < size:  # MAVLink 2 truncation: the dropped bytes were zeros
+        t = lay.payload.unpack(data[start + _HEADER_LEN : crc_at] + bytes(size - mlen))
+    else:
+        t = lay.payload.unpack_from(data, start + _HEADER_LEN)
     # the instance pymavlink's decoder builds (its constructor only stores the arguments),
     # built here from the class's template without running that constructor
     frame = bytearray(data[start:end])
     attrs = lay.template.copy()
-    attrs.update(zip(lay.fieldnames, [t[i] if not count else list(t[i : i + count]) for i, count in lay.ctor_slices]))
+    if lay.has_arrays:
+        attrs.update(zip(lay.fieldnames, [t[i] if not count else list(t[i : i + count]) for i, count in lay.ctor_slices]))
+    else:
+        attrs.update(zip(lay.fieldnames, lay.arrange(t)))
     attrs["_msgbuf"] = frame
     attrs["_payload"] = frame[6 : -(2 + sig)]  # pymavlink's own (MAVLink 1) slice, kept for identity
     attrs["_crc"] = crc
-    attrs["_header"] = mavlink2.MAVLink_header(lay.msg_id, flags, data[start + 3], mlen, data[start + 4],
-                                               data[start + 5], data[start + 6])
+    attrs["_header"] = mavlink2.MAVLink_header(lay.msg_id, flags, compat, mlen, seq, system_id, component_id)
     m = object.__new__(lay.cls)
     m.__dict__ = attrs
     return m, end
