@@ -101,9 +101,13 @@ class Setpoint:
         return np.array([x, y, z, self.pitch_rad, self.roll_rad, self.yaw_rad])
 
 
-@dataclass(frozen=True)
-class Feedback:
+class Feedback(NamedTuple):
     """The vehicle's state as the flight controller reports it.
+
+    The per-tick records (this, ControllerState, ControlOutput, and flight's FlightState and
+    TickResult) are NamedTuples rather than frozen dataclasses: as immutable, and built in a
+    fraction of the time (a frozen dataclass's __init__ sets each field through
+    object.__setattr__, about 1 µs per record and five records per tick).
 
     Vectors are any sequences of floats; the daemon passes tuples (indexing a tuple of
     Python floats is much cheaper than a small numpy array on the hot path).
@@ -254,8 +258,7 @@ class RotationObserver(NamedTuple):
 OBSERVER_AT_REST = RotationObserver(None, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
 
 
-@dataclass(frozen=True)
-class ControllerState:
+class ControllerState(NamedTuple):
     """The controllers' memory: reference (position, velocity, acceleration) and integrators,
     DOF order (6 floats each), the hover-thrust estimate and the rotation disturbance observer."""
 
@@ -267,8 +270,7 @@ class ControllerState:
     observer: RotationObserver = OBSERVER_AT_REST
 
 
-@dataclass(frozen=True)
-class ControlOutput:
+class ControlOutput(NamedTuple):
     """One tick's result; every field but the last is a tuple of 6 floats in DOF order."""
 
     u: tuple[float, ...]  # virtual controls, DOF order, body frame (N, N·m)

@@ -10,7 +10,7 @@ Units: rad/s for rotor speeds, s for times, NED metres for positions.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -33,8 +33,7 @@ GROUND_BAND_M = 0.05
 REST_SPEED_M_S = 0.1
 
 
-@dataclass(frozen=True)
-class FlightState:
+class FlightState(NamedTuple):
     """Controllers, decoupler and the anti-windup mask of the previous tick."""
 
     ctrl: ControllerState
@@ -42,8 +41,9 @@ class FlightState:
     freeze: tuple[bool, ...] = (False,) * 6
 
 
-@dataclass(frozen=True)
-class TickResult:
+class TickResult(NamedTuple):
+    """One tick's rotor speeds (rad/s), controller output and decoupler output."""
+
     omega_rad_s: np.ndarray
     control: ControlOutput
     decoupler: DecouplerOutput
