@@ -6,14 +6,18 @@ MAVLink ground station flying the standard mission (sitl/demo.py).
 
 Lockstep: the face advances one period per HIL_ACTUATOR_CONTROLS; in OFFBOARD with
 direct_actuator PX4 sends one per ActuatorMotors, which the daemon sends once per
-vehicle_odometry; so the chain runs at the odometry rate. dds_topics.yaml limits odometry to
-100 Hz, so the face runs at ``sim.feedback_rate_hz = 100`` (one sensor sample per odometry);
-``lockstep_timeout_s`` advances the chain when an odometry sample is lost on the way (counted
-and reported). The ground station's script runs on the face's simulated time, shifted so the
-mission's t = 0 is when PX4 first reports its pre-arm checks passed.
+vehicle_odometry (dds_topics.yaml limits it to 100 Hz). The face's sensors run at 500 Hz
+(SIM_RATE_HZ: why there), so most periods get no answer and are advanced by
+``lockstep_timeout_s`` (2 ms of wall time) with the held command. The ground station's script
+runs on the face's simulated time (its public period hook), shifted so the mission's t = 0 is
+when PX4 first reports its pre-arm checks passed.
 
-PX4 parameters set through PX4_PARAM_* (nothing else is forced): six motor outputs
-(PWM_MAIN_FUNC5/6 = Motor 5/6) and CA_ROTOR_COUNT 6 — the none_iris airframe has four.
+PX4 parameters set through PX4_PARAM_*: what ``hexlink export px4-params`` writes for the
+airframe (PX4's allocator geometry, six motor outputs, THR_MDL_FAC, MPC_THR_HOVER, offboard
+loss → Land) — on the none_iris airframe, whose own four rotors they replace — and for the rig:
+UXRCE_DDS_SYNCT 0 (lockstep), EKF2_GPS_DELAY 0 (the face's GPS has no latency), no logger.
+The daemon flies patent-hex with CHAIN_CONTROL (a smoother reference, no disturbance observer:
+the relaxation PX4's loop delay forces).
 
 Measured and printed: the odometry rate the daemon received (ticks per simulated second), the
 time from odometry taken to ActuatorMotors written inside the daemon (p50/p99/max), the flight
@@ -70,7 +74,12 @@ from sitl.px4_face import Px4Face, Px4FaceConfig
 from sitl.script import GCS_COMPONENT, GCS_SYSTEM, GroundStationScript
 
 WALL_BUDGET_S = 330.0  # the whole module, < 6 min
-SIM_RATE_HZ = float(os.environ.get("HEXLINK_PX4_CHAIN_SIM_HZ", "250"))  #: the face's sensor rate
+#: the face's sensor rate. 500 Hz: five IMU samples per EKF2 step (EKF2_PREDICT_US 10 ms), so every
+#: odometry sample is published the instant it is computed (age 0; at 250 Hz, 2.5 samples a step,
+#: ages 0–28 ms), and PX4's DDS client, which reads the daemon's answer only when PX4's clock next
+#: moves, waits 2 ms steps instead of 4 ms ones. Measured: the loop delay's spread from run to run
+#: and within a run shrank from 20–40 ms to ~4 ms (p50→p99), at 1× real time instead of 2×.
+SIM_RATE_HZ = float(os.environ.get("HEXLINK_PX4_CHAIN_SIM_HZ", "500"))
 ODOMETRY_HZ = 100.0  #: dds_topics.yaml's limit on vehicle_odometry
 LOCKSTEP_TIMEOUT_S = float(os.environ.get("HEXLINK_PX4_CHAIN_STALL_S", "0.002"))
 MAV_SYS_STATUS_PREARM_CHECK = 0x10000000
@@ -84,21 +93,31 @@ SETTLE_LIMIT_S = {"x": 4.0, "y": 4.0, "z": 4.0, "pitch": 1.5, "roll": 1.5, "yaw"
 COUPLING_M, COUPLING_RAD = 0.02, math.radians(0.5)
 
 
-#: Measured, not met — not the estimator: the chain's delay. The tilt steps (roll +10° is 90 % of
-#: patent-hex's static roll envelope) are the delay-sensitive ones: on the bundled simulator at
-#: 100 Hz roll overshoots 4 % with no added delay, 22 % with 2 periods (20 ms) and 28.5 % with 3
-#: (``InProcessFlight(feedback_delay_periods=…)``, pitch 4 / 8 / 12 %). Through PX4 SITL each
-#: command waits in PX4's uXRCE-DDS client until its next outgoing topic (the next sensor period
-#: in lockstep), on top of the odometry's age (p99 12–28 ms), with jitter: roll overshoot 12–69 %
-#: and pitch 6–16 % over ten runs here (docs/autopilots.md has the table). Their metrics are
-#: printed and not asserted; every other step's are.
+#: The tilt steps (roll +10° is 90 % of patent-hex's static roll envelope) are the ones that feel
+#: the chain's loop delay: their overshoot is asserted against its own bound, not the 10 % of
+#: tests/integration/test_flight.py. Measured with CHAIN_CONTROL at 500 Hz: roll 18–20 %, pitch
+#: 4–5 % (five runs, docs/autopilots.md); before (250 Hz sensors, default gains) roll 11–69 %,
+#: pitch 5–16 %. The bundled simulator with no delay: 4 % / 4 %.
+TILT_OVERSHOOT_LIMIT = {"roll +10°": 0.30, "pitch +10°": 0.12}
 DELAY_SENSITIVE = ("roll +10°", "pitch +10°")
+
+#: Relaxed for PX4's loop delay (a chain-specific tuning; the bundled config is unchanged). The
+#: chain's loop delay (odometry sample → its command at the rotors) is ~20 ms, deterministic at
+#: 500 Hz; the bundled simulator with the same delay (InProcessFlight(feedback_delay_periods=2) at
+#: 100 Hz) overshoots roll +10° by 22 % with the defaults, and by 9 % (pitch 4 %) with a smoother
+#: reference (jerk over 24 motor time constants instead of 8) and no disturbance observer, which
+#: reads the delay as a disturbance (11 % / 8 % at 30 ms, 14 % / 15 % at 40 ms). The price:
+#: position steps settle ~0.4 s later, and no observer to reject a weak rotor.
+CHAIN_CONTROL = {"jerk_time_constants": 24.0, "disturbance_observer_s": 0.0}
 
 #: the daemon-death test: how long PX4 is followed (simulated s), and its bounds
 DEATH_FOLLOW_S = 40.0
 GROUND_Z_M = 0.01  #: touchdown: the plant within 1 cm of the ground
-TOUCHDOWN_LIMIT_M_S = 1.2  #: PX4's land speed MPC_LAND_SPEED is 0.7 m/s (the crawl below 1 m slower)
-DESCENT_LIMIT_M_S = 1.5
+TOUCHDOWN_LIMIT_M_S = 1.2  #: PX4's land speed MPC_LAND_SPEED is 0.7 m/s; measured 0.39–0.76
+#: fastest descent in the air: PX4's hand-over (its first outputs near zero for ~10 ms, then its
+#: position controller catching the sag) gave 0.72–2.04 m/s over six runs, then its 0.7 m/s land
+#: speed; the old fault fell at 6 m/s
+DESCENT_LIMIT_M_S = 3.0
 TILT_LIMIT_DEG = 15.0
 CLIMB_LIMIT_M = 0.5
 #: at the hand-over PX4's first outputs are near zero for a few sensor periods (measured 16 ms,
@@ -184,8 +203,14 @@ class Recorder:
         self.omega_max = omega_max
         self.on = False
         self.rows: list[tuple[float, float, float, float, float]] = []
+        #: (face time µs, rotor commands) whenever the commands change: matched against the
+        #: daemon's tick log to measure when each of its commands took effect
+        self.changes: list[tuple[int, tuple[float, ...]]] = []
 
     def on_period(self, plant) -> None:
+        cmd = tuple(plant.omega_cmd)
+        if not self.changes or self.changes[-1][1] != cmd:
+            self.changes.append((round(plant.t_s * 1e6), cmd))
         if self.on:
             s = plant.state
             c = max(-1.0, min(1.0, 1 - 2 * (s[7] ** 2 + s[8] ** 2)))  # body z against NED z
@@ -261,6 +286,56 @@ class Chain:
         return f"--- daemon ---\n{d}\n--- PX4 ---\n{self.sitl.log_text()[-2500:]}"
 
 
+def loop_delays(changes: list[tuple[int, tuple[float, ...]]], tick_t_s: np.ndarray, tick_omega: np.ndarray,
+                tol: float = 0.6) -> np.ndarray:
+    """Per daemon tick whose command reached the plant: (tick time, face time it took effect),
+    s, [N, 2]. Matched by value, in order, all six rotors within ``tol`` rad/s: PX4 SITL's
+    output stage quantises a motor command to 1/1000 of its range (integer PWM µs: 1.1 rad/s of
+    patent-hex's Ω_max) and the tick log has 1 mrad/s; a command within 2·``tol`` of its
+    predecessor is skipped (it could match either). PX4 outputs only the newest ActuatorMotors
+    it has when it runs, so some ticks never reach the plant; they are skipped too."""
+    cmds = np.array([c for _, c in changes])
+    times = np.array([t for t, _ in changes]) / 1e6
+    out, j, prev = [], 0, None
+    for t, w in zip(tick_t_s, tick_omega):
+        if prev is not None and np.max(np.abs(w - prev)) < 2 * tol:
+            continue
+        prev = w
+        window = cmds[j:j + 60]
+        if not len(window):
+            break
+        hit = np.nonzero(np.max(np.abs(window - w), axis=1) < tol)[0]
+        if len(hit):
+            j += int(hit[0])
+            out.append((t, times[j]))
+    return np.array(out).reshape(-1, 2)
+
+
+def clock_offset(c: Chain) -> float:
+    """Face time − tick time (s): the daemon's tick clock counts PX4's sample time from its
+    first odometry; PX4's clock is the face's. Fitted: the offset (0.5 ms grid) at which PX4's
+    roll and pitch in the tick log best match the truth (PX4's attitude estimate is within
+    0.05–0.2° here, the tilt steps move 10° in 0.3 s), searched below the smallest gap between a
+    tick and its ACTUATOR_OUTPUT_STATUS's arrival at the ground station (which came later)."""
+    if "clock_offset_s" in c.results:
+        return c.results["clock_offset_s"]
+    gs = c.gs
+    tl = read_tick_log(c.workdir / "daemon-mission-ticks.csv").columns
+    aos = np.array([(t_arr, m.time_usec / 1e6) for t_arr, m in gs.arrivals if m.get_type() == "ACTUATOR_OUTPUT_STATUS"])
+    upper = float(np.min(aos[:, 0] - aos[:, 1]))
+    with gs.lock:
+        t, pose, _, _ = gs.trace.arrays()
+    t_abs = t + gs.t0
+    best = None
+    for off in np.arange(upper - 0.08, upper + 0.0005, 0.0005):
+        e = [np.interp(tl["t_s"] + off, t_abs, pose[:, j]) - tl[n] for j, n in ((3, "pitch_rad"), (4, "roll_rad"))]
+        cost = float(np.mean(e[0] ** 2 + e[1] ** 2))
+        if best is None or cost < best[0]:
+            best = (cost, float(off))
+    c.results["clock_offset_s"] = best[1]
+    return best[1]
+
+
 def _counters(log_text: str) -> dict:
     m = re.findall(r"counters (\{.*\})", log_text)
     return ast.literal_eval(m[-1]) if m else {}
@@ -286,6 +361,7 @@ def chain() -> Iterator[Chain]:
     domain, namespace = 40 + instance, f"hexlink{instance}"  # apart from other PX4 runs on this machine
     raw = tomllib.loads(CONFIG.read_text("utf-8"))
     raw.setdefault("sim", {})["feedback_rate_hz"] = SIM_RATE_HZ
+    raw["control"] = dict(raw.get("control", {}), **CHAIN_CONTROL)
     raw.setdefault("link", {}).update(vehicle="px4-dds", feedback_rate_hz=ODOMETRY_HZ, peer_timeout_s=10.0,
                                       autopilot_arm_timeout_s=10.0)
     # the default staleness bound (0.05 s): PX4 publishes samples up to ~28 ms late here
@@ -301,7 +377,10 @@ def chain() -> Iterator[Chain]:
     env = {"PX4_UXRCE_DDS_PORT": str(agent_port), "PX4_UXRCE_DDS_NS": namespace, "ROS_DOMAIN_ID": str(domain),
            # lockstep: PX4's clock is the simulation's, not the agent's wall clock
            "PX4_PARAM_UXRCE_DDS_SYNCT": "0",
-           "PX4_PARAM_SDLOG_BACKEND": "0"}  # no logger at all: arming would start a ULog (disk, CPU)
+           "PX4_PARAM_SDLOG_BACKEND": "0",  # no logger at all: arming would start a ULog (disk, CPU)
+           # the face's GPS has no latency; PX4's default 110 ms made its height estimate
+           # 10–26 cm wrong in flight (what the controller then holds)
+           "PX4_PARAM_EKF2_GPS_DELAY": "0"}
     # the airframe for PX4's own allocator and the offboard-loss failsafe (Land), as a user sets them
     if os.environ.get("HEXLINK_PX4_CHAIN_AIRFRAME", "exported") == "exported":
         env.update({f"PX4_PARAM_{p.name}": p.text() for p in PX4_PARAMS(cfg)})
@@ -324,9 +403,9 @@ def chain() -> Iterator[Chain]:
         thread.start()
         try:
             with XrceAgent(agent, work, agent_port), sitl, Gcs(sitl.gcs_port) as px4_gcs:
-                c = Chain(cfg, raw, config_file, work, face, sitl, px4_gcs, gs, gcs_port, deadline, recorder)
                 if not sitl.wait_for("Simulator connected", 60.0):
                     pytest.fail(f"PX4 did not connect to the face:\n{sitl.log_text()[-2000:]}")
+                c = Chain(cfg, raw, config_file, work, face, sitl, px4_gcs, gs, gcs_port, deadline, recorder)
                 c.start_daemon("daemon-mission")
                 try:
                     yield c
@@ -408,6 +487,16 @@ def test_standard_mission_through_px4(chain):
     print(f"  odometry delivered in flight: {hz:.1f} Hz of PX4 time (gaps median {1e3 * np.median(gaps):.0f} ms, "
           f"p99 {1e3 * np.percentile(gaps, 99):.0f} ms, max {1e3 * gaps.max():.0f} ms); sample age when PX4 published it: "
           f"p50 {counters.get('px4_odometry_age_us_p50')} µs, p99 {counters.get('px4_odometry_age_us_p99')} µs")
+    tl = read_tick_log(c.workdir / "daemon-mission-ticks.csv").columns
+    np.savez(c.workdir / "changes.npz", t_us=np.array([t for t, _ in c.recorder.changes]),
+             cmd=np.array([w for _, w in c.recorder.changes]))  # kept with HEXLINK_KEEP_PX4_DIR
+    pairs = loop_delays(c.recorder.changes, tl["t_s"], np.column_stack([tl[f"omega_{i}_rad_s"] for i in range(1, 7)]))
+    d = pairs[:, 1] - (pairs[:, 0] + clock_offset(c))
+    q = {k: 1e3 * float(np.percentile(d, k)) for k in (1, 50, 99)}
+    print(f"  loop delay (odometry sample → its command at the rotors, {len(d)} of {len(tl['t_s'])} ticks matched; "
+          f"the clocks' offset fitted on attitude): p1 {q[1]:.0f} ms, p50 {q[50]:.0f} ms, p99 {q[99]:.0f} ms, "
+          f"max {1e3 * d.max():.0f} ms")
+    c.results["loop_delay_ms"] = q
     assert 90.0 <= hz <= 101.0, f"odometry at {hz:.1f} Hz of PX4 time (dds_topics.yaml: 100)"
     assert "DISARMED->IDLE: arm command" in texts, f"armed through PX4 (OFFBOARD, then arm): {texts}\n{c.tail()}"
     assert not any("FAILSAFE" in x or "autopilot disarmed" in x for x in texts), texts
@@ -422,7 +511,7 @@ def test_standard_mission_through_px4(chain):
 def test_step_metrics_through_px4(chain):
     """tests/integration/test_flight.py's thresholds on the true state, each relaxed by PX4's
     estimate error measured over that step (|truth − PX4's odometry|, from the daemon's tick
-    log); the two tilt steps are measured, not asserted (DELAY_SENSITIVE)."""
+    log); the two tilt steps' overshoot against TILT_OVERSHOOT_LIMIT instead of 10 %."""
     c = chain
     if "flight" not in c.results:
         pytest.skip("the mission did not fly")
@@ -448,9 +537,12 @@ def test_step_metrics_through_px4(chain):
         limit_s = 4.0 if seg.name == "take-off" else SETTLE_LIMIT_S[seg.dof]
         print(f"  {seg.name:11} PX4 estimate off by ≤ {e[j] * (1 if j < 3 else 57.2958):.3f} {'m' if j < 3 else 'deg'}: "
               f"overshoot limit {100 * (0.10 + rel):.1f} %, band {100 * band:.1f} % → settled in {relaxed.settling_s:.2f} s")
-        out = shortfalls if seg.name in DELAY_SENSITIVE else failures
-        if not m_.overshoot < 0.10 + rel:
-            out.append(f"{seg.name}: overshoot {100 * m_.overshoot:.1f} % (limit {100 * (0.10 + rel):.1f} % incl. "
+        out = failures
+        os_limit = TILT_OVERSHOOT_LIMIT.get(seg.name, 0.10) + rel
+        if seg.name in DELAY_SENSITIVE and m_.overshoot >= 0.10 + rel:
+            shortfalls.append(f"{seg.name}: overshoot {100 * m_.overshoot:.1f} % (the flight tests' 10 % + {100 * rel:.1f} % estimator)")
+        if not m_.overshoot < os_limit:
+            out.append(f"{seg.name}: overshoot {100 * m_.overshoot:.1f} % (limit {100 * os_limit:.1f} % incl. "
                        f"{100 * rel:.1f} % estimator)")
         if not relaxed.settling_s <= limit_s:
             out.append(f"{seg.name}: settled in {relaxed.settling_s:.2f} s in the {100 * band:.1f} % band (limit {limit_s} s)")
@@ -464,19 +556,16 @@ def test_step_metrics_through_px4(chain):
     if not err < 0.05 + e_pos:
         failures.append(f"tilted hover: {100 * err:.2f} cm (limit 5 cm + {100 * e_pos:.2f} cm estimator)")
     c.results["failures"], c.results["shortfalls"] = failures, shortfalls
-    print("  not met, delay-sensitive tilt steps (see DELAY_SENSITIVE):", "; ".join(shortfalls) or "none")
+    print("  over the flight tests' 10 %, within TILT_OVERSHOOT_LIMIT (the loop delay):", "; ".join(shortfalls) or "none")
     assert not failures, "\n".join(failures)
 
 
 def _estimator_error(c: Chain, gs: GroundStation, t: np.ndarray, pose: np.ndarray):
     """(mission time, PX4's estimate and the setpoint the daemon used [N, 12], truth − estimate
-    [N, 6]) for every tick in flight, from the daemon's tick log. Tick time is PX4's sample time
-    counted from the first odometry; its offset to the face's clock is the smallest gap between
-    a tick and its ACTUATOR_OUTPUT_STATUS's arrival (≥ 0, within a period)."""
+    [N, 6]) for every tick in flight, from the daemon's tick log, on the face's clock
+    (:func:`clock_offset`)."""
     tl = read_tick_log(c.workdir / "daemon-mission-ticks.csv").columns
-    aos = np.array([(t_arr, m.time_usec / 1e6) for t_arr, m in gs.arrivals if m.get_type() == "ACTUATOR_OUTPUT_STATUS"])
-    offset = float(np.min(aos[:, 0] - aos[:, 1]))
-    est_t = tl["t_s"] + offset - gs.t0
+    est_t = tl["t_s"] + clock_offset(c) - gs.t0
     names = ("x_m", "y_m", "z_m", "pitch_rad", "roll_rad", "yaw_rad")
     est = np.column_stack([tl[n] for n in names] + [tl["sp_" + n] for n in names])
     truth = np.column_stack([np.interp(est_t, t, pose[:, j]) for j in range(6)])
