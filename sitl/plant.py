@@ -135,7 +135,14 @@ class Plant:
         self.gust_ned_m_s: Vec3 = (0.0, 0.0, 0.0)
         self._gust_rng = random.Random(f"hexlink-sitl-gust-{sim.seed}")
         self._noise_rng = random.Random(f"hexlink-sitl-noise-{sim.seed}")
-        self._gust_decay = math.exp(-self.dt_s / sim.gust_time_constant_s)
+        # The gust process is sampled on the configured feedback period's grid (every
+        # _gust_every physics steps, held in between), not per physics step: a run's weather is
+        # then the same whatever the physics rate, so changing the integration rate changes the
+        # integration and nothing else (campaigns compare rates run by run). Exact
+        # Ornstein-Uhlenbeck discretisation over that period.
+        self._gust_every = self.steps_per_feedback
+        gust_dt = self._gust_every * self.dt_s
+        self._gust_decay = math.exp(-gust_dt / sim.gust_time_constant_s)
         self._gust_kick = sim.gust_amplitude_m_s * math.sqrt(1.0 - self._gust_decay**2)
         self.steps = 0
 
@@ -189,9 +196,11 @@ class Plant:
             if self._faults:
                 self._apply_faults(self.steps * dt)
             if gusty:
-                a, k, g = self._gust_decay, self._gust_kick, self.gust_ned_m_s
-                rnd = self._gust_rng.gauss
-                self.gust_ned_m_s = (a * g[0] + k * rnd(0.0, 1.0), a * g[1] + k * rnd(0.0, 1.0), a * g[2] + k * rnd(0.0, 1.0))
+                if self.steps % self._gust_every == 0:
+                    a, k, g = self._gust_decay, self._gust_kick, self.gust_ned_m_s
+                    rnd = self._gust_rng.gauss
+                    self.gust_ned_m_s = (a * g[0] + k * rnd(0.0, 1.0), a * g[1] + k * rnd(0.0, 1.0),
+                                         a * g[2] + k * rnd(0.0, 1.0))
                 g = self.gust_ned_m_s
                 wind = (steady[0] + g[0], steady[1] + g[1], steady[2] + g[2])
             else:

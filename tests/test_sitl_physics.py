@@ -442,6 +442,24 @@ def test_gusts_are_seeded_and_have_the_configured_size():
     assert c.gust_ned_m_s != d.gust_ned_m_s, "a different seed should give different gusts"
 
 
+def test_gusts_are_the_same_at_every_physics_rate():
+    """The gust process is sampled once per feedback period: at 1 kHz and 250 Hz physics (same
+    seed, same 250 Hz feedback) the gust seen at each feedback period is identical, so a run's
+    weather does not depend on the integration rate."""
+    cfg = load("patent-hex.toml")
+    gusty = dict(gust_amplitude_m_s=2.0, gust_time_constant_s=0.5, seed=3)
+    fine = Plant(cfg.vehicle, sim_cfg(cfg, physics_rate_hz=1000.0, **gusty))
+    coarse = Plant(cfg.vehicle, sim_cfg(cfg, physics_rate_hz=250.0, **gusty))
+    seen = []
+    for _ in range(300):
+        fine.step_feedback_period()
+        coarse.step_feedback_period()
+        assert fine.gust_ned_m_s == coarse.gust_ned_m_s
+        seen.append(fine.gust_ned_m_s)
+    assert len(set(seen)) == 300, "the gust changes every period"
+    assert 0.5 < float(np.std(np.array(seen))) < 4.0
+
+
 def test_feedback_noise_off_by_default_and_seeded_when_on():
     cfg = load("patent-hex.toml")
     sim = sim_cfg(cfg)
