@@ -24,6 +24,11 @@ time from odometry taken to ActuatorMotors written inside the daemon (p50/p99/ma
 metrics, and what PX4 does when the daemon dies in a hover (SIGKILL: its offboard-loss failsafe,
 COM_OF_LOSS_T / COM_OBL_RC_ACT).
 
+Experiments (docs/autopilots.md "When the daemon dies"): ``HEXLINK_PX4_CHAIN_AIRFRAME=iris``
+gives PX4 none_iris's own geometry (six outputs) instead of the exported one;
+``HEXLINK_PX4_CHAIN_SET="NAME=value,…"`` sets more PX4 parameters; ``HEXLINK_PX4_CHAIN_SIM_HZ``
+and ``HEXLINK_PX4_CHAIN_STALL_S`` the face's sensor rate and stall timeout.
+
 Skips with the reason when ``HEXLINK_PX4_SITL`` / ``HEXLINK_XRCE_AGENT`` are unset or unusable.
 Wall time bounded (WALL_BUDGET_S); PX4 is SIGKILLed, everything else stopped in ``finally``.
 """
@@ -344,8 +349,8 @@ def _counters(log_text: str) -> dict:
 @pytest.fixture(scope="module")
 def chain() -> Iterator[Chain]:
     if os.environ.get("HEXLINK_E2E_PX4_CHAIN") != "1":
-        # opt in: it passed 4 of its last 5 runs on a loaded 2-core machine (a landing judged on
-        # PX4's drifting height estimate, a delay spike) — not yet steady enough to gate CI on
+        # opt in until CI turns it on: five consecutive passes here (85–88 s each, 2 cores);
+        # before the 500 Hz sensors, EKF2_GPS_DELAY 0 and the µs mission clock, 3 of 5
         pytest.skip("the PX4 chain flight is opt-in until it is steady: set HEXLINK_E2E_PX4_CHAIN=1")
     if importlib.util.find_spec("cyclonedds") is None:
         pytest.skip("cyclonedds not importable (optional extra hexlink[px4])")
