@@ -26,7 +26,8 @@ COM_OF_LOSS_T / COM_OBL_RC_ACT).
 
 Experiments (docs/autopilots.md "When the daemon dies"): ``HEXLINK_PX4_CHAIN_AIRFRAME=iris``
 gives PX4 none_iris's own geometry (six outputs) instead of the exported one;
-``HEXLINK_PX4_CHAIN_SET="NAME=value,…"`` sets more PX4 parameters; ``HEXLINK_PX4_CHAIN_SIM_HZ``
+``HEXLINK_PX4_CHAIN_SET="NAME=value,…"`` sets more PX4 parameters; ``HEXLINK_PX4_CHAIN_CONFIG``
+flies another airframe (CHAIN_CONTROL and the bounds are patent-hex's); ``HEXLINK_PX4_CHAIN_SIM_HZ``
 and ``HEXLINK_PX4_CHAIN_STALL_S`` the face's sensor rate and stall timeout.
 
 Skips with the reason when ``HEXLINK_PX4_SITL`` / ``HEXLINK_XRCE_AGENT`` are unset or unusable.
@@ -364,7 +365,8 @@ def chain() -> Iterator[Chain]:
     work = private_workdir("px4chain")
     agent_port, gcs_port = free_udp_port(), free_udp_port()
     domain, namespace = 40 + instance, f"hexlink{instance}"  # apart from other PX4 runs on this machine
-    raw = tomllib.loads(CONFIG.read_text("utf-8"))
+    config = Path(os.environ.get("HEXLINK_PX4_CHAIN_CONFIG", str(CONFIG)))  # the airframe (experiments)
+    raw = tomllib.loads(config.read_text("utf-8"))
     raw.setdefault("sim", {})["feedback_rate_hz"] = SIM_RATE_HZ
     raw["control"] = dict(raw.get("control", {}), **CHAIN_CONTROL)
     raw.setdefault("link", {}).update(vehicle="px4-dds", feedback_rate_hz=ODOMETRY_HZ, peer_timeout_s=10.0,
@@ -376,7 +378,7 @@ def chain() -> Iterator[Chain]:
     # Relaxed for this machine: five processes (PX4, agent, face, daemon, pytest) on two shared
     # cores; a 0.2 s gap in odometry (wall) happens under load without any fault
     raw.setdefault("failsafe", {})["feedback_timeout_s"] = 0.5
-    cfg = config_from_dict(raw, str(CONFIG))
+    cfg = config_from_dict(raw, str(config))
     config_file = work / "chain.toml"
 
     env = {"PX4_UXRCE_DDS_PORT": str(agent_port), "PX4_UXRCE_DDS_NS": namespace, "ROS_DOMAIN_ID": str(domain),
