@@ -101,9 +101,9 @@ COUPLING_M, COUPLING_RAD = 0.02, math.radians(0.5)
 
 #: The tilt steps (roll +10° is 90 % of patent-hex's static roll envelope) are the ones that feel
 #: the chain's loop delay: their overshoot is asserted against its own bound, not the 10 % of
-#: tests/integration/test_flight.py. Measured with CHAIN_CONTROL at 500 Hz: roll 18–20 %, pitch
-#: 4–5 % (five runs, docs/autopilots.md); before (250 Hz sensors, default gains) roll 11–69 %,
-#: pitch 5–16 %. The bundled simulator with no delay: 4 % / 4 %.
+#: tests/integration/test_flight.py. Measured with CHAIN_CONTROL at 500 Hz: roll 10.8–23.9 %,
+#: pitch 2.4–6.5 % (fifteen runs, docs/autopilots.md); before (250 Hz sensors, default gains) roll
+#: 11–69 %, pitch 5–16 %. The bundled simulator with no delay: 4 % / 4 %.
 TILT_OVERSHOOT_LIMIT = {"roll +10°": 0.30, "pitch +10°": 0.12}
 DELAY_SENSITIVE = ("roll +10°", "pitch +10°")
 
@@ -350,7 +350,7 @@ def _counters(log_text: str) -> dict:
 @pytest.fixture(scope="module")
 def chain() -> Iterator[Chain]:
     if os.environ.get("HEXLINK_E2E_PX4_CHAIN") != "1":
-        # opt in until CI turns it on: five consecutive passes here (85–88 s each, 2 cores);
+        # opt in until CI turns it on: ten consecutive passes here (85–89 s each, 2 cores);
         # before the 500 Hz sensors, EKF2_GPS_DELAY 0 and the µs mission clock, 3 of 5
         pytest.skip("the PX4 chain flight is opt-in until it is steady: set HEXLINK_E2E_PX4_CHAIN=1")
     if importlib.util.find_spec("cyclonedds") is None:
