@@ -349,10 +349,9 @@ def _counters(log_text: str) -> dict:
 
 @pytest.fixture(scope="module")
 def chain() -> Iterator[Chain]:
-    if os.environ.get("HEXLINK_E2E_PX4_CHAIN") != "1":
-        # opt in until CI turns it on: ten consecutive passes here (85–89 s each, 2 cores);
-        # before the 500 Hz sensors, EKF2_GPS_DELAY 0 and the µs mission clock, 3 of 5
-        pytest.skip("the PX4 chain flight is opt-in until it is steady: set HEXLINK_E2E_PX4_CHAIN=1")
+    # Flies wherever HEXLINK_PX4_SITL and HEXLINK_XRCE_AGENT point at PX4 and the agent (CI
+    # sets both): ten consecutive passes here (85–89 s each, 2 cores); before the 500 Hz
+    # sensors, EKF2_GPS_DELAY 0 and the µs mission clock it was opt-in (3 of 5 passed).
     if importlib.util.find_spec("cyclonedds") is None:
         pytest.skip("cyclonedds not importable (optional extra hexlink[px4])")
     try:
