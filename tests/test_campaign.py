@@ -332,6 +332,19 @@ def test_interrupted_campaign_resumes_to_the_same_table(tmp_path):
         run_campaign(other, part, workers=1, progress=False)
 
 
+def test_progress_into_a_file_is_a_few_lines_not_one_per_redraw(tmp_path, capsys):
+    """stderr not a terminal (nohup, CI, systemd): the bar writes at most every
+    PIPE_PROGRESS_S, so 3 runs give the opening and closing states only."""
+    import sitl.campaign.cli as campaign_cli
+
+    loaded = load_spec(write_spec(tmp_path, runs=3))
+    run_campaign(loaded, tmp_path / "o", workers=1, progress=True)
+    err = capsys.readouterr().err
+    assert "3/3" in err, err  # the bar did run and finish
+    assert err.count("run/s") + err.count("s/run") <= 2, err
+    assert campaign_cli.PIPE_PROGRESS_S >= 10.0
+
+
 def test_replay_flies_the_tables_run_with_plots_and_logs(tmp_path, capsys):
     loaded = load_spec(write_spec(tmp_path, runs=2))
     run_campaign(loaded, tmp_path / "o", workers=1, progress=False)

@@ -15,6 +15,9 @@ from pathlib import Path
 
 from hexlink.errors import ConfigError
 
+#: Seconds between progress lines when stderr is not a terminal.
+PIPE_PROGRESS_S = 30.0
+
 
 def run_campaign(loaded, out_dir: Path, *, workers: int | None = None, scheduler: str | None = None, client=None,
                  runner: str | None = None, progress: bool = True, limit: int | None = None) -> dict:
@@ -43,8 +46,12 @@ def run_campaign(loaded, out_dir: Path, *, workers: int | None = None, scheduler
         except ImportError:  # the progress bar is part of the optional hexlink[campaign] extra
             progress = False
         if progress:
+            # on a terminal the bar redraws 10 times a second; into a file or a pipe (nohup, CI,
+            # systemd) every redraw would be a line, so there it writes one every PIPE_PROGRESS_S
+            interactive = sys.stderr.isatty()
             bar = tqdm(total=spec.runs, initial=len(table.done), unit="run", desc="campaign", dynamic_ncols=True,
-                       file=sys.stderr)
+                       file=sys.stderr, mininterval=0.1 if interactive else PIPE_PROGRESS_S,
+                       maxinterval=10.0 if interactive else PIPE_PROGRESS_S)
         fails = 0
         try:
             for res in start():
