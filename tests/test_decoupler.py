@@ -192,13 +192,26 @@ def test_superposition_equals_inverse_and_channels_decouple(geo, du) -> None:
     dw2 = dc.superpose(k, xh)
     ref = np.linalg.solve(B, du)
     rel = np.linalg.norm(dw2 - ref) / np.linalg.norm(ref)
-    assert rel < 1e-9, f"Σ K_j ξ̂_j differs from Map⁻¹ΔU by {rel:.2e} relative"
+    # round-off: ~ eps·cond(B) relative for either solution (cond of B itself, whose rows mix N
+    # and N·m; the filter bounds only the row-normalised one), times the cancellation in the sum
+    # Σ K_j ξ̂_j (its terms' size over the result's); measured ≤ 0.05 of that product over 4,000
+    # targeted examples, so 1e3 of it (or 1e-9) still fails any real error by orders of magnitude
+    eps = np.finfo(float).eps
+    roundoff = 1e3 * eps * np.linalg.cond(B)
+    cancellation = float(np.sum(np.abs(k)[:, None] * np.abs(xh)) / np.linalg.norm(ref))
+    rel_tol = max(1e-9, roundoff * cancellation)
+    assert rel < rel_tol, f"Σ K_j ξ̂_j differs from Map⁻¹ΔU by {rel:.2e} relative (bound {rel_tol:.1e})"
     scale = np.linalg.norm(B, axis=1)
     for j in range(6):
-        inc = B @ (k[j] * xh[j])
+        step = k[j] * xh[j]
+        inc = B @ step
         want = np.zeros(6)
         want[j] = du[j]
-        tol = 1e-10 * abs(du[j]) * scale / ad[j] + 1e-300
+        # relative to this channel's demand (ξ̂_j itself carries the eps·cond(B) round-off), plus
+        # the round-off of the product B·(K_j ξ̂_j) (a tiny ΔU_j has a tiny relative bound but
+        # the same absolute round-off)
+        tol = (max(1e-10, roundoff) * abs(du[j]) * scale / abs(ad[j]) + 16.0 * eps * (np.abs(B) @ np.abs(step))
+               + 1e-300)
         assert np.all(np.abs(inc - want) <= tol), f"channel {j + 1} increment leaks into other DOFs: {inc - want}"
 
 
