@@ -43,8 +43,9 @@ def bench_rtf(args) -> None:
     for cfg in ("config/patent-hex.toml", "config/tilted-hex.toml"):
         ref = None
         for rate in rates:
-            loaded = spec_from_dict({"base_config": str(ROOT / cfg), "mission": "standard", "runs": 1,
-                                     "physics_rate_hz": rate})
+            loaded = spec_from_dict(
+                {"base_config": str(ROOT / cfg), "mission": "standard", "runs": 1, "physics_rate_hz": rate}
+            )
             run = make_run(loaded, 0)
             fly(run)  # warm-up: imports and first-call costs are not the flight's
             walls, cpus = [], []
@@ -59,14 +60,25 @@ def bench_rtf(args) -> None:
             if ref is None:
                 ref = res.metrics
             else:
-                keys = [k for k, v in ref.items() if isinstance(v, float) and v == v and abs(v) != float("inf")
-                        and k.endswith(("_final_error_m", "_coupling_m", "max_tilt_deg", "max_hold_error_m"))]
+                keys = [
+                    k
+                    for k, v in ref.items()
+                    if isinstance(v, float)
+                    and v == v
+                    and abs(v) != float("inf")
+                    and k.endswith(("_final_error_m", "_coupling_m", "max_tilt_deg", "max_hold_error_m"))
+                ]
                 worst = max(keys, key=lambda k: abs(res.metrics[k] - ref[k]))
-                drift = f"; largest metric change vs {rates[0]:g} Hz: {worst} {ref[worst]:.4g} → {res.metrics[worst]:.4g}"
+                drift = (
+                    f"; largest metric change vs {rates[0]:g} Hz: {worst} {ref[worst]:.4g} → {res.metrics[worst]:.4g}"
+                )
             print(f"{cfg} physics {rate:g} Hz: {sim:.0f} s simulated, {len(walls)} flights, {load()}")
-            print(f"  wall median {statistics.median(walls):.2f} s → {sim / statistics.median(walls):.1f}× real time "
-                  f"(best {sim / min(walls):.1f}×); CPU median {statistics.median(cpus):.2f} s → "
-                  f"{sim / statistics.median(cpus):.1f}× per busy core{drift}", flush=True)
+            print(
+                f"  wall median {statistics.median(walls):.2f} s → {sim / statistics.median(walls):.1f}× real time "
+                f"(best {sim / min(walls):.1f}×); CPU median {statistics.median(cpus):.2f} s → "
+                f"{sim / statistics.median(cpus):.1f}× per busy core{drift}",
+                flush=True,
+            )
 
 
 def bench_scaling(args) -> None:
@@ -82,8 +94,11 @@ def bench_scaling(args) -> None:
     from sitl.campaign.sampling import make_run
 
     data = tomllib.loads((ROOT / "examples" / "campaign-patent-hex.toml").read_text("utf-8"))
-    data.update(runs=args.runs, base_config=str(ROOT / "config" / "patent-hex.toml"),
-                mission=str(ROOT / "examples" / "campaign-mission-margin.toml"))
+    data.update(
+        runs=args.runs,
+        base_config=str(ROOT / "config" / "patent-hex.toml"),
+        mission=str(ROOT / "examples" / "campaign-mission-margin.toml"),
+    )
     loaded = spec_from_dict(data, ROOT / "examples" / "bench.toml")
     runs = [make_run(loaded, i) for i in range(args.runs)]
     rates = {}
@@ -94,8 +109,11 @@ def bench_scaling(args) -> None:
         wall = time.perf_counter() - t
         close()
         rates[workers] = args.runs / wall
-        print(f"{desc}: {args.runs} runs of the 20 s margin mission in {wall:.1f} s = {rates[workers]:.2f} runs/s; "
-              f"flights used {cpu:.1f} CPU-s = {cpu / wall:.2f} cores on average ({load()})", flush=True)
+        print(
+            f"{desc}: {args.runs} runs of the 20 s margin mission in {wall:.1f} s = {rates[workers]:.2f} runs/s; "
+            f"flights used {cpu:.1f} CPU-s = {cpu / wall:.2f} cores on average ({load()})",
+            flush=True,
+        )
     print(f"two workers / one: {rates[2] / rates[1]:.2f}×")
 
 
@@ -125,9 +143,12 @@ def main() -> None:
     sub = p.add_subparsers(dest="what", required=True)
     s = sub.add_parser("rtf")
     s.add_argument("--repeats", type=int, default=3)
-    s.add_argument("--physics-rates", default="1000,250",
-                   help="comma-separated physics rates (Hz): the airframes' own 1000 first (the reference for the metric "
-                        "change), then the bundled campaigns' 250")
+    s.add_argument(
+        "--physics-rates",
+        default="1000,250",
+        help="comma-separated physics rates (Hz): the airframes' own 1000 first (the reference for the metric "
+        "change), then the bundled campaigns' 250",
+    )
     s = sub.add_parser("scaling")
     # enough runs that starting the worker processes (spawn: each imports numpy and pymavlink,
     # about a second) is amortised as it is in a real campaign

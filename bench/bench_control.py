@@ -60,8 +60,11 @@ def main(argv=None) -> int:
     for _ in range(25):  # 0.1 s into an x step (the mission steps one DOF at a time)
         one, _ = controller_step(one, one_sp, fb, 0.004, params)
     freeze = np.zeros(6, dtype=bool)
-    cases = [("controller_step, at hover", st, hover_sp), ("controller_step, x stepping", one, one_sp),
-             ("controller_step, 6 DOFs stepping", moving, step_sp)]
+    cases = [
+        ("controller_step, at hover", st, hover_sp),
+        ("controller_step, x stepping", one, one_sp),
+        ("controller_step, 6 DOFs stepping", moving, step_sp),
+    ]
     now = time.perf_counter_ns
     print(f"bench_control — {Path(args.config).name}, {args.n} calls (µs per call)")
     print(f"{'':36} median      p99")

@@ -39,7 +39,9 @@ except ImportError:  # pragma: no cover
     daqp = None
 
 
-def demands(m: dc.DecouplerModel, rng: np.random.Generator, n: int, lo_mag: float, hi_mag: float, outside: bool) -> np.ndarray:
+def demands(
+    m: dc.DecouplerModel, rng: np.random.Generator, n: int, lo_mag: float, hi_mag: float, outside: bool
+) -> np.ndarray:
     """Random demands around hover, scaled by the hover authority; filtered inside/outside."""
     auth = geometry.hover_authority(m.Map, m.omega2_hover, m.omega2_min, m.omega2_max)
     a = np.minimum(auth.plus, auth.minus)
@@ -95,7 +97,8 @@ def stats(t: np.ndarray) -> str:
 def run(path: Path, n: int) -> None:
     cfg = load_config(path)
     models = {
-        pol: dc.build_decoupler(cfg.vehicle, cfg.decoupler.model_copy(update={"saturation": pol})) for pol in ("clip", "prioritized", "airmode")
+        pol: dc.build_decoupler(cfg.vehicle, cfg.decoupler.model_copy(update={"saturation": pol}))
+        for pol in ("clip", "prioritized", "airmode")
     }
     m = models["prioritized"]
     rng = np.random.default_rng(1)
@@ -136,15 +139,23 @@ def run(path: Path, n: int) -> None:
             results[pol] = np.array([dc.decoupler_step(mod, s, u)[1].omega2 for u in us])
         for name, qp in qps.items():
             results[name] = np.array([qp(u) for u in us])
-        print(f"  {'allocator':18s} {'total mean':>11s} {'total med':>10s} {'top mean':>10s} {'top med':>10s} {'top <1e-6':>10s}")
+        print(
+            f"  {'allocator':18s} {'total mean':>11s} {'total med':>10s} {'top mean':>10s} {'top med':>10s} {'top <1e-6':>10s}"
+        )
         for name, w2 in results.items():
-            ok = np.all(np.isfinite(w2)) and np.all(w2 >= m.omega2_min * (1 - 1e-9)) and np.all(w2 <= m.omega2_max * (1 + 1e-9))
+            ok = (
+                np.all(np.isfinite(w2))
+                and np.all(w2 >= m.omega2_min * (1 - 1e-9))
+                and np.all(w2 <= m.omega2_max * (1 + 1e-9))
+            )
             assert ok, f"{name}: output outside the box"
             e = (w2 @ Map.T - us) * inv_co
             tot = np.linalg.norm(e, axis=1)
             tp = np.linalg.norm(e[:, top], axis=1)
             exact = np.mean(tp < 1e-6)
-            print(f"  {name:18s} {tot.mean():11.4f} {np.median(tot):10.4f} {tp.mean():10.4f} {np.median(tp):10.4f} {exact:10.1%}")
+            print(
+                f"  {name:18s} {tot.mean():11.4f} {np.median(tot):10.4f} {tp.mean():10.4f} {np.median(tp):10.4f} {exact:10.1%}"
+            )
 
 
 def main() -> int:
@@ -152,7 +163,11 @@ def main() -> int:
     p.add_argument("--n", type=int, default=5000, help="demands per set")
     p.add_argument("--config", action="append", help="config file(s); default both in config/")
     a = p.parse_args()
-    paths = [Path(c) for c in a.config] if a.config else [ROOT / "config" / "patent-hex.toml", ROOT / "config" / "tilted-hex.toml"]
+    paths = (
+        [Path(c) for c in a.config]
+        if a.config
+        else [ROOT / "config" / "patent-hex.toml", ROOT / "config" / "tilted-hex.toml"]
+    )
     print(f"python {sys.version.split()[0]}, numpy {np.__version__}, daqp {'yes' if daqp else 'missing'}")
     for path in paths:
         run(path, a.n)

@@ -124,7 +124,8 @@ def role_floor(port: int, out: str) -> None:
             for m in codec.decode(data):
                 if m.get_msgId() == att_id:
                     reply = mav.MAVLink_set_actuator_control_target_message(
-                        m.time_boot_ms * 1000, 0, VEHICLE_SYSTEM, VEHICLE_COMPONENT, controls)
+                        m.time_boot_ms * 1000, 0, VEHICLE_SYSTEM, VEHICLE_COMPONENT, controls
+                    )
                     data = codec.encode(reply)
                     samples.append(now() - t0)  # departure: handed to the kernel next
                     s.sendto(data, addr)
@@ -184,8 +185,9 @@ def role_daemon(config: str, vehicle_port: int, gcs_port: int, out: str) -> None
     logging.basicConfig(level=getattr(logging, os.environ.get("HEXLINK_BENCH_LOG", "WARNING")), stream=sys.stderr)
     cfg = load_config(config)
     hooks = _TimingHooks()
-    daemon = Daemon(cfg, vehicle_url=f"udpout:127.0.0.1:{vehicle_port}",
-                    gcs_url=f"udpout:127.0.0.1:{gcs_port}", hooks=hooks)
+    daemon = Daemon(
+        cfg, vehicle_url=f"udpout:127.0.0.1:{vehicle_port}", gcs_url=f"udpout:127.0.0.1:{gcs_port}", hooks=hooks
+    )
     signal.signal(signal.SIGTERM, lambda *_: setattr(daemon, "stop_requested", "SIGTERM"))
     profile_path = os.environ.get("HEXLINK_BENCH_PROFILE")  # cProfile the daemon process
     with daemon:
@@ -216,13 +218,18 @@ class Feed:
         roll, pitch, yaw = 0.002 * g(0, 1), 0.002 * g(0, 1), 0.002 * g(0, 1)
         cr, sr, cp, sp = math.cos(roll / 2), math.sin(roll / 2), math.cos(pitch / 2), math.sin(pitch / 2)
         cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-        q = [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-             cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
+        q = [
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ]
         pos = mav.MAVLink_local_position_ned_message(
-            t_ms, 0.003 * g(0, 1), 0.003 * g(0, 1), z + 0.003 * g(0, 1),
-            0.01 * g(0, 1), 0.01 * g(0, 1), 0.01 * g(0, 1))
+            t_ms, 0.003 * g(0, 1), 0.003 * g(0, 1), z + 0.003 * g(0, 1), 0.01 * g(0, 1), 0.01 * g(0, 1), 0.01 * g(0, 1)
+        )
         att = mav.MAVLink_attitude_quaternion_message(
-            t_ms, *q, 0.01 * g(0, 1), 0.01 * g(0, 1), 0.01 * g(0, 1), [0.0] * 4)
+            t_ms, *q, 0.01 * g(0, 1), 0.01 * g(0, 1), 0.01 * g(0, 1), [0.0] * 4
+        )
         return self.codec.encode(pos) + self.codec.encode(att)
 
 
@@ -287,8 +294,7 @@ class Bench:
             self.targets.append(t)
         vsock, self.gcs_sock = _udp(), _udp()
         out = str(self.tmp / "daemon.json")
-        proc = _spawn("daemon", self.args.config, str(vsock.getsockname()[1]),
-                      str(self.gcs_sock.getsockname()[1]), out)
+        proc = _spawn("daemon", self.args.config, str(vsock.getsockname()[1]), str(self.gcs_sock.getsockname()[1]), out)
         self.daemon = Target("daemon", vsock, proc, out)
         self.targets.append(self.daemon)
         for t in self.targets:
@@ -361,11 +367,15 @@ class Bench:
         self.drain_gcs()
         for _ in range(5):
             self._tick_daemon(0.0)
-        self._gcs_send(mav.MAVLink_command_long_message(
-            1, 191, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1.0, 0, 0, 0, 0, 0, 0))
+        self._gcs_send(
+            mav.MAVLink_command_long_message(1, 191, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1.0, 0, 0, 0, 0, 0, 0)
+        )
         self._tick_until(0.0, lambda: mav.MAV_RESULT_ACCEPTED in self.gcs_acks, "arm accepted")
-        self._gcs_send(mav.MAVLink_set_position_target_local_ned_message(
-            0, 1, 191, mav.MAV_FRAME_LOCAL_NED, 2552, 0.0, 0.0, HOVER_Z_M, 0, 0, 0, 0, 0, 0, 0.0, 0))
+        self._gcs_send(
+            mav.MAVLink_set_position_target_local_ned_message(
+                0, 1, 191, mav.MAV_FRAME_LOCAL_NED, 2552, 0.0, 0.0, HOVER_Z_M, 0, 0, 0, 0, 0, 0, 0.0, 0
+            )
+        )
         self._tick_until(HOVER_Z_M, lambda: any("->FLYING" in t for t in self.gcs_texts), "take-off")
         for _ in range(250):  # 1 s of hover in feedback time
             self._tick_daemon(HOVER_Z_M)
@@ -461,8 +471,12 @@ class Bench:
                         t.answered += 1
         self.t_ms = t_ms0 + n + 1
         sel.close()
-        return {"late_sends": sum(1 for x in lateness if x > period), "late_p99_us": pct(lateness, 99),
-                "unanswered": len(pending), "texts": texts_during}
+        return {
+            "late_sends": sum(1 for x in lateness if x > period),
+            "late_p99_us": pct(lateness, 99),
+            "unanswered": len(pending),
+            "texts": texts_during,
+        }
 
     def stop(self) -> None:
         for t in self.targets:
@@ -493,12 +507,18 @@ def in_process(config: str, n: int = 20000) -> list[tuple[str, list[int]]]:
 
     cfg = load_config(config)
     from hexlink.config.build import control_params, decoupler
+
     params, model = control_params(cfg), decoupler(cfg)
     feed = Feed()
     msgs = feed.codec.decode(feed.datagram(1000))
     pos, att = msgs
-    fb = Feedback(1.0, (pos.x, pos.y, pos.z), (pos.vx, pos.vy, pos.vz), (att.q1, att.q2, att.q3, att.q4),
-                  (att.rollspeed, att.pitchspeed, att.yawspeed))
+    fb = Feedback(
+        1.0,
+        (pos.x, pos.y, pos.z),
+        (pos.vx, pos.vy, pos.vz),
+        (att.q1, att.q2, att.q3, att.q4),
+        (att.rollspeed, att.pitchspeed, att.yawspeed),
+    )
     sp = Setpoint((0.0, 0.0, HOVER_Z_M))
     st, ds, freeze = initial_state(fb), dec_initial(model), np.zeros(6, dtype=bool)
     _, out = controller_step(st, sp, fb, 0.004, params, freeze)
@@ -523,9 +543,11 @@ def in_process(config: str, n: int = 20000) -> list[tuple[str, list[int]]]:
         d.handle("vehicle", att, 0.0)
         d.outgoing()
 
-    cases = [("controller_step", lambda: controller_step(st, sp, fb, 0.004, params, freeze)),
-             ("decoupler_step", lambda: decoupler_step(model, ds, out.u, None)),
-             ("daemon tick (no I/O)", daemon_tick)]
+    cases = [
+        ("controller_step", lambda: controller_step(st, sp, fb, 0.004, params, freeze)),
+        ("decoupler_step", lambda: decoupler_step(model, ds, out.u, None)),
+        ("daemon tick (no I/O)", daemon_tick),
+    ]
     now = time.perf_counter_ns
     result = []
     for name, fn in cases:
@@ -572,8 +594,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.quick:
         args.seconds, args.n = 5.0, min(args.n, 2000)
 
-    print(f"hexlink bench_latency — {Path(args.config).name}, python {sys.version.split()[0]}, "
-          f"{os.cpu_count()} CPUs (shared; numbers are noisy: repeat, compare medians)")
+    print(
+        f"hexlink bench_latency — {Path(args.config).name}, python {sys.version.split()[0]}, "
+        f"{os.cpu_count()} CPUs (shared; numbers are noisy: repeat, compare medians)"
+    )
     print()
     print("Phase 0 — in process, no sockets, hover inputs (µs per call)")
     print(f"{'':<22} {'median':>8} {'p99':>8}")
@@ -595,14 +619,15 @@ def main(argv: list[str] | None = None) -> int:
     echo_med = pct(echo.pingpong, 50)
 
     print(f"Phase 1 — ping-pong, one datagram in flight, round-robin, {args.n} each (µs)")
-    print(f"{'responder':<10} {'round trip':>11} {'p99':>8} {'net*':>8} {'net* p99':>9} "
-          f"{'internal':>9} {'p99':>8}")
+    print(f"{'responder':<10} {'round trip':>11} {'p99':>8} {'net*':>8} {'net* p99':>9} {'internal':>9} {'p99':>8}")
     for t in b.targets:
         # every datagram a responder answered left one internal sample, probes and arming first
-        internal = t.internal[-(n_pp[t.name] + t.sent):][:n_pp[t.name]]
+        internal = t.internal[-(n_pp[t.name] + t.sent) :][: n_pp[t.name]]
         med, p99 = pct(t.pingpong, 50), pct(t.pingpong, 99)
-        print(f"{t.name:<10} {med:>11.1f} {p99:>8.1f} {med - echo_med:>8.1f} {p99 - echo_med:>9.1f} "
-              f"{pct(internal, 50):>9.1f} {pct(internal, 99):>8.1f}")
+        print(
+            f"{t.name:<10} {med:>11.1f} {p99:>8.1f} {med - echo_med:>8.1f} {p99 - echo_med:>9.1f} "
+            f"{pct(internal, 50):>9.1f} {pct(internal, 99):>8.1f}"
+        )
     print("  * net = round trip − echo's median round trip (the measurement's own cost)")
     ratio_rt = pct(daemon.pingpong, 50) / pct(floor.pingpong, 50)
     net_f = pct(floor.pingpong, 50) - echo_med
@@ -610,15 +635,21 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  daemon/floor median: round trip {ratio_rt:.2f}×, net {net_d / net_f:.2f}×  (goal ≤ 1.5×)")
     print()
     print(f"Phase 2 — sustained: feedback at 1 kHz for {args.seconds:g} s to floor and daemon (µs)")
-    print(f"{'responder':<10} {'sent':>7} {'answered':>9} {'median':>8} {'p99':>8} {'p99.9':>8} {'max':>9} "
-          f"{'internal':>9} {'p99':>8}")
+    print(
+        f"{'responder':<10} {'sent':>7} {'answered':>9} {'median':>8} {'p99':>8} {'p99.9':>8} {'max':>9} "
+        f"{'internal':>9} {'p99':>8}"
+    )
     for t in (floor, daemon):
-        internal = t.internal[-t.sent:] if t.sent else []
-        print(f"{t.name:<10} {t.sent:>7} {t.answered:>9} {pct(t.sustained, 50):>8.1f} "
-              f"{pct(t.sustained, 99):>8.1f} {pct(t.sustained, 99.9):>8.1f} {pct(t.sustained, 100):>9.1f} "
-              f"{pct(internal, 50):>9.1f} {pct(internal, 99):>8.1f}")
-    print(f"  round trips as in phase 1; the driver's own send lateness: p99 {info['late_p99_us']:.0f} µs, "
-          f"{info['late_sends']} sends more than one period late (the driver, not the responders)")
+        internal = t.internal[-t.sent :] if t.sent else []
+        print(
+            f"{t.name:<10} {t.sent:>7} {t.answered:>9} {pct(t.sustained, 50):>8.1f} "
+            f"{pct(t.sustained, 99):>8.1f} {pct(t.sustained, 99.9):>8.1f} {pct(t.sustained, 100):>9.1f} "
+            f"{pct(internal, 50):>9.1f} {pct(internal, 99):>8.1f}"
+        )
+    print(
+        f"  round trips as in phase 1; the driver's own send lateness: p99 {info['late_p99_us']:.0f} µs, "
+        f"{info['late_sends']} sends more than one period late (the driver, not the responders)"
+    )
     print(f"  daemon p99 {'<' if pct(daemon.sustained, 99) < 1000 else '≥'} 1 ms (goal < 1 ms)")
     failsafe = [x for x in info["texts"] if "FAILSAFE" in x or "lost" in x]
     if failsafe:

@@ -61,16 +61,24 @@ def pct(xs: list[float], p: float) -> float:
 def feedback_frames(codec: Codec, k: int, period_ms: float) -> bytes:
     t_ms = int(round(k * period_ms))
     z = -1.0 - 0.001 * (k % 100)
-    return (codec.encode(mavlink2.MAVLink_local_position_ned_message(t_ms, 0.01, -0.02, z, 0.0, 0.0, 0.01))
-            + codec.encode(mavlink2.MAVLink_attitude_quaternion_message(t_ms, 0.9999, 0.01, -0.005, 0.002, 0.01, -0.02, 0.003, [0.0] * 4)))
+    return codec.encode(
+        mavlink2.MAVLink_local_position_ned_message(t_ms, 0.01, -0.02, z, 0.0, 0.0, 0.01)
+    ) + codec.encode(
+        mavlink2.MAVLink_attitude_quaternion_message(t_ms, 0.9999, 0.01, -0.005, 0.002, 0.01, -0.02, 0.003, [0.0] * 4)
+    )
 
 
 def command_frame(codec: Codec, t_ms: int) -> bytes:
-    return codec.encode(mavlink2.MAVLink_set_actuator_control_target_message(
-        t_ms * 1000, 0, 1, 1, [0.51, 0.49, 0.52, 0.48, 0.5, 0.5, 0.0, 0.0]))
+    return codec.encode(
+        mavlink2.MAVLink_set_actuator_control_target_message(
+            t_ms * 1000, 0, 1, 1, [0.51, 0.49, 0.52, 0.48, 0.5, 0.5, 0.0, 0.0]
+        )
+    )
 
 
-def flight_controller(master: int, seconds: float, rate_hz: float, out: mp.Queue, ready, start_timeout_s: float) -> None:
+def flight_controller(
+    master: int, seconds: float, rate_hz: float, out: mp.Queue, ready, start_timeout_s: float
+) -> None:
     """Child process: write feedback each period, read commands, measure round trips.
 
     Starts once the other side has the device open (``ready`` set by the stand-in, or the
@@ -114,8 +122,11 @@ def flight_controller(master: int, seconds: float, rate_hz: float, out: mp.Queue
                 late_writes += 1
             data = feedback_frames(codec, k, period_ms)
             if now >= next_hb:
-                data += codec.encode(mavlink2.MAVLink_heartbeat_message(
-                    mavlink2.MAV_TYPE_HEXAROTOR, mavlink2.MAV_AUTOPILOT_GENERIC, 0, 0, mavlink2.MAV_STATE_ACTIVE, 3))
+                data += codec.encode(
+                    mavlink2.MAVLink_heartbeat_message(
+                        mavlink2.MAV_TYPE_HEXAROTOR, mavlink2.MAV_AUTOPILOT_GENERIC, 0, 0, mavlink2.MAV_STATE_ACTIVE, 3
+                    )
+                )
                 next_hb += 1.0
             pending += data
             t_ms = int(round(k * period_ms))
@@ -143,11 +154,20 @@ def flight_controller(master: int, seconds: float, rate_hz: float, out: mp.Queue
                     if t_sent is not None:
                         rtt.append(t_rx - t_sent)
     elapsed = min(time.perf_counter(), end) - t0
-    out.put({
-        "periods": k, "elapsed_s": elapsed, "bytes_out": bytes_out, "bytes_in": bytes_in,
-        "rtt_s": rtt, "unanswered": len(sent_at), "unanswered_t_ms": sorted(sent_at)[:40], "late_writes": late_writes,
-        "feedback_bytes_per_period": feedback_bytes, "bad_frames_in": dec.stats.bad_frames,
-    })
+    out.put(
+        {
+            "periods": k,
+            "elapsed_s": elapsed,
+            "bytes_out": bytes_out,
+            "bytes_in": bytes_in,
+            "rtt_s": rtt,
+            "unanswered": len(sent_at),
+            "unanswered_t_ms": sorted(sent_at)[:40],
+            "late_writes": late_writes,
+            "feedback_bytes_per_period": feedback_bytes,
+            "bad_frames_in": dec.stats.bad_frames,
+        }
+    )
 
 
 def responder(url: str, seconds: float, ready=None) -> dict:
@@ -171,8 +191,14 @@ def responder(url: str, seconds: float, ready=None) -> dict:
                             if link.send(frame):
                                 answered += 1
         c = link.counters
-    return {"answered": answered, "command_bytes": cmd_bytes, "send_failures": c.send_failures,
-            "bad_frames": dec.stats.bad_frames, "link_bytes_in": c.bytes_in, "link_bytes_out": c.bytes_out}
+    return {
+        "answered": answered,
+        "command_bytes": cmd_bytes,
+        "send_failures": c.send_failures,
+        "bad_frames": dec.stats.bad_frames,
+        "link_bytes_in": c.bytes_in,
+        "link_bytes_out": c.bytes_out,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -181,7 +207,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rate-hz", type=float, default=250.0, help="feedback periods per second")
     ap.add_argument("--baud", type=int, default=921600)
     ap.add_argument("--external", action="store_true", help="play the flight controller only; a real daemon answers")
-    ap.add_argument("--daemon", metavar="CONFIG", help="start `hexlink run --config CONFIG` on the pty as the answering side")
+    ap.add_argument(
+        "--daemon", metavar="CONFIG", help="start `hexlink run --config CONFIG` on the pty as the answering side"
+    )
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
 
@@ -203,7 +231,9 @@ def main(argv: list[str] | None = None) -> int:
         exe = shutil.which("hexlink") or str(Path(sys.executable).with_name("hexlink"))
         cmd = [exe, "run", "--config", args.daemon, "--vehicle", url, "--gcs", f"udpout:127.0.0.1:{gcs_port}"]
         daemon = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    fc = ctx.Process(target=flight_controller, args=(master, args.seconds, args.rate_hz, q, ready, start_timeout), daemon=True)
+    fc = ctx.Process(
+        target=flight_controller, args=(master, args.seconds, args.rate_hz, q, ready, start_timeout), daemon=True
+    )
     fc.start()
     os.close(slave)
     resp = None
@@ -232,22 +262,36 @@ def main(argv: list[str] | None = None) -> int:
     wire_fb_ms = 1000.0 * fb_bytes * BITS_PER_BYTE_8N1 / args.baud
     wire_cmd_ms = 1000.0 * cmd_bytes * BITS_PER_BYTE_8N1 / args.baud
     res = {
-        "device": path, "baud": args.baud, "rate_hz": args.rate_hz, "seconds": round(el, 3),
-        "periods": fcr["periods"], "answered": len(rtt_ms), "unanswered": fcr["unanswered"],
+        "device": path,
+        "baud": args.baud,
+        "rate_hz": args.rate_hz,
+        "seconds": round(el, 3),
+        "periods": fcr["periods"],
+        "answered": len(rtt_ms),
+        "unanswered": fcr["unanswered"],
         "fc_late_writes": fcr["late_writes"],
         "line_capacity_B_s": line_bytes_s,
         "to_daemon_B_s": round(fcr["bytes_out"] / el, 1),
         "from_daemon_B_s": round(fcr["bytes_in"] / el, 1),
         "to_daemon_load": round(fcr["bytes_out"] / el / line_bytes_s, 4),
         "from_daemon_load": round(fcr["bytes_in"] / el / line_bytes_s, 4),
-        "feedback_bytes_per_period": fb_bytes, "command_bytes": cmd_bytes,
+        "feedback_bytes_per_period": fb_bytes,
+        "command_bytes": cmd_bytes,
         "rtt_p50_ms": round(statistics.median(rtt_ms), 3) if rtt_ms else None,
         "rtt_p99_ms": round(pct(rtt_ms, 99), 3) if rtt_ms else None,
         "rtt_max_ms": round(max(rtt_ms), 3) if rtt_ms else None,
-        "wire_feedback_ms": round(wire_fb_ms, 3), "wire_command_ms": round(wire_cmd_ms, 3),
+        "wire_feedback_ms": round(wire_fb_ms, 3),
+        "wire_command_ms": round(wire_cmd_ms, 3),
         "wire_round_trip_floor_ms": round(wire_fb_ms + wire_cmd_ms, 3),
-        "answering_side": "hexlink run (real daemon)" if args.daemon else "external" if args.external else "responder on the link interface",
-        "responder": resp, "unanswered_t_ms": fcr["unanswered_t_ms"], "fc_bytes_out": fcr["bytes_out"], "fc_bad_in": fcr["bad_frames_in"],
+        "answering_side": "hexlink run (real daemon)"
+        if args.daemon
+        else "external"
+        if args.external
+        else "responder on the link interface",
+        "responder": resp,
+        "unanswered_t_ms": fcr["unanswered_t_ms"],
+        "fc_bytes_out": fcr["bytes_out"],
+        "fc_bad_in": fcr["bad_frames_in"],
     }
     if res["rtt_p50_ms"] is not None:
         res["estimated_uart_rtt_p50_ms"] = round(res["rtt_p50_ms"] + wire_fb_ms + wire_cmd_ms, 3)
@@ -255,25 +299,39 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(res, indent=1))
         return 0
-    print(f"serial bench: {path} at {args.baud} baud (8N1 line capacity {line_bytes_s:,.0f} B/s), "
-          f"{args.rate_hz:g} Hz feedback for {el:.1f} s")
+    print(
+        f"serial bench: {path} at {args.baud} baud (8N1 line capacity {line_bytes_s:,.0f} B/s), "
+        f"{args.rate_hz:g} Hz feedback for {el:.1f} s"
+    )
     print(f"  answering side: {res['answering_side']}")
     print("  NOTE: a pty does not enforce baud timing; measured latency excludes the wire time below")
-    print(f"  periods {res['periods']}, answered {res['answered']}, unanswered {res['unanswered']}, "
-          f"late FC writes {res['fc_late_writes']} (> 1 period late: the machine was busy)")
+    print(
+        f"  periods {res['periods']}, answered {res['answered']}, unanswered {res['unanswered']}, "
+        f"late FC writes {res['fc_late_writes']} (> 1 period late: the machine was busy)"
+    )
     print(f"  load average at the end: {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
-    print(f"  to daemon   {res['to_daemon_B_s']:>9,.0f} B/s  = {100 * res['to_daemon_load']:.1f} % of the line "
-          f"({fb_bytes} B feedback per period + 1 Hz HEARTBEAT)")
-    print(f"  from daemon {res['from_daemon_B_s']:>9,.0f} B/s  = {100 * res['from_daemon_load']:.1f} % of the line "
-          f"({cmd_bytes} B command per period)")
+    print(
+        f"  to daemon   {res['to_daemon_B_s']:>9,.0f} B/s  = {100 * res['to_daemon_load']:.1f} % of the line "
+        f"({fb_bytes} B feedback per period + 1 Hz HEARTBEAT)"
+    )
+    print(
+        f"  from daemon {res['from_daemon_B_s']:>9,.0f} B/s  = {100 * res['from_daemon_load']:.1f} % of the line "
+        f"({cmd_bytes} B command per period)"
+    )
     if rtt_ms:
-        print(f"  round trip (pty, measured): p50 {res['rtt_p50_ms']:.3f} ms, p99 {res['rtt_p99_ms']:.3f} ms, "
-              f"max {res['rtt_max_ms']:.3f} ms")
-    print(f"  wire-time floor at {args.baud}: feedback {wire_fb_ms:.3f} ms + command {wire_cmd_ms:.3f} ms "
-          f"= {wire_fb_ms + wire_cmd_ms:.3f} ms per round trip")
+        print(
+            f"  round trip (pty, measured): p50 {res['rtt_p50_ms']:.3f} ms, p99 {res['rtt_p99_ms']:.3f} ms, "
+            f"max {res['rtt_max_ms']:.3f} ms"
+        )
+    print(
+        f"  wire-time floor at {args.baud}: feedback {wire_fb_ms:.3f} ms + command {wire_cmd_ms:.3f} ms "
+        f"= {wire_fb_ms + wire_cmd_ms:.3f} ms per round trip"
+    )
     if rtt_ms:
-        print(f"  estimated on a real UART (measured + wire): p50 {res['estimated_uart_rtt_p50_ms']:.3f} ms, "
-              f"p99 {res['estimated_uart_rtt_p99_ms']:.3f} ms")
+        print(
+            f"  estimated on a real UART (measured + wire): p50 {res['estimated_uart_rtt_p50_ms']:.3f} ms, "
+            f"p99 {res['estimated_uart_rtt_p99_ms']:.3f} ms"
+        )
     return 0
 
 

@@ -36,7 +36,9 @@ def pct(xs: list[float], p: float) -> float:
 
 
 def bench_plant(cfg, steps: int, airborne: bool) -> float:
-    sc = cfg.sim.scenario.model_copy(update={"initial_hover": airborne, "initial_position_ned_m": (0.0, 0.0, -10.0 if airborne else 0.0)})
+    sc = cfg.sim.scenario.model_copy(
+        update={"initial_hover": airborne, "initial_position_ned_m": (0.0, 0.0, -10.0 if airborne else 0.0)}
+    )
     plant = Plant(cfg.vehicle, cfg.sim, sc)
     plant.set_command([o * 1.01 for o in plant.omega] if airborne else [0.0] * 6)
     t = time.perf_counter()
@@ -77,7 +79,9 @@ def responder(port: int, periods: int, out: dict) -> None:
                     if first_ms is None:
                         first_ms, t0 = m.time_boot_ms, now
                     last_ms = m.time_boot_ms
-                    msg = dialect.MAVLink_set_actuator_control_target_message(m.time_boot_ms * 1000, 0, 1, 1, [0.64] * 6 + [0.0, 0.0])
+                    msg = dialect.MAVLink_set_actuator_control_target_message(
+                        m.time_boot_ms * 1000, 0, 1, 1, [0.64] * 6 + [0.0, 0.0]
+                    )
                     link.send(codec.encode(msg))
                     t_sent = time.perf_counter()
                     answered += 1

@@ -40,7 +40,9 @@ def _need(module: str, extra: str, what: str) -> None:
     import importlib.util
 
     if importlib.util.find_spec(module) is None:
-        raise MissingExtra(f"{what} needs the '{extra}' extra: pip install 'hexlink[{extra}]' ({module} is not installed)")
+        raise MissingExtra(
+            f"{what} needs the '{extra}' extra: pip install 'hexlink[{extra}]' ({module} is not installed)"
+        )
 
 
 class MissingExtra(HexlinkError):
@@ -121,7 +123,9 @@ def _campaign_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--workers", type=int, default=None, help="local worker processes (default: CPUs; 1 = serial)")
     g.add_argument("--scheduler", default=None, help="Dask scheduler address, e.g. tcp://HOST:8786")
-    p.add_argument("--replay", type=int, default=None, metavar="SEED", help="fly the run with this seed, with plots and logs")
+    p.add_argument(
+        "--replay", type=int, default=None, metavar="SEED", help="fly the run with this seed, with plots and logs"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -140,8 +144,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("run", help="the companion-computer daemon")
     s.add_argument("--config", required=True)
-    s.add_argument("--vehicle", help="vehicle link URL: udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT, "
-                                      "/dev/ttyX,BAUD or serial:/dev/ttyX:BAUD")
+    s.add_argument(
+        "--vehicle",
+        help="vehicle link URL: udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT, "
+        "/dev/ttyX,BAUD or serial:/dev/ttyX:BAUD",
+    )
     s.add_argument("--gcs", help="ground-station link URL (the same forms as --vehicle)")
     s.add_argument("--log-format", choices=["text", "json"], help="override logging.format")
     s.set_defaults(func=_cmd_run)
@@ -160,7 +167,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True)
     s.set_defaults(func=_cmd_plot)
 
-    s = sub.add_parser("health", help="exit 0 if the control loop touched its heartbeat file recently (Docker HEALTHCHECK)")
+    s = sub.add_parser(
+        "health", help="exit 0 if the control loop touched its heartbeat file recently (Docker HEALTHCHECK)"
+    )
     from hexlink.service.health import add_arguments
 
     add_arguments(s)
@@ -171,16 +180,26 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("export", help="write files for other systems from a config")
     exp = s.add_subparsers(dest="export_kind", required=True)
-    e = exp.add_parser("ardupilot-frame", help="ArduPilot 6DoF scripting frame (FRAME_CLASS 16) Lua script from [vehicle]")
+    e = exp.add_parser(
+        "ardupilot-frame", help="ArduPilot 6DoF scripting frame (FRAME_CLASS 16) Lua script from [vehicle]"
+    )
     e.add_argument("--config", required=True, help="deployment TOML ([vehicle] is read)")
     e.add_argument("--out", help="write the Lua script here (default: standard output)")
-    e.add_argument("--lateral-thrust", action="store_true", help="let ArduPilot move sideways with forward/right thrust instead of tilting")
+    e.add_argument(
+        "--lateral-thrust",
+        action="store_true",
+        help="let ArduPilot move sideways with forward/right thrust instead of tilting",
+    )
     e.set_defaults(func=_cmd_export_ardupilot_frame)
     e = exp.add_parser("px4-params", help="PX4 control-allocator (CA_ROTORn_*) and failsafe parameters from [vehicle]")
     e.add_argument("--config", required=True, help="deployment TOML ([vehicle] is read)")
     e.add_argument("--out", help="write the parameters here (default: standard output)")
-    e.add_argument("--format", choices=["params", "shell", "env"], default="params",
-                   help="params: QGroundControl parameter file; shell: `param set` lines; env: PX4_PARAM_* for SITL")
+    e.add_argument(
+        "--format",
+        choices=["params", "shell", "env"],
+        default="params",
+        help="params: QGroundControl parameter file; shell: `param set` lines; env: PX4_PARAM_* for SITL",
+    )
     e.add_argument("--system-id", type=int, default=1, help="vehicle id in the params file (PX4's MAV_SYS_ID)")
     e.add_argument("--no-failsafe", action="store_true", help="only the airframe, not COM_OF_LOSS_T / COM_OBL_RC_ACT")
     e.set_defaults(func=_cmd_export_px4_params)

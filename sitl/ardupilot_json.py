@@ -119,7 +119,9 @@ def decode_servo_packet(data: bytes) -> ServoPacket:
     return ServoPacket(rate, count, tuple(pwm))
 
 
-def encode_servo_packet(frame_rate_hz: int, frame_count: int, pwm_us: tuple[int, ...] | list[int], channels: int = 16) -> bytes:
+def encode_servo_packet(
+    frame_rate_hz: int, frame_count: int, pwm_us: tuple[int, ...] | list[int], channels: int = 16
+) -> bytes:
     """A servo packet as ArduPilot sends it (``channels`` 16 or 32; missing PWM are 0)."""
     if channels not in (16, 32):
         raise ValueError("channels must be 16 or 32")
@@ -297,19 +299,29 @@ class ArduPilotJsonSim:
         fb = plant.feedback()
         wind = tuple(w + g for w, g in zip(plant.wind_ned_m_s, plant.gust_ned_m_s))
         s = plant.state
-        if before is not None and frame_s > 0.0 and plant.params.ground and before[physics.IZ] < 0.0 and s[physics.IZ] == 0.0:
+        if (
+            before is not None
+            and frame_s > 0.0
+            and plant.params.ground
+            and before[physics.IZ] < 0.0
+            and s[physics.IZ] == 0.0
+        ):
             # touchdown in this frame: the ground took the downward velocity at once (inelastic,
             # sitl.physics.step), an impulse the state's derivative does not contain. Report the
             # frame's mean acceleration Δv/Δt instead, so an estimator integrating the IMU sees
             # the stop (otherwise ArduPilot's EKF keeps the descent speed and believes the
             # vehicle sinks below the ground while it rests on it).
             a = tuple((s[physics.IVX + k] - before[physics.IVX + k]) / frame_s for k in range(3))
-            accel = physics.ned_to_body(s[physics.IQW : physics.IQZ + 1], (a[0], a[1], a[2] - plant.params.gravity_m_s2))
+            accel = physics.ned_to_body(
+                s[physics.IQW : physics.IQZ + 1], (a[0], a[1], a[2] - plant.params.gravity_m_s2)
+            )
             self.stats.touchdowns += 1
         else:
             accel = specific_force_frd(s, plant.omega, plant.params, wind)
         try:
-            return encode_sensor_json(self.t_s, fb.rate_frd_rad_s, accel, fb.position_ned_m, fb.quat_wxyz, fb.velocity_ned_m_s)
+            return encode_sensor_json(
+                self.t_s, fb.rate_frd_rad_s, accel, fb.position_ned_m, fb.quat_wxyz, fb.velocity_ned_m_s
+            )
         except ValueError:
             self.stats.nonfinite_state += 1
             self._warn("nonfinite", "physics state is not finite at t = %.6f s; no answer", self.t_s)
@@ -364,7 +376,11 @@ class ArduPilotJsonSim:
         )
         if missing:
             st.missing_channels += 1
-            self._warn("channels", "a configured rotor channel is beyond the packet's %d channels: that rotor gets 0", len(pkt.pwm_us))
+            self._warn(
+                "channels",
+                "a configured rotor channel is beyond the packet's %d channels: that rotor gets 0",
+                len(pkt.pwm_us),
+            )
         self.plant.set_command(cmd)
         before = self.plant.state
         self.plant.step(self._substeps)
@@ -448,7 +464,9 @@ class ArduPilotJsonServer:
             if not self.link.send(reply, addr):
                 self.send_failures += 1
 
-    def run(self, stop_event: threading.Event | None = None, *, duration_s: float | None = None, poll_s: float = 0.05) -> None:
+    def run(
+        self, stop_event: threading.Event | None = None, *, duration_s: float | None = None, poll_s: float = 0.05
+    ) -> None:
         """Serve until ``stop_event`` is set or ``duration_s`` of physics time has passed."""
         while True:
             if stop_event is not None and stop_event.is_set():

@@ -39,10 +39,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", help="scenario TOML replacing [sim.scenario]")
     p.add_argument("--log", help="CSV of the true state, one row per feedback period")
     p.add_argument("--duration", type=float, help="stop after this much simulated time, s")
-    p.add_argument("--ardupilot-json", nargs="?", const="", default=None, metavar="URL",
-                   help="be ArduPilot SITL's physics (JSON interface) on udpin:HOST:PORT; default sim.ardupilot_json.listen_url")
-    p.add_argument("--px4", nargs="?", const="tcp:127.0.0.1:4560", default=None, metavar="URL",
-                   help="be PX4 SITL's physics (simulator_mavlink) listening on tcp:HOST:PORT; default tcp:127.0.0.1:4560")
+    p.add_argument(
+        "--ardupilot-json",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="URL",
+        help="be ArduPilot SITL's physics (JSON interface) on udpin:HOST:PORT; default sim.ardupilot_json.listen_url",
+    )
+    p.add_argument(
+        "--px4",
+        nargs="?",
+        const="tcp:127.0.0.1:4560",
+        default=None,
+        metavar="URL",
+        help="be PX4 SITL's physics (simulator_mavlink) listening on tcp:HOST:PORT; default tcp:127.0.0.1:4560",
+    )
     return p
 
 

@@ -31,9 +31,17 @@ from hexlink.core.frames import DOF_INDEX
 from hexlink.core.metrics import StepMetrics, step_metrics
 
 #: The patent's airframe: beside the package in a checkout (editable install), else ./config.
-DEFAULT_CONFIG = next((p for p in (Path(__file__).resolve().parent.parent / "config" / "patent-hex.toml",
-                                   Path("config") / "patent-hex.toml") if p.exists()),
-                      Path("config") / "patent-hex.toml")
+DEFAULT_CONFIG = next(
+    (
+        p
+        for p in (
+            Path(__file__).resolve().parent.parent / "config" / "patent-hex.toml",
+            Path("config") / "patent-hex.toml",
+        )
+        if p.exists()
+    ),
+    Path("config") / "patent-hex.toml",
+)
 END_S = 66.0
 
 
@@ -98,8 +106,15 @@ def step_bounds(cfg, band: float = 0.02) -> dict[str, float]:
     params = control_params(cfg)
     targets = {seg.name: seg for seg in STEPS}
     out = {}
-    script_targets = {"take-off": -2.0, "x +1 m": 1.0, "y +1 m": 1.0, "z -1 m": -3.0, "roll +10°": math.radians(10.0),
-                      "pitch +10°": math.radians(10.0), "yaw +30°": math.radians(30.0)}
+    script_targets = {
+        "take-off": -2.0,
+        "x +1 m": 1.0,
+        "y +1 m": 1.0,
+        "z -1 m": -3.0,
+        "roll +10°": math.radians(10.0),
+        "pitch +10°": math.radians(10.0),
+        "yaw +30°": math.radians(30.0),
+    }
     for name, seg in targets.items():
         j = DOF_INDEX[seg.dof]
         out[name] = step_bound(script_targets[name] - seg.start_value, params.limits[j], band)[0]
@@ -155,8 +170,12 @@ def run_demo(args: argparse.Namespace) -> int:
     config = Path(args.config) if args.config else DEFAULT_CONFIG
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    overrides = {"logging": {"tlog_path": str((out / "flight.tlog").resolve()),
-                             "tick_log_path": str((out / "ticks.csv").resolve())}}
+    overrides = {
+        "logging": {
+            "tlog_path": str((out / "flight.tlog").resolve()),
+            "tick_log_path": str((out / "ticks.csv").resolve()),
+        }
+    }
     print(f"hexlink demo: {config} — daemon + simulator in lockstep over loopback UDP")
     t0 = time.monotonic()
     with Mission(config, overrides=overrides, workdir=out, sim_log=out / "sim.csv") as m:
@@ -167,18 +186,24 @@ def run_demo(args: argparse.Namespace) -> int:
     wall = time.monotonic() - t0
     t, pose, sp, _ = m.trace.arrays()
     print(f"flew {END_S:.0f} s of simulated time in {wall:.1f} s of wall time\n")
-    print("step metrics (2 % band; 'others' = largest deviation of the other five DOFs; 'bound' = the\n"
-          "minimum-time jerk-limited profile's time into the same band under the controller's limits):")
+    print(
+        "step metrics (2 % band; 'others' = largest deviation of the other five DOFs; 'bound' = the\n"
+        "minimum-time jerk-limited profile's time into the same band under the controller's limits):"
+    )
     bounds = step_bounds(m.cfg)
     for seg, metric in zip(STEPS, evaluate(t, pose, sp)):
         print(f"  {seg.name:11} {metric.row()}  bound {bounds[seg.name]:.2f} s")
-    print(f"  tilted hover (pitch 10°, then roll 8°): position held within "
-          f"{100 * tilted_hover_position_error(t, pose):.2f} cm")
+    print(
+        f"  tilted hover (pitch 10°, then roll 8°): position held within "
+        f"{100 * tilted_hover_position_error(t, pose):.2f} cm"
+    )
     print("\nground station saw:", "; ".join(texts))
     files = _plot_trace(m.trace, out, m.cfg.vehicle.omega_min_rad_s, m.cfg.vehicle.omega_max_rad_s, config.name)
     print("\nplots:", ", ".join(str(f) for f in files))
-    print(f"logs:  {out / 'flight.tlog'} (MAVLink, both links), {out / 'ticks.csv'} (per tick), "
-          f"{out / 'sim.csv'} (true state); `hexlink plot {out / 'ticks.csv'} --out {out}` draws more")
+    print(
+        f"logs:  {out / 'flight.tlog'} (MAVLink, both links), {out / 'ticks.csv'} (per tick), "
+        f"{out / 'sim.csv'} (true state); `hexlink plot {out / 'ticks.csv'} --out {out}` draws more"
+    )
     return 0
 
 
@@ -219,8 +244,11 @@ def compare_scenarios(config: str | Path, out=sys.stdout, overrides: dict | None
             sel = (t >= FAULT_HOLD[0]) & (t < FAULT_HOLD[1])
             dpos = float(np.max(np.linalg.norm(pose[sel, :3] - sp[sel, :3], axis=1)))
             datt = np.degrees(np.max(np.abs(pose[sel, 3:] - sp[sel, 3:]), axis=0))
-            print(f"  after the fault ({FAULT_HOLD[0]:g}–{FAULT_HOLD[1]:g} s): position within {100 * dpos:.2f} cm, "
-                  f"pitch {datt[0]:.2f}°, roll {datt[1]:.2f}°, yaw {datt[2]:.2f}°", file=out)
+            print(
+                f"  after the fault ({FAULT_HOLD[0]:g}–{FAULT_HOLD[1]:g} s): position within {100 * dpos:.2f} cm, "
+                f"pitch {datt[0]:.2f}°, roll {datt[1]:.2f}°, yaw {datt[2]:.2f}°",
+                file=out,
+            )
     return results
 
 

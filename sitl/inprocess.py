@@ -60,15 +60,29 @@ class InProcessFlight(GroundStationScript):
     daemon direction, seeded by ``seed``. ``observer``: the session's flight-recorder hooks.
     """
 
-    def __init__(self, cfg: Config, *, scenario: ScenarioConfig | None = None, source: str = "<config>",
-                 gcs_heartbeat_period_s: float | None = 1.0, feedback_drop_rate: float = 0.0,
-                 feedback_delay_periods: int = 0, seed: int = 0, observer=None):
+    def __init__(
+        self,
+        cfg: Config,
+        *,
+        scenario: ScenarioConfig | None = None,
+        source: str = "<config>",
+        gcs_heartbeat_period_s: float | None = 1.0,
+        feedback_drop_rate: float = 0.0,
+        feedback_delay_periods: int = 0,
+        seed: int = 0,
+        observer=None,
+    ):
         super().__init__(cfg, gcs_heartbeat_period_s)
         self.plant = Plant(cfg.vehicle, cfg.sim, scenario, source=source)
-        self.vehicle = VehicleProtocol(self.plant, cfg.vehicle.omega_max_rad_s,
-                                       esc_telemetry=cfg.sim.esc_telemetry, physics_rate_hz=cfg.sim.physics_rate_hz)
-        self.session = DaemonSession(settings_from_config(cfg), decoupler(cfg, source), control_params(cfg),
-                                     observer=observer)
+        self.vehicle = VehicleProtocol(
+            self.plant,
+            cfg.vehicle.omega_max_rad_s,
+            esc_telemetry=cfg.sim.esc_telemetry,
+            physics_rate_hz=cfg.sim.physics_rate_hz,
+        )
+        self.session = DaemonSession(
+            settings_from_config(cfg), decoupler(cfg, source), control_params(cfg), observer=observer
+        )
         self.gcs_codec = Codec(GCS_SYSTEM, GCS_COMPONENT)
         self.to_daemon = {VEHICLE: MemoryLink(), GCS: MemoryLink()}
         self._drop_rate = feedback_drop_rate

@@ -52,11 +52,19 @@ class Mission(GroundStationScript):
     simulator's ``[sim.scenario]`` only (model mismatch is the plant's, not the daemon's).
     """
 
-    def __init__(self, config_path: str | Path, *, overrides: dict | None = None,
-                 scenario: ScenarioConfig | dict | None = None, workdir: str | Path | None = None,
-                 daemon_args: tuple[str, ...] = (), sim_log: str | Path | None = None,
-                 wall_timeout_s: float = 600.0, gcs_heartbeat_period_s: float | None = 1.0,
-                 sim_port: int | None = None):
+    def __init__(
+        self,
+        config_path: str | Path,
+        *,
+        overrides: dict | None = None,
+        scenario: ScenarioConfig | dict | None = None,
+        workdir: str | Path | None = None,
+        daemon_args: tuple[str, ...] = (),
+        sim_log: str | Path | None = None,
+        wall_timeout_s: float = 600.0,
+        gcs_heartbeat_period_s: float | None = 1.0,
+        sim_port: int | None = None,
+    ):
         raw = tomllib.loads(Path(config_path).read_text("utf-8"))
         self.config_dict = _merge(raw, overrides or {})
         super().__init__(config_from_dict(self.config_dict, str(config_path)), gcs_heartbeat_period_s)
@@ -87,14 +95,25 @@ class Mission(GroundStationScript):
                 mission._on_period(self.plant)
                 super()._feedback_period_done()
 
-        self.server = _Server(self.cfg, f"udpin:127.0.0.1:{sim_port}", lockstep=True,
-                              log_path=self.sim_log, scenario=self.scenario)
+        self.server = _Server(
+            self.cfg, f"udpin:127.0.0.1:{sim_port}", lockstep=True, log_path=self.sim_log, scenario=self.scenario
+        )
         self.server.__enter__()
         self.gcs = UdpLink(f"udpin:127.0.0.1:{gcs_port}").__enter__()
         self.codec = Codec(GCS_SYSTEM, GCS_COMPONENT)
-        cmd = [sys.executable, "-m", "hexlink.cli", "run", "--config", str(self.config_file),
-               "--vehicle", f"udpout:127.0.0.1:{sim_port}", "--gcs", f"udpout:127.0.0.1:{gcs_port}",
-               *self.daemon_args]
+        cmd = [
+            sys.executable,
+            "-m",
+            "hexlink.cli",
+            "run",
+            "--config",
+            str(self.config_file),
+            "--vehicle",
+            f"udpout:127.0.0.1:{sim_port}",
+            "--gcs",
+            f"udpout:127.0.0.1:{gcs_port}",
+            *self.daemon_args,
+        ]
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.daemon_log = open(self.workdir / "daemon.log", "w")
         self.proc = subprocess.Popen(cmd, stdout=self.daemon_log, stderr=subprocess.STDOUT, env=env)
@@ -117,8 +136,9 @@ class Mission(GroundStationScript):
         deadline = time.monotonic() + 30.0
         while self.daemon_address is None:
             if self.proc.poll() is not None:
-                raise RuntimeError(f"daemon exited with {self.proc.returncode}: "
-                                   f"{(self.workdir / 'daemon.log').read_text()[-2000:]}")
+                raise RuntimeError(
+                    f"daemon exited with {self.proc.returncode}: {(self.workdir / 'daemon.log').read_text()[-2000:]}"
+                )
             if time.monotonic() > deadline:
                 raise RuntimeError("daemon did not send a HEARTBEAT within 30 s")
             self.server.poll_once(0.02)
@@ -142,8 +162,9 @@ class Mission(GroundStationScript):
         messages before it: that answer is the barrier. (The ping's ACK is not recorded.)
         """
         link = self.cfg.link
-        self.send(mav.MAVLink_command_long_message(link.system_id, link.component_id, SYNC_COMMAND, 0,
-                                                   0, 0, 0, 0, 0, 0, 0))
+        self.send(
+            mav.MAVLink_command_long_message(link.system_id, link.component_id, SYNC_COMMAND, 0, 0, 0, 0, 0, 0, 0, 0)
+        )
         deadline = time.monotonic() + 10.0
         while time.monotonic() < deadline:
             for data, addr in self.gcs.receive():
@@ -176,8 +197,10 @@ class Mission(GroundStationScript):
             if self.server.plant.steps != last_steps:
                 last_progress, last_steps = now, self.server.plant.steps
             elif now - last_progress > 5.0:
-                raise RuntimeError(f"flight stalled at t = {self.server.plant.t_s:.3f} s "
-                                   f"(daemon {'alive' if self.proc.poll() is None else 'exited'})")
+                raise RuntimeError(
+                    f"flight stalled at t = {self.server.plant.t_s:.3f} s "
+                    f"(daemon {'alive' if self.proc.poll() is None else 'exited'})"
+                )
             if now > deadline:
                 raise RuntimeError("mission exceeded its wall-clock budget")
 

@@ -131,7 +131,9 @@ class PlantParams:
     def __post_init__(self) -> None:
         n = len(self.rotor_positions_m)
         if not (len(self.rotor_axes) == len(self.rotor_spins) == len(self.rotor_efficiency) == n):
-            raise ValueError("rotor_positions_m, rotor_axes, rotor_spins and rotor_efficiency must have one entry per rotor")
+            raise ValueError(
+                "rotor_positions_m, rotor_axes, rotor_spins and rotor_efficiency must have one entry per rotor"
+            )
         if self.mass_kg <= 0 or any(j <= 0 for j in self.inertia_kg_m2):
             raise ValueError("mass_kg and inertia_kg_m2 must be positive")
         coeffs = []
@@ -139,8 +141,11 @@ class PlantParams:
             c = rotor_wrench_per_omega2(p, a, s, self.thrust_coeff, self.drag_coeff)
             coeffs.append(tuple(eta * v for v in c))
         object.__setattr__(self, "rotor_coeffs", tuple(coeffs))
-        object.__setattr__(self, "rigid_body", (self.mass_kg, *self.inertia_kg_m2, self.linear_drag_n_s_m,
-                                                self.angular_drag_n_m_s_rad, self.gravity_m_s2))
+        object.__setattr__(
+            self,
+            "rigid_body",
+            (self.mass_kg, *self.inertia_kg_m2, self.linear_drag_n_s_m, self.angular_drag_n_m_s_rad, self.gravity_m_s2),
+        )
 
 
 def body_wrench(omega_rad_s: tuple[float, ...] | list[float], params: PlantParams) -> Wrench:
@@ -277,7 +282,7 @@ def is_resting(state: State, wrench: Wrench, params: PlantParams, wind_ned_m_s: 
 
 def rest_on_ground(state: State) -> State:
     """The state held by the ground: z = 0, at rest, roll and pitch levelled, yaw kept."""
-    qw, qx, qy, qz = state[IQW:IQZ + 1]
+    qw, qx, qy, qz = state[IQW : IQZ + 1]
     if qx != 0.0 or qy != 0.0:
         yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
         qw, qx, qy, qz = math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)

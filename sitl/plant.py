@@ -78,7 +78,12 @@ def efficiency_at(faults: tuple[RotorFault, ...], t_s: float, n_rotors: int = 6)
     return tuple(eff)
 
 
-def hover_speeds(params: PlantParams, quat_wxyz: tuple[float, float, float, float], wind_ned_m_s: Vec3 = (0.0, 0.0, 0.0), source: str = "<config>") -> tuple[float, ...]:  # noqa: E501
+def hover_speeds(
+    params: PlantParams,
+    quat_wxyz: tuple[float, float, float, float],
+    wind_ned_m_s: Vec3 = (0.0, 0.0, 0.0),
+    source: str = "<config>",
+) -> tuple[float, ...]:  # noqa: E501
     """Rotor speeds (rad/s) holding the plant still at ``quat_wxyz``; ConfigError if it cannot."""
     w2, residual = physics.hover_omega_squared(params, quat_wxyz, wind_ned_m_s)
     wmax2 = params.omega_max_rad_s**2
@@ -149,7 +154,9 @@ class Plant:
         sc = self.scenario
         pos = tuple(float(v) for v in sc.initial_position_ned_m)
         if self.params.ground and pos[2] > 0.0:
-            raise ConfigError(source, "sim.scenario.initial_position_ned_m", "z must be ≤ 0 (the ground is at z = 0, NED: z down)")
+            raise ConfigError(
+                source, "sim.scenario.initial_position_ned_m", "z must be ≤ 0 (the ground is at z = 0, NED: z down)"
+            )
         quat = tuple(float(v) for v in euler_to_quat(*(math.radians(a) for a in sc.initial_euler_deg)))
         self.state: State = physics.make_state(pos, (0.0, 0.0, 0.0), quat)
         n = len(self.params.rotor_coeffs)
@@ -184,7 +191,9 @@ class Plant:
         eff = efficiency_at(self._faults, t_s, len(self._base_params.rotor_coeffs))
         if eff != self._efficiency:
             base = self._base_params.rotor_efficiency
-            self.params = dataclasses.replace(self._base_params, rotor_efficiency=tuple(b * e for b, e in zip(base, eff)))
+            self.params = dataclasses.replace(
+                self._base_params, rotor_efficiency=tuple(b * e for b, e in zip(base, eff))
+            )
             self._efficiency = eff
 
     def step(self, n: int = 1) -> None:
@@ -199,8 +208,11 @@ class Plant:
                 if self.steps % self._gust_every == 0:
                     a, k, g = self._gust_decay, self._gust_kick, self.gust_ned_m_s
                     rnd = self._gust_rng.gauss
-                    self.gust_ned_m_s = (a * g[0] + k * rnd(0.0, 1.0), a * g[1] + k * rnd(0.0, 1.0),
-                                         a * g[2] + k * rnd(0.0, 1.0))
+                    self.gust_ned_m_s = (
+                        a * g[0] + k * rnd(0.0, 1.0),
+                        a * g[1] + k * rnd(0.0, 1.0),
+                        a * g[2] + k * rnd(0.0, 1.0),
+                    )
                 g = self.gust_ned_m_s
                 wind = (steady[0] + g[0], steady[1] + g[1], steady[2] + g[2])
             else:

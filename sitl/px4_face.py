@@ -310,7 +310,9 @@ class SessionStats:
 def _whole(ratio: float, what: str, source: str) -> int:
     n = round(ratio)
     if n < 1 or abs(ratio - n) > 1e-9 * ratio:
-        raise ConfigError(source, "sim.feedback_rate_hz", f"{what} = {ratio:g} must be a whole number ≥ 1 of sensor periods")
+        raise ConfigError(
+            source, "sim.feedback_rate_hz", f"{what} = {ratio:g} must be a whole number ≥ 1 of sensor periods"
+        )
     return n
 
 
@@ -354,8 +356,12 @@ class Px4Session:
         self.n_rotors = len(self.plant.params.rotor_coeffs)
         self.period_us = 1e6 / cfg.sim.feedback_rate_hz
         self.gps_every = _whole(cfg.sim.feedback_rate_hz / face.gps_rate_hz, "feedback_rate_hz / gps_rate_hz", source)
-        self.heartbeat_every = _whole(cfg.sim.feedback_rate_hz * face.heartbeat_period_s, "feedback_rate_hz × heartbeat_period_s", source)
-        self.mag_ned_gauss = mag_field_ned_gauss(face.mag_declination_deg, face.mag_inclination_deg, face.mag_strength_gauss)
+        self.heartbeat_every = _whole(
+            cfg.sim.feedback_rate_hz * face.heartbeat_period_s, "feedback_rate_hz × heartbeat_period_s", source
+        )
+        self.mag_ned_gauss = mag_field_ned_gauss(
+            face.mag_declination_deg, face.mag_inclination_deg, face.mag_strength_gauss
+        )
         self._rng = random.Random(f"hexlink-sitl-px4-{cfg.sim.seed}")
         self._mav = dialect.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
         self.stream = MavlinkStream()
@@ -615,8 +621,9 @@ class Px4Face:
         self._conn = conn
         self._sel.register(conn, selectors.EVENT_READ, "conn")
         self.stats.connections += 1
-        self.session = Px4Session(self.cfg, self.face, self.scenario, source=self.source, csv_log=self._csv,
-                                  period_hooks=self.period_hooks)
+        self.session = Px4Session(
+            self.cfg, self.face, self.scenario, source=self.source, csv_log=self._csv, period_hooks=self.period_hooks
+        )
         self.sessions.append(self.session)
         if self.stats.connections > 1:
             self.stats.resets += 1
@@ -691,10 +698,15 @@ class Px4Face:
         if stall is not None and self.clock() >= stall:
             assert self.session is not None
             if self.session.stats.stalled_periods == 0:
-                log.warning("sitl PX4 face: no HIL_ACTUATOR_CONTROLS for %.3f s; advancing with the held command", self.face.lockstep_timeout_s)
+                log.warning(
+                    "sitl PX4 face: no HIL_ACTUATOR_CONTROLS for %.3f s; advancing with the held command",
+                    self.face.lockstep_timeout_s,
+                )
             self._send(self.session.free_step(stalled=True))
 
-    def run(self, stop_event: threading.Event | None = None, *, duration_s: float | None = None, poll_s: float = 0.05) -> None:
+    def run(
+        self, stop_event: threading.Event | None = None, *, duration_s: float | None = None, poll_s: float = 0.05
+    ) -> None:
         """Serve until ``stop_event`` is set or a session reaches ``duration_s`` of simulated time."""
         while not (stop_event is not None and stop_event.is_set()):
             if duration_s is not None and self.session is not None and self.session.plant.t_s >= duration_s - 1e-12:

@@ -23,17 +23,22 @@ GCS_SYSTEM, GCS_COMPONENT = 255, mav.MAV_COMP_ID_MISSIONPLANNER
 #: SET_POSITION_TARGET_LOCAL_NED type_mask: position and yaw used; velocity, acceleration and
 #: yaw rate ignored (= 2552; force/accel flag clear).
 POSITION_YAW_MASK = (
-    mav.POSITION_TARGET_TYPEMASK_VX_IGNORE | mav.POSITION_TARGET_TYPEMASK_VY_IGNORE
-    | mav.POSITION_TARGET_TYPEMASK_VZ_IGNORE | mav.POSITION_TARGET_TYPEMASK_AX_IGNORE
-    | mav.POSITION_TARGET_TYPEMASK_AY_IGNORE | mav.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+    mav.POSITION_TARGET_TYPEMASK_VX_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_VY_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_VZ_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_AY_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_AZ_IGNORE
     | mav.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 )
 #: The same with yaw ignored too: position only (= 3576).
 POSITION_ONLY_MASK = POSITION_YAW_MASK | mav.POSITION_TARGET_TYPEMASK_YAW_IGNORE
 #: SET_ATTITUDE_TARGET type_mask: attitude used; body rates and throttle ignored (= 71).
 ATTITUDE_ONLY_MASK = (
-    mav.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE | mav.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
-    | mav.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE | mav.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
+    mav.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+    | mav.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+    | mav.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
+    | mav.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
 )
 #: HEARTBEAT.mavlink_version: 3 for every MAVLink since 1.0 (the spec fixes the value; pymavlink has no enum).
 HEARTBEAT_MAVLINK_VERSION = 3
@@ -96,9 +101,24 @@ class GroundStationScript:
 
     def arm(self, t_s: float, arm: bool = True) -> None:
         link = self.cfg.link
-        self.at(t_s, lambda: self.send(mav.MAVLink_command_long_message(
-            link.system_id, link.component_id, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0,
-            1.0 if arm else 0.0, 0, 0, 0, 0, 0, 0)))
+        self.at(
+            t_s,
+            lambda: self.send(
+                mav.MAVLink_command_long_message(
+                    link.system_id,
+                    link.component_id,
+                    mav.MAV_CMD_COMPONENT_ARM_DISARM,
+                    0,
+                    1.0 if arm else 0.0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                )
+            ),
+        )
 
     def goto(self, t_s: float, x: float, y: float, z: float, yaw_deg: float | None = None) -> None:
         link = self.cfg.link
@@ -109,9 +129,27 @@ class GroundStationScript:
             self._setpoint[0:3] = (x, y, z)
             if yaw_deg is not None:
                 self._setpoint[5] = yaw
-            self.send(mav.MAVLink_set_position_target_local_ned_message(
-                0, link.system_id, link.component_id, mav.MAV_FRAME_LOCAL_NED, mask,
-                x, y, z, 0, 0, 0, 0, 0, 0, yaw, 0))
+            self.send(
+                mav.MAVLink_set_position_target_local_ned_message(
+                    0,
+                    link.system_id,
+                    link.component_id,
+                    mav.MAV_FRAME_LOCAL_NED,
+                    mask,
+                    x,
+                    y,
+                    z,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    yaw,
+                    0,
+                )
+            )
+
         self.at(t_s, act)
 
     def attitude(self, t_s: float, roll_deg: float, pitch_deg: float, yaw_deg: float) -> None:
@@ -120,13 +158,18 @@ class GroundStationScript:
         def act() -> None:
             q = euler_to_quat(math.radians(roll_deg), math.radians(pitch_deg), math.radians(yaw_deg))
             self._setpoint[3:6] = (math.radians(pitch_deg), math.radians(roll_deg), math.radians(yaw_deg))
-            self.send(mav.MAVLink_set_attitude_target_message(
-                0, link.system_id, link.component_id, ATTITUDE_ONLY_MASK, [float(c) for c in q], 0, 0, 0, 0))
+            self.send(
+                mav.MAVLink_set_attitude_target_message(
+                    0, link.system_id, link.component_id, ATTITUDE_ONLY_MASK, [float(c) for c in q], 0, 0, 0, 0
+                )
+            )
+
         self.at(t_s, act)
 
     def gcs_heartbeat(self):
-        return mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_UNINIT,
-                                             HEARTBEAT_MAVLINK_VERSION)
+        return mav.MAVLink_heartbeat_message(
+            mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_UNINIT, HEARTBEAT_MAVLINK_VERSION
+        )
 
     # -- each period
     def _on_period(self, plant) -> None:

@@ -95,8 +95,12 @@ class SimServer:
         self.log_path = Path(log_path) if log_path is not None else None
         self.clock = clock
         self.plant = Plant(cfg.vehicle, cfg.sim, scenario, source=source)
-        self.vehicle = VehicleProtocol(self.plant, cfg.vehicle.omega_max_rad_s, esc_telemetry=cfg.sim.esc_telemetry,
-                                       physics_rate_hz=cfg.sim.physics_rate_hz)
+        self.vehicle = VehicleProtocol(
+            self.plant,
+            cfg.vehicle.omega_max_rad_s,
+            esc_telemetry=cfg.sim.esc_telemetry,
+            physics_rate_hz=cfg.sim.physics_rate_hz,
+        )
         self.codec = self.vehicle.codec
         self.stats = self.vehicle.stats
         self.autopilot = self.vehicle.autopilot
@@ -212,7 +216,10 @@ class SimServer:
                 self._feedback_period_done()
             elif not has_command and (
                 new_peer
-                or (now - self._last_command_wall > LOCKSTEP_RESEND_S and now - self._last_feedback_wall > LOCKSTEP_RESEND_S)
+                or (
+                    now - self._last_command_wall > LOCKSTEP_RESEND_S
+                    and now - self._last_feedback_wall > LOCKSTEP_RESEND_S
+                )
             ):
                 self.stats.resent_feedback += 1
                 self._send_feedback()

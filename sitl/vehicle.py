@@ -45,17 +45,20 @@ def targets_us(msg) -> bool:
 class VehicleProtocol:
     """Plant + codec + the autopilot role: messages in, frames out. No sockets, no clock."""
 
-    def __init__(self, plant: Plant, omega_max_rad_s: float, *, esc_telemetry: bool = False,
-                 physics_rate_hz: float):
+    def __init__(self, plant: Plant, omega_max_rad_s: float, *, esc_telemetry: bool = False, physics_rate_hz: float):
         self.plant = plant
         self.omega_max_rad_s = omega_max_rad_s
         self.esc_telemetry = esc_telemetry
         self.codec = Codec(SYSTEM_ID, COMPONENT_ID)
         self.stats = SimStats()
         sc = plant.scenario
-        self.autopilot = AutopilotRole(physics_rate_hz, plant.steps_per_feedback,
-                                       refuse_arm=sc.autopilot_refuse_arm, disarm_at_s=sc.autopilot_disarm_at_s,
-                                       reboot_at_s=sc.autopilot_reboot_at_s)
+        self.autopilot = AutopilotRole(
+            physics_rate_hz,
+            plant.steps_per_feedback,
+            refuse_arm=sc.autopilot_refuse_arm,
+            disarm_at_s=sc.autopilot_disarm_at_s,
+            reboot_at_s=sc.autopilot_reboot_at_s,
+        )
         self._limiter = RateLimiter(LOG_REPEAT_S)
         self.now_s = 0.0  # the caller's clock, for the log limiter only
 
@@ -70,9 +73,16 @@ class VehicleProtocol:
     # -- out ------------------------------------------------------------------------------
     def heartbeat(self) -> bytes:
         self.stats.heartbeats_sent += 1
-        return self.codec.encode(dialect.MAVLink_heartbeat_message(
-            dialect.MAV_TYPE_HEXAROTOR, dialect.MAV_AUTOPILOT_GENERIC, self.autopilot.base_mode(), self.autopilot.custom_mode,
-            dialect.MAV_STATE_ACTIVE, 3))
+        return self.codec.encode(
+            dialect.MAVLink_heartbeat_message(
+                dialect.MAV_TYPE_HEXAROTOR,
+                dialect.MAV_AUTOPILOT_GENERIC,
+                self.autopilot.base_mode(),
+                self.autopilot.custom_mode,
+                dialect.MAV_STATE_ACTIVE,
+                3,
+            )
+        )
 
     def scenario_events(self) -> bytes:
         """Autopilot events due now (self-disarm, reboot): a HEARTBEAT with the new state, or b""."""
@@ -100,8 +110,18 @@ class VehicleProtocol:
             z4 = [0, 0, 0, 0]
             data += enc(dialect.MAVLink_esc_telemetry_1_to_4_message, z4, z4, z4, z4, rpm[0:4], count)
             data += enc(dialect.MAVLink_esc_telemetry_5_to_8_message, z4, z4, z4, z4, rpm[4:8], count)
-        data += enc(dialect.MAVLink_attitude_quaternion_message, t, q[0], q[1], q[2], q[3], w[0], w[1], w[2],
-                    (0.0, 0.0, 0.0, 0.0))
+        data += enc(
+            dialect.MAVLink_attitude_quaternion_message,
+            t,
+            q[0],
+            q[1],
+            q[2],
+            q[3],
+            w[0],
+            w[1],
+            w[2],
+            (0.0, 0.0, 0.0, 0.0),
+        )
         self.stats.feedback_sent += 1
         return data
 
@@ -120,8 +140,13 @@ class VehicleProtocol:
         """A SET_ACTUATOR_CONTROL_TARGET: True (and the rotor commands set) if it is for us."""
         if not targets_us(msg) or msg.group_mlx != 0:
             self.stats.rejected_commands += 1
-            self.warn("target", "SET_ACTUATOR_CONTROL_TARGET for target (%d, %d) group %d rejected",
-                      msg.target_system, msg.target_component, msg.group_mlx)
+            self.warn(
+                "target",
+                "SET_ACTUATOR_CONTROL_TARGET for target (%d, %d) group %d rejected",
+                msg.target_system,
+                msg.target_component,
+                msg.group_mlx,
+            )
             return False
         self.plant.set_command(self.controls_to_omega(list(msg.controls)))
         self.stats.commands += 1

@@ -156,7 +156,9 @@ def test_cli_writes_the_script(tmp_path, capsys):
     assert cli.main(["export", "ardupilot-frame", "--config", str(cfg_path), "--out", str(out)]) == 0
     assert out.read_text() == printed, "--out writes what stdout shows"
     assert len(run_script(printed)["add_motor"]) == 6
-    assert cli.main(["export", "ardupilot-frame", "--config", str(cfg_path), "--out", str(tmp_path / "no" / "x.lua")]) == 1
+    assert (
+        cli.main(["export", "ardupilot-frame", "--config", str(cfg_path), "--out", str(tmp_path / "no" / "x.lua")]) == 1
+    )
 
 
 @pytest.mark.parametrize(

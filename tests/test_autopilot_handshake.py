@@ -25,8 +25,9 @@ COUPLING_M, COUPLING_RAD = 0.02, math.radians(0.5)
 
 def _fly(rate_hz: float, end_s: float = demo.END_S, scenario: ScenarioConfig | None = None, script=demo.script):
     # physics at 2 kHz so every asked rate is a whole number of physics steps (400 Hz = 5)
-    f = from_file(PATENT, overrides={"link": {"feedback_rate_hz": rate_hz}, "sim": {"physics_rate_hz": 2000.0}},
-                  scenario=scenario)
+    f = from_file(
+        PATENT, overrides={"link": {"feedback_rate_hz": rate_hz}, "sim": {"physics_rate_hz": 2000.0}}, scenario=scenario
+    )
     with f:
         script(f)
         f.run_until(end_s)
@@ -42,7 +43,9 @@ def test_standard_flight_at_the_rate_asked(rate_hz):
     f = _fly(rate_hz)
     t, pose, sp, _ = f.trace.arrays()
     period = np.median(np.diff(t))
-    assert abs(period - 1.0 / rate_hz) < 1e-9, f"the simulator feeds back every {period * 1e3:.2f} ms, asked {1e3 / rate_hz:g}"
+    assert abs(period - 1.0 / rate_hz) < 1e-9, (
+        f"the simulator feeds back every {period * 1e3:.2f} ms, asked {1e3 / rate_hz:g}"
+    )
     texts = f.statustexts()
     assert f"feedback {rate_hz:.0f} Hz (asked {rate_hz:g})" in texts, f"the measured rate is reported: {texts}"
     assert not any("FAILSAFE" in x for x in texts), texts
@@ -81,8 +84,12 @@ def test_arm_is_forwarded_and_waits_for_the_autopilot():
 
 
 def test_a_refused_arm_is_answered_with_the_autopilots_result():
-    f = _fly(250.0, end_s=3.0, script=lambda f: (f.arm(0.5), f.goto(1.0, 0, 0, -2.0)),
-             scenario=ScenarioConfig(autopilot_refuse_arm=True))
+    f = _fly(
+        250.0,
+        end_s=3.0,
+        script=lambda f: (f.arm(0.5), f.goto(1.0, 0, 0, -2.0)),
+        scenario=ScenarioConfig(autopilot_refuse_arm=True),
+    )
     ack = _acks(f, mav.MAV_CMD_COMPONENT_ARM_DISARM)
     assert [a.result for a in ack] == [mav.MAV_RESULT_DENIED], ack
     assert "rejected: autopilot refused arm (DENIED)" in f.statustexts(), f.statustexts()
@@ -92,8 +99,12 @@ def test_a_refused_arm_is_answered_with_the_autopilots_result():
 
 
 def test_autopilot_disarming_in_flight_stops_the_daemon():
-    f = _fly(250.0, end_s=8.0, scenario=ScenarioConfig(autopilot_disarm_at_s=5.0),
-             script=lambda f: (f.arm(0.5), f.goto(1.0, 0, 0, -2.0)))
+    f = _fly(
+        250.0,
+        end_s=8.0,
+        scenario=ScenarioConfig(autopilot_disarm_at_s=5.0),
+        script=lambda f: (f.arm(0.5), f.goto(1.0, 0, 0, -2.0)),
+    )
     assert "FLYING->DISARMED: autopilot disarmed" in f.statustexts(), f.statustexts()
     t, _, _, _ = f.trace.arrays()
     cmd = np.array(f.trace.omega_cmd)
@@ -102,8 +113,12 @@ def test_autopilot_disarming_in_flight_stops_the_daemon():
 
 
 def test_autopilot_reboot_stops_the_daemon_and_asks_again():
-    f = _fly(250.0, end_s=8.0, scenario=ScenarioConfig(autopilot_reboot_at_s=5.0),
-             script=lambda f: (f.arm(0.5), f.goto(1.0, 0, 0, -2.0)))
+    f = _fly(
+        250.0,
+        end_s=8.0,
+        scenario=ScenarioConfig(autopilot_reboot_at_s=5.0),
+        script=lambda f: (f.arm(0.5), f.goto(1.0, 0, 0, -2.0)),
+    )
     texts = f.statustexts()
     assert any(x.startswith("FLYING->DISARMED: autopilot") for x in texts), texts
     assert f.session.mode is Mode.DISARMED
@@ -123,8 +138,18 @@ def test_a_mode_change_is_relayed_to_the_autopilot_and_its_answer_back():
     accepts it (ACCEPTED reaches the ground station, one ACK for one command) and reports the
     new custom_mode in its HEARTBEAT."""
     link = lambda f: f.cfg.link  # noqa: E731
-    f = _fly(250.0, end_s=2.0, script=lambda f: f.at(1.0, lambda: f.send(mav.MAVLink_command_long_message(
-        link(f).system_id, link(f).component_id, mav.MAV_CMD_DO_SET_MODE, 0, 1, 4, 0, 0, 0, 0, 0))))
+    f = _fly(
+        250.0,
+        end_s=2.0,
+        script=lambda f: f.at(
+            1.0,
+            lambda: f.send(
+                mav.MAVLink_command_long_message(
+                    link(f).system_id, link(f).component_id, mav.MAV_CMD_DO_SET_MODE, 0, 1, 4, 0, 0, 0, 0, 0
+                )
+            ),
+        ),
+    )
     acks = _acks(f, mav.MAV_CMD_DO_SET_MODE)
     assert [a.result for a in acks] == [mav.MAV_RESULT_ACCEPTED], acks
     assert not f.session.relayed, "nothing left waiting"

@@ -85,20 +85,36 @@ def write_spec(tmp_path: Path, runs: int = 4, seed: int = 11, extra: str = DISTR
 # ---------------------------------------------------------------------------- the spec
 
 
-@pytest.mark.parametrize("body, field", [
-    ('runs = 0', "runs"),
-    ('runs = 3\n[distributions]\nmass = { kind = "uniform", low = 1, high = 2 }', "distributions.mass"),
-    ('runs = 3\n[distributions]\nmass_scale = { kind = "uniform", low = 2, high = 1 }', "distributions.mass_scale.high"),
-    ('runs = 3\n[distributions]\nmass_scale = { kind = "uniform", low = 0.5, high = 20 }', "distributions.mass_scale"),
-    ('runs = 3\n[distributions]\nfault_rotor = { kind = "uniform", low = 0, high = 6 }', "distributions.fault_rotor"),
-    ('runs = 3\n[distributions]\nmass_scale = { kind = "lognormal", mu = 0 }', "distributions.mass_scale"),
-    ('runs = 3\n[distributions]\nfeedback_drop_rate = { kind = "normal", mean = 0.95, std = 0.1 }', "distributions.feedback_drop_rate"),
-    ('runs = 3\n[thresholds]\nmax_tilt_deg = -1', "thresholds.max_tilt_deg"),
-    ('runs = 3\n[thresholds]\nmax_tilts = 10', "thresholds.max_tilts"),
-    ('runs = 3\nmission = "nope.toml"', "mission"),
-    ('runs = 3\nphysics_rate_hz = 300', "physics_rate_hz"),  # 1.2 steps per 250 Hz feedback period
-    ('runs = 3\nphysics_rate_hz = 0', "physics_rate_hz"),
-], ids=lambda v: v if isinstance(v, str) and "\n" not in v else None)
+@pytest.mark.parametrize(
+    "body, field",
+    [
+        ("runs = 0", "runs"),
+        ('runs = 3\n[distributions]\nmass = { kind = "uniform", low = 1, high = 2 }', "distributions.mass"),
+        (
+            'runs = 3\n[distributions]\nmass_scale = { kind = "uniform", low = 2, high = 1 }',
+            "distributions.mass_scale.high",
+        ),
+        (
+            'runs = 3\n[distributions]\nmass_scale = { kind = "uniform", low = 0.5, high = 20 }',
+            "distributions.mass_scale",
+        ),
+        (
+            'runs = 3\n[distributions]\nfault_rotor = { kind = "uniform", low = 0, high = 6 }',
+            "distributions.fault_rotor",
+        ),
+        ('runs = 3\n[distributions]\nmass_scale = { kind = "lognormal", mu = 0 }', "distributions.mass_scale"),
+        (
+            'runs = 3\n[distributions]\nfeedback_drop_rate = { kind = "normal", mean = 0.95, std = 0.1 }',
+            "distributions.feedback_drop_rate",
+        ),
+        ("runs = 3\n[thresholds]\nmax_tilt_deg = -1", "thresholds.max_tilt_deg"),
+        ("runs = 3\n[thresholds]\nmax_tilts = 10", "thresholds.max_tilts"),
+        ('runs = 3\nmission = "nope.toml"', "mission"),
+        ("runs = 3\nphysics_rate_hz = 300", "physics_rate_hz"),  # 1.2 steps per 250 Hz feedback period
+        ("runs = 3\nphysics_rate_hz = 0", "physics_rate_hz"),
+    ],
+    ids=lambda v: v if isinstance(v, str) and "\n" not in v else None,
+)
 def test_bad_spec_names_the_field(tmp_path, body, field):
     p = tmp_path / "s.toml"
     p.write_text(f'base_config = "{PATENT}"\n{body}\n', "utf-8")
@@ -114,14 +130,24 @@ def test_bad_mission_file_names_its_field(tmp_path):
     p.write_text(f'base_config = "{PATENT}"\nmission = "m.toml"\nruns = 1\n', "utf-8")
     with pytest.raises(ConfigError) as e:
         load_spec(p)
-    assert e.value.field.startswith("event[0].goto.position_ned_m") or e.value.field.startswith("event[0].position_ned_m"), str(e.value)
+    assert e.value.field.startswith("event[0].goto.position_ned_m") or e.value.field.startswith(
+        "event[0].position_ned_m"
+    ), str(e.value)
 
 
 def test_cli_bad_spec_exits_2_with_one_line(tmp_path):
     p = tmp_path / "s.toml"
-    p.write_text(f'base_config = "{PATENT}"\nruns = 2\n[distributions]\nwind_speed_m_s = {{ kind = "uniform", low = -1, high = 2 }}\n', "utf-8")
-    r = subprocess.run([sys.executable, "-m", "hexlink.cli", "campaign", str(p), "--out", str(tmp_path / "o")],
-                       capture_output=True, text=True, cwd=ROOT, timeout=120)
+    p.write_text(
+        f'base_config = "{PATENT}"\nruns = 2\n[distributions]\nwind_speed_m_s = {{ kind = "uniform", low = -1, high = 2 }}\n',
+        "utf-8",
+    )
+    r = subprocess.run(
+        [sys.executable, "-m", "hexlink.cli", "campaign", str(p), "--out", str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=120,
+    )
     assert r.returncode == 2, r.stderr
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "distributions.wind_speed_m_s" in lines[0], r.stderr
@@ -174,9 +200,17 @@ def test_samples_follow_their_distributions(tmp_path):
 
 def test_truncated_normal_stays_inside_and_parameters_are_independent(tmp_path):
     spec = f'base_config = "{PATENT}"\nruns = 1\n[distributions]\n'
-    a = spec_from_dict(__import__("tomllib").loads(spec + 'wind_speed_m_s = { kind = "normal", mean = 0.5, std = 2.0, low = 0.0, high = 3.0 }\n'))
-    b = spec_from_dict(__import__("tomllib").loads(spec + 'wind_speed_m_s = { kind = "normal", mean = 0.5, std = 2.0, low = 0.0, high = 3.0 }\n'
-                                                   'mass_scale = { kind = "uniform", low = 1, high = 2 }\n'))
+    a = spec_from_dict(
+        __import__("tomllib").loads(
+            spec + 'wind_speed_m_s = { kind = "normal", mean = 0.5, std = 2.0, low = 0.0, high = 3.0 }\n'
+        )
+    )
+    b = spec_from_dict(
+        __import__("tomllib").loads(
+            spec + 'wind_speed_m_s = { kind = "normal", mean = 0.5, std = 2.0, low = 0.0, high = 3.0 }\n'
+            'mass_scale = { kind = "uniform", low = 1, high = 2 }\n'
+        )
+    )
     for i in range(500):
         s = run_seed(3, i)
         wa, wb = sample_parameters(a, s), sample_parameters(b, s)
@@ -268,8 +302,14 @@ def test_a_lost_rotor_fails_where_the_nominal_vehicle_passes(tmp_path):
     res = fly(make_run(nominal, 0))
     assert not res.error and res.passed, (res.error, res.checks)
     assert res.metrics["crash"] == "" and res.metrics["max_tilt_deg"] < 12.0
-    lost = load_spec(write_spec(tmp_path, runs=1, extra='[distributions]\nfault_rotor = { kind = "choice", values = [1] }\n'
-                                 'fault_time_s = { kind = "choice", values = [1.5] }\n' + th))
+    lost = load_spec(
+        write_spec(
+            tmp_path,
+            runs=1,
+            extra='[distributions]\nfault_rotor = { kind = "choice", values = [1] }\n'
+            'fault_time_s = { kind = "choice", values = [1.5] }\n' + th,
+        )
+    )
     res = fly(make_run(lost, 0))
     assert not res.error
     assert not res.passed, res.metrics
@@ -277,13 +317,25 @@ def test_a_lost_rotor_fails_where_the_nominal_vehicle_passes(tmp_path):
 
 def test_in_process_and_udp_runners_agree(tmp_path):
     """The in-process runner flies what the real daemon process flies over loopback UDP."""
-    loaded = load_spec(write_spec(tmp_path, runs=1, extra='[distributions]\nmass_scale = { kind = "choice", values = [1.15] }\n'
-                                  'wind_speed_m_s = { kind = "choice", values = [3.0] }\n' + THRESHOLDS))
+    loaded = load_spec(
+        write_spec(
+            tmp_path,
+            runs=1,
+            extra='[distributions]\nmass_scale = { kind = "choice", values = [1.15] }\n'
+            'wind_speed_m_s = { kind = "choice", values = [3.0] }\n' + THRESHOLDS,
+        )
+    )
     run = make_run(loaded, 0)
     a, b = fly(run, runner="inproc"), fly(run, runner="udp")
     assert not a.error and not b.error, (a.error, b.error)
-    for k in ("take_off_overshoot_pct", "take_off_final_error_m", "x_p0_3_m_coupling_m", "max_tilt_deg",
-              "min_altitude_margin_m", "max_coupling_deg"):
+    for k in (
+        "take_off_overshoot_pct",
+        "take_off_final_error_m",
+        "x_p0_3_m_coupling_m",
+        "max_tilt_deg",
+        "min_altitude_margin_m",
+        "max_coupling_deg",
+    ):
         assert a.metrics[k] == pytest.approx(b.metrics[k], rel=2e-3, abs=1e-5), k  # UDP: wall-clock heartbeats
     assert a.metrics["take_off_settling_s"] == pytest.approx(b.metrics["take_off_settling_s"], abs=0.0081)
     assert a.checks == b.checks
@@ -299,8 +351,12 @@ def test_serial_local_pool_and_dask_give_the_same_table(tmp_path):
     loaded = load_spec(write_spec(tmp_path, runs=4))
     s1 = run_campaign(loaded, tmp_path / "serial", workers=1, progress=False)
     s2 = run_campaign(loaded, tmp_path / "pool", workers=2, progress=False)
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None) as cluster, Client(cluster) as client:
+    with (
+        LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+        ) as cluster,
+        Client(cluster) as client,
+    ):
         s3 = run_campaign(loaded, tmp_path / "dask", client=client, progress=False)
     assert s1["complete"] and s2["complete"] and s3["complete"]
     assert "serial" in s1["engine"] and "local pool" in s2["engine"] and "dask" in s3["engine"]

@@ -41,7 +41,12 @@ BAD = [
     ("singular-flat", GOOD_VEHICLE.replace("tilt_deg = 20.0", "tilt_deg = 0.0"), "decoupler.Map'_", "rank"),
     ("unknown-key", GOOD_VEHICLE + "wingspan_m = 3\n", "vehicle.preset.wingspan_m", "not permitted"),
     ("unknown-section", GOOD_VEHICLE + "[autopilot]\nmode = 1\n", "autopilot", "not permitted"),
-    ("cannot-hover", GOOD_VEHICLE.replace("mass_kg = 2.0", "mass_kg = 30.0"), "vehicle.omega_max_rad_s", "cannot hover"),
+    (
+        "cannot-hover",
+        GOOD_VEHICLE.replace("mass_kg = 2.0", "mass_kg = 30.0"),
+        "vehicle.omega_max_rad_s",
+        "cannot hover",
+    ),
     ("given-without-m_co", GOOD_VEHICLE + "[decoupler]\nsource = 'given'\n", "decoupler.source", "needs both"),
     ("bad-priority", GOOD_VEHICLE + "[decoupler]\npriority = [['x', 'y']]\n", "decoupler.priority", "exactly once"),
 ]
@@ -73,12 +78,28 @@ def test_check_good_configs_exit_0(path: Path, capsys) -> None:
 def test_check_singular_geometry_as_a_subprocess(tmp_path: Path) -> None:
     path = tmp_path / "flat.toml"
     path.write_text(GOOD_VEHICLE.replace("tilt_deg = 20.0", "tilt_deg = 0.0"))
-    p = subprocess.run([sys.executable, "-m", "hexlink.cli", "check", str(path)], capture_output=True, text=True, cwd=ROOT)
+    p = subprocess.run(
+        [sys.executable, "-m", "hexlink.cli", "check", str(path)], capture_output=True, text=True, cwd=ROOT
+    )
     assert p.returncode == 2, f"flat hexarotor: exit 2, got {p.returncode}: {p.stderr}"
-    assert len(p.stderr.strip().splitlines()) == 1 and "decoupler.Map'_1 (x)" in p.stderr, f"one line naming Map'_1: {p.stderr!r}"
+    assert len(p.stderr.strip().splitlines()) == 1 and "decoupler.Map'_1 (x)" in p.stderr, (
+        f"one line naming Map'_1: {p.stderr!r}"
+    )
 
 
-KEYS = ["vehicle", "B", "M_rel", "M_co", "Map", "xi", "a_dot_xi", "cond", "hover_omega_rad_s", "max_hover_pitch_deg", "max_hover_roll_deg"]
+KEYS = [
+    "vehicle",
+    "B",
+    "M_rel",
+    "M_co",
+    "Map",
+    "xi",
+    "a_dot_xi",
+    "cond",
+    "hover_omega_rad_s",
+    "max_hover_pitch_deg",
+    "max_hover_roll_deg",
+]
 KEYS += ["lateral_force_at_hover_n", "yaw_moment_at_hover_n_m", "warnings", "rank_reduced"]
 
 
@@ -89,14 +110,18 @@ def _inspect_json(path: Path, capsys) -> dict:
     return json.loads(out)
 
 
-@pytest.mark.parametrize("path, cond_lo, cond_hi", [(PATENT_HEX, 55, 66), (TILTED_HEX, 4, 7)], ids=["patent-hex", "tilted-hex"])
+@pytest.mark.parametrize(
+    "path, cond_lo, cond_hi", [(PATENT_HEX, 55, 66), (TILTED_HEX, 4, 7)], ids=["patent-hex", "tilted-hex"]
+)
 def test_inspect_json(path: Path, cond_lo: float, cond_hi: float, capsys) -> None:
     r = _inspect_json(path, capsys)
     missing = [k for k in KEYS if k not in r]
     assert not missing, f"keys missing from the report: {missing}"
     cfg = load_config(path)
     B = geometry.effectiveness_matrix(cfg.vehicle)
-    np.testing.assert_allclose(np.array(r["B"]), B, rtol=1e-12, atol=0, err_msg="B in the report = effectiveness_matrix")
+    np.testing.assert_allclose(
+        np.array(r["B"]), B, rtol=1e-12, atol=0, err_msg="B in the report = effectiveness_matrix"
+    )
     np.testing.assert_allclose(np.array(r["Map"]), B, rtol=1e-12, atol=0, err_msg="derived Map = B")
     assert cond_lo < r["cond"] < cond_hi, f"{path.name}: cond {r['cond']} outside ({cond_lo}, {cond_hi})"
     assert r["rank_reduced"] == [5] * 6, f"every Map'_j has rank 5: {r['rank_reduced']}"
@@ -108,7 +133,9 @@ def test_inspect_json(path: Path, cond_lo: float, cond_hi: float, capsys) -> Non
         assert abs(B[j] @ xi[j] - r["a_dot_xi"][j]) < 1e-12 * np.abs(B[j]).max(), f"a_{j + 1}·ξ̂_{j + 1} consistent"
     v = cfg.vehicle
     w = np.array(r["hover_omega_rad_s"])
-    np.testing.assert_allclose(B @ w**2, [0, 0, -v.mass_kg * 9.80665, 0, 0, 0], atol=1e-9, err_msg="hover speeds give the hover wrench")
+    np.testing.assert_allclose(
+        B @ w**2, [0, 0, -v.mass_kg * 9.80665, 0, 0, 0], atol=1e-9, err_msg="hover speeds give the hover wrench"
+    )
     assert 1.0 < r["max_hover_pitch_deg"] < 45 and 1.0 < r["max_hover_roll_deg"] < 45, "plausible hover tilt limits"
     assert r["vehicle"] == json.loads(json.dumps(v.explicit())), "vehicle = the explicit form"
 
@@ -117,7 +144,9 @@ def test_inspect_flags_weak_yaw_only_for_radial_tilt(capsys) -> None:
     radial = _inspect_json(PATENT_HEX, capsys)
     tangential = _inspect_json(TILTED_HEX, capsys)
     assert any("weak yaw" in w for w in radial["warnings"]), f"radial tilt: yaw from drag only: {radial['warnings']}"
-    assert not any("weak yaw" in w for w in tangential["warnings"]), f"tangential tilt has yaw: {tangential['warnings']}"
+    assert not any("weak yaw" in w for w in tangential["warnings"]), (
+        f"tangential tilt has yaw: {tangential['warnings']}"
+    )
     ratio = tangential["yaw_moment_at_hover_n_m"]["+yaw"] / radial["yaw_moment_at_hover_n_m"]["+yaw"]
     assert ratio > 5, f"tangential tilt gives far more yaw at hover ({ratio:.1f}×)"
 
@@ -126,7 +155,20 @@ def test_inspect_text_mentions_every_section(capsys) -> None:
     rc = cli.main(["inspect", str(PATENT_HEX)])
     out = capsys.readouterr().out
     assert rc == 0, "inspect exits 0"
-    for word in ["B [", "M_rel", "M_co", "Map", "rank 5", "ξ̂", "condition number", "hover rotor speeds", "pitch", "roll", "lateral", "yaw moment"]:
+    for word in [
+        "B [",
+        "M_rel",
+        "M_co",
+        "Map",
+        "rank 5",
+        "ξ̂",
+        "condition number",
+        "hover rotor speeds",
+        "pitch",
+        "roll",
+        "lateral",
+        "yaw moment",
+    ]:
         assert word in out, f"text report lacks {word!r}"
     hand = math.sqrt(2.0 * 9.80665 / (6 * 8.5e-6 * math.cos(math.radians(20))))
     assert f"{hand:.1f}" in out, f"hover speed {hand:.1f} rad/s printed"

@@ -72,7 +72,10 @@ def test_uneven_arms_and_azimuths() -> None:
     for i, r in enumerate(v.rotors):
         a = math.radians(az[i])
         np.testing.assert_allclose(
-            r.position_m, (arms[i] * math.cos(a), arms[i] * math.sin(a), 0.0), atol=1e-12, err_msg=f"rotor {i + 1} position"
+            r.position_m,
+            (arms[i] * math.cos(a), arms[i] * math.sin(a), 0.0),
+            atol=1e-12,
+            err_msg=f"rotor {i + 1} position",
         )
 
 
@@ -128,5 +131,8 @@ def test_partial_axis_section_keeps_that_axis_defaults():
     pitch = config_from_dict(data).control.pitch
     default = ControlConfig().pitch
     assert pitch.kp == 50.0, "the given key is used"
-    assert (pitch.kd, pitch.output_limit, pitch.integral_limit) == (default.kd, default.output_limit, default.integral_limit), (
-        f"the omitted keys keep pitch's defaults: {pitch}")
+    assert (pitch.kd, pitch.output_limit, pitch.integral_limit) == (
+        default.kd,
+        default.output_limit,
+        default.integral_limit,
+    ), f"the omitted keys keep pitch's defaults: {pitch}"

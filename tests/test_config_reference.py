@@ -16,9 +16,16 @@ def test_committed_reference_matches_the_models():
     committed = DOC.read_text(encoding="utf-8")
     generated = render_markdown()
     if committed != generated:
-        diff = "".join(list(difflib.unified_diff(committed.splitlines(True), generated.splitlines(True),
-                                                 "committed", "generated", n=1))[:60])
-        raise AssertionError(f"docs/config-reference.md is out of date with hexlink/config/models.py; {REGENERATE}\n{diff}")
+        diff = "".join(
+            list(
+                difflib.unified_diff(
+                    committed.splitlines(True), generated.splitlines(True), "committed", "generated", n=1
+                )
+            )[:60]
+        )
+        raise AssertionError(
+            f"docs/config-reference.md is out of date with hexlink/config/models.py; {REGENERATE}\n{diff}"
+        )
 
 
 def test_cli_prints_the_same_document(capsys):

@@ -37,7 +37,15 @@ def test_reference_lists_every_field_with_its_metadata():
         where = f"{d.section}.{d.key}" if d.section else d.key
         assert d.unit and d.default and d.description, f"{where}: unit, default and description shown"
         assert d.bound or where in KNOWN_GAPS, f"{where}: bound shown"
-    for section in ("## `[vehicle]`", "## `[[vehicle.rotors]]`", "## `[vehicle.preset]`", "## `[control.pitch]`", "## `[logging]`", "## `[sim.scenario.mismatch]`", "## `[[sim.scenario.faults]]`"):  # noqa: E501
+    for section in (
+        "## `[vehicle]`",
+        "## `[[vehicle.rotors]]`",
+        "## `[vehicle.preset]`",
+        "## `[control.pitch]`",
+        "## `[logging]`",
+        "## `[sim.scenario.mismatch]`",
+        "## `[[sim.scenario.faults]]`",
+    ):  # noqa: E501
         assert section in md, f"section heading {section}"
     assert "| `mass_kg` | float | kg | (0.05, 500] | 2.0 |" in md, "a row shows type, unit, bound, default"
     assert '| `format` | "text" \\| "json" | - | "text" \\| "json" | "text" |' in md, "Literal choices are the bound"
@@ -111,7 +119,9 @@ def test_a_badly_documented_model_is_flagged():
         assert any(p.startswith(f"{field}:") and what in p for p in problems), f"{field} flagged for '{what}':\n{text}"
     for ok in ("choice", "flag", "bounded", "enforced", "required_ok", "direction"):
         assert not any(p.startswith(f"{ok}:") for p in problems), f"{ok} is documented and must not be flagged:\n{text}"
-    assert not any(p.startswith("half_enforced:") and "lower" in p for p in problems), "the enforced lower end is not flagged"
+    assert not any(p.startswith("half_enforced:") and "lower" in p for p in problems), (
+        "the enforced lower end is not flagged"
+    )
 
 
 def test_the_six_vector_bounds_are_enforced():
@@ -132,7 +142,9 @@ def test_the_six_vector_bounds_are_enforced():
         try:
             model.model_validate({name: bad})
         except ValidationError as exc:
-            assert any(e["loc"][:1] == (name,) for e in exc.errors()), f"{model.__name__}.{name}={bad} refused at that field: {exc}"
+            assert any(e["loc"][:1] == (name,) for e in exc.errors()), (
+                f"{model.__name__}.{name}={bad} refused at that field: {exc}"
+            )
         else:
             raise AssertionError(f"{model.__name__}.{name}={bad} is outside its documented bound and must be refused")
         model.model_validate({name: good})  # inside: accepted (raises if not)
@@ -146,4 +158,5 @@ def test_reference_shows_each_axis_own_defaults():
     for axis in ("x", "pitch", "yaw"):
         want = getattr(ControlConfig(), axis).output_limit
         assert docs[(f"control.{axis}", "output_limit")] == str(want), (
-            f"[control.{axis}] output_limit default shown as {docs[(f'control.{axis}', 'output_limit')]}, is {want}")
+            f"[control.{axis}] output_limit default shown as {docs[(f'control.{axis}', 'output_limit')]}, is {want}"
+        )

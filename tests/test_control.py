@@ -63,8 +63,12 @@ def test_level_hover_wrench_is_weight_along_body_up(params) -> None:
     _, out = _step(params, sp, _fb())
     # level: body z = NED z, so U = (0, 0, −m g, 0, 0, 0) with m g = 19.6133 N
     np.testing.assert_allclose(out.u, [0, 0, -19.6133, 0, 0, 0], atol=1e-9, err_msg="level hover wrench")
-    np.testing.assert_allclose(hover_controls_at_attitude(2.0, np.array([1.0, 0, 0, 0])), [0, 0, -19.6133, 0, 0, 0],
-                               atol=1e-12, err_msg="hover_controls_at_attitude at level")
+    np.testing.assert_allclose(
+        hover_controls_at_attitude(2.0, np.array([1.0, 0, 0, 0])),
+        [0, 0, -19.6133, 0, 0, 0],
+        atol=1e-12,
+        err_msg="hover_controls_at_attitude at level",
+    )
 
 
 def test_hover_wrench_at_10deg_pitch_is_weight_rotated_into_body(params) -> None:
@@ -73,10 +77,18 @@ def test_hover_wrench_at_10deg_pitch_is_weight_rotated_into_body(params) -> None
     th = math.radians(10.0)
     sp = Setpoint((0.0, 0.0, -2.0), pitch_rad=th)
     _, out = _step(params, sp, _fb(rpy=(0.0, th, 0.0)))
-    np.testing.assert_allclose(out.u, [3.405814, 0, -19.315330, 0, 0, 0], atol=1e-5,
-                               err_msg="tilted hover: body force = Rᵀ(0, 0, −mg), no moment")
-    np.testing.assert_allclose(hover_controls_at_attitude(2.0, euler_to_quat(0.0, th, 0.0)), out.u, atol=1e-9,
-                               err_msg="hover_controls_at_attitude agrees with the controller at rest")
+    np.testing.assert_allclose(
+        out.u,
+        [3.405814, 0, -19.315330, 0, 0, 0],
+        atol=1e-5,
+        err_msg="tilted hover: body force = Rᵀ(0, 0, −mg), no moment",
+    )
+    np.testing.assert_allclose(
+        hover_controls_at_attitude(2.0, euler_to_quat(0.0, th, 0.0)),
+        out.u,
+        atol=1e-9,
+        err_msg="hover_controls_at_attitude agrees with the controller at rest",
+    )
 
 
 # ------------------------------------------------------------------------------ signs
@@ -162,7 +174,9 @@ def replace_hover(p: ControlParams, **changes) -> ControlParams:
 
 def test_moving_reference_does_not_integrate(params) -> None:
     sp = Setpoint((1.0, 0.0, -2.0))
-    st, out = _step(params, sp, _fb(), state=ControllerState((0.0, 0.0, -2.0, 0, 0, 0), (0.5,) + (0.0,) * 5, (0.0,) * 6))
+    st, out = _step(
+        params, sp, _fb(), state=ControllerState((0.0, 0.0, -2.0, 0, 0, 0), (0.5,) + (0.0,) * 5, (0.0,) * 6)
+    )
     assert out.ref_vel[0] != 0.0 and st.integral[0] == 0.0, "the x integrator waits for the reference to rest"
 
 
@@ -234,7 +248,9 @@ def test_live_gain_change_reaches_the_hot_path(params) -> None:
 def test_initial_state_starts_at_the_pose_at_rest() -> None:
     fb = _fb(pos=(1.0, 2.0, -3.0), rpy=(0.1, 0.2, 0.3))
     st = initial_state(fb)
-    np.testing.assert_allclose(st.ref_pos, [1, 2, -3, 0.2, 0.1, 0.3], atol=1e-12, err_msg="DOF order x y z pitch roll yaw")
+    np.testing.assert_allclose(
+        st.ref_pos, [1, 2, -3, 0.2, 0.1, 0.3], atol=1e-12, err_msg="DOF order x y z pitch roll yaw"
+    )
     assert tuple(st.ref_vel) == (0.0,) * 6 and tuple(st.integral) == (0.0,) * 6
 
 
@@ -245,18 +261,26 @@ def test_initial_state_starts_at_the_pose_at_rest() -> None:
 
 def _rotmat(q):
     w, x, y, z = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def _qmul(a, b):
     aw, ax, ay, az = a
     bw, bx, by, bz = b
-    return np.array([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw])
+    return np.array(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ]
+    )
 
 
 def _euler_rates_to_body(roll, pitch, r):
@@ -289,8 +313,12 @@ def reference_controller(state, sp: Setpoint, fb: Feedback, dt, p: ControlParams
     pos, vel, acc, jerk = np.zeros(6), np.zeros(6), np.zeros(6), np.zeros(6)
     for j in range(6):  # the reference itself is tested in tests/test_reference.py
         lim = p.limits[j]
-        lim = AxisLimits(lim.accel_pos / (s0 if j < 3 else 1.0), lim.accel_neg / (s0 if j < 3 else 1.0),
-                         lim.jerk * jerk_k / (s0 if j < 3 else 1.0), lim.velocity)
+        lim = AxisLimits(
+            lim.accel_pos / (s0 if j < 3 else 1.0),
+            lim.accel_neg / (s0 if j < 3 else 1.0),
+            lim.jerk * jerk_k / (s0 if j < 3 else 1.0),
+            lim.velocity,
+        )
         pos[j], vel[j], acc[j], jerk[j] = reference_step(rp[j], rv[j], ra[j], target[j], dt, lim, j == 5)
     ff = acc + lead * jerk
     q = np.array(fb.q)
@@ -299,13 +327,15 @@ def reference_controller(state, sp: Setpoint, fb: Feedback, dt, p: ControlParams
     ft = bool(freeze[0] or freeze[1] or freeze[2])
     for j in range(3):
         e = pos[j] - fb.position_ned_m[j]
-        accel[j], integral[j] = _pid_ref(p.gains[j], e, vel[j] - fb.velocity_ned_m_s[j], integral[j], ff[j], dt,
-                                         ft or vel[j] != 0.0)
+        accel[j], integral[j] = _pid_ref(
+            p.gains[j], e, vel[j] - fb.velocity_ned_m_s[j], integral[j], ff[j], dt, ft or vel[j] != 0.0
+        )
         error[j] = e
     hover = state.hover
     if p.hover.enabled:
-        hover = hover_estimator.step(hover, accel[2], fb.position_ned_m[2], fb.velocity_ned_m_s[2], dt, p.hover, pos[2],
-                                     bool(np.any(freeze)))
+        hover = hover_estimator.step(
+            hover, accel[2], fb.position_ned_m[2], fb.velocity_ned_m_s[2], dt, p.hover, pos[2], bool(np.any(freeze))
+        )
         ds = hover.scale - s0
         g = p.gains[2]
         if ds and g.ki > 0:
@@ -323,8 +353,9 @@ def reference_controller(state, sp: Setpoint, fb: Feedback, dt, p: ControlParams
     a_ref = R_err @ _euler_rates_to_body(pos[4], pos[3], [ff[4], ff[3], ff[5]])
     alpha = np.zeros(3)
     for j, ax in ((3, 1), (4, 0), (5, 2)):
-        alpha[ax], integral[j] = _pid_ref(p.gains[j], e_body[ax], w_ref[ax] - rates[ax], integral[j], a_ref[ax], dt,
-                                          bool(freeze[j]) or vel[j] != 0.0)
+        alpha[ax], integral[j] = _pid_ref(
+            p.gains[j], e_body[ax], w_ref[ax] - rates[ax], integral[j], a_ref[ax], dt, bool(freeze[j]) or vel[j] != 0.0
+        )
         error[j] = e_body[ax]
     if p.dob_time_constant_s > 0.0 and obs.rates is not None:
         # the observer, written from the continuous model: over the last tick the lag model
@@ -336,8 +367,11 @@ def reference_controller(state, sp: Setpoint, fb: Feedback, dt, p: ControlParams
         # on the ground (not yet airborne_height_m above the start) the observer holds
         on_ground = not (hover.airborne or fb.position_ned_m[2] < hover.z0_m - p.hover.airborne_height_m)
         hold = np.array([freeze[4], freeze[3], freeze[5]], bool) | on_ground
-        d = np.where(hold, d, np.clip(d + innovation * dt / (p.dob_time_constant_s + dt),
-                                      -p.dob_limit_rad_s2, p.dob_limit_rad_s2))
+        d = np.where(
+            hold,
+            d,
+            np.clip(d + innovation * dt / (p.dob_time_constant_s + dt), -p.dob_limit_rad_s2, p.dob_limit_rad_s2),
+        )
         alpha = alpha - d
     accel[3], accel[4], accel[5] = alpha[1], alpha[0], alpha[2]
     J = np.array(p.inertia_kg_m2)
@@ -353,27 +387,53 @@ def test_float_hot_path_matches_numpy_reference(params) -> None:
     for i in range(500):
         rpy = rng.uniform(-0.6, 0.6, 3) * (1, 1, 5)
         q = euler_to_quat(*rpy)
-        fb = Feedback(float(i) * DT, tuple(rng.normal(0, 1, 3).tolist()), tuple(rng.normal(0, 1, 3).tolist()),
-                      tuple(q.tolist()), tuple(rng.normal(0, 1, 3).tolist()))
-        sp = Setpoint(tuple(rng.normal(0, 2, 3).tolist()), *rng.uniform(-0.3, 0.3, 2).tolist(),
-                      float(rng.uniform(-math.pi, math.pi)))
+        fb = Feedback(
+            float(i) * DT,
+            tuple(rng.normal(0, 1, 3).tolist()),
+            tuple(rng.normal(0, 1, 3).tolist()),
+            tuple(q.tolist()),
+            tuple(rng.normal(0, 1, 3).tolist()),
+        )
+        sp = Setpoint(
+            tuple(rng.normal(0, 2, 3).tolist()),
+            *rng.uniform(-0.3, 0.3, 2).tolist(),
+            float(rng.uniform(-math.pi, math.pi)),
+        )
         moving = rng.random() < 0.7
         hov = hover_estimator.initial(float(rng.normal(0, 1)), float(rng.normal(0, 1)), float(rng.uniform(0.8, 1.4)))
         hov = hov._replace(airborne=bool(rng.random() < 0.8), asked_lag=float(rng.normal(-G, 2)))
-        obs = RotationObserver(tuple(rng.normal(0, 1, 3).tolist()), tuple(rng.normal(0, 5, 3).tolist()),
-                               tuple(rng.normal(0, 5, 3).tolist()), tuple(rng.normal(0, 2, 3).tolist()),
-                               tau_s=None if rng.random() < 0.3 else float(rng.uniform(0.015, 0.12)))
-        state = ControllerState(tuple(rng.normal(0, 1, 6).tolist()), tuple((rng.normal(0, 1, 6) * moving).tolist()),
-                                tuple(rng.normal(0, 0.3, 6).tolist()), tuple((rng.normal(0, 1, 6) * moving).tolist()),
-                                hov, obs)
+        obs = RotationObserver(
+            tuple(rng.normal(0, 1, 3).tolist()),
+            tuple(rng.normal(0, 5, 3).tolist()),
+            tuple(rng.normal(0, 5, 3).tolist()),
+            tuple(rng.normal(0, 2, 3).tolist()),
+            tau_s=None if rng.random() < 0.3 else float(rng.uniform(0.015, 0.12)),
+        )
+        state = ControllerState(
+            tuple(rng.normal(0, 1, 6).tolist()),
+            tuple((rng.normal(0, 1, 6) * moving).tolist()),
+            tuple(rng.normal(0, 0.3, 6).tolist()),
+            tuple((rng.normal(0, 1, 6) * moving).tolist()),
+            hov,
+            obs,
+        )
         freeze = rng.random(6) < 0.2
         new_state, out = controller_step(state, sp, fb, DT, p, freeze)
-        (pos, vel, acc, integral, scale), (u, accel, error, ref_pos, ref_acc) = reference_controller(state, sp, fb, DT, p, freeze)
-        for name, got, want in (("u", out.u, u), ("accel_cmd", out.accel_cmd, accel), ("error", out.error, error),
-                                ("ref_pos", out.ref_pos, ref_pos), ("ref_acc", out.ref_acc, ref_acc),
-                                ("state.ref_pos", new_state.ref_pos, pos), ("state.ref_vel", new_state.ref_vel, vel),
-                                ("state.integral", new_state.integral, integral), ("state.ref_acc", new_state.ref_acc, acc),
-                                ("hover_thrust_scale", [out.hover_thrust_scale], [scale])):
+        (pos, vel, acc, integral, scale), (u, accel, error, ref_pos, ref_acc) = reference_controller(
+            state, sp, fb, DT, p, freeze
+        )
+        for name, got, want in (
+            ("u", out.u, u),
+            ("accel_cmd", out.accel_cmd, accel),
+            ("error", out.error, error),
+            ("ref_pos", out.ref_pos, ref_pos),
+            ("ref_acc", out.ref_acc, ref_acc),
+            ("state.ref_pos", new_state.ref_pos, pos),
+            ("state.ref_vel", new_state.ref_vel, vel),
+            ("state.integral", new_state.integral, integral),
+            ("state.ref_acc", new_state.ref_acc, acc),
+            ("hover_thrust_scale", [out.hover_thrust_scale], [scale]),
+        ):
             np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12, err_msg=f"case {i}: {name}")
 
 
@@ -392,8 +452,9 @@ def _roll_flight(params: ControlParams, disturbance_rad_s2: float, tau_s: float 
     h = DT / n_sub
     for k in range(int(t_end / DT)):
         t = k * DT
-        fb = Feedback(t, (0.0, 0.0, -2.0), (0.0, 0.0, 0.0), tuple(euler_to_quat(roll, 0.0, 0.0).tolist()),
-                      (rate, 0.0, 0.0))
+        fb = Feedback(
+            t, (0.0, 0.0, -2.0), (0.0, 0.0, 0.0), tuple(euler_to_quat(roll, 0.0, 0.0).tolist()), (rate, 0.0, 0.0)
+        )
         state, out = controller_step(state, sp, fb, DT, params)
         rows.append((t, roll, out.disturbance_rad_s2[0]))
         cmd = out.accel_cmd[4]
@@ -445,8 +506,9 @@ def _fit(tau_true_s: float, noise_rad_s: float, excite: bool, gains=(0.8, 0.9), 
     for k in range(int(seconds / DT)):
         w = w + (g * u + (lag - g * u) * mean_w) * DT  # the interval mean, exactly, integrated
         lag = g * u + (lag - g * u) * e
-        filters, sums, tau_s, usable = _fit_motor_lag(obs, tuple((w + rng.normal(0.0, noise_rad_s, 6)).tolist()),
-                                                      (True,) * 6, DT, p)
+        filters, sums, tau_s, usable = _fit_motor_lag(
+            obs, tuple((w + rng.normal(0.0, noise_rad_s, 6)).tolist()), (True,) * 6, DT, p
+        )
         obs = obs._replace(filters=filters, sums=sums, tau_s=tau_s, usable_s=usable)
         if excite and k % 100 == 0 and k * DT < 4.0:  # a step every 0.4 s for the first 4 s
             target = rng.normal(0.0, 5.0, 6)
@@ -474,9 +536,13 @@ def test_no_time_passed_moves_nothing(params, dt) -> None:
     hold, the integrators, the hover estimate and the observer keep their values, and the
     output is finite (it was a ZeroDivisionError in the hover estimator)."""
     sp = Setpoint((1.0, 0.0, -2.0), roll_rad=0.1)
-    moving = ControllerState((0.2, 0.0, -2.0, 0.0, 0.02, 0.0), (0.5, 0.0, 0.0, 0.0, 0.3, 0.0),
-                             (0.01, -0.02, 0.03, 0.001, -0.002, 0.0), (1.0, 0.0, 0.0, 0.0, 2.0, 0.0),
-                             hover_estimator.initial(0.0, 0.0, 1.1)._replace(airborne=True))
+    moving = ControllerState(
+        (0.2, 0.0, -2.0, 0.0, 0.02, 0.0),
+        (0.5, 0.0, 0.0, 0.0, 0.3, 0.0),
+        (0.01, -0.02, 0.03, 0.001, -0.002, 0.0),
+        (1.0, 0.0, 0.0, 0.0, 2.0, 0.0),
+        hover_estimator.initial(0.0, 0.0, 1.1)._replace(airborne=True),
+    )
     fb = _fb(pos=(0.19, 0.0, -2.0), vel=(0.4, 0.0, 0.0), rates=(0.2, 0.0, 0.0))
     state, _ = controller_step(moving, sp, fb, DT, params)  # one real tick: the observer has a sample
     again, out = controller_step(state, sp, fb, dt, params)

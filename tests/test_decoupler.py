@@ -62,7 +62,9 @@ def test_printed_example_null_vectors_and_gains() -> None:
     reduced = dc.reduce_map(PRINTED)
     assert len(reduced) == 6 and all(r.shape == (5, 6) for r in reduced), "six 5×6 reduced matrices"
     for j in range(6):
-        np.testing.assert_array_equal(reduced[j], np.delete(PRINTED, j, 0), err_msg=f"Map'_{j + 1} = Map without row {j + 1}")
+        np.testing.assert_array_equal(
+            reduced[j], np.delete(PRINTED, j, 0), err_msg=f"Map'_{j + 1} = Map without row {j + 1}"
+        )
         assert np.linalg.matrix_rank(reduced[j]) == 5, f"Map'_{j + 1} has rank 5"
         xi = dc.null_vector(reduced[j])
         xh, ad = dc.normalise_channel(xi, PRINTED[j], j)
@@ -85,8 +87,12 @@ def test_printed_xi_is_an_erratum(j: int, printed_xi: list[float]) -> None:
 
 def test_printed_example_gains_decouple() -> None:
     # ΔU = e_1 · 3: K_1 = 3/√3, others 0; ΔΩ² = K_1 ξ̂_1 = (3/√3)(1,1,-2,1,1,-2)/√12 = (1,1,-2,1,1,-2)/2
-    a = np.array([dc.normalise_channel(dc.null_vector(r), PRINTED[j], j)[1] for j, r in enumerate(dc.reduce_map(PRINTED))])
-    xh = np.array([dc.normalise_channel(dc.null_vector(r), PRINTED[j], j)[0] for j, r in enumerate(dc.reduce_map(PRINTED))])
+    a = np.array(
+        [dc.normalise_channel(dc.null_vector(r), PRINTED[j], j)[1] for j, r in enumerate(dc.reduce_map(PRINTED))]
+    )
+    xh = np.array(
+        [dc.normalise_channel(dc.null_vector(r), PRINTED[j], j)[0] for j, r in enumerate(dc.reduce_map(PRINTED))]
+    )
     k = dc.channel_gains(np.array([3.0, 0, 0, 0, 0, 0]), a)
     dw2 = dc.superpose(k, xh)
     assert _same_up_to_sign(dw2, np.array([1, 1, -2, 1, 1, -2]) / 2), f"hand ΔΩ² for ΔU_x = 3: {dw2}"
@@ -133,10 +139,14 @@ def test_given_source_uses_given_matrices_and_warns() -> None:
     frd[1:3] *= -1
     dec = DecouplerConfig(source="given", m_rel=tuple(map(tuple, frd)), m_co=(1e-5, 1e-5, 1e-5, 1e-5, 0.5, 1e-5))
     m = dc.build_decoupler(VehicleConfig(preset=PresetConfig()), dec)
-    np.testing.assert_allclose(m.Map, np.diag([1e-5, 1e-5, 1e-5, 1e-5, 0.5, 1e-5]) @ frd, rtol=1e-15, err_msg="Map = M_co·M_rel")
+    np.testing.assert_allclose(
+        m.Map, np.diag([1e-5, 1e-5, 1e-5, 1e-5, 0.5, 1e-5]) @ frd, rtol=1e-15, err_msg="Map = M_co·M_rel"
+    )
     assert len(m.warnings) == 1 and "m_co[4]" in m.warnings[0], f"one warning for k_55 = 0.5: {m.warnings}"
     # hover: z row all -1e-5, so each rotor carries m g / 6: Ω² = m g / (6e-5)
-    np.testing.assert_allclose(m.omega2_hover, 2.0 * GRAVITY_M_S2 / 6e-5, rtol=1e-12, err_msg="hover with the given Map")
+    np.testing.assert_allclose(
+        m.omega2_hover, 2.0 * GRAVITY_M_S2 / 6e-5, rtol=1e-12, err_msg="hover with the given Map"
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -210,15 +220,15 @@ def test_superposition_equals_inverse_and_channels_decouple(geo, du) -> None:
         # relative to this channel's demand (ξ̂_j itself carries the eps·cond(B) round-off), plus
         # the round-off of the product B·(K_j ξ̂_j) (a tiny ΔU_j has a tiny relative bound but
         # the same absolute round-off)
-        tol = (max(1e-10, roundoff) * abs(du[j]) * scale / abs(ad[j]) + 16.0 * eps * (np.abs(B) @ np.abs(step))
-               + 1e-300)
+        tol = max(1e-10, roundoff) * abs(du[j]) * scale / abs(ad[j]) + 16.0 * eps * (np.abs(B) @ np.abs(step)) + 1e-300
         assert np.all(np.abs(inc - want) <= tol), f"channel {j + 1} increment leaks into other DOFs: {inc - want}"
 
 
 def _model_for(pos, axes, spins, policy: str) -> dc.DecouplerModel | None:
     """A model for a random geometry with the mass chosen so hover sits at 40 % of Ω²_max."""
     rotors = tuple(
-        RotorConfig(position_m=tuple(p), thrust_axis=tuple(a), spin="ccw" if s > 0 else "cw") for p, a, s in zip(pos, axes, spins)
+        RotorConfig(position_m=tuple(p), thrust_axis=tuple(a), spin="ccw" if s > 0 else "cw")
+        for p, a, s in zip(pos, axes, spins)
     )
     v = VehicleConfig(rotors=rotors)
     B = geometry.effectiveness_matrix(v)
@@ -291,7 +301,10 @@ def test_reanchors_exactly_after_saturated_excursion(policy: str) -> None:
     s, out = dc.decoupler_step(m, s, back)
     assert not out.saturated, "the return demand is attainable"
     np.testing.assert_allclose(
-        out.omega2, _absolute(m, back), rtol=1e-12, err_msg="first tick back inside must equal Ω²_hover + Map⁻¹(U − U_hover)"
+        out.omega2,
+        _absolute(m, back),
+        rtol=1e-12,
+        err_msg="first tick back inside must equal Ω²_hover + Map⁻¹(U − U_hover)",
     )
     np.testing.assert_allclose(s.u_prev, back, atol=1e-9, err_msg="anchor U(t1) is the wrench commanded")
 
@@ -301,7 +314,9 @@ def test_measured_speed_source() -> None:
     s = dc.initial_state(m)
     s1, o1 = dc.decoupler_step(m, s, m.u_hover + 0.1, omega2_now=np.array(s.omega2))
     _, o2 = dc.decoupler_step(m, s, m.u_hover + 0.1)
-    np.testing.assert_allclose(o1.omega2, o2.omega2, rtol=1e-14, err_msg="measured = last command gives the same result")
+    np.testing.assert_allclose(
+        o1.omega2, o2.omega2, rtol=1e-14, err_msg="measured = last command gives the same result"
+    )
     meas = np.array(s.omega2) * np.array([1.02, 0.98, 1.0, 1.01, 0.99, 1.0])
     du = np.array([0.2, -0.1, 0.3, 0.01, 0.02, 0.001])
     _, o3 = dc.decoupler_step(m, s, s.u_prev + du, omega2_now=meas)
@@ -344,7 +359,9 @@ def _check_tick(m: dc.DecouplerModel, u: np.ndarray, out: dc.DecouplerOutput, wh
     for name in ("omega_rad_s", "omega2", "du", "k", "channel_scale", "u_achieved"):
         assert np.all(np.isfinite(getattr(out, name))), f"{where}: NaN/inf in output.{name}"
     assert np.all(w >= m.omega_min_rad_s) and np.all(w <= m.omega_max_rad_s), f"{where}: Ω outside the box: {w}"
-    np.testing.assert_allclose(out.u_achieved, m.Map @ out.omega2, rtol=1e-12, atol=1e-15, err_msg=f"{where}: u_achieved")
+    np.testing.assert_allclose(
+        out.u_achieved, m.Map @ out.omega2, rtol=1e-12, atol=1e-15, err_msg=f"{where}: u_achieved"
+    )
     lo, hi = m.omega2_min, m.omega2_max
     rng_j = np.diag(m.M_co) * hi
     if m.policy == "clip":
@@ -364,7 +381,11 @@ def _check_tick(m: dc.DecouplerModel, u: np.ndarray, out: dc.DecouplerOutput, wh
     assert np.all((scale >= 0) & (scale <= 1)), f"{where}: scale outside [0, 1]: {scale}"
     # one common factor per group: channel j delivers U_hover + α_g (U − U_hover)
     np.testing.assert_allclose(
-        out.u_achieved - m.u_hover, scale * dev, rtol=0, atol=1e-9 * rng_j.max(), err_msg=f"{where}: channels not scaled"
+        out.u_achieved - m.u_hover,
+        scale * dev,
+        rtol=0,
+        atol=1e-9 * rng_j.max(),
+        err_msg=f"{where}: channels not scaled",
     )
     # higher groups exact whenever they fit (lower groups held at hover); greedy maximality
     target = np.array(m.u_hover)
@@ -459,13 +480,18 @@ def test_measured_base_differences_successive_demands() -> None:
     np.testing.assert_allclose(s.u_prev, m.Map @ idle2, rtol=1e-12, err_msg="anchored to Map·Ω²_measured")
     u1 = np.array(m.u_hover)
     s1, o1 = dc.decoupler_step(m, s, u1, omega2_now=idle2)
-    np.testing.assert_allclose(o1.omega2, np.linalg.solve(m.Map, u1), rtol=1e-9,
-                               err_msg="first increment from the anchored idle reaches Map⁻¹U")
+    np.testing.assert_allclose(
+        o1.omega2,
+        np.linalg.solve(m.Map, u1),
+        rtol=1e-9,
+        err_msg="first increment from the anchored idle reaches Map⁻¹U",
+    )
     np.testing.assert_array_equal(s1.u_prev, u1, err_msg="next U(t1) is the demand, not Map·Ω²_cmd")
     lagging = idle2 + 0.5 * (o1.omega2 - idle2)  # the rotors got half way
     _, o2 = dc.decoupler_step(m, s1, u1, omega2_now=lagging)
-    np.testing.assert_allclose(o2.omega2, lagging, rtol=1e-12,
-                               err_msg="a steady demand commands the measured speed (velocity form)")
+    np.testing.assert_allclose(
+        o2.omega2, lagging, rtol=1e-12, err_msg="a steady demand commands the measured speed (velocity form)"
+    )
 
 
 def _z_free_interval(m: dc.DecouplerModel, target: np.ndarray) -> tuple[float, float]:
@@ -519,8 +545,10 @@ def test_airmode_trades_altitude_for_attitude(path: Path) -> None:
 # saturation policies: chosen once at build, one signature
 
 
-@pytest.mark.parametrize(("name", "cls"), [("clip", sat.ClipSaturation), ("prioritized", sat.PrioritizedSaturation),
-                                           ("airmode", sat.AirmodeSaturation)])
+@pytest.mark.parametrize(
+    ("name", "cls"),
+    [("clip", sat.ClipSaturation), ("prioritized", sat.PrioritizedSaturation), ("airmode", sat.AirmodeSaturation)],
+)
 def test_policy_is_chosen_once_at_build(name: str, cls: type) -> None:
     m = _model(PATENT_HEX, name)
     assert isinstance(m.saturation, cls), f"{name}: built {type(m.saturation).__name__}"
@@ -530,9 +558,18 @@ def test_policy_is_chosen_once_at_build(name: str, cls: type) -> None:
 def test_unknown_policy_is_a_clear_error() -> None:
     m = _model(PATENT_HEX)
     with pytest.raises(ValueError, match="unknown saturation policy 'nope'"):
-        sat.build_policy("nope", Map=m.Map, xi_hat=m.xi_hat, a_dot_xi=m.a_dot_xi, M_co=m.M_co,
-                         omega2_min=m.omega2_min, omega2_max=m.omega2_max, omega2_hover=m.omega2_hover,
-                         u_hover=m.u_hover, priority=m.priority)
+        sat.build_policy(
+            "nope",
+            Map=m.Map,
+            xi_hat=m.xi_hat,
+            a_dot_xi=m.a_dot_xi,
+            M_co=m.M_co,
+            omega2_min=m.omega2_min,
+            omega2_max=m.omega2_max,
+            omega2_hover=m.omega2_hover,
+            u_hover=m.u_hover,
+            priority=m.priority,
+        )
 
 
 def test_tick_uses_the_policy_object_not_the_name() -> None:
@@ -549,8 +586,12 @@ def test_tick_uses_the_policy_object_not_the_name() -> None:
     assert not np.allclose(o_pri.omega2, o_clip.omega2), "clip and prioritized must differ on this demand"
     np.testing.assert_array_equal(o_sw.omega2, o_clip.omega2, err_msg="swapped policy object not used")
     # clip by hand: clamp Map⁻¹U into the box
-    np.testing.assert_allclose(o_clip.omega2, np.clip(np.linalg.solve(pri.Map, u), pri.omega2_min, pri.omega2_max),
-                               rtol=1e-9, err_msg="clip = clamp(Map⁻¹U)")
+    np.testing.assert_allclose(
+        o_clip.omega2,
+        np.clip(np.linalg.solve(pri.Map, u), pri.omega2_min, pri.omega2_max),
+        rtol=1e-9,
+        err_msg="clip = clamp(Map⁻¹U)",
+    )
 
 
 @pytest.mark.parametrize("name", ["clip", "prioritized", "airmode"])

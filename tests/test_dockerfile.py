@@ -68,9 +68,11 @@ def test_install_step_matches_readme():
 
 
 def test_dockerignore_keeps_what_pip_install_needs():
-    ignored = [ln.strip() for ln in (ROOT / ".dockerignore").read_text().splitlines() if ln.strip() and not ln.startswith("#")]
+    ignored = [
+        ln.strip() for ln in (ROOT / ".dockerignore").read_text().splitlines() if ln.strip() and not ln.startswith("#")
+    ]
     assert ".git" in ignored, "the git history stays out of the build context"
     for needed in ("pyproject.toml", "README.md", "hexlink", "sitl"):
-        assert needed not in ignored and not any(needed.startswith(p.rstrip("/*")) and p.rstrip("/*") for p in ignored if not p.startswith("*")), (
-            f"{needed} is needed by `pip install .` and must not be ignored"
-        )
+        assert needed not in ignored and not any(
+            needed.startswith(p.rstrip("/*")) and p.rstrip("/*") for p in ignored if not p.startswith("*")
+        ), f"{needed} is needed by `pip install .` and must not be ignored"

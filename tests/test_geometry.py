@@ -56,7 +56,10 @@ def test_effectiveness_matrix_reads_vehicle_columns_in_rotor_order() -> None:
     B = geometry.effectiveness_matrix(v)
     # rotor 4: force (0,0,-1e-5); p×n = (0.4·-1, 0, 0) = (-0.4, 0, 0) -> Mx = -4e-6; yaw -s k2 n = +1·2e-7·(-1) = -2e-7
     np.testing.assert_allclose(
-        B[:, 3], [0, 0, -1e-5, 0, -4e-6, -2e-7], atol=1e-20, err_msg="column 4 must be rotor 4 (axis normalised on load)"
+        B[:, 3],
+        [0, 0, -1e-5, 0, -4e-6, -2e-7],
+        atol=1e-20,
+        err_msg="column 4 must be rotor 4 (axis normalised on load)",
     )
 
 
@@ -74,8 +77,12 @@ def test_structure_rows_scaled_by_largest_entry_and_map_is_B() -> None:
     B = geometry.effectiveness_matrix(load_config(TILTED_HEX).vehicle)
     M_rel, M_co = geometry.structure_from_effectiveness(B)
     np.testing.assert_allclose(np.max(np.abs(M_rel), axis=1), 1.0, err_msg="each AIV row has a largest |entry| of 1")
-    assert np.all(np.diag(M_co) > 0) and np.count_nonzero(M_co - np.diag(np.diag(M_co))) == 0, "M_co is a positive diagonal"
-    np.testing.assert_allclose(geometry.mapping_matrix(M_co, M_rel), B, rtol=1e-14, atol=0, err_msg="Map = M_co·M_rel = B")
+    assert np.all(np.diag(M_co) > 0) and np.count_nonzero(M_co - np.diag(np.diag(M_co))) == 0, (
+        "M_co is a positive diagonal"
+    )
+    np.testing.assert_allclose(
+        geometry.mapping_matrix(M_co, M_rel), B, rtol=1e-14, atol=0, err_msg="Map = M_co·M_rel = B"
+    )
     assert np.all(np.sign(M_rel) == np.sign(B)), "the AIV sign is the direction in which the rotor moves the DOF"
 
 
@@ -110,9 +117,13 @@ def test_hover_wrench_tilted() -> None:
     m, g = 2.0, GRAVITY_M_S2
     u = geometry.hover_wrench_at_tilt(m, pitch_rad=math.radians(30.0))
     # nose up 30°: gravity in body = (-sin30, 0, cos30) g, thrust = -m × that
-    np.testing.assert_allclose(u, [m * g * 0.5, 0, -m * g * math.sqrt(3) / 2, 0, 0, 0], atol=1e-12, err_msg="pitched hover wrench")
+    np.testing.assert_allclose(
+        u, [m * g * 0.5, 0, -m * g * math.sqrt(3) / 2, 0, 0, 0], atol=1e-12, err_msg="pitched hover wrench"
+    )
     u = geometry.hover_wrench_at_tilt(m, roll_rad=math.radians(30.0))
-    np.testing.assert_allclose(u, [0, -m * g * 0.5, -m * g * math.sqrt(3) / 2, 0, 0, 0], atol=1e-12, err_msg="rolled hover wrench")
+    np.testing.assert_allclose(
+        u, [0, -m * g * 0.5, -m * g * math.sqrt(3) / 2, 0, 0, 0], atol=1e-12, err_msg="rolled hover wrench"
+    )
 
 
 @pytest.mark.parametrize(("roll_deg", "pitch_deg", "yaw_deg"), [(0, 0, 0), (12, -7, 0), (-25, 18, 140), (5, 40, -90)])
@@ -123,9 +134,12 @@ def test_hover_wrench_at_tilt_matches_controls_at_attitude(roll_deg: float, pitc
     from hexlink.core.frames import euler_to_quat
 
     r, p, y = (math.radians(a) for a in (roll_deg, pitch_deg, yaw_deg))
-    np.testing.assert_allclose(geometry.hover_wrench_at_tilt(1.7, roll_rad=r, pitch_rad=p),
-                               hover_controls_at_attitude(1.7, euler_to_quat(r, p, y)), atol=1e-12,
-                               err_msg=f"roll {roll_deg}°, pitch {pitch_deg}°, yaw {yaw_deg}°")
+    np.testing.assert_allclose(
+        geometry.hover_wrench_at_tilt(1.7, roll_rad=r, pitch_rad=p),
+        hover_controls_at_attitude(1.7, euler_to_quat(r, p, y)),
+        atol=1e-12,
+        err_msg=f"roll {roll_deg}°, pitch {pitch_deg}°, yaw {yaw_deg}°",
+    )
 
 
 def _fits(B: np.ndarray, u: np.ndarray, lo: float, hi: float) -> bool:

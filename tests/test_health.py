@@ -49,7 +49,9 @@ def test_run_health_cli_entry(tmp_path, capsys):
     p = tmp_path / "hb"
     health.touch(p)
     assert health.run_health(SimpleNamespace(file=str(p), max_age=2.0)) == 0, "fresh file via the CLI entry"
-    assert health.run_health(SimpleNamespace(file=str(tmp_path / "none"), max_age=None)) == 1, "missing via the CLI entry"
+    assert health.run_health(SimpleNamespace(file=str(tmp_path / "none"), max_age=None)) == 1, (
+        "missing via the CLI entry"
+    )
     assert "healthy" in capsys.readouterr().out, "prints its verdict"
 
 

@@ -25,8 +25,14 @@ def test_derived_limits_are_inspects_numbers_times_the_margins(name) -> None:
     lim = control_limits(cfg)
     c, v = cfg.control, cfg.vehicle
     auth = r["authority_at_hover"]
-    per_dof = {"x": v.mass_kg, "y": v.mass_kg, "z": v.mass_kg, "pitch": v.inertia_kg_m2[1],
-               "roll": v.inertia_kg_m2[0], "yaw": v.inertia_kg_m2[2]}
+    per_dof = {
+        "x": v.mass_kg,
+        "y": v.mass_kg,
+        "z": v.mass_kg,
+        "pitch": v.inertia_kg_m2[1],
+        "roll": v.inertia_kg_m2[0],
+        "yaw": v.inertia_kg_m2[2],
+    }
     for j, dof in enumerate(("x", "y", "z", "pitch", "roll", "yaw")):
         assert lim.accel_pos[j] == pytest.approx(auth[dof]["plus"] / per_dof[dof] * c.accel_margin, rel=1e-12), dof
         assert lim.accel_neg[j] == pytest.approx(auth[dof]["minus"] / per_dof[dof] * c.accel_margin, rel=1e-12), dof
@@ -54,8 +60,13 @@ def _cfg(control: dict):
 
 
 def test_given_values_win_and_are_marked() -> None:
-    cfg = _cfg({"x": {"ref_accel_limit": [1.0, 0.5], "ref_jerk_limit": 7.0}, "yaw": {"ref_accel_limit": 2.0},
-                "tilt_nose_up_deg": 5.0})
+    cfg = _cfg(
+        {
+            "x": {"ref_accel_limit": [1.0, 0.5], "ref_jerk_limit": 7.0},
+            "yaw": {"ref_accel_limit": 2.0},
+            "tilt_nose_up_deg": 5.0,
+        }
+    )
     lim = control_limits(cfg)
     assert (lim.accel_pos[0], lim.accel_neg[0], lim.jerk[0]) == (1.0, 0.5, 7.0)
     assert lim.source["x.accel_pos"] == lim.source["x.jerk"] == "given"
@@ -77,8 +88,16 @@ def test_margin_scales_every_derived_acceleration() -> None:
         assert y == pytest.approx(x / 2.0, rel=1e-12)
 
 
-@pytest.mark.parametrize("bad", [{"x": {"ref_accel_limit": 0.0}}, {"x": {"ref_accel_limit": [1.0, -1.0]}},
-                                 {"accel_margin": 1.5}, {"tilt_nose_up_deg": 0.0}, {"z": {"ref_velocity_limit": -1.0}}])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"x": {"ref_accel_limit": 0.0}},
+        {"x": {"ref_accel_limit": [1.0, -1.0]}},
+        {"accel_margin": 1.5},
+        {"tilt_nose_up_deg": 0.0},
+        {"z": {"ref_velocity_limit": -1.0}},
+    ],
+)
 def test_bad_limits_are_config_errors(bad) -> None:
     from hexlink.errors import ConfigError
 

@@ -34,8 +34,12 @@ GOOD = [
     ("tcp:[::1]:5760", TcpSpec("tcp:[::1]:5760", "tcp", "::1", 5760)),
     ("tcpin:0.0.0.0:5761", TcpSpec("tcpin:0.0.0.0:5761", "tcpin", "0.0.0.0", 5761)),
     ("/dev/ttyAMA0,921600", SerialSpec("/dev/ttyAMA0,921600", "/dev/ttyAMA0", 921600)),
-    ("/dev/serial/by-id/usb-ArduPilot_fmuv3-if00,115200",
-     SerialSpec("/dev/serial/by-id/usb-ArduPilot_fmuv3-if00,115200", "/dev/serial/by-id/usb-ArduPilot_fmuv3-if00", 115200)),
+    (
+        "/dev/serial/by-id/usb-ArduPilot_fmuv3-if00,115200",
+        SerialSpec(
+            "/dev/serial/by-id/usb-ArduPilot_fmuv3-if00,115200", "/dev/serial/by-id/usb-ArduPilot_fmuv3-if00", 115200
+        ),
+    ),
     ("serial:/dev/ttyAMA0:921600", SerialSpec("serial:/dev/ttyAMA0:921600", "/dev/ttyAMA0", 921600)),
     ("serial:/dev/ttyUSB0:57600", SerialSpec("serial:/dev/ttyUSB0:57600", "/dev/ttyUSB0", 57600)),
     ("COM3,57600", SerialSpec("COM3,57600", "COM3", 57600)),
@@ -81,7 +85,14 @@ def test_bad_urls_are_one_line_naming_the_forms(url, problem):
     assert problem in msg, msg
     assert msg.startswith(repr(url)), msg
     assert msg.endswith("accepted: " + ACCEPTED_FORMS)
-    for form in ("udpin:HOST:PORT", "udpout:HOST:PORT", "tcp:HOST:PORT", "tcpin:HOST:PORT", "DEVICE,BAUD", "serial:DEVICE:BAUD"):
+    for form in (
+        "udpin:HOST:PORT",
+        "udpout:HOST:PORT",
+        "tcp:HOST:PORT",
+        "tcpin:HOST:PORT",
+        "DEVICE,BAUD",
+        "serial:DEVICE:BAUD",
+    ):
         assert form in msg
 
 
@@ -145,7 +156,9 @@ def test_udp_open_errors_are_one_line():
             with UdpLink(f"udpin:127.0.0.1:{port}", name="vehicle"):
                 pass
     msg = str(ei.value)
-    assert msg == f"vehicle link udpin:127.0.0.1:{port}: cannot bind 127.0.0.1:{port}: Address already in use (errno 98)"
+    assert (
+        msg == f"vehicle link udpin:127.0.0.1:{port}: cannot bind 127.0.0.1:{port}: Address already in use (errno 98)"
+    )
 
     with pytest.raises(LinkOpenError) as ei:
         UdpLink("udpin:192.0.2.1:14550", name="vehicle").__enter__()  # TEST-NET: not an address of this machine
@@ -153,8 +166,10 @@ def test_udp_open_errors_are_one_line():
 
 
 def test_udp_link_interface_and_peer_filter():
-    with UdpLink(f"udpin:127.0.0.1:{_free_port()}", name="sim") as far, \
-         socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stranger:
+    with (
+        UdpLink(f"udpin:127.0.0.1:{_free_port()}", name="sim") as far,
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stranger,
+    ):
         port = far.local_address[1]
         with UdpLink(f"udpout:localhost:{port}", name="vehicle", peer_only=True) as near:
             assert near.peer == ("127.0.0.1", port), "udpout resolves its peer once, at open"
@@ -226,5 +241,8 @@ def test_errors_carry_the_flag_for_the_cli():
     with pytest.raises(LinkOpenError) as ei:
         open_link("/dev/ttyNOPE-hexlink,57600", name="vehicle").__enter__()
     err = ei.value.with_flag("--vehicle")
-    assert str(err) == "--vehicle: vehicle link /dev/ttyNOPE-hexlink,57600: cannot open serial device /dev/ttyNOPE-hexlink: no such device"
+    assert (
+        str(err)
+        == "--vehicle: vehicle link /dev/ttyNOPE-hexlink,57600: cannot open serial device /dev/ttyNOPE-hexlink: no such device"
+    )
     assert isinstance(err, HexlinkError) and err.name == "vehicle"

@@ -143,8 +143,9 @@ def test_setup_replaces_its_own_handler_and_rejects_bad_input(capture):
         logs.setup_logging("xml", "INFO", 1.0, stream=io.StringIO())
     with pytest.raises(ValueError, match="level"):
         logs.setup_logging("text", "LOUD", 1.0, stream=io.StringIO())
-    assert root.handlers.count(h2) == 1 and len([h for h in root.handlers if isinstance(h.formatter, (logs.TextFormatter, logs.JsonFormatter))]) == 1, (
-        "a rejected setup_logging leaves the installed handler alone"
-    )
+    assert (
+        root.handlers.count(h2) == 1
+        and len([h for h in root.handlers if isinstance(h.formatter, (logs.TextFormatter, logs.JsonFormatter))]) == 1
+    ), "a rejected setup_logging leaves the installed handler alone"
     with pytest.raises(ValueError, match="repeat_interval_s"):
         logs.RateLimitFilter(float("nan"))

@@ -37,22 +37,30 @@ lua54 = pytest.importorskip("lupa.lua54", reason="lupa (with its Lua 5.4 module)
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "fc" / "ardupilot" / "hexlink.lua"
 
-RUN_HZ = 210.0          # script runs per second measured on ArduCopter SITL with `return update, 1`
-QUEUE_MAX = 25          # mavlink:init clamps the queue to this
+RUN_HZ = 210.0  # script runs per second measured on ArduCopter SITL with `return update, 1`
+QUEUE_MAX = 25  # mavlink:init clamps the queue to this
 MSG_ID = 139
-PAYLOAD_LEN = 43        # the full SET_ACTUATOR_CONTROL_TARGET payload
-TIME_USEC = 1_734_000_000_000_000   # a Unix-epoch µs stamp: far outside a 32-bit Lua integer
+PAYLOAD_LEN = 43  # the full SET_ACTUATOR_CONTROL_TARGET payload
+TIME_USEC = 1_734_000_000_000_000  # a Unix-epoch µs stamp: far outside a 32-bit Lua integer
 
 #: The bindings the fake provides, with ArduPilot's parameter types (scripting-docs.lua).
 #: "name:method" is called with ':', a bare name is a global function.
 SIGNATURES: dict[str, list[tuple[str, str]]] = {
     "millis": [],
     "uint32_t_ud:toint": [],
-    "mavlink:init": [("msg_queue_length", "uint32_t_ud|integer|number"), ("num_rx_msgid", "uint32_t_ud|integer|number")],
+    "mavlink:init": [
+        ("msg_queue_length", "uint32_t_ud|integer|number"),
+        ("num_rx_msgid", "uint32_t_ud|integer|number"),
+    ],
     "mavlink:register_rx_msgid": [("msg_id", "number")],
     "mavlink:receive_chan": [],
     "param:add_table": [("table_key", "integer"), ("prefix", "string"), ("num_params", "integer")],
-    "param:add_param": [("table_key", "integer"), ("param_num", "integer"), ("name", "string"), ("default_value", "number")],
+    "param:add_param": [
+        ("table_key", "integer"),
+        ("param_num", "integer"),
+        ("name", "string"),
+        ("default_value", "number"),
+    ],
     "param:get": [("name", "string")],
     "arming:is_armed": [],
     "arming:disarm": [],
@@ -64,8 +72,22 @@ SIGNATURES: dict[str, list[tuple[str, str]]] = {
 }
 BINDING_TABLES = sorted({k.split(":")[0] for k in SIGNATURES if ":" in k} - {"uint32_t_ud"})
 #: Standard Lua that ArduPilot's interpreter provides and the script may use.
-LUA_STD = ["string", "math", "table", "tostring", "tonumber", "assert", "error", "type", "pairs", "ipairs",
-           "select", "setmetatable", "getmetatable", "pcall"]
+LUA_STD = [
+    "string",
+    "math",
+    "table",
+    "tostring",
+    "tonumber",
+    "assert",
+    "error",
+    "type",
+    "pairs",
+    "ipairs",
+    "select",
+    "setmetatable",
+    "getmetatable",
+    "pcall",
+]
 
 
 # --------------------------------------------------------------------------------------------
@@ -155,8 +177,8 @@ def as_struct(wire: bytes, junk_after: int = 0) -> bytes:
     after the payload play the rest of the struct, which the script must not read."""
     assert wire[0] == 0xFD, "MAVLink 2 frames only"
     n = wire[1]
-    payload = wire[10:10 + n]
-    (crc,) = struct.unpack("<H", wire[10 + n:12 + n])
+    payload = wire[10 : 10 + n]
+    (crc,) = struct.unpack("<H", wire[10 + n : 12 + n])
     head = struct.pack("<HBBBBBBB", crc, wire[0], n, wire[2], wire[3], wire[4], wire[5], wire[6]) + wire[7:10]
     return head + payload + b"\xa5" * junk_after
 
@@ -175,7 +197,7 @@ def test_struct_layout_round_trips_to_pymavlinks_fields():
     msgid = int.from_bytes(s[9:12], "little")
     assert (magic, sysid, compid, msgid) == (0xFD, 1, 191, MSG_ID)
     assert n == PAYLOAD_LEN - 1, f"target_component 0 is trimmed on the wire: len {n}"
-    fields = struct.unpack("<Q8fBBB", s[12:12 + n].ljust(PAYLOAD_LEN, b"\0"))
+    fields = struct.unpack("<Q8fBBB", s[12 : 12 + n].ljust(PAYLOAD_LEN, b"\0"))
     assert fields[0] == TIME_USEC and list(fields[1:9]) == controls and fields[9:] == (0, 1, 0)
 
 
@@ -248,7 +270,9 @@ class Call:
 class FakeArduPilot:
     """State and call log of the fake bindings; ``functions`` maps SERVOn_FUNCTION → channel (0-based)."""
 
-    params: dict[str, float] = field(default_factory=lambda: {"MAV_SYSID": 1.0, "MOT_PWM_MIN": 1000.0, "MOT_PWM_MAX": 2000.0})
+    params: dict[str, float] = field(
+        default_factory=lambda: {"MAV_SYSID": 1.0, "MOT_PWM_MIN": 1000.0, "MOT_PWM_MAX": 2000.0}
+    )
     functions: dict[int, int] = field(default_factory=lambda: {33 + i: i for i in range(6)})
     armed: bool = True
     set_mode_ok: bool = True
@@ -276,10 +300,12 @@ class FakeArduPilot:
             kinds = ptype.split("|")
             if value is None and pname.endswith("?"):
                 continue
-            ok = (("integer" in kinds and isinstance(value, int) and not isinstance(value, bool))
-                  or ("number" in kinds and isinstance(value, (int, float)) and not isinstance(value, bool))
-                  or ("string" in kinds and isinstance(value, str))
-                  or ("boolean" in kinds and isinstance(value, bool)))
+            ok = (
+                ("integer" in kinds and isinstance(value, int) and not isinstance(value, bool))
+                or ("number" in kinds and isinstance(value, (int, float)) and not isinstance(value, bool))
+                or ("string" in kinds and isinstance(value, str))
+                or ("boolean" in kinds and isinstance(value, bool))
+            )
             if not ok:
                 raise BindingViolation(f"{name}: {pname} must be {ptype}, got {value!r}")
         self.calls.append(Call(int(self.now_ms), name, args))
@@ -443,7 +469,12 @@ def test_loads_registers_and_reschedules_within_2_ms():
     assert f.queue_max == QUEUE_MAX and f.registered == {MSG_ID}
     assert f.param_tables == {87: ("HXL_", 5)}
     assert {k: v for k, v in f.params.items() if k.startswith("HXL_")} == {
-        "HXL_ENABLE": 1.0, "HXL_TIMEOUT_MS": 100.0, "HXL_SYSID": 1.0, "HXL_COMPID": 191.0, "HXL_ACTION": 1.0}
+        "HXL_ENABLE": 1.0,
+        "HXL_TIMEOUT_MS": 100.0,
+        "HXL_SYSID": 1.0,
+        "HXL_COMPID": 191.0,
+        "HXL_ACTION": 1.0,
+    }
     assert 0 < b.delay_ms <= 2
     b.run()
     assert 0 < b.delay_ms <= 2, f"update reschedules at {b.delay_ms} ms"
@@ -472,8 +503,10 @@ def test_rounding_to_the_nearest_microsecond():
     controls = [0.3, 0.0004, 0.0006, 0.9995, 0.33333334, 0.6666667, 0, 0]
     b.send(controls)
     b.run()
-    expected = {i: 1000 + math.floor(struct.unpack("<f", struct.pack("<f", u))[0] * 1000 + 0.5)
-                for i, u in enumerate(controls[:6])}
+    expected = {
+        i: 1000 + math.floor(struct.unpack("<f", struct.pack("<f", u))[0] * 1000 + 0.5)
+        for i, u in enumerate(controls[:6])
+    }
     assert pwm_of(f.outputs()) == expected == {0: 1300, 1: 1000, 2: 1001, 3: 1999, 4: 1333, 5: 1667}
 
 
@@ -505,25 +538,28 @@ def test_non_finite_frame_is_dropped_and_never_reaches_an_output(bad):
     assert f.of("arming:disarm"), "a NaN stream did not trip the timeout"
 
 
-@pytest.mark.parametrize("kw, text", [
-    ({"src": (2, 191)}, "hexlink: ignored 2/191: not HXL_SYSID/COMPID"),
-    ({"src": (1, 190)}, "hexlink: ignored 1/190: not HXL_SYSID/COMPID"),
-    ({"target": (2, 1)}, "hexlink: ignored 1/191: target 2/1"),
-    ({"target": (1, 191)}, "hexlink: ignored 1/191: target 1/191"),
-    ({"group": 1}, "hexlink: ignored 1/191: group 1"),
-])
+@pytest.mark.parametrize(
+    "kw, text",
+    [
+        ({"src": (2, 191)}, "hexlink: ignored 2/191: not HXL_SYSID/COMPID"),
+        ({"src": (1, 190)}, "hexlink: ignored 1/190: not HXL_SYSID/COMPID"),
+        ({"target": (2, 1)}, "hexlink: ignored 1/191: target 2/1"),
+        ({"target": (1, 191)}, "hexlink: ignored 1/191: target 1/191"),
+        ({"group": 1}, "hexlink: ignored 1/191: group 1"),
+    ],
+)
 def test_wrong_sender_target_or_group_is_ignored_with_a_rate_limited_text(kw, text):
     f = FakeArduPilot()
     b = Bridge(f)
     sent = 0
-    for _ in range(3000 // 4):       # 3 s at 250 Hz
+    for _ in range(3000 // 4):  # 3 s at 250 Hz
         sent += b.send(HOVER, **kw)
         b.advance(4)
     assert sent == 750 and f.delivered == 750
     assert f.outputs() == [], "a rejected frame reached an output"
     rejections = [t for t in f.texts() if "ignored" in t]
     assert rejections == [text], f"one text per 5 s: {rejections}"
-    for _ in range(2500 // 4):       # past the 5 s limit: the next text counts what was not said
+    for _ in range(2500 // 4):  # past the 5 s limit: the next text counts what was not said
         b.send(HOVER, **kw)
         b.advance(4)
     rejections = [t for t in f.texts() if "ignored" in t]
@@ -559,8 +595,10 @@ def test_zero_trimmed_payload_is_padded_and_bytes_past_len_are_not_read():
 
 def test_time_usec_is_never_unpacked_as_a_64_bit_integer():
     # a script that unpacks time_usec (as 'I8' or 'J') must fail under the 32-bit check
-    src = SCRIPT.read_text().replace('string.unpack("<ffffffffBBB", payload, CONTROLS_OFFSET)',
-                                     'select(2, string.unpack("<I8ffffffffBBB", payload, 1))')
+    src = SCRIPT.read_text().replace(
+        'string.unpack("<ffffffffBBB", payload, CONTROLS_OFFSET)',
+        'select(2, string.unpack("<I8ffffffffBBB", payload, 1))',
+    )
     assert src != SCRIPT.read_text(), "the mutation did not apply"
     b = Bridge(source=src)
     b.send(HOVER)
@@ -594,7 +632,7 @@ def test_disarmed_no_output_at_all_then_passing_once_armed():
 def stream_then_stop(b: Bridge, stop_after_ms: float = 500, then_ms: float = 1000):
     b.advance(stop_after_ms, frames=lambda k: HOVER, frame_hz=250)
     b.advance(then_ms)
-    return b.fake.outputs()[-1].t_ms     # the run that took the last frame
+    return b.fake.outputs()[-1].t_ms  # the run that took the last frame
 
 
 def test_timeout_disarms_once_and_says_so():
@@ -619,12 +657,12 @@ def test_timeout_land_once_latched_until_disarmed():
     assert [c.args for c in modes] == [(9,)] and f.mode == 9 and f.armed and not f.of("arming:disarm")
     assert next(t for t in f.texts() if "no frame" in t).endswith("ms: LAND")
     n = len(f.outputs())
-    b.advance(500, frames=lambda k: HOVER, frame_hz=250)   # frames return: LAND keeps control
+    b.advance(500, frames=lambda k: HOVER, frame_hz=250)  # frames return: LAND keeps control
     assert len(f.outputs()) == n and len(f.of("vehicle:set_mode")) == 1
     f.armed = False
     b.advance(50)
     f.armed = True
-    b.advance(100, frames=lambda k: HOVER, frame_hz=250)   # re-armed: passing again
+    b.advance(100, frames=lambda k: HOVER, frame_hz=250)  # re-armed: passing again
     assert len(f.outputs()) > n
 
 
@@ -668,8 +706,9 @@ def test_1000_frames_per_second_drained_none_lost():
         if newest >= 0:
             newest_before_run.append(newest)
             out = pwm_of(f.outputs()[-6:])
-            assert out == {i: 1000 + (newest % 995) + i for i in range(6)}, \
+            assert out == {i: 1000 + (newest % 995) + i for i in range(6)}, (
                 f"after the run the outputs are not the newest frame ({newest}): {out}"
+            )
 
     b.run = run_and_check
 
@@ -678,7 +717,7 @@ def test_1000_frames_per_second_drained_none_lost():
         return unique_controls(k)
 
     b.advance(5000, frames=frames, frame_hz=1000.0, run_hz=RUN_HZ)
-    b.run()                          # takes what arrived after the last scheduled run
+    b.run()  # takes what arrived after the last scheduled run
     assert len(sent_at) >= 5000 and f.dropped == 0, f"{f.dropped} of {len(sent_at)} frames lost"
     assert f.delivered == len(sent_at), f"{f.delivered} delivered of {len(sent_at)} queued"
     assert 5000 / 1000 * RUN_HZ - 2 <= b.runs <= 5000 / 1000 * RUN_HZ + 2
@@ -694,7 +733,7 @@ def test_a_20_ms_stall_at_1000_frames_per_second_overflows_the_queue():
     b = Bridge(f)
     b.advance(200, frames=unique_controls, frame_hz=1000.0)
     assert f.dropped == 0
-    b.advance(40, frames=unique_controls, frame_hz=1000.0, run_hz=1000.0 / 40)   # one run in 40 ms
+    b.advance(40, frames=unique_controls, frame_hz=1000.0, run_hz=1000.0 / 40)  # one run in 40 ms
     assert f.dropped > 0, "a 40 ms stall at 1 kHz should overflow 25 frames"
 
 
@@ -708,8 +747,18 @@ def test_disabled_does_nothing():
     assert f.outputs() == [] and not f.of("arming:disarm") and not f.of("vehicle:set_mode")
     assert not f.of("gcs:send_named_float")
     assert [t for t in f.texts() if t != "hexlink: bridge loaded"] == []
-    assert names <= {"millis", "uint32_t_ud:toint", "mavlink:init", "mavlink:register_rx_msgid", "mavlink:receive_chan",
-                     "param:add_table", "param:add_param", "param:get", "SRV_Channels:find_channel", "gcs:send_text"}, names
+    assert names <= {
+        "millis",
+        "uint32_t_ud:toint",
+        "mavlink:init",
+        "mavlink:register_rx_msgid",
+        "mavlink:receive_chan",
+        "param:add_table",
+        "param:add_param",
+        "param:get",
+        "SRV_Channels:find_channel",
+        "gcs:send_text",
+    }, names
     assert b.delay_ms >= 50, "disabled, it need not run every millisecond"
     # enabled again (parameters re-read within a second): passes, nothing stale first
     f.params["HXL_ENABLE"] = 1.0
@@ -717,10 +766,16 @@ def test_disabled_does_nothing():
     assert pwm_of(f.outputs()) == {i: 1500 for i in range(6)}
 
 
-@pytest.mark.parametrize("change, problem", [
-    ({"functions": {33: 0, 34: 1, 35: 2, 36: 3, 37: 4}}, "hexlink: not passing: no output is Motor6 (38)"),
-    ({"params": {"MAV_SYSID": 1.0, "MOT_PWM_MIN": 0.0, "MOT_PWM_MAX": 0.0}}, "hexlink: not passing: MOT_PWM_MIN/MAX 0/0 bad"),
-])
+@pytest.mark.parametrize(
+    "change, problem",
+    [
+        ({"functions": {33: 0, 34: 1, 35: 2, 36: 3, 37: 4}}, "hexlink: not passing: no output is Motor6 (38)"),
+        (
+            {"params": {"MAV_SYSID": 1.0, "MOT_PWM_MIN": 0.0, "MOT_PWM_MAX": 0.0}},
+            "hexlink: not passing: MOT_PWM_MIN/MAX 0/0 bad",
+        ),
+    ],
+)
 def test_unusable_outputs_refuse_to_pass_and_say_why(change, problem):
     f = FakeArduPilot(**change)
     b = Bridge(f)
@@ -752,7 +807,7 @@ def test_sitl_parameter_file_sets_what_the_chain_needs_and_says_why():
         values[name] = float(value)
         j = i - 1
         while j >= 0 and lines[j].strip() and not lines[j].startswith("#"):
-            j -= 1          # a group of related lines shares one comment
+            j -= 1  # a group of related lines shares one comment
         assert j >= 0 and lines[j].startswith("#"), f"{name}: no comment says why"
     assert {f"SERVO{i}_FUNCTION": 32.0 + i for i in range(1, 7)}.items() <= values.items()
     assert values["SCR_ENABLE"] == 1 and values["FRAME_CLASS"] == 2 and values["DISARM_DELAY"] == 0

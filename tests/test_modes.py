@@ -82,8 +82,9 @@ def test_feedback_timeout_fails_safe_and_descends():
     assert out.mode is FS and out.severity is Severity.CRITICAL and out.text == "feedback lost"
     assert out.actions == (Do.START_DESCENT,)
     on_ground = transition(I, FeedbackTimeout())
-    assert on_ground.mode is FS and Do.FORWARD_DISARM in on_ground.actions, \
+    assert on_ground.mode is FS and Do.FORWARD_DISARM in on_ground.actions, (
         "a failsafe on the ground asks the autopilot to disarm too"
+    )
     assert transition(D, FeedbackTimeout()).mode is D, "disarmed: nothing to fail"
 
 
@@ -117,16 +118,22 @@ def test_autopilot_disarming_stops_the_daemon():
     assert transition(F, AutopilotDisarmed("x")).severity is Severity.CRITICAL
 
 
-@pytest.mark.parametrize("key", sorted(TABLE, key=lambda k: (k[0].value, k[1].__name__)),
-                         ids=lambda k: f"{k[0].value}-{k[1].__name__}")
+@pytest.mark.parametrize(
+    "key", sorted(TABLE, key=lambda k: (k[0].value, k[1].__name__)), ids=lambda k: f"{k[0].value}-{k[1].__name__}"
+)
 def test_every_transition_says_why(key):
     """Every row that changes the mode carries the text its STATUSTEXT reports."""
     mode, event_type = key
     samples = {
-        ArmRequest: ArmRequest(feedback_fresh=True), DisarmRequest: DisarmRequest(forced=True),
-        AutopilotArmed: AutopilotArmed(), AutopilotArmRefused: AutopilotArmRefused("no"),
-        AutopilotDisarmed: AutopilotDisarmed("gone"), TakeoffSetpoint: TakeoffSetpoint(),
-        Landed: Landed(), FeedbackTimeout: FeedbackTimeout(), GcsLost: GcsLost("hold"),
+        ArmRequest: ArmRequest(feedback_fresh=True),
+        DisarmRequest: DisarmRequest(forced=True),
+        AutopilotArmed: AutopilotArmed(),
+        AutopilotArmRefused: AutopilotArmRefused("no"),
+        AutopilotDisarmed: AutopilotDisarmed("gone"),
+        TakeoffSetpoint: TakeoffSetpoint(),
+        Landed: Landed(),
+        FeedbackTimeout: FeedbackTimeout(),
+        GcsLost: GcsLost("hold"),
     }
     out = transition(mode, samples[event_type])
     if out.mode is not mode:

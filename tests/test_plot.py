@@ -48,20 +48,56 @@ def tlog(tmp_path_factory):
     path = tmp_path_factory.mktemp("tlog") / "flight.tlog"
     fc, dmn, gcs = Codec(1, 1), Codec(1, 191), Codec(255, 190)
     with TlogWriter(path, append=False) as w:
-        w.write(gcs.encode(dialect.MAVLink_set_position_target_local_ned_message(0, 1, 191, 1, 2552, 0.0, 0.0, -1.0, 0, 0, 0, 0, 0, 0, 0.2, 0)), T0_US)
+        w.write(
+            gcs.encode(
+                dialect.MAVLink_set_position_target_local_ned_message(
+                    0, 1, 191, 1, 2552, 0.0, 0.0, -1.0, 0, 0, 0, 0, 0, 0, 0.2, 0
+                )
+            ),
+            T0_US,
+        )
         q_sp = euler_to_quat(0.05, 0.1, 0.2)
-        w.write(gcs.encode(dialect.MAVLink_set_attitude_target_message(0, 1, 191, 71, list(q_sp), 0, 0, 0, 0)), T0_US + 500_000)
+        w.write(
+            gcs.encode(dialect.MAVLink_set_attitude_target_message(0, 1, 191, 71, list(q_sp), 0, 0, 0, 0)),
+            T0_US + 500_000,
+        )
         for k in range(100):
             t_us = T0_US + 10_000 * k
             tb = 10 * k
-            w.write(fc.encode(dialect.MAVLink_local_position_ned_message(tb, 0.0, 0.0, -k / 100, 0, 0, -0.01, )), t_us)
+            w.write(
+                fc.encode(
+                    dialect.MAVLink_local_position_ned_message(
+                        tb,
+                        0.0,
+                        0.0,
+                        -k / 100,
+                        0,
+                        0,
+                        -0.01,
+                    )
+                ),
+                t_us,
+            )
             q = euler_to_quat(0.0, 0.001 * k, 0.002 * k)
             w.write(fc.encode(dialect.MAVLink_attitude_quaternion_message(tb, *q, 0, 0, 0, [0, 0, 0, 0])), t_us + 1)
-            w.write(dmn.encode(dialect.MAVLink_set_actuator_control_target_message(tb * 1000, 0, 1, 1, [0.5] * 6 + [0, 0])), t_us + 2)
+            w.write(
+                dmn.encode(dialect.MAVLink_set_actuator_control_target_message(tb * 1000, 0, 1, 1, [0.5] * 6 + [0, 0])),
+                t_us + 2,
+            )
             if k % 5 == 0:
-                w.write(dmn.encode(dialect.MAVLink_actuator_output_status_message(tb * 1000, 0b111111, [550.0] * 6 + [0.0] * 26)), t_us + 3)
+                w.write(
+                    dmn.encode(
+                        dialect.MAVLink_actuator_output_status_message(tb * 1000, 0b111111, [550.0] * 6 + [0.0] * 26)
+                    ),
+                    t_us + 3,
+                )
                 rpm = [int(550 / (2 * math.pi / 60))] * 4
-                w.write(fc.encode(dialect.MAVLink_esc_telemetry_1_to_4_message([0] * 4, [0] * 4, [0] * 4, [0] * 4, rpm, [0] * 4)), t_us + 4)
+                w.write(
+                    fc.encode(
+                        dialect.MAVLink_esc_telemetry_1_to_4_message([0] * 4, [0] * 4, [0] * 4, [0] * 4, rpm, [0] * 4)
+                    ),
+                    t_us + 4,
+                )
     return path
 
 

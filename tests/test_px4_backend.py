@@ -55,10 +55,15 @@ class Rig:
             cfg = cfg.model_copy(update=overrides)
         self.cfg = cfg
         self.bus = FakeBus()
-        self.backend = bk.Px4Backend(self.bus, offboard_rate_hz=10.0, source_system_id=cfg.link.system_id,
-                                     source_component_id=cfg.link.component_id)
-        self.session = DaemonSession(settings_from_config(cfg), decoupler(cfg), control_params(cfg),
-                                     vehicle_backend=self.backend)
+        self.backend = bk.Px4Backend(
+            self.bus,
+            offboard_rate_hz=10.0,
+            source_system_id=cfg.link.system_id,
+            source_component_id=cfg.link.component_id,
+        )
+        self.session = DaemonSession(
+            settings_from_config(cfg), decoupler(cfg), control_params(cfg), vehicle_backend=self.backend
+        )
         self.backend.attach(self.session)
         self.gcs = Codec(255, 190)
         self.now_s = 0.0
@@ -67,25 +72,48 @@ class Rig:
         self.armed = False
         self.gcs_in: list = []
 
-    def odometry(self, *, pos=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0), q=(1.0, 0.0, 0.0, 0.0), rates=(0.0, 0.0, 0.0),
-                 pose_frame=VO.POSE_FRAME_NED, velocity_frame=VO.VELOCITY_FRAME_NED, sample_us=None, age_us=2000):
+    def odometry(
+        self,
+        *,
+        pos=(0.0, 0.0, 0.0),
+        vel=(0.0, 0.0, 0.0),
+        q=(1.0, 0.0, 0.0, 0.0),
+        rates=(0.0, 0.0, 0.0),
+        pose_frame=VO.POSE_FRAME_NED,
+        velocity_frame=VO.VELOCITY_FRAME_NED,
+        sample_us=None,
+        age_us=2000,
+    ):
         self.t_us += PERIOD_US
         self.now_s += PERIOD_US / 1e6
         ts = self.t_us if sample_us is None else sample_us
-        o = VO(timestamp=ts + age_us, timestamp_sample=ts, pose_frame=pose_frame, position=list(pos), q=list(q),
-               velocity_frame=velocity_frame, velocity=list(vel), angular_velocity=list(rates))
+        o = VO(
+            timestamp=ts + age_us,
+            timestamp_sample=ts,
+            pose_frame=pose_frame,
+            position=list(pos),
+            q=list(q),
+            velocity_frame=velocity_frame,
+            velocity=list(vel),
+            angular_velocity=list(rates),
+        )
         self.backend.receive(bk.ODOMETRY, o, self.now_s)
         self.poll()
 
     def status(self):
-        s = VS(timestamp=self.t_us, arming_state=VS.ARMING_STATE_ARMED if self.armed else VS.ARMING_STATE_DISARMED,
-               nav_state=self.nav, system_id=1)
+        s = VS(
+            timestamp=self.t_us,
+            arming_state=VS.ARMING_STATE_ARMED if self.armed else VS.ARMING_STATE_DISARMED,
+            nav_state=self.nav,
+            system_id=1,
+        )
         self.backend.receive(bk.STATUS, s, self.now_s)
         self.poll()
 
     def ack(self, command, result=ACKM.VEHICLE_CMD_RESULT_ACCEPTED, target_system=1):
-        self.backend.receive(bk.ACK, ACKM(timestamp=self.t_us, command=command, result=result,
-                                          target_system=target_system), self.now_s)
+        self.backend.receive(
+            bk.ACK, ACKM(timestamp=self.t_us, command=command, result=result, target_system=target_system), self.now_s
+        )
         self.poll()
 
     def send_gcs(self, msg):
@@ -100,15 +128,29 @@ class Rig:
 
     def arm_command(self, arm=True):
         link = self.cfg.link
-        self.send_gcs(mav.MAVLink_command_long_message(link.system_id, link.component_id,
-                                                       mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1.0 if arm else 0.0,
-                                                       0, 0, 0, 0, 0, 0))
+        self.send_gcs(
+            mav.MAVLink_command_long_message(
+                link.system_id,
+                link.component_id,
+                mav.MAV_CMD_COMPONENT_ARM_DISARM,
+                0,
+                1.0 if arm else 0.0,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+        )
 
     def texts(self):
         return [m.text for m in self.gcs_in if m.get_type() == "STATUSTEXT"]
 
     def acks(self):
-        return [m for m in self.gcs_in if m.get_type() == "COMMAND_ACK" and m.command == mav.MAV_CMD_COMPONENT_ARM_DISARM]
+        return [
+            m for m in self.gcs_in if m.get_type() == "COMMAND_ACK" and m.command == mav.MAV_CMD_COMPONENT_ARM_DISARM
+        ]
 
     def commands(self):
         return self.bus.of(bk.COMMAND)
@@ -154,8 +196,11 @@ def test_one_actuator_motors_per_odometry_all_nan_while_disarmed_and_offboard_mo
     ocm = rig.bus.of(bk.OFFBOARD)
     # 10 Hz of PX4's time over 2 s: 20 (± the first)
     assert 19 <= len(ocm) <= 21, len(ocm)
-    assert all(o.direct_actuator and not (o.position or o.velocity or o.acceleration or o.attitude or o.body_rate
-                                          or o.thrust_and_torque) for o in ocm)
+    assert all(
+        o.direct_actuator
+        and not (o.position or o.velocity or o.acceleration or o.attitude or o.body_rate or o.thrust_and_torque)
+        for o in ocm
+    )
     # timestamps: PX4's clock, and the sample the answer is for
     assert motors[-1].timestamp_sample == rig.t_us and motors[-1].timestamp == rig.t_us + 2000
 
@@ -167,17 +212,24 @@ def test_body_frd_velocity_is_rotated_to_ned():
     rig.odometry(q=q, vel=(1.0, 0.0, 0.0), velocity_frame=VO.VELOCITY_FRAME_BODY_FRD)
     v = rig.session.feedback.velocity_ned_m_s
     # nose east (yaw 90°): forward is east
-    assert v[0] == pytest.approx(0.0, abs=1e-6) and v[1] == pytest.approx(1.0, abs=1e-6) and v[2] == pytest.approx(0.0, abs=1e-6)
+    assert (
+        v[0] == pytest.approx(0.0, abs=1e-6)
+        and v[1] == pytest.approx(1.0, abs=1e-6)
+        and v[2] == pytest.approx(0.0, abs=1e-6)
+    )
 
 
-@pytest.mark.parametrize("bad", [
-    {"pose_frame": VO.POSE_FRAME_FRD},
-    {"velocity_frame": VO.VELOCITY_FRAME_FRD},
-    {"pos": (math.nan, 0.0, 0.0)},
-    {"q": (math.nan, 0.0, 0.0, 0.0)},
-    {"rates": (0.0, math.inf, 0.0)},
-    {"age_us": 200_000},  # published 0.2 s after its sample: stale
-])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"pose_frame": VO.POSE_FRAME_FRD},
+        {"velocity_frame": VO.VELOCITY_FRAME_FRD},
+        {"pos": (math.nan, 0.0, 0.0)},
+        {"q": (math.nan, 0.0, 0.0, 0.0)},
+        {"rates": (0.0, math.inf, 0.0)},
+        {"age_us": 200_000},  # published 0.2 s after its sample: stale
+    ],
+)
 def test_bad_odometry_is_rejected_counted_and_still_answered(bad):
     rig = Rig()
     rig.nav = VS.NAVIGATION_STATE_OFFBOARD
@@ -349,8 +401,11 @@ def test_odometry_silence_is_the_feedback_failsafe_and_the_offboard_stream_stops
     rig.arm_fully()
     # take off so the failsafe is the flying one
     link = rig.cfg.link
-    rig.send_gcs(mav.MAVLink_set_position_target_local_ned_message(
-        0, link.system_id, link.component_id, mav.MAV_FRAME_LOCAL_NED, 3576, 0, 0, -2.0, 0, 0, 0, 0, 0, 0, 0, 0))
+    rig.send_gcs(
+        mav.MAVLink_set_position_target_local_ned_message(
+            0, link.system_id, link.component_id, mav.MAV_FRAME_LOCAL_NED, 3576, 0, 0, -2.0, 0, 0, 0, 0, 0, 0, 0, 0
+        )
+    )
     rig.odometry()
     assert rig.session.mode is Mode.FLYING
     rig.now_s += rig.cfg.failsafe.feedback_timeout_s + 0.01
@@ -360,8 +415,9 @@ def test_odometry_silence_is_the_feedback_failsafe_and_the_offboard_stream_stops
     for _ in range(100):  # odometry back, 1 s of PX4 time: the "stop" failsafe answers nothing
         rig.odometry()
     assert rig.cfg.failsafe.action == "stop"
-    assert len(_motors(rig)) == n_motors and len(rig.bus.of(bk.OFFBOARD)) == n_ocm, \
+    assert len(_motors(rig)) == n_motors and len(rig.bus.of(bk.OFFBOARD)) == n_ocm, (
         "no motors and no OffboardControlMode: PX4's offboard-loss failsafe takes over"
+    )
 
 
 class FakePx4Sim:
@@ -379,8 +435,16 @@ class FakePx4Sim:
     def odometry(self):
         s = self.plant.state
         t = 1_000_000 + round(self.plant.t_s * 1e6)
-        return VO(timestamp=t + 1000, timestamp_sample=t, pose_frame=1, position=list(s[0:3]), q=list(s[6:10]),
-                  velocity_frame=1, velocity=list(s[3:6]), angular_velocity=list(s[10:13]))
+        return VO(
+            timestamp=t + 1000,
+            timestamp_sample=t,
+            pose_frame=1,
+            position=list(s[0:3]),
+            q=list(s[6:10]),
+            velocity_frame=1,
+            velocity=list(s[3:6]),
+            angular_velocity=list(s[10:13]),
+        )
 
 
 def test_take_off_through_the_back_end_on_the_bundled_plant():
@@ -415,8 +479,26 @@ def test_take_off_through_the_back_end_on_the_bundled_plant():
         if k == 50:
             rig.arm_command()
         if k == 100:
-            rig.send_gcs(mav.MAVLink_set_position_target_local_ned_message(
-                0, link.system_id, link.component_id, mav.MAV_FRAME_LOCAL_NED, 3576, 0, 0, -2.0, 0, 0, 0, 0, 0, 0, 0, 0))
+            rig.send_gcs(
+                mav.MAVLink_set_position_target_local_ned_message(
+                    0,
+                    link.system_id,
+                    link.component_id,
+                    mav.MAV_FRAME_LOCAL_NED,
+                    3576,
+                    0,
+                    0,
+                    -2.0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                )
+            )
         while sim.pending:
             cmd = sim.pending.pop(0)
             if cmd.command == VC.VEHICLE_CMD_DO_SET_MODE:
@@ -445,10 +527,14 @@ def test_dds_bus_loopback_round_trip():
     bus = bk.DdsBus(domain, "hexlinktest", loopback_only=True)
     try:
         peer = DomainParticipant(domain)
-        odo_w = DataWriter(peer, Topic(peer, bk.topic_name(bk.ODOMETRY, "hexlinktest"), VO),
-                           qos=Qos(Policy.Reliability.Reliable(0)))
-        mot_r = DataReader(peer, Topic(peer, bk.topic_name(bk.MOTORS, "hexlinktest"), msgs.ActuatorMotors),
-                           qos=Qos(Policy.Reliability.BestEffort))
+        odo_w = DataWriter(
+            peer, Topic(peer, bk.topic_name(bk.ODOMETRY, "hexlinktest"), VO), qos=Qos(Policy.Reliability.Reliable(0))
+        )
+        mot_r = DataReader(
+            peer,
+            Topic(peer, bk.topic_name(bk.MOTORS, "hexlinktest"), msgs.ActuatorMotors),
+            qos=Qos(Policy.Reliability.BestEffort),
+        )
         assert bk.topic_name(bk.STATUS, "hexlinktest") == "rt/hexlinktest/fmu/out/vehicle_status_v2"
         got, deadline = [], time.monotonic() + 15.0
         while not got and time.monotonic() < deadline:
@@ -483,10 +569,14 @@ def test_the_daemon_on_px4_dds_ticks_on_odometry_over_loopback_dds():
 
     ns, domain = "hexlinkd", 19
     cfg = load_config(CONFIG)
-    cfg = cfg.model_copy(update={
-        "link": cfg.link.model_copy(update={"vehicle": "px4-dds", "gcs_url": f"udpout:127.0.0.1:{free_udp_port()}"}),
-        "px4": cfg.px4.model_copy(update={"domain_id": domain, "namespace": ns}),
-    })
+    cfg = cfg.model_copy(
+        update={
+            "link": cfg.link.model_copy(
+                update={"vehicle": "px4-dds", "gcs_url": f"udpout:127.0.0.1:{free_udp_port()}"}
+            ),
+            "px4": cfg.px4.model_copy(update={"domain_id": domain, "namespace": ns}),
+        }
+    )
     with Daemon(cfg) as d:
         assert d.backend is not None and d.vehicle.describe() == f"px4-dds:domain={domain},namespace={ns}"
         peer = DomainParticipant(domain)
@@ -497,10 +587,23 @@ def test_the_daemon_on_px4_dds_ticks_on_odometry_over_loopback_dds():
         ocm_r = DataReader(peer, Topic(peer, bk.topic_name(bk.OFFBOARD, ns), msgs.OffboardControlMode), qos=rel)
         deadline = time.monotonic() + 20.0
         while not mot_r.read(N=1) and time.monotonic() < deadline:  # until the two sides matched
-            st_w.write(VS(timestamp=1_000_000, arming_state=VS.ARMING_STATE_DISARMED,
-                          nav_state=VS.NAVIGATION_STATE_OFFBOARD, system_id=1))
-            odo_w.write(VO(timestamp=1_000_000, timestamp_sample=1_000_000, pose_frame=1, velocity_frame=1,
-                           q=[1.0, 0.0, 0.0, 0.0]))
+            st_w.write(
+                VS(
+                    timestamp=1_000_000,
+                    arming_state=VS.ARMING_STATE_DISARMED,
+                    nav_state=VS.NAVIGATION_STATE_OFFBOARD,
+                    system_id=1,
+                )
+            )
+            odo_w.write(
+                VO(
+                    timestamp=1_000_000,
+                    timestamp_sample=1_000_000,
+                    pose_frame=1,
+                    velocity_frame=1,
+                    q=[1.0, 0.0, 0.0, 0.0],
+                )
+            )
             for _ in range(10):
                 d.poll(0.01)
         assert mot_r.read(N=1), "no ActuatorMotors from the daemon within 20 s"
@@ -509,7 +612,9 @@ def test_the_daemon_on_px4_dds_ticks_on_odometry_over_loopback_dds():
         n = 50
         for k in range(n):  # 0.5 s of PX4 time at 100 Hz
             ts = 2_000_000 + k * PERIOD_US
-            odo_w.write(VO(timestamp=ts + 1000, timestamp_sample=ts, pose_frame=1, velocity_frame=1, q=[1.0, 0.0, 0.0, 0.0]))
+            odo_w.write(
+                VO(timestamp=ts + 1000, timestamp_sample=ts, pose_frame=1, velocity_frame=1, q=[1.0, 0.0, 0.0, 0.0])
+            )
             for _ in range(20):
                 d.poll(0.005)
                 if d.counters.ticks > ticks0 + k:

@@ -33,11 +33,20 @@ needs_px4 = pytest.mark.skipif(not HAVE_PX4_MSGS, reason=f"PX4 message definitio
 HAVE_CYCLONEDDS = importlib.util.find_spec("cyclonedds") is not None
 needs_dds = pytest.mark.skipif(not HAVE_CYCLONEDDS, reason="cyclonedds not importable (optional extra hexlink[px4])")
 
-WANTED = ("VehicleOdometry", "VehicleStatus", "OffboardControlMode", "ActuatorMotors", "VehicleCommand", "VehicleCommandAck",
-          "VehicleThrustSetpoint")
+WANTED = (
+    "VehicleOdometry",
+    "VehicleStatus",
+    "OffboardControlMode",
+    "ActuatorMotors",
+    "VehicleCommand",
+    "VehicleCommandAck",
+    "VehicleThrustSetpoint",
+)
 
 # -- an independent reading of a .msg file ----------------------------------------------------
-LINE = re.compile(r"^\s*(?P<type>[A-Za-z][\w/]*)(?:\[(?P<n>\d+)\])?\s+(?P<name>\w+)\s*(?:=\s*(?P<value>[^#]*?))?\s*(?:#.*)?$")
+LINE = re.compile(
+    r"^\s*(?P<type>[A-Za-z][\w/]*)(?:\[(?P<n>\d+)\])?\s+(?P<name>\w+)\s*(?:=\s*(?P<value>[^#]*?))?\s*(?:#.*)?$"
+)
 #: uORB primitive → (struct code, size, XCDR1 alignment)
 PRIM = {
     "bool": ("?", 1), "char": ("c", 1), "int8": ("b", 1), "uint8": ("B", 1),
@@ -88,10 +97,15 @@ def test_parse_msg_reads_types_arrays_constants_comments_and_topics():
     )
     spec = gen_msgs.parse_msg(text, "T", "T.msg")
     assert [(f.type, f.name, f.array_len) for f in spec.fields] == [
-        ("uint64", "timestamp", None), ("float32", "q", 4), ("Nested", "inner", None), ("Nested", "pair", 2)
+        ("uint64", "timestamp", None),
+        ("float32", "q", 4),
+        ("Nested", "inner", None),
+        ("Nested", "pair", 2),
     ], spec.fields
     assert {c.name: c.value for c in spec.constants} == {"MESSAGE_VERSION": 3, "K_NEG": -2, "B_T": True, "F": 1.5}
-    assert spec.fields[1].comment == "quaternion" and spec.constants[1].comment == "neg = yes", "comments kept, '=' in a comment is not a value"
+    assert spec.fields[1].comment == "quaternion" and spec.constants[1].comment == "neg = yes", (
+        "comments kept, '=' in a comment is not a value"
+    )
     assert spec.doc == ("A test message", "", "second line"), spec.doc
     assert spec.orb_topics == ("a_topic", "b_topic") and spec.message_version == 3 and spec.nested == ("Nested",)
 
@@ -123,7 +137,12 @@ def test_topics_reader_agrees_with_pyyaml():
     yaml = pytest.importorskip("yaml")
     doc = yaml.safe_load(TOPICS_YAML.read_text())
     expect = [
-        (section, e["topic"], e["type"].removeprefix("px4_msgs::msg::"), float(e["rate_limit"]) if "rate_limit" in e else None)
+        (
+            section,
+            e["topic"],
+            e["type"].removeprefix("px4_msgs::msg::"),
+            float(e["rate_limit"]) if "rate_limit" in e else None,
+        )
         for section, entries in doc.items()
         for e in entries or []
     ]
@@ -189,7 +208,11 @@ def test_generated_classes_match_the_msg_files(msgs):
         for cname, text in consts.items():
             assert hasattr(cls, cname), f"{name}.{cname} missing"
             v = getattr(cls, cname)
-            want = {"true": True, "false": False}.get(text.lower()) if text.lower() in ("true", "false") else (float(text) if "." in text else int(text, 0))
+            want = (
+                {"true": True, "false": False}.get(text.lower())
+                if text.lower() in ("true", "false")
+                else (float(text) if "." in text else int(text, 0))
+            )
             assert v == want and type(v) is type(want), f"{name}.{cname} = {v!r}, .msg says {text}"
         assert cls.__idl_typename__ == f"px4_msgs::msg::dds_::{name}_", cls.__idl_typename__
 
@@ -269,7 +292,11 @@ def test_topic_table(msgs):
         if typ not in closure(WANTED):
             continue
         ver = int(read_msg(typ)[1].get("MESSAGE_VERSION", "0"))
-        expect[topic] = ("rt" + topic + (f"_v{ver}" if ver else ""), getattr(msgs, typ), None if rate is None else float(rate))
+        expect[topic] = (
+            "rt" + topic + (f"_v{ver}" if ver else ""),
+            getattr(msgs, typ),
+            None if rate is None else float(rate),
+        )
     assert msgs.TOPICS == expect
     # the ones hexlink uses, spelled out
     assert msgs.TOPICS["/fmu/out/vehicle_status"][0] == "rt/fmu/out/vehicle_status_v2"
@@ -285,9 +312,13 @@ def test_nested_types_generate_and_round_trip(tmp_path):
     d = tmp_path / "msg"
     (d / "versioned").mkdir(parents=True)
     (d / "Inner.msg").write_text("uint64 timestamp\nuint8 K = 7\nfloat32[2] xy # m\nbool ok\n")
-    (d / "versioned" / "Outer.msg").write_text("uint32 MESSAGE_VERSION = 1\nuint64 timestamp\nInner one\nInner[2] two\nint16 tail\n")
+    (d / "versioned" / "Outer.msg").write_text(
+        "uint32 MESSAGE_VERSION = 1\nuint64 timestamp\nInner one\nInner[2] two\nint16 tail\n"
+    )
     y = tmp_path / "t.yaml"
-    y.write_text("publications:\n  - topic: /fmu/out/outer\n    type: px4_msgs::msg::Outer\n    rate_limit: 10.\nsubscriptions:\n")
+    y.write_text(
+        "publications:\n  - topic: /fmu/out/outer\n    type: px4_msgs::msg::Outer\n    rate_limit: 10.\nsubscriptions:\n"
+    )
     text = gen_msgs.generate(d, y, ("Outer",))
     assert text.index("class Inner(") < text.index("class Outer("), "nested type first"
     path = tmp_path / "gen_nested.py"

@@ -94,14 +94,23 @@ def test_the_three_formats_carry_the_same_values():
     cfg = load_config(AIRFRAMES[1])
     ps = pp.export_params(cfg)
     want = pp.parse_params_file(pp.render(ps, "params", source="x"))
-    shell = {ln.split()[2]: float(ln.split()[3]) for ln in pp.render(ps, "shell", source="x").splitlines()
-             if ln.startswith("param set")}
-    env = {ln.split("=")[0].removeprefix("PX4_PARAM_"): float(ln.split("=")[1])
-           for ln in pp.render(ps, "env", source="x").splitlines() if ln.startswith("PX4_PARAM_")}
+    shell = {
+        ln.split()[2]: float(ln.split()[3])
+        for ln in pp.render(ps, "shell", source="x").splitlines()
+        if ln.startswith("param set")
+    }
+    env = {
+        ln.split("=")[0].removeprefix("PX4_PARAM_"): float(ln.split("=")[1])
+        for ln in pp.render(ps, "env", source="x").splitlines()
+        if ln.startswith("PX4_PARAM_")
+    }
     assert shell == want == env
     assert len(want) == len(ps)
-    types = {ln.split("\t")[2]: int(ln.split("\t")[4]) for ln in pp.render(ps, "params", source="x").splitlines()
-             if not ln.startswith("#")}
+    types = {
+        ln.split("\t")[2]: int(ln.split("\t")[4])
+        for ln in pp.render(ps, "params", source="x").splitlines()
+        if not ln.startswith("#")
+    }
     assert types["CA_ROTOR_COUNT"] == pp.PARAM_INT32 and types["CA_ROTOR0_CT"] == pp.PARAM_REAL32
     with pytest.raises(ValueError, match="format"):
         pp.render(ps, "yaml", source="x")
@@ -110,8 +119,13 @@ def test_the_three_formats_carry_the_same_values():
 
 
 def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "hexlink.cli", "export", "px4-params", *args], capture_output=True,
-                          text=True, timeout=60, cwd=ROOT)
+    return subprocess.run(
+        [sys.executable, "-m", "hexlink.cli", "export", "px4-params", *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=ROOT,
+    )
 
 
 def test_cli_writes_the_file_and_refuses_bad_input(tmp_path):
@@ -149,8 +163,9 @@ def _backend(nav_offboard: bool):
 
     bus = _Bus()
     b = bk.Px4Backend(bus)
-    b.session = SimpleNamespace(counters=SimpleNamespace(count=lambda name: None), pending_arm=None,
-                                autopilot_state=lambda now_s, armed: None)
+    b.session = SimpleNamespace(
+        counters=SimpleNamespace(count=lambda name: None), pending_arm=None, autopilot_state=lambda now_s, armed: None
+    )
     b.px4_armed = True
     b.armed_by_us = True  # as after the daemon's own arm
     b.nav_state = bk.VS.NAVIGATION_STATE_OFFBOARD if nav_offboard else bk.VS.NAVIGATION_STATE_POSCTL
@@ -190,12 +205,23 @@ def test_a_px4_armed_by_someone_else_gets_nothing_until_it_disarms():
         b._status(bk.VS(timestamp=1, arming_state=bk.VS.ARMING_STATE_ARMED, nav_state=nav, system_id=1), 0.0)
         b.command(10, [float("nan")] * 12, armed=False)
     assert bus.out == [] and b.summary()["px4_foreign_armed"] == 2
-    b._status(bk.VS(timestamp=2, arming_state=bk.VS.ARMING_STATE_DISARMED, nav_state=bk.VS.NAVIGATION_STATE_AUTO_LOITER,
-                    system_id=1), 0.0)
+    b._status(
+        bk.VS(
+            timestamp=2,
+            arming_state=bk.VS.ARMING_STATE_DISARMED,
+            nav_state=bk.VS.NAVIGATION_STATE_AUTO_LOITER,
+            system_id=1,
+        ),
+        0.0,
+    )
     b.command(20, [float("nan")] * 12, armed=False)
     assert [k for k, _ in bus.out] == [bk.OFFBOARD], "disarmed PX4: the offboard stream again (arming needs it)"
     b.arm(True)  # our own arm: from here on we drive
-    b._status(bk.VS(timestamp=3, arming_state=bk.VS.ARMING_STATE_ARMED, nav_state=bk.VS.NAVIGATION_STATE_OFFBOARD,
-                    system_id=1), 0.0)
+    b._status(
+        bk.VS(
+            timestamp=3, arming_state=bk.VS.ARMING_STATE_ARMED, nav_state=bk.VS.NAVIGATION_STATE_OFFBOARD, system_id=1
+        ),
+        0.0,
+    )
     b.command(30, [0.5] * 12, armed=True)
     assert {k for k, _ in bus.out[-3:]} >= {bk.MOTORS, bk.THRUST}

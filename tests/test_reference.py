@@ -21,8 +21,16 @@ from hexlink.core.reference import (
 DT = 0.004
 
 
-def _run(lim: AxisLimits, target: float, p0: float = 0.0, v0: float = 0.0, a0: float = 0.0, t_s: float = 6.0,
-         dt: float = DT, wrap: bool = False) -> np.ndarray:
+def _run(
+    lim: AxisLimits,
+    target: float,
+    p0: float = 0.0,
+    v0: float = 0.0,
+    a0: float = 0.0,
+    t_s: float = 6.0,
+    dt: float = DT,
+    wrap: bool = False,
+) -> np.ndarray:
     p, v, a = p0, v0, a0
     rows = []
     for _ in range(round(t_s / dt)):
@@ -54,13 +62,16 @@ def test_velocity_limit_adds_cruise() -> None:
     assert prof.duration_s == pytest.approx(10.5, rel=1e-6)
 
 
-@pytest.mark.parametrize("lim, step", [
-    (AxisLimits(2.7, 1.35, 11.0, math.inf), 1.0),  # patent-hex x: pushes harder forward than back
-    (AxisLimits(2.7, 1.35, 11.0, math.inf), -1.0),
-    (AxisLimits(7.4, 15.4, 64.0, 2.0), -2.0),  # take-off: up (−z) strong, speed limited
-    (AxisLimits(63.0, 63.0, 265.0, math.inf), math.radians(10.0)),
-    (AxisLimits(3.76, 3.76, 15.7, math.inf), math.radians(30.0)),
-])
+@pytest.mark.parametrize(
+    "lim, step",
+    [
+        (AxisLimits(2.7, 1.35, 11.0, math.inf), 1.0),  # patent-hex x: pushes harder forward than back
+        (AxisLimits(2.7, 1.35, 11.0, math.inf), -1.0),
+        (AxisLimits(7.4, 15.4, 64.0, 2.0), -2.0),  # take-off: up (−z) strong, speed limited
+        (AxisLimits(63.0, 63.0, 265.0, math.inf), math.radians(10.0)),
+        (AxisLimits(3.76, 3.76, 15.7, math.inf), math.radians(30.0)),
+    ],
+)
 def test_step_is_near_minimum_time_without_overshoot(lim, step) -> None:
     rows = _run(lim, step)
     p, v, a = rows[:, 0], rows[:, 1], rows[:, 2]
@@ -76,7 +87,7 @@ def test_step_is_near_minimum_time_without_overshoot(lim, step) -> None:
     # the greedy tick law loses at most a few ticks against the analytic optimum
     assert band - DT <= t_band <= band + 3 * DT, f"band entry {t_band:.3f} s, optimum {band:.3f} s"
     assert arrive - DT <= t_arrive <= arrive + 6 * DT, f"arrival {t_arrive:.3f} s, optimum {arrive:.3f} s"
-    assert np.all(rows[at_rest[0]:, 0] == step), "stays on the target once there"
+    assert np.all(rows[at_rest[0] :, 0] == step), "stays on the target once there"
 
 
 def test_at_rest_on_target_is_unchanged() -> None:
@@ -99,8 +110,14 @@ def test_stop_displacement_by_hand() -> None:
 
 
 @settings(max_examples=60, deadline=None)
-@given(target=st.floats(-3.0, 3.0), v0=st.floats(-2.0, 2.0), a0=st.floats(-1.0, 1.0),
-       ap=st.floats(0.5, 20.0), an=st.floats(0.5, 20.0), jerk=st.floats(5.0, 500.0))
+@given(
+    target=st.floats(-3.0, 3.0),
+    v0=st.floats(-2.0, 2.0),
+    a0=st.floats(-1.0, 1.0),
+    ap=st.floats(0.5, 20.0),
+    an=st.floats(0.5, 20.0),
+    jerk=st.floats(5.0, 500.0),
+)
 def test_from_any_state_it_converges_and_stays_in_limits(target, v0, a0, ap, an, jerk) -> None:
     assume(min(ap, an) / jerk >= 2 * DT)  # acceleration ramps of at least two ticks (see the module doc)
     lim = AxisLimits(ap, an, jerk, math.inf)

@@ -22,9 +22,12 @@ def test_flood_at_the_gcs_port_loses_nothing(tmp_path):
     assert r["junk_sent"] >= 9000, f"the flood ran: {r['junk_sent']} datagrams"
     assert r["alive"] and not r["traceback"], "the daemon stays up without a Traceback"
     c = r["counters"]
-    assert r["resent_feedback"] == 0 and c["ticks"] == r["sim_feedback_sent"], \
+    assert r["resent_feedback"] == 0 and c["ticks"] == r["sim_feedback_sent"], (
         f"every feedback answered: {c['ticks']} ticks of {r['sim_feedback_sent']}, {r['resent_feedback']} resent"
-    assert r["param_values"] == r["valid"]["param_requests"] > 50, f"every valid request answered: {r['valid']}, {r['param_values']}"
+    )
+    assert r["param_values"] == r["valid"]["param_requests"] > 50, (
+        f"every valid request answered: {r['valid']}, {r['param_values']}"
+    )
     assert r["hover_error_m"] < 0.02, f"hover error {100 * r['hover_error_m']:.2f} cm during the flood"
     assert r["actuators_ok"], r["actuators_why"]
     assert r["log_lines"] <= 12, f"the log stays small (rate-limited): {r['log_lines']} lines"
@@ -32,7 +35,9 @@ def test_flood_at_the_gcs_port_loses_nothing(tmp_path):
 
 
 def _gcs_loss_flight(tmp_path, action: str | None):
-    over = {"failsafe": {"feedback_timeout_s": 2.0, "gcs_timeout_s": 0.3, **({"gcs_loss_action": action} if action else {})}}
+    over = {
+        "failsafe": {"feedback_timeout_s": 2.0, "gcs_timeout_s": 0.3, **({"gcs_loss_action": action} if action else {})}
+    }
     m = common.hover_mission(tmp_path, overrides=over, gcs_heartbeat_period_s=None)  # ours below
     hb = mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3)
     n = {"k": 0}
@@ -41,6 +46,7 @@ def _gcs_loss_flight(tmp_path, action: str | None):
         n["k"] += 1
         if plant.t_s < 4.0 and n["k"] % 10 == 0:
             m.send(hb)
+
     common.on_each_period(m, heartbeat)
     with m:
         m.run_until(4.0)

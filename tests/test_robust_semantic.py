@@ -46,14 +46,34 @@ _q10 = (math.cos(math.radians(50) / 2), math.sin(math.radians(50) / 2), 0.0, 0.0
 EVENTS: dict[str, list] = {
     "nan": [_pos(NAN, 0, -1), _pos(0, NAN, -1), _pos(0, 0, -1, mask=POS_YAW_MASK, yaw=NAN), _att((NAN, 0, 0, 0))],
     "inf": [_pos(INF, 0, -1), _pos(0, -INF, -1), _pos(0, 0, -INF), _att((1.0, INF, 0, 0))],
-    "huge": [_pos(1e30, 0, -1), _pos(0, 0, -3e38), _pos(0, 0, -1, mask=POS_YAW_MASK, yaw=1e20), _att((1e30, 0, 0, 0)), _att(_q10)],
+    "huge": [
+        _pos(1e30, 0, -1),
+        _pos(0, 0, -3e38),
+        _pos(0, 0, -1, mask=POS_YAW_MASK, yaw=1e20),
+        _att((1e30, 0, 0, 0)),
+        _att(_q10),
+    ],
     "geofence": [_pos(150.0, 0, -1), _pos(0, -100.5, -1), _pos(0, 0, -60.0), _pos(0, 0, 1.0)],
-    "frame": [_pos(0, 0, -2, frame=0), _pos(0, 0, -2, frame=8), _pos(0, 0, -2, frame=9), _pos(0, 0, -2, mask=POS_MASK | 7),
-              _att((1, 0, 0, 0), mask=71 | 128)],
-    "target": [_pos(3.0, 0, -1, target=(2, 191)), _pos(3.0, 0, -1, target=(1, 1)), _pos(3.0, 0, -1, target=(0, 0)),
-               mav.MAVLink_command_long_message(1, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0),
-               mav.MAVLink_param_set_message(2, 0, b"X_KP", 50.0, 9)],
-    "param_bounds": [_param_set(b"X_KP", 5000.0), _param_set(b"X_KD", -1.0), _param_set(b"Z_KI", NAN), _param_set(b"YAW_KP", INF)],
+    "frame": [
+        _pos(0, 0, -2, frame=0),
+        _pos(0, 0, -2, frame=8),
+        _pos(0, 0, -2, frame=9),
+        _pos(0, 0, -2, mask=POS_MASK | 7),
+        _att((1, 0, 0, 0), mask=71 | 128),
+    ],
+    "target": [
+        _pos(3.0, 0, -1, target=(2, 191)),
+        _pos(3.0, 0, -1, target=(1, 1)),
+        _pos(3.0, 0, -1, target=(0, 0)),
+        mav.MAVLink_command_long_message(1, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0),
+        mav.MAVLink_param_set_message(2, 0, b"X_KP", 50.0, 9),
+    ],
+    "param_bounds": [
+        _param_set(b"X_KP", 5000.0),
+        _param_set(b"X_KD", -1.0),
+        _param_set(b"Z_KI", NAN),
+        _param_set(b"YAW_KP", INF),
+    ],
     "param_type": [_param_set(b"X_KP", 20.0, 6), _param_set(b"ROLL_KD", 5.0, 1)],
     "param_unknown": [_param_set(b"FOO_KP", 1.0), _param_set(b"X_KQ", 1.0), _param_set(b"", 1.0)],
 }
@@ -72,17 +92,19 @@ def flight(tmp_path_factory) -> Flight:
     marks: dict[str, int] = {}
     with m:
         for i, (name, msgs) in enumerate(EVENTS.items()):
+
             def act(name=name, msgs=msgs):
                 marks[name] = len(m.gcs_messages)
                 for msg in msgs:
                     m.send(msg)
+
             m.at(T0 + DT * i, act)
         m.at(END_S - DT, lambda: marks.setdefault("_end", len(m.gcs_messages)))
         m.at(END_S - DT / 2, lambda: common.request_read(m, 0))  # X_KP, once more at the end
         m.run_until(END_S)
         m.idle(0.2)
     names = list(EVENTS) + ["_end"]
-    slices = {n: m.gcs_messages[marks[n]:marks[names[i + 1]]] for i, n in enumerate(names[:-1])}
+    slices = {n: m.gcs_messages[marks[n] : marks[names[i + 1]]] for i, n in enumerate(names[:-1])}
     return Flight(m, slices)
 
 
@@ -102,16 +124,21 @@ def _assert_nothing_changed(f: Flight) -> None:
     assert err < 0.02, f"the vehicle moved: {100 * err:.2f} cm from the hover point"
     assert f.counters["setpoints_accepted"] == 1, f"only the take-off setpoint was accepted: {f.counters}"
     hb = [x for x in f.m.gcs_messages if x.get_type() == "HEARTBEAT" and x.get_srcComponent() == 191][-1]
-    assert hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED and hb.system_status == mav.MAV_STATE_ACTIVE, \
+    assert hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED and hb.system_status == mav.MAV_STATE_ACTIVE, (
         "still armed and flying"
+    )
     changes = [t for t in f.m.statustexts() if "->" in t]
-    assert changes == ["DISARMED->IDLE: arm command", "IDLE->FLYING: take-off"], f"no state change after take-off: {changes}"
+    assert changes == ["DISARMED->IDLE: arm command", "IDLE->FLYING: take-off"], (
+        f"no state change after take-off: {changes}"
+    )
     ok, why = common.actuators_ok(f.m)
     assert ok, why
 
 
 def test_nan_setpoints_rejected(flight):
-    _assert_rejected(flight, "nan", ["position not finite", "position not finite", "yaw not finite", "quaternion not finite"])
+    _assert_rejected(
+        flight, "nan", ["position not finite", "position not finite", "yaw not finite", "quaternion not finite"]
+    )
     _assert_nothing_changed(flight)
 
 
@@ -121,23 +148,32 @@ def test_inf_setpoints_rejected(flight):
 
 
 def test_huge_setpoints_rejected(flight):
-    _assert_rejected(flight, "huge", ["outside geofence", "outside geofence", "yaw not finite or > 2 pi", "norm", "tilt over 30"])
+    _assert_rejected(
+        flight, "huge", ["outside geofence", "outside geofence", "yaw not finite or > 2 pi", "norm", "tilt over 30"]
+    )
     _assert_nothing_changed(flight)
 
 
 def test_setpoints_outside_the_geofence_rejected(flight):
-    _assert_rejected(flight, "geofence", ["x=150 m outside geofence", "y=-100.5 m outside", "z=-60 m outside", "z=1 m outside"])
+    _assert_rejected(
+        flight, "geofence", ["x=150 m outside geofence", "y=-100.5 m outside", "z=-60 m outside", "z=1 m outside"]
+    )
     _assert_nothing_changed(flight)
 
 
 def test_unsupported_frames_rejected(flight):
-    _assert_rejected(flight, "frame", ["frame 0 unsupported", "frame 8 unsupported", "frame 9 unsupported",
-                                       "ignores position", "ignores attitude"])
+    _assert_rejected(
+        flight,
+        "frame",
+        ["frame 0 unsupported", "frame 8 unsupported", "frame 9 unsupported", "ignores position", "ignores attitude"],
+    )
     _assert_nothing_changed(flight)
 
 
 def test_wrong_target_ids_ignored_silently_and_counted(flight):
-    answered = [x.get_type() for x in flight.slices["target"] if x.get_type() in ("STATUSTEXT", "COMMAND_ACK", "PARAM_VALUE")]
+    answered = [
+        x.get_type() for x in flight.slices["target"] if x.get_type() in ("STATUSTEXT", "COMMAND_ACK", "PARAM_VALUE")
+    ]
     assert not answered, f"wrong targets get no answer at all: {answered}"
     assert flight.counters["wrong_target"] == len(EVENTS["target"]), f"each counted: {flight.counters}"
     _assert_nothing_changed(flight)  # the forced disarm to (1, 1) did not disarm us
@@ -148,10 +184,14 @@ def _param_values(f: Flight, name: str) -> list:
 
 
 def test_param_set_out_of_bounds_refused_with_unchanged_value(flight):
-    _assert_rejected(flight, "param_bounds", ["X_KP outside [0, 1000]", "X_KD outside [0, 200]", "Z_KI outside", "YAW_KP outside"])
+    _assert_rejected(
+        flight, "param_bounds", ["X_KP outside [0, 1000]", "X_KD outside [0, 200]", "Z_KI outside", "YAW_KP outside"]
+    )
     got = {x.param_id: x.param_value for x in _param_values(flight, "param_bounds")}
     cfg = flight.m.cfg.control
-    assert got == {"X_KP": cfg.x.kp, "X_KD": cfg.x.kd, "Z_KI": cfg.z.ki, "YAW_KP": cfg.yaw.kp}, f"unchanged values: {got}"
+    assert got == {"X_KP": cfg.x.kp, "X_KD": cfg.x.kd, "Z_KI": cfg.z.ki, "YAW_KP": cfg.yaw.kp}, (
+        f"unchanged values: {got}"
+    )
     _assert_nothing_changed(flight)
 
 

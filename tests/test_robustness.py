@@ -35,11 +35,13 @@ def test_fuzz_every_port_during_hover(tmp_path):
     assert r["alive"], "the daemon must stay up"
     assert not r["traceback"], "no exception may escape (Traceback in the daemon log)"
     assert r["actuators_ok"], r["actuators_why"]
-    assert r["param_values"] == r["valid"]["param_requests"] > 100, \
+    assert r["param_values"] == r["valid"]["param_requests"] > 100, (
         f"every valid frame hidden in the junk answered: {r['valid']} vs {r['param_values']}"
+    )
     c = r["counters"]
-    assert r["sim_resent_feedback"] == 0 and c["ticks"] == r["sim_feedback_sent"], \
+    assert r["sim_resent_feedback"] == 0 and c["ticks"] == r["sim_feedback_sent"], (
         f"every feedback answered: {c['ticks']} ticks, {r['sim_feedback_sent']} sent, {r['sim_resent_feedback']} resent"
+    )
     assert c["setpoints_accepted"] == 1 and c["setpoints_rejected"] == 0, f"junk never became a setpoint: {c}"
     assert c["foreign_address"] == per_port["foreign"], f"foreign-address junk dropped unread: {c}"
     assert r["hover_error_m"] < 0.02, f"hover error {100 * r['hover_error_m']:.2f} cm during the fuzz"
@@ -54,12 +56,16 @@ def test_only_configured_sources_are_obeyed(tmp_path):
     impostor = Codec(1, 1)  # the right system id, from the wrong address
     foreign = common.foreign_socket()
     m = common.hover_mission(tmp_path)
-    setpoint = mav.MAVLink_set_position_target_local_ned_message(0, 1, 191, 1, 3576, 3.0, 0, -2.0, 0, 0, 0, 0, 0, 0, 0, 0)
+    setpoint = mav.MAVLink_set_position_target_local_ned_message(
+        0, 1, 191, 1, 3576, 3.0, 0, -2.0, 0, 0, 0, 0, 0, 0, 0, 0
+    )
     disarm = mav.MAVLink_command_long_message(1, 191, 400, 0, 0, 21196, 0, 0, 0, 0, 0)
 
     def bogus_feedback(codec: Codec) -> bytes:
-        return (codec.encode(mav.MAVLink_local_position_ned_message(0, 5.0, 5.0, -5.0, 0, 0, 0))
-                + codec.encode(mav.MAVLink_attitude_quaternion_message(0, 0.9, 0.3, 0.1, 0.1, 0, 0, 0)))
+        return codec.encode(mav.MAVLink_local_position_ned_message(0, 5.0, 5.0, -5.0, 0, 0, 0)) + codec.encode(
+            mav.MAVLink_attitude_quaternion_message(0, 0.9, 0.3, 0.1, 0.1, 0, 0, 0)
+        )
+
     with m:
         m.at(4.0, lambda: m.gcs.send(stranger.encode(setpoint), m.daemon_address))
         m.at(4.1, lambda: m.gcs.send(stranger.encode(disarm), m.daemon_address))
@@ -104,8 +110,9 @@ def test_restarted_daemon_comes_up_disarmed_and_commands_zero(tmp_path):
         after_arm = m.trace.omega_cmd[-1]
     assert len(before_arm) > 300, f"the lockstep flight went on with the new daemon ({len(before_arm)} periods)"
     assert all(w == 0.0 for row in before_arm for w in row), "a restarted daemon commands zero until armed"
-    assert not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED and hb.system_status == mav.MAV_STATE_STANDBY, \
+    assert not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED and hb.system_status == mav.MAV_STATE_STANDBY, (
         "a restarted daemon reports disarmed STANDBY"
+    )
     assert m.trace.pose[restart_row + len(before_arm) - 1][2] == pytest.approx(0.0, abs=1e-6), "it fell to the ground"
     omin = m.cfg.vehicle.omega_min_rad_s
     assert all(abs(w - omin) < 1e-3 for w in after_arm), f"armed again: idle at Ω_min, got {after_arm}"
@@ -117,7 +124,11 @@ GOOD = common.PATENT_HEX.read_text()
 
 
 def _with(text: str, section: str, line: str) -> str:
-    return text.replace(f"[{section}]\n", f"[{section}]\n{line}\n", 1) if f"[{section}]\n" in text else text + f"\n[{section}]\n{line}\n"
+    return (
+        text.replace(f"[{section}]\n", f"[{section}]\n{line}\n", 1)
+        if f"[{section}]\n" in text
+        else text + f"\n[{section}]\n{line}\n"
+    )
 
 
 BAD_CONFIGS = [
@@ -131,7 +142,11 @@ BAD_CONFIGS = [
     ("singular-geometry", lambda k: GOOD.replace("tilt_deg = 20.0", "tilt_deg = 0.0"), "decoupler.Map'_1"),
     ("key-required-without-file", lambda k: _with(GOOD, "signing", "required = true"), "signing.key_file"),
     ("key-missing", lambda k: _with(GOOD, "signing", f'required = true\nkey_file = "{k}.absent"'), "signing.key_file"),
-    ("key-unreadable", lambda k: _with(GOOD, "signing", f'required = true\nkey_file = "{Path(k).parent}"'), "signing.key_file"),
+    (
+        "key-unreadable",
+        lambda k: _with(GOOD, "signing", f'required = true\nkey_file = "{Path(k).parent}"'),
+        "signing.key_file",
+    ),
     ("key-open", lambda k: _with(GOOD, "signing", f'required = true\nkey_file = "{k}"'), "signing.key_file"),
 ]
 
@@ -146,9 +161,24 @@ def test_run_refuses_bad_configuration_before_the_loop_starts(tmp_path, make, fi
     cfg.write_text(make(str(key)))
     listen = [common.foreign_socket(), common.foreign_socket()]
     v, g = (s.getsockname()[1] for s in listen)
-    p = subprocess.run([sys.executable, "-m", "hexlink.cli", "run", "--config", str(cfg),
-                        "--vehicle", f"udpout:127.0.0.1:{v}", "--gcs", f"udpout:127.0.0.1:{g}"],
-                       capture_output=True, text=True, timeout=30, cwd=ROOT)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "hexlink.cli",
+            "run",
+            "--config",
+            str(cfg),
+            "--vehicle",
+            f"udpout:127.0.0.1:{v}",
+            "--gcs",
+            f"udpout:127.0.0.1:{g}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        cwd=ROOT,
+    )
     lines = p.stderr.strip().splitlines()
     assert p.returncode == 2, f"exit 2 expected, got {p.returncode}: {p.stderr[-800:]}"
     assert len(lines) == 1, f"exactly one line on stderr: {lines}"

@@ -23,12 +23,15 @@ DAEMON = Codec(1, 191)
 
 def feedback(i: int) -> bytes:
     t_ms = 4 * i
-    return (FC.encode(mavlink2.MAVLink_local_position_ned_message(t_ms, 0.1 * i, 0.0, -1.0, 0.0, 0.0, 0.0))
-            + FC.encode(mavlink2.MAVLink_attitude_quaternion_message(t_ms, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [0.0] * 4)))
+    return FC.encode(mavlink2.MAVLink_local_position_ned_message(t_ms, 0.1 * i, 0.0, -1.0, 0.0, 0.0, 0.0)) + FC.encode(
+        mavlink2.MAVLink_attitude_quaternion_message(t_ms, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [0.0] * 4)
+    )
 
 
 def command(i: int) -> bytes:
-    return DAEMON.encode(mavlink2.MAVLink_set_actuator_control_target_message(i, 0, 1, 1, [i % 7 / 10.0] * 6 + [0.0, 0.0]))
+    return DAEMON.encode(
+        mavlink2.MAVLink_set_actuator_control_target_message(i, 0, 1, 1, [i % 7 / 10.0] * 6 + [0.0, 0.0])
+    )
 
 
 @pytest.fixture
@@ -67,12 +70,15 @@ def drain_link(link, dec: StreamDecoder, out: list, until, timeout_s: float = 5.
                     out += dec.feed(data)
 
 
-@pytest.mark.parametrize(("form", "baud", "speed"), [
-    ("{},921600", 921600, termios.B921600),
-    ("serial:{}:921600", 921600, termios.B921600),
-    ("{},57600", 57600, termios.B57600),
-    ("serial:{}:115200", 115200, termios.B115200),
-])
+@pytest.mark.parametrize(
+    ("form", "baud", "speed"),
+    [
+        ("{},921600", 921600, termios.B921600),
+        ("serial:{}:921600", 921600, termios.B921600),
+        ("{},57600", 57600, termios.B57600),
+        ("serial:{}:115200", 115200, termios.B115200),
+    ],
+)
 def test_opens_with_real_termios_settings(pty, form, baud, speed):
     _, path = pty
     link = open_link(form.format(path), name="vehicle")
@@ -98,7 +104,7 @@ def test_frames_both_ways_with_split_writes(pty):
         pos = 0
         while pos < len(stream):  # the "flight controller" writes in odd-sized pieces
             step = rnd.choice([1, 2, 3, 7, 13, 40, 64, 101, 300])
-            os.write(master, stream[pos:pos + step])
+            os.write(master, stream[pos : pos + step])
             pos += step
             if rnd.random() < 0.2:
                 drain_link(link, dec, got, lambda: True)  # one pass
@@ -141,7 +147,10 @@ def test_not_a_tty_and_busy_are_one_line(pty, tmp_path):
     with open_link(f"{path},921600", name="vehicle"):
         with pytest.raises(LinkOpenError) as ei:
             open_link(f"serial:{path}:921600", name="gcs").__enter__()
-    assert str(ei.value) == f"gcs link serial:{path}:921600: cannot open serial device {path}: busy (another process has it open)"
+    assert (
+        str(ei.value)
+        == f"gcs link serial:{path}:921600: cannot open serial device {path}: busy (another process has it open)"
+    )
 
 
 def test_device_that_vanishes_is_retried_not_raised(pty, caplog):
@@ -160,7 +169,10 @@ def test_device_that_vanishes_is_retried_not_raised(pty, caplog):
         assert t < nxt < t + 10, "a reopen is scheduled"
         link.service(nxt + 0.01)  # the pty is gone for good: the reopen fails, logged, rescheduled
     text = caplog.text
-    assert (f"vehicle link {path},921600: read failed" in text or f"vehicle link {path},921600: device closed (hang-up)" in text)
+    assert (
+        f"vehicle link {path},921600: read failed" in text
+        or f"vehicle link {path},921600: device closed (hang-up)" in text
+    )
     assert "reopening in 0.1 s" in text
     assert "retrying in 0.2 s" in text
 
@@ -215,6 +227,7 @@ def test_a_busy_writer_loses_nothing(pty):
     master, path = pty
     frames = [feedback(i) for i in range(1500)]
     with open_link(f"{path},921600", name="vehicle") as link:
+
         def writer():
             rnd = random.Random(5)
             for f in frames:

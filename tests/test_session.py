@@ -23,8 +23,13 @@ def _hovering():
 
 
 def _commands(out):
-    return [m for side, data in out if side == VEHICLE for m in mav.MAVLink(None).parse_buffer(data) or []
-            if m.get_type() == "SET_ACTUATOR_CONTROL_TARGET"]
+    return [
+        m
+        for side, data in out
+        if side == VEHICLE
+        for m in mav.MAVLink(None).parse_buffer(data) or []
+        if m.get_type() == "SET_ACTUATOR_CONTROL_TARGET"
+    ]
 
 
 def test_a_repeated_feedback_sample_is_answered_again_without_stepping_the_controllers():
@@ -68,8 +73,11 @@ def test_the_hover_thrust_estimate_reaches_the_ground_station():
         f.arm(0.5)
         f.goto(1.0, 0.0, 0.0, -2.0)
         f.run_until(20.0)
-    vals = [(m.time_boot_ms, m.value) for m in f.gcs_messages
-            if m.get_type() == "NAMED_VALUE_FLOAT" and m.name == "HOVER_THR"]
+    vals = [
+        (m.time_boot_ms, m.value)
+        for m in f.gcs_messages
+        if m.get_type() == "NAMED_VALUE_FLOAT" and m.name == "HOVER_THR"
+    ]
     assert len(vals) >= 15, f"about one a second in flight: {len(vals)}"
     gaps = [b - a for (a, _), (b, _) in zip(vals, vals[1:])]
     assert all(990 <= g <= 1010 for g in gaps), f"1 Hz of feedback time: {gaps}"
@@ -90,10 +98,16 @@ def test_tilt_setpoints_beyond_the_airframes_envelope_are_rejected_per_direction
     gcs = Codec(255, 190)
     for pitch_deg in (12.0, -12.0):
         q = [float(c) for c in euler_to_quat(0.0, math.radians(pitch_deg), 0.0)]
-        f.session.receive_bytes("gcs", gcs.encode(mav.MAVLink_set_attitude_target_message(0, 1, 191, 71, q, 0, 0, 0, 0)),
-                                f.now_s)
-    texts = [m.text for side, data in f.session.outgoing() if side == "gcs"
-             for m in (gcs.decode(data)) if m.get_type() == "STATUSTEXT"]
+        f.session.receive_bytes(
+            "gcs", gcs.encode(mav.MAVLink_set_attitude_target_message(0, 1, 191, 71, q, 0, 0, 0, 0)), f.now_s
+        )
+    texts = [
+        m.text
+        for side, data in f.session.outgoing()
+        if side == "gcs"
+        for m in (gcs.decode(data))
+        if m.get_type() == "STATUSTEXT"
+    ]
     assert abs(f.session.setpoint.pitch_rad - math.radians(12)) < 1e-6, "12° nose up is taken (float32 quaternion)"
     assert any(t.startswith("rejected: nose down over") for t in texts), texts
 

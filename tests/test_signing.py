@@ -39,7 +39,12 @@ NOW = 300_000_000_000  # a fixed signing clock (10 µs units since 2015)
 
 def _sender(key: bytes = KEY, timestamp: int = NOW, link_id: int = 0, sysid: int = 255, compid: int = 190):
     m = mav.MAVLink(None, srcSystem=sysid, srcComponent=compid)
-    m.signing.secret_key, m.signing.link_id, m.signing.timestamp, m.signing.sign_outgoing = key, link_id, timestamp, True
+    m.signing.secret_key, m.signing.link_id, m.signing.timestamp, m.signing.sign_outgoing = (
+        key,
+        link_id,
+        timestamp,
+        True,
+    )
     return m
 
 
@@ -150,17 +155,21 @@ def test_key_file_raw_and_hex(tmp_path):
     assert parse_key(KEY.hex().upper().encode()) == KEY, "upper-case hex"
 
 
-@pytest.mark.parametrize("content, mode, word", [
-    (None, 0o600, "cannot read"),
-    ("dir", 0o700, "not a regular file"),
-    (KEY, 0o640, "group or others"),
-    (KEY, 0o604, "group or others"),
-    (KEY, 0o620, "group or others"),
-    (KEY[:31], 0o600, "32 raw bytes"),
-    (b"zz" * 32, 0o600, "not hexadecimal"),
-    (bytes(32), 0o600, "all zero"),
-    (b"", 0o600, "32 raw bytes"),
-], ids=["missing", "directory", "group-read", "other-read", "group-write", "short", "not-hex", "zero", "empty"])
+@pytest.mark.parametrize(
+    "content, mode, word",
+    [
+        (None, 0o600, "cannot read"),
+        ("dir", 0o700, "not a regular file"),
+        (KEY, 0o640, "group or others"),
+        (KEY, 0o604, "group or others"),
+        (KEY, 0o620, "group or others"),
+        (KEY[:31], 0o600, "32 raw bytes"),
+        (b"zz" * 32, 0o600, "not hexadecimal"),
+        (bytes(32), 0o600, "all zero"),
+        (b"", 0o600, "32 raw bytes"),
+    ],
+    ids=["missing", "directory", "group-read", "other-read", "group-write", "short", "not-hex", "zero", "empty"],
+)
 def test_bad_key_file_is_refused_naming_the_field(tmp_path, content, mode, word):
     path = tmp_path / "key"
     if content == "dir":
@@ -179,9 +188,11 @@ def test_key_file_relative_to_the_config(tmp_path):
 
 
 def _config(tmp_path: Path, key_file: Path, vehicle_port: int, gcs_port: int) -> Path:
-    text = (common.PATENT_HEX.read_text()
-            + f'\n[link]\nvehicle_url = "udpout:127.0.0.1:{vehicle_port}"\ngcs_url = "udpout:127.0.0.1:{gcs_port}"\n'
-            + f'\n[signing]\nrequired = true\nkey_file = "{key_file}"\n')
+    text = (
+        common.PATENT_HEX.read_text()
+        + f'\n[link]\nvehicle_url = "udpout:127.0.0.1:{vehicle_port}"\ngcs_url = "udpout:127.0.0.1:{gcs_port}"\n'
+        + f'\n[signing]\nrequired = true\nkey_file = "{key_file}"\n'
+    )
     p = tmp_path / "signed.toml"
     p.write_text(text)
     return p
@@ -195,8 +206,13 @@ def test_check_and_run_refuse_an_open_key_file(tmp_path, capsys):
     rc = cli.main(["check", str(cfg)])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "signing.key_file" in err[0], f"check: exit 2, one line: {rc} {err}"
-    p = subprocess.run([sys.executable, "-m", "hexlink.cli", "run", "--config", str(cfg)],
-                       capture_output=True, text=True, timeout=30, cwd=common.ROOT)
+    p = subprocess.run(
+        [sys.executable, "-m", "hexlink.cli", "run", "--config", str(cfg)],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        cwd=common.ROOT,
+    )
     lines = p.stderr.strip().splitlines()
     assert p.returncode == 2, f"run exits 2, got {p.returncode}: {p.stderr}"
     assert len(lines) == 1 and "signing.key_file" in lines[0] and "group or others" in lines[0], f"one line: {lines}"
@@ -232,21 +248,37 @@ def test_signed_flight_drops_unsigned_forged_and_replayed(tmp_path):
             captured.append(data)
             send_raw(data)
 
-        m.at(0.10, lambda: send_raw(plain.encode(_cmd(41001))))                 # unsigned
-        m.at(0.12, lambda: send_raw(forger.encode(_cmd(41002))))                # forged, future timestamp
-        m.at(0.14, lambda: genuine(41003))                                      # genuine
-        m.at(0.16, lambda: send_raw(captured[0]))                               # replay of it
+        m.at(0.10, lambda: send_raw(plain.encode(_cmd(41001))))  # unsigned
+        m.at(0.12, lambda: send_raw(forger.encode(_cmd(41002))))  # forged, future timestamp
+        m.at(0.14, lambda: genuine(41003))  # genuine
+        m.at(0.16, lambda: send_raw(captured[0]))  # replay of it
         bad = lambda: bytearray(m.codec.encode(_cmd(41004)))
-        m.at(0.18, lambda: send_raw(bytes(bad()[:-1]) + b"\x00"))               # bad signature byte
-        m.at(0.20, lambda: send_raw(plain.encode(mav.MAVLink_set_position_target_local_ned_message(
-            0, 1, 191, 1, 3576, 0, 0, -1.0, 0, 0, 0, 0, 0, 0, 0, 0))))        # unsigned setpoint
-        m.arm(0.30)                                                             # genuine, signed
-        m.at(0.40, lambda: send_raw(forger.encode(mav.MAVLink_set_position_target_local_ned_message(
-            0, 1, 191, 1, 3576, 3.0, 0, -1.0, 0, 0, 0, 0, 0, 0, 0, 0))))       # forged setpoint
-        m.at(1.00, lambda: genuine(41005))                                      # still let in
+        m.at(0.18, lambda: send_raw(bytes(bad()[:-1]) + b"\x00"))  # bad signature byte
+        m.at(
+            0.20,
+            lambda: send_raw(
+                plain.encode(
+                    mav.MAVLink_set_position_target_local_ned_message(
+                        0, 1, 191, 1, 3576, 0, 0, -1.0, 0, 0, 0, 0, 0, 0, 0, 0
+                    )
+                )
+            ),
+        )  # unsigned setpoint
+        m.arm(0.30)  # genuine, signed
+        m.at(
+            0.40,
+            lambda: send_raw(
+                forger.encode(
+                    mav.MAVLink_set_position_target_local_ned_message(
+                        0, 1, 191, 1, 3576, 3.0, 0, -1.0, 0, 0, 0, 0, 0, 0, 0, 0
+                    )
+                )
+            ),
+        )  # forged setpoint
+        m.at(1.00, lambda: genuine(41005))  # still let in
         m.run_until(2.0)
         grounded = m.trace.pose[-1][2]
-        m.goto(2.0, 0.0, 0.0, -1.0)                                             # genuine setpoint
+        m.goto(2.0, 0.0, 0.0, -1.0)  # genuine setpoint
         m.run_until(7.0)
     acked = sorted(a.command for a in common.answers(m, "COMMAND_ACK"))
     assert acked == [400, 41003, 41005], f"only genuine commands answered, each once: {acked}"
@@ -259,5 +291,6 @@ def test_signed_flight_drops_unsigned_forged_and_replayed(tmp_path):
     assert c.get("signing_replay", 0) == 1, f"one replay dropped: {c}"
     v = Verifier(KEY)
     from_daemon = [x for x in m.gcs_messages if x.get_srcComponent() == 191]
-    assert from_daemon and all(v.check(x.get_msgbuf()) is Verdict.OK for x in from_daemon), \
+    assert from_daemon and all(v.check(x.get_msgbuf()) is Verdict.OK for x in from_daemon), (
         "every message the daemon sends the ground station is signed with the key, timestamps increasing"
+    )

@@ -129,7 +129,10 @@ def _mavlink_face_trajectory(cfg, segments, scenario=None):
     port = _free_udp_port()
     client = Codec(1, 191)
     states = []
-    with SimServer(cfg, f"udpin:127.0.0.1:{port}", lockstep=True, scenario=scenario) as srv, UdpLink(f"udpout:127.0.0.1:{port}") as link:
+    with (
+        SimServer(cfg, f"udpin:127.0.0.1:{port}", lockstep=True, scenario=scenario) as srv,
+        UdpLink(f"udpout:127.0.0.1:{port}") as link,
+    ):
         link.send(client.encode(dialect.MAVLink_heartbeat_message(18, 8, 0, 0, 3, 3)))
         srv.poll_once(1.0)  # first feedback (t = 0) to the new peer
         spf = srv.plant.steps_per_feedback
@@ -220,7 +223,10 @@ def test_accel_when_tilted_is_rotated_into_the_body():
 
 def test_fault_time_survives_a_frame_rate_change():
     d = raw_cfg()
-    d["sim"]["scenario"] = {"initial_position_ned_m": [0.0, 0.0, -30.0], "faults": [{"time_s": 0.5, "rotor": 1, "efficiency": 0.0}]}
+    d["sim"]["scenario"] = {
+        "initial_position_ned_m": [0.0, 0.0, -30.0],
+        "faults": [{"time_s": 0.5, "rotor": 1, "efficiency": 0.0}],
+    }
     cfg = config_from_dict(d)
     sim = ArduPilotJsonSim(cfg)
     for i in range(210):  # 0.3 s at 700 Hz (two sub-steps: a 1400 Hz plant)
@@ -232,7 +238,9 @@ def test_fault_time_survives_a_frame_rate_change():
         if seen is None and sim.plant.params.rotor_efficiency[0] == 0.0:
             seen = sim.t_s
     assert sim.substeps == 1 and sim.plant.steps == round(sim.t_s * 1200), "the plant's clock is physics time"
-    assert seen == pytest.approx(0.5 + 1 / 1200, abs=1e-9), f"the fault at 0.5 s acts in the step from 0.5 s (seen {seen})"
+    assert seen == pytest.approx(0.5 + 1 / 1200, abs=1e-9), (
+        f"the fault at 0.5 s acts in the step from 0.5 s (seen {seen})"
+    )
 
 
 def test_sub_steps_and_frame_rate_changes(cfg):
@@ -253,7 +261,9 @@ def test_sub_steps_and_frame_rate_changes(cfg):
     stamps += [answer(sim.handle_packet(pkt16(1200, 300 + i, [1750] * 6)))["timestamp"] for i in range(600)]
     assert sim.stats.rate_changes == 1 and sim.substeps == 1, "one change, 1200 Hz needs no sub-steps"
     assert stamps[299] == 0.5 and stamps[-1] == 1.0, "300/600 + 600/1200 s"
-    assert all(abs((b - a) - (1 / 600 if i < 299 else 1 / 1200)) < 1e-12 for i, (a, b) in enumerate(itertools.pairwise(stamps)))
+    assert all(
+        abs((b - a) - (1 / 600 if i < 299 else 1 / 1200)) < 1e-12 for i, (a, b) in enumerate(itertools.pairwise(stamps))
+    )
     assert sim.plant.state[2] < z_before < 0.0, "kept climbing through the change (state carried over)"
     assert sim.plant.steps == 1200, "the plant's clock is on physics time (1.0 s at 1200 Hz)"
 
@@ -293,7 +303,9 @@ def test_one_rotor_stronger_turns_the_body_the_way_B_says():
             assert np.allclose(got, want, rtol=0.02, atol=0.02 * scale), f"{path} rotor {k + 1}: {got} vs {want}"
             for axis in range(3):
                 if abs(want[axis]) > 0.05 * scale:
-                    assert np.sign(got[axis]) == np.sign(want[axis]), f"{path} rotor {k + 1} axis {'xyz'[axis]}: sign of B"
+                    assert np.sign(got[axis]) == np.sign(want[axis]), (
+                        f"{path} rotor {k + 1} axis {'xyz'[axis]}: sign of B"
+                    )
 
 
 def test_duplicate_frame_resends_without_stepping(cfg):
@@ -303,7 +315,9 @@ def test_duplicate_frame_resends_without_stepping(cfg):
     again = sim.handle_packet(pkt16(1200, 99, [1000] * 6))
     assert again == replies[-1], "the same bytes again"
     assert sim.plant.steps == steps and sim.stats.duplicates == 1, "no step"
-    assert sim.plant.omega_cmd[0] == pytest.approx(0.8 * cfg.vehicle.omega_max_rad_s), "a duplicate's PWM is not applied"
+    assert sim.plant.omega_cmd[0] == pytest.approx(0.8 * cfg.vehicle.omega_max_rad_s), (
+        "a duplicate's PWM is not applied"
+    )
     nxt = answer(sim.handle_packet(pkt16(1200, 100, [1800] * 6)))
     assert nxt["timestamp"] == pytest.approx(101 / 1200, abs=1e-12), "then on as before"
 
@@ -317,7 +331,9 @@ def test_frame_count_back_is_a_restart(cfg, caplog):
     with caplog.at_level(logging.WARNING, logger="sitl.ardupilot_json"):
         r = sim.handle_packet(pkt16(1200, 0, [1800] * 6))
     assert sim.stats.restarts == 1, "counted"
-    assert any("restarted" in rec.getMessage() and "initial state" in rec.getMessage() for rec in caplog.records), "and said"
+    assert any("restarted" in rec.getMessage() and "initial state" in rec.getMessage() for rec in caplog.records), (
+        "and said"
+    )
     assert r == fresh, "the physics starts again from the initial state at t = 0"
     assert answer(r)["timestamp"] == pytest.approx(1 / 1200, abs=1e-15)
 
@@ -365,7 +381,7 @@ def test_json_is_compact_and_parses_the_way_sim_json_reads_it(cfg):
     sim = ArduPilotJsonSim(cfg)
     for i in range(800):
         r = sim.handle_packet(pkt16(1200, i, [1000 + (i % 7) * 130] * 6))
-    assert b" " not in r, "no spaces anywhere (SIM_JSON reads the value right after \"key\":)"
+    assert b" " not in r, 'no spaces anywhere (SIM_JSON reads the value right after "key":)'
     text = r.decode()
     # SIM_JSON: strstr(section), then strstr(key), skip key + 2 chars ('":'), sscanf "[%f, %f, %f]"
     num = r"(-?\d+(?:\.\d+)?(?:e[-+]?\d+)?)"
@@ -373,7 +389,9 @@ def test_json_is_compact_and_parses_the_way_sim_json_reads_it(cfg):
         m = re.search('"' + key + r'":\[' + ",".join([num] * n) + r"\]", text)
         assert m, f"{key}: a bracketed list right after the key"
     assert re.search(r'"timestamp":' + num + "[,}]", text), "timestamp: a number right after the key"
-    assert text.index('"imu":') < text.index('"gyro"') and text.index('"imu":') < text.index('"accel_body"'), "in the imu section"
+    assert text.index('"imu":') < text.index('"gyro"') and text.index('"imu":') < text.index('"accel_body"'), (
+        "in the imu section"
+    )
     q = answer(r)["quaternion"]
     assert abs(math.fsum(c * c for c in q) - 1.0) < 1e-12, "unit quaternion"
 
@@ -391,7 +409,9 @@ def test_pwm_map_channels_range_and_missing_channels():
     assert sim.plant.omega_cmd == pytest.approx(want, abs=1e-9), "channel map, clamp at both ends, pwm 0 → 0"
     assert sim.stats.channels == 32 and sim.stats.missing_channels == 0
     sim.handle_packet(pkt16(1000, 1, pwm[:16]))
-    assert sim.plant.omega_cmd[5] == 0.0 and sim.stats.missing_channels == 1, "channel 20 not in a 16-channel packet: 0, counted"
+    assert sim.plant.omega_cmd[5] == 0.0 and sim.stats.missing_channels == 1, (
+        "channel 20 not in a 16-channel packet: 0, counted"
+    )
     assert sim.plant.omega_cmd[0] == pytest.approx(0.5 * wmax)
 
 
@@ -483,6 +503,16 @@ def test_cli_serves_json_and_rejects_bad_usage(tmp_path):
             proc.wait()
     rows = log_csv.read_text().splitlines()
     assert len(rows) == 1 + 100, "one CSV row per frame"
-    for args in (["--ardupilot-json", "udpout:127.0.0.1:9002"], ["--ardupilot-json", "nonsense"], ["--ardupilot-json", "--lockstep"]):
-        r = subprocess.run([sys.executable, "-m", "sitl.cli", "--config", str(CONFIG), *args], cwd=ROOT, capture_output=True, timeout=30, check=False)
+    for args in (
+        ["--ardupilot-json", "udpout:127.0.0.1:9002"],
+        ["--ardupilot-json", "nonsense"],
+        ["--ardupilot-json", "--lockstep"],
+    ):
+        r = subprocess.run(
+            [sys.executable, "-m", "sitl.cli", "--config", str(CONFIG), *args],
+            cwd=ROOT,
+            capture_output=True,
+            timeout=30,
+            check=False,
+        )
         assert r.returncode == 2, f"{args}: usage error"

@@ -117,8 +117,12 @@ class Running:
 
 def check_pair(msgs, expect_ms):
     fb = feedback_of(msgs)
-    assert [m.get_type() for m in fb] == ["LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"], f"expected one pair, got {[m.get_type() for m in fb]}"
-    assert fb[0].time_boot_ms == fb[1].time_boot_ms == expect_ms, f"time_boot_ms {fb[0].time_boot_ms}, {fb[1].time_boot_ms} != {expect_ms}"
+    assert [m.get_type() for m in fb] == ["LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"], (
+        f"expected one pair, got {[m.get_type() for m in fb]}"
+    )
+    assert fb[0].time_boot_ms == fb[1].time_boot_ms == expect_ms, (
+        f"time_boot_ms {fb[0].time_boot_ms}, {fb[1].time_boot_ms} != {expect_ms}"
+    )
     return fb
 
 
@@ -178,15 +182,19 @@ def test_junk_interleaved_never_costs_a_valid_command(cfg):
                 client.send_raw(b"\xfd\x09\x00junk\xfe" + valid[:7])  # magic bytes, no frame
             n_junk += 1
             if k % 5 == 0:  # junk glued in front of a valid frame, same datagram
-                client.send_raw(b"\x00\xfd\x01garbage" + codec.encode(
-                    dialect.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, [0.2] * 8)))
+                client.send_raw(
+                    b"\x00\xfd\x01garbage"
+                    + codec.encode(dialect.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, [0.2] * 8))
+                )
                 n_junk += 1
             else:
                 client.command([0.2] * 6)
             got = client.until(lambda ms: n_att(ms) >= 1)
             check_pair(got, k * PERIOD_MS)
         assert srv.stats.commands == n_cmd, f"accepted {srv.stats.commands} of {n_cmd} valid commands"
-        assert srv.decode_stats.bad_datagrams == n_junk, f"counted {srv.decode_stats.bad_datagrams} bad datagrams, sent {n_junk}"
+        assert srv.decode_stats.bad_datagrams == n_junk, (
+            f"counted {srv.decode_stats.bad_datagrams} bad datagrams, sent {n_junk}"
+        )
 
 
 def test_wrong_target_rejected_and_nonfinite_controls_counted(cfg):
@@ -286,15 +294,28 @@ def test_cli_lockstep_duration_log_and_sigterm(tmp_path):
     log = tmp_path / "sim.csv"
     scen = tmp_path / "scenario.toml"
     scen.write_text("[scenario]\ninitial_position_ned_m = [0.0, 0.0, -2.0]\ninitial_hover = true\n")
-    p = _sitl("--config", str(CONFIG), "--listen", f"udpin:127.0.0.1:{port}", "--lockstep", "--log", str(log),
-              "--duration", "0.2", "--scenario", str(scen))
+    p = _sitl(
+        "--config",
+        str(CONFIG),
+        "--listen",
+        f"udpin:127.0.0.1:{port}",
+        "--lockstep",
+        "--log",
+        str(log),
+        "--duration",
+        "0.2",
+        "--scenario",
+        str(scen),
+    )
     try:
         with UdpLink(f"udpout:127.0.0.1:{port}") as link:
             client = Client(link)
             deadline = time.monotonic() + 20
             got = []
             while not got:  # the process may still be starting: keep greeting
-                assert time.monotonic() < deadline and p.poll() is None, f"sitl did not answer: {p.stderr.read() if p.poll() is not None else ''}"
+                assert time.monotonic() < deadline and p.poll() is None, (
+                    f"sitl did not answer: {p.stderr.read() if p.poll() is not None else ''}"
+                )
                 client.heartbeat()
                 got = feedback_of(client.messages(0.2))
             assert got[0].z == -2.0 and got[0].time_boot_ms == 0, f"--scenario start at z = -2 m, got {got[0]}"

@@ -119,7 +119,9 @@ def test_each_rotor_alone_matches_geometry_effectiveness(name):
         got = wrench_to_dof(force, moment)
         expect = B[:, i] * omega**2
         err = np.max(np.abs(got - expect))
-        assert err <= 1e-9 * np.max(np.abs(expect)), f"{name} rotor {i + 1}: sitl {got} vs B·Ω² {expect} (err {err:.3g})"
+        assert err <= 1e-9 * np.max(np.abs(expect)), (
+            f"{name} rotor {i + 1}: sitl {got} vs B·Ω² {expect} (err {err:.3g})"
+        )
 
 
 def test_rotor_1_of_patent_hex_against_hand_computed_column():
@@ -212,7 +214,11 @@ def test_vertical_climb_with_motor_lag_matches_closed_form():
         return -G * t + K * (t - 2 * tau * (1 - math.exp(-t / tau)) + 0.5 * tau * (1 - math.exp(-2 * t / tau)))
 
     def height(t):
-        inner = 0.5 * t * t - 2 * tau * (t - tau * (1 - math.exp(-t / tau))) + 0.5 * tau * (t - 0.5 * tau * (1 - math.exp(-2 * t / tau)))
+        inner = (
+            0.5 * t * t
+            - 2 * tau * (t - tau * (1 - math.exp(-t / tau)))
+            + 0.5 * tau * (t - 0.5 * tau * (1 - math.exp(-2 * t / tau)))
+        )
         return -0.5 * G * t * t + K * inner
 
     plant.step(50)
@@ -222,7 +228,9 @@ def test_vertical_climb_with_motor_lag_matches_closed_form():
     plant.step(round(t * sim.physics_rate_hz) - 50)
     h = -(plant.state[2] - z0)
     assert abs(h - height(t)) < 0.005 * abs(height(t)), f"climb {h:.6f} m vs closed form {height(t):.6f} m"
-    assert abs(-plant.state[5] - up_velocity(t)) < 0.005 * abs(up_velocity(t)), f"climb rate {-plant.state[5]} vs {up_velocity(t)}"
+    assert abs(-plant.state[5] - up_velocity(t)) < 0.005 * abs(up_velocity(t)), (
+        f"climb rate {-plant.state[5]} vs {up_velocity(t)}"
+    )
     assert max(abs(c) for c in plant.state[10:13]) < 1e-9, "a symmetric climb must not rotate"
 
 
@@ -366,7 +374,10 @@ def test_rotor_fault_removes_that_rotor_from_its_time_on():
     cfg = load("patent-hex.toml")
     sim = sim_cfg(cfg)
     sc = scenario(
-        sim, initial_position_ned_m=(0, 0, -20), initial_hover=True, faults=({"time_s": 0.2, "rotor": 2, "efficiency": 0.0},)
+        sim,
+        initial_position_ned_m=(0, 0, -20),
+        initial_hover=True,
+        faults=({"time_s": 0.2, "rotor": 2, "efficiency": 0.0},),
     )
     plant = Plant(cfg.vehicle, sim, sc)
     plant.step(199)
@@ -466,7 +477,9 @@ def test_feedback_noise_off_by_default_and_seeded_when_on():
     plant = Plant(cfg.vehicle, sim, scenario(sim, initial_position_ned_m=(1.0, 2.0, -3.0)))
     fb = plant.feedback()
     assert fb.position_ned_m == (1.0, 2.0, -3.0) and fb.quat_wxyz == plant.state[6:10], "noise must be off by default"
-    noisy_sim = sim_cfg(cfg, position_noise_m=0.01, attitude_noise_rad=0.01, rate_noise_rad_s=0.1, velocity_noise_m_s=0.1)
+    noisy_sim = sim_cfg(
+        cfg, position_noise_m=0.01, attitude_noise_rad=0.01, rate_noise_rad_s=0.1, velocity_noise_m_s=0.1
+    )
     n1 = Plant(cfg.vehicle, noisy_sim, scenario(sim, initial_position_ned_m=(1.0, 2.0, -3.0)))
     n2 = Plant(cfg.vehicle, noisy_sim, scenario(sim, initial_position_ned_m=(1.0, 2.0, -3.0)))
     f1, f2 = n1.feedback(), n2.feedback()

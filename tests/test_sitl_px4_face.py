@@ -158,7 +158,9 @@ def test_at_rest_sensors_read_a_resting_vehicle(cfg):
     with Running(cfg, face) as r:
         px4 = r.connect()
         first = px4.sensors(1)
-        assert [m.get_type() for m in first][:1] == ["HEARTBEAT"] and n_type(first, "HIL_GPS") == 1, [m.get_type() for m in first]
+        assert [m.get_type() for m in first][:1] == ["HEARTBEAT"] and n_type(first, "HIL_GPS") == 1, [
+            m.get_type() for m in first
+        ]
         msgs = first + step(px4, n - 1)
         px4.close()
     sens = of_type(msgs, "HIL_SENSOR")
@@ -185,17 +187,24 @@ def test_at_rest_sensors_read_a_resting_vehicle(cfg):
     check("abs_pressure", [m.abs_pressure for m in sens], isa_hpa(HOME[2]), abs(dp_dh) * face.baro_noise_m)
     assert isa_hpa(HOME[2]) == pytest.approx(955.0, abs=1.0), "ISA at 488 m is about 955 hPa"
     assert all(m.temperature == pytest.approx(15.0 - 0.0065 * HOME[2], abs=0.01) for m in sens)
-    assert {m.fields_updated & 0x1FFF for m in sens} == {0x1BFF}, "accel, gyro, mag, abs_pressure, pressure_alt, temperature"
+    assert {m.fields_updated & 0x1FFF for m in sens} == {0x1BFF}, (
+        "accel, gyro, mag, abs_pressure, pressure_alt, temperature"
+    )
     assert {m.time_usec for m in sens} == {T0_US + k * PERIOD_US for k in range(n)}, "one sample per period from t = 0"
     m_per_e7 = 6371000.0 * math.radians(1e-7)
     for m in gps:
         assert (m.fix_type, m.satellites_visible >= 10) == (3, True), m
         assert abs(m.lat - HOME[0] * 1e7) * m_per_e7 < 6 * face.gps_position_noise_m + 0.01, m.lat
-        assert abs(m.lon - HOME[1] * 1e7) * m_per_e7 * math.cos(math.radians(HOME[0])) < 6 * face.gps_position_noise_m + 0.01, m.lon
+        assert (
+            abs(m.lon - HOME[1] * 1e7) * m_per_e7 * math.cos(math.radians(HOME[0]))
+            < 6 * face.gps_position_noise_m + 0.01
+        ), m.lon
         assert abs(m.alt - HOME[2] * 1000) < 6 * face.gps_position_noise_m * 1000 + 1, m.alt
         assert max(abs(m.vn), abs(m.ve), abs(m.vd)) <= 6 * face.gps_velocity_noise_m_s * 100 + 1, m
         assert 0 < m.eph < 300 and 0 < m.epv < 500, "eph/epv small (cm)"
-    assert [m.time_usec for m in gps] == [T0_US + k * 25 * PERIOD_US for k in range(n // 25)], "GPS at 10 Hz of sim time"
+    assert [m.time_usec for m in gps] == [T0_US + k * 25 * PERIOD_US for k in range(n // 25)], (
+        "GPS at 10 Hz of sim time"
+    )
 
 
 def test_exact_sensors_at_rest_without_noise(cfg):
@@ -209,7 +218,9 @@ def test_exact_sensors_at_rest_without_noise(cfg):
     assert (s.xgyro, s.ygyro, s.zgyro) == (0.0, 0.0, 0.0)
     assert (s.xmag, s.ymag, s.zmag) == pytest.approx((B_N, B_E, B_D), abs=1e-6)
     assert (0.21 < s.xmag < 0.22, 0.005 < s.ymag < 0.015, 0.42 < s.zmag < 0.44) == (True,) * 3
-    assert s.abs_pressure == pytest.approx(isa_hpa(HOME[2]), abs=1e-3) and s.pressure_alt == pytest.approx(HOME[2], abs=1e-4)
+    assert s.abs_pressure == pytest.approx(isa_hpa(HOME[2]), abs=1e-3) and s.pressure_alt == pytest.approx(
+        HOME[2], abs=1e-4
+    )
     assert (gp.lat, gp.lon, gp.alt) == (round(HOME[0] * 1e7), round(HOME[1] * 1e7), 488000)
     assert (gp.vn, gp.ve, gp.vd, gp.vel) == (0, 0, 0, 0)
 
@@ -225,8 +236,12 @@ def test_yawed_initial_attitude_rotates_the_mag_vector(cfg, yaw_deg):
     # body x points along heading ψ, body y 90° to its right: m_body = (Bn cosψ + Be sinψ, −Bn sinψ + Be cosψ, Bd)
     want = (B_N * math.cos(psi) + B_E * math.sin(psi), -B_N * math.sin(psi) + B_E * math.cos(psi), B_D)
     for s in of_type(msgs, "HIL_SENSOR"):
-        assert (s.xmag, s.ymag, s.zmag) == pytest.approx(want, abs=1e-6), f"yaw {yaw_deg}: {(s.xmag, s.ymag, s.zmag)} vs {want}"
-        assert (s.xacc, s.yacc, s.zacc) == pytest.approx((0.0, 0.0, -G), abs=1e-6), "yaw does not change the specific force"
+        assert (s.xmag, s.ymag, s.zmag) == pytest.approx(want, abs=1e-6), (
+            f"yaw {yaw_deg}: {(s.xmag, s.ymag, s.zmag)} vs {want}"
+        )
+        assert (s.xacc, s.yacc, s.zacc) == pytest.approx((0.0, 0.0, -G), abs=1e-6), (
+            "yaw does not change the specific force"
+        )
     if yaw_deg == 90.0:
         assert (s.xmag, s.ymag) == pytest.approx((B_E, -B_N), abs=1e-6), "nose east: x sees east, y sees south"
 
@@ -255,7 +270,9 @@ def test_symmetric_climb_matches_the_plant_stepped_directly(cfg):
     sens = of_type(msgs, "HIL_SENSOR")
     assert [s.pressure_alt for s in sens] == pytest.approx(alts, abs=1e-3), "baro altitude follows the true state"
     gps = of_type(msgs, "HIL_GPS")
-    assert gps[-1].alt == round(alts[-1] * 1000) and gps[-1].vd < -100, "GPS altitude and climb rate follow the true state"
+    assert gps[-1].alt == round(alts[-1] * 1000) and gps[-1].vd < -100, (
+        "GPS altitude and climb rate follow the true state"
+    )
     # in a climb the accelerometer reads more than g (specific force = thrust / m, up)
     assert sens[-1].zacc < -G - 0.5 and abs(sens[-1].xacc) < 1e-6, sens[-1]
 
@@ -359,7 +376,11 @@ def test_junk_between_frames_costs_nothing(cfg):
         valid_template = px4.frame((0.2,) * 6, ARMED)
         n = 120
         for k in range(1, n + 1):
-            px4.send(_junk(rng, valid_template) + px4.frame((0.2,) * 6, ARMED) + (_junk(rng, valid_template) if k % 7 == 0 else b""))
+            px4.send(
+                _junk(rng, valid_template)
+                + px4.frame((0.2,) * 6, ARMED)
+                + (_junk(rng, valid_template) if k % 7 == 0 else b"")
+            )
             sens = of_type(px4.sensors(1), "HIL_SENSOR")
             assert sens[-1].time_usec == T0_US + k * PERIOD_US, f"frame {k} lost or doubled"
         px4.close()
@@ -415,7 +436,9 @@ def test_reconnect_resets_the_physics(cfg, caplog):
         px4 = r.connect()
         msgs = px4.sensors(1)
         s = of_type(msgs, "HIL_SENSOR")[0]
-        assert s.time_usec == T0_US and s.pressure_alt == pytest.approx(HOME[2], abs=1e-6), "back at t = 0 on the ground"
+        assert s.time_usec == T0_US and s.pressure_alt == pytest.approx(HOME[2], abs=1e-6), (
+            "back at t = 0 on the ground"
+        )
         assert n_type(msgs, "HEARTBEAT") == 1 and n_type(msgs, "HIL_GPS") == 1
         step(px4, 2)
         assert r.face.session.plant.steps == 8 and r.face.session.plant.state[2] == 0.0
@@ -451,7 +474,9 @@ def test_cli_px4_flag_serves_and_stops_after_duration(tmp_path):
                 px4 = Px4Side(port)
                 break
             except OSError:
-                assert time.monotonic() < deadline and p.poll() is None, f"no listener: {p.stderr.read() if p.poll() is not None else ''}"
+                assert time.monotonic() < deadline and p.poll() is None, (
+                    f"no listener: {p.stderr.read() if p.poll() is not None else ''}"
+                )
                 time.sleep(0.1)
         px4.sensors(1)
         for _ in range(200):  # until --duration ends it (the free run before the first answer counts)
@@ -467,5 +492,12 @@ def test_cli_px4_flag_serves_and_stops_after_duration(tmp_path):
             p.kill()
             p.wait()
     assert len(log.read_text().splitlines()) == 1 + 26, "header + one row per period (t = 0 … 0.1 s)"
-    bad = subprocess.run([sys.executable, "-m", "sitl.cli", "--config", str(CONFIG), "--px4", "udp:1:2"], check=False, cwd=ROOT, capture_output=True, text=True, timeout=30)  # noqa: E501
+    bad = subprocess.run(
+        [sys.executable, "-m", "sitl.cli", "--config", str(CONFIG), "--px4", "udp:1:2"],
+        check=False,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )  # noqa: E501
     assert bad.returncode == 2 and "--px4" in bad.stderr, bad.stderr

@@ -32,10 +32,23 @@ def real_frames() -> list[bytes]:
     d = Codec(1, 191)
     signed = _signed_packer(bytes(range(32)))
     msgs = [
-        (v, mavlink2.MAVLink_heartbeat_message(mavlink2.MAV_TYPE_HEXAROTOR, mavlink2.MAV_AUTOPILOT_GENERIC, 0, 0, 4, 3)),
+        (
+            v,
+            mavlink2.MAVLink_heartbeat_message(mavlink2.MAV_TYPE_HEXAROTOR, mavlink2.MAV_AUTOPILOT_GENERIC, 0, 0, 4, 3),
+        ),
         (v, mavlink2.MAVLink_local_position_ned_message(1000, 0.5, -0.25, -1.5, 0.01, 0.02, -0.03)),
-        (v, mavlink2.MAVLink_attitude_quaternion_message(1000, 0.999, 0.01, -0.02, 0.03, 0.1, -0.2, 0.3, [0.0, 0.0, 0.0, 0.0])),
-        (d, mavlink2.MAVLink_set_actuator_control_target_message(1_000_000, 0, 1, 1, [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.0, 0.0])),
+        (
+            v,
+            mavlink2.MAVLink_attitude_quaternion_message(
+                1000, 0.999, 0.01, -0.02, 0.03, 0.1, -0.2, 0.3, [0.0, 0.0, 0.0, 0.0]
+            ),
+        ),
+        (
+            d,
+            mavlink2.MAVLink_set_actuator_control_target_message(
+                1_000_000, 0, 1, 1, [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.0, 0.0]
+            ),
+        ),
         (d, mavlink2.MAVLink_statustext_message(mavlink2.MAV_SEVERITY_INFO, b"DISARMED->IDLE: arm command")),
         (v, mavlink2.MAVLink_esc_telemetry_1_to_4_message([20] * 4, [1] * 4, [1200] * 4, [10] * 4, [100] * 4, [5] * 4)),
         (d, mavlink2.MAVLink_command_ack_message(400, 0)),
@@ -147,14 +160,16 @@ def test_junk_between_n_valid_frames_loses_none():
     assert got2 == FRAMES + tail
 
 
-@pytest.mark.parametrize("victim", [1, 3, 4, 10])  # LOCAL_POSITION_NED, signed COMMAND_LONG, SET_ACTUATOR_CONTROL_TARGET, MAVLink 1
+@pytest.mark.parametrize(
+    "victim", [1, 3, 4, 10]
+)  # LOCAL_POSITION_NED, signed COMMAND_LONG, SET_ACTUATOR_CONTROL_TARGET, MAVLink 1
 def test_a_bit_flip_costs_only_the_frame_it_hits(victim):
     tail = FRAMES[:8]  # > MAX_FRAME_BYTES of valid frames behind, covering any corrupted length
     assert sum(map(len, tail)) > MAX_FRAME_BYTES
     start = sum(len(f) for f in FRAMES[:victim])
     frame = FRAMES[victim]
     signed = frame[0] == 0xFD and frame[2] & 1
-    others = FRAMES[:victim] + FRAMES[victim + 1:] + tail
+    others = FRAMES[:victim] + FRAMES[victim + 1 :] + tail
     stream = STREAM + b"".join(tail)
     for byte in range(len(frame)):
         for bit in range(8):
@@ -164,8 +179,8 @@ def test_a_bit_flip_costs_only_the_frame_it_hits(victim):
             if signed and byte >= len(frame) - 13:
                 # the signature block is outside the CRC: the frame passes with the flipped byte,
                 # and hexlink.link.signing rejects it later (tests/test_signing.py)
-                flipped = bytes(bad[start:start + len(frame)])
-                assert got == FRAMES[:victim] + [flipped] + FRAMES[victim + 1:] + tail
+                flipped = bytes(bad[start : start + len(frame)])
+                assert got == FRAMES[:victim] + [flipped] + FRAMES[victim + 1 :] + tail
                 continue
             assert got == others, f"flip at byte {byte} bit {bit}: lost more (or less) than its own frame"
             assert d.stats.bad_frames + d.stats.unknown >= 1
@@ -178,7 +193,7 @@ def test_pymavlink_parse_buffer_loses_more_on_a_corrupt_length():
     start = sum(len(f) for f in FRAMES[:victim])
     bad = bytearray(STREAM + b"".join(FRAMES))
     bad[start + 1] = 200  # LOCAL_POSITION_NED announces 200 payload bytes instead of 28
-    expected = FRAMES[:victim] + FRAMES[victim + 1:] + FRAMES
+    expected = FRAMES[:victim] + FRAMES[victim + 1 :] + FRAMES
 
     p = mavlink2.MAVLink(None)
     p.robust_parsing = True

@@ -112,7 +112,9 @@ def test_serial_dropin_systemd_analyze_verify(tmp_path):
         (where / "hexlink.service.d" / "serial.conf").write_text(dropin_text)
         r = subprocess.run(["systemd-analyze", "verify", str(unit)], capture_output=True, text=True, timeout=60)
         out = (r.stderr + r.stdout).splitlines()
-        return [ln for ln in out if "hexlink.service" in ln or "serial.conf" in ln] + ([f"rc {r.returncode}"] if r.returncode else [])
+        return [ln for ln in out if "hexlink.service" in ln or "serial.conf" in ln] + (
+            [f"rc {r.returncode}"] if r.returncode else []
+        )
 
     text = DROPIN.read_text()
     assert verify(text, tmp_path / "ok") == [], "unit + drop-in verify cleanly"

@@ -194,7 +194,9 @@ def test_listener_serves_one_client_at_a_time(caplog):
         c.close()
     assert got == [1, 3, 5]
     assert link.counters.connects == 2 and link.counters.rejected_clients == 1
-    assert re.search(rf"gcs link tcpin:127.0.0.1:{port}: refused 127.0.0.1:\d+: already serving 127.0.0.1:\d+", caplog.text)
+    assert re.search(
+        rf"gcs link tcpin:127.0.0.1:{port}: refused 127.0.0.1:\d+: already serving 127.0.0.1:\d+", caplog.text
+    )
     assert "client left (peer closed the connection); waiting for the next" in caplog.text
 
 
@@ -206,4 +208,7 @@ def test_listener_port_in_use_is_one_line():
         with pytest.raises(LinkOpenError) as ei:
             with TcpServerLink(f"tcpin:127.0.0.1:{port}", name="gcs"):
                 pass
-    assert str(ei.value) == f"gcs link tcpin:127.0.0.1:{port}: cannot listen on 127.0.0.1:{port}: Address already in use (errno 98)"
+    assert (
+        str(ei.value)
+        == f"gcs link tcpin:127.0.0.1:{port}: cannot listen on 127.0.0.1:{port}: Address already in use (errno 98)"
+    )

@@ -19,7 +19,21 @@ def _row(k: int):
 
 
 def test_header_names_carry_units():
-    for name in ("t_s", "sp_x_m", "sp_pitch_rad", "yaw_rad", "u_x_n", "u_roll_n_m", "du_yaw_n_m", "omega_1_rad_s", "omega_6_rad_s", "sat", "scale_x", "scale_yaw", "hover_thrust_scale"):  # noqa: E501
+    for name in (
+        "t_s",
+        "sp_x_m",
+        "sp_pitch_rad",
+        "yaw_rad",
+        "u_x_n",
+        "u_roll_n_m",
+        "du_yaw_n_m",
+        "omega_1_rad_s",
+        "omega_6_rad_s",
+        "sat",
+        "scale_x",
+        "scale_yaw",
+        "hover_thrust_scale",
+    ):  # noqa: E501
         assert name in COLUMNS, f"column {name} present"
     assert len(COLUMNS) == 1 + 6 * 4 + 6 + 1 + 6 + 1, f"column count {len(COLUMNS)}"
     assert COLUMNS.index("sp_pitch_rad") == 4, "DOF order x, y, z, pitch, roll, yaw"
@@ -32,7 +46,9 @@ def test_roundtrip_with_metadata(tmp_path):
             w.write(*_row(k))
     log = read_tick_log(path)
     assert len(log) == 10, f"ten rows, got {len(log)}"
-    assert log.meta_float("omega_min_rad_s") == 150.0 and log.meta_float("omega_max_rad_s") == 1100.0, f"limits in header: {log.meta}"
+    assert log.meta_float("omega_min_rad_s") == 150.0 and log.meta_float("omega_max_rad_s") == 1100.0, (
+        f"limits in header: {log.meta}"
+    )
     assert log.meta["config"] == "a b c", "metadata values are kept on one line"
     assert log.columns["sp_z_m"][3] == pytest.approx(0.0), "sp_z at tick 3 = -3 + 3"
     assert log.columns["yaw_rad"][2] == pytest.approx(2.29), "state yaw at tick 2"

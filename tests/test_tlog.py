@@ -24,7 +24,12 @@ def _frames() -> list[tuple[int, bytes, str]]:
         (fc, dialect.MAVLink_attitude_quaternion_message(4, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [0, 0, 0, 0])),
         (dmn, dialect.MAVLink_set_actuator_control_target_message(4000, 0, 1, 1, [0.5] * 6 + [0, 0])),
         (dmn, dialect.MAVLink_actuator_output_status_message(4000, 0b111111, [550.0] * 6 + [0.0] * 26)),
-        (gcs, dialect.MAVLink_set_position_target_local_ned_message(0, 1, 191, 1, 2552, 0, 0, -2, 0, 0, 0, 0, 0, 0, 0.3, 0)),
+        (
+            gcs,
+            dialect.MAVLink_set_position_target_local_ned_message(
+                0, 1, 191, 1, 2552, 0, 0, -2, 0, 0, 0, 0, 0, 0, 0.3, 0
+            ),
+        ),
         (gcs, dialect.MAVLink_command_long_message(1, 191, 400, 0, 1, 0, 0, 0, 0, 0, 0)),
         (dmn, dialect.MAVLink_statustext_message(6, b"armed", 0, 0)),
     ]
@@ -64,7 +69,9 @@ def test_mavutil_reads_back_every_message_with_its_timestamp(tmp_path):
             got.append((round(m._timestamp * 1e6), m.get_type()))
     conn.close()
     want = [(t, typ) for t, _, typ in frames]
-    assert got == want, f"mavutil read back {len(got)} of {len(want)} records; first differences: {[g for g in got if g not in want][:3]}"
+    assert got == want, (
+        f"mavutil read back {len(got)} of {len(want)} records; first differences: {[g for g in got if g not in want][:3]}"
+    )
 
 
 def test_read_tlog_roundtrip_and_decoded_fields(tmp_path):

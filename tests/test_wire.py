@@ -17,8 +17,16 @@ from hexlink.link import wire
 from hexlink.link.codec import Codec
 from hexlink.link.codec import dialect as mav
 
-_RANGES = {"b": (-128, 127), "B": (0, 255), "h": (-32768, 32767), "H": (0, 65535), "i": (-2**31, 2**31 - 1),
-           "I": (0, 2**32 - 1), "q": (-2**63, 2**63 - 1), "Q": (0, 2**64 - 1)}
+_RANGES = {
+    "b": (-128, 127),
+    "B": (0, 255),
+    "h": (-32768, 32767),
+    "H": (0, 65535),
+    "i": (-(2**31), 2**31 - 1),
+    "I": (0, 2**32 - 1),
+    "q": (-(2**63), 2**63 - 1),
+    "Q": (0, 2**64 - 1),
+}
 
 
 def _element_codes(cls) -> list[str]:
@@ -46,7 +54,7 @@ def _random_message(cls, rnd: random.Random, zero_tail: bool):
     wire_values, i = {}, 0
     for name, count in zip(cls.ordered_fieldnames, cls.array_lengths):
         if count:
-            wire_values[name] = elems[i:i + count]
+            wire_values[name] = elems[i : i + count]
             i += count
         else:
             wire_values[name] = elems[i]
@@ -86,9 +94,15 @@ ELIGIBLE = sorted(wire.LAYOUTS.values(), key=lambda lay: lay.msg_id)
 
 def test_the_fast_path_covers_the_hot_messages_and_declines_string_fields():
     ids = {lay.msg_id for lay in ELIGIBLE}
-    for cls in (mav.MAVLink_set_actuator_control_target_message, mav.MAVLink_local_position_ned_message,
-                mav.MAVLink_attitude_quaternion_message, mav.MAVLink_actuator_output_status_message,
-                mav.MAVLink_esc_telemetry_1_to_4_message, mav.MAVLink_heartbeat_message, mav.MAVLink_odometry_message):
+    for cls in (
+        mav.MAVLink_set_actuator_control_target_message,
+        mav.MAVLink_local_position_ned_message,
+        mav.MAVLink_attitude_quaternion_message,
+        mav.MAVLink_actuator_output_status_message,
+        mav.MAVLink_esc_telemetry_1_to_4_message,
+        mav.MAVLink_heartbeat_message,
+        mav.MAVLink_odometry_message,
+    ):
         assert cls.id in ids, cls.msgname
     for cls in (mav.MAVLink_statustext_message, mav.MAVLink_param_value_message, mav.MAVLink_named_value_float_message):
         assert cls.id not in ids, cls.msgname
@@ -145,8 +159,9 @@ def test_the_codec_decides_and_counts_as_it_did_with_pymavlink_alone(monkeypatch
     """Datagrams of valid, corrupted, truncated and glued frames with junk between them: the
     messages and every counter are the same with and without the fast path."""
     rnd = random.Random(7)
-    frames = [_pymavlink_pack(_random_message(lay.cls, rnd, False), k % 256, 1, 1)
-              for k, lay in enumerate(ELIGIBLE[::7])]
+    frames = [
+        _pymavlink_pack(_random_message(lay.cls, rnd, False), k % 256, 1, 1) for k, lay in enumerate(ELIGIBLE[::7])
+    ]
     frames.append(_pymavlink_pack(mav.MAVLink_statustext_message(6, b"hello"), 0, 1, 1))
     datagrams = []
     for _ in range(400):
@@ -186,7 +201,10 @@ def test_codec_encodes_through_the_fast_path_and_advances_the_sequence():
 
 
 @settings(max_examples=300, deadline=None)
-@given(t=st.integers(0, 2**32 - 1), xs=st.lists(st.floats(width=32, allow_nan=True, allow_infinity=True), min_size=6, max_size=6))
+@given(
+    t=st.integers(0, 2**32 - 1),
+    xs=st.lists(st.floats(width=32, allow_nan=True, allow_infinity=True), min_size=6, max_size=6),
+)
 def test_hypothesis_local_position_round_trip(t, xs):
     msg = mav.MAVLink_local_position_ned_message(t, *xs)
     frame = _pymavlink_pack(msg, 9, 1, 1)

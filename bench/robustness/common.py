@@ -35,7 +35,9 @@ def valid_frames() -> list[bytes]:
     g, v = Codec(255, 190), Codec(1, 1)
     out = [
         g.encode(mav.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)),
-        g.encode(mav.MAVLink_set_position_target_local_ned_message(0, 1, 191, 1, 3576, 5, 5, -5, 0, 0, 0, 0, 0, 0, 0, 0)),
+        g.encode(
+            mav.MAVLink_set_position_target_local_ned_message(0, 1, 191, 1, 3576, 5, 5, -5, 0, 0, 0, 0, 0, 0, 0, 0)
+        ),
         g.encode(mav.MAVLink_command_long_message(1, 191, 400, 0, 0, 0, 0, 0, 0, 0, 0)),
         g.encode(mav.MAVLink_param_set_message(1, 191, b"X_KP", 999.0, 9)),
         g.encode(mav.MAVLink_set_attitude_target_message(0, 1, 191, 71, [0.9, 0.1, 0.3, 0.2], 0, 0, 0, 0)),
@@ -168,8 +170,7 @@ def on_each_period(m: Mission, fn) -> None:
     m.period_hooks.append(fn)
 
 
-def run_fuzz(workdir: Path, *, per_period: int, t_start: float = 4.0, t_end: float = 6.0,
-             seed: int = 1) -> dict:
+def run_fuzz(workdir: Path, *, per_period: int, t_start: float = 4.0, t_end: float = 6.0, seed: int = 1) -> dict:
     """Hover, then from ``t_start`` to ``t_end`` send ``per_period`` junk datagrams per feedback
     period to each of: the ground-station port (from the GCS's address), the vehicle port from
     the simulator's address, the vehicle port from a foreign address; interleave one valid
@@ -204,6 +205,7 @@ def run_fuzz(workdir: Path, *, per_period: int, t_start: float = 4.0, t_end: flo
             if state["n"] % 25 == 0:
                 m.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
                 valid["heartbeats"] += 1
+
         on_each_period(m, fuzz)
         m.run_until(t_end + 0.5)
         m.idle(0.3)
@@ -276,8 +278,10 @@ def run_flood(workdir: Path, *, rate_hz: float, duration_s: float, seed: int = 2
     valid = {"param_requests": 0}
     with m:
         srv = m.server
+
         def timed(msg) -> None:
             latencies.append(srv.clock() - srv.last_feedback_wall_s)
+
         m.run_until(4.0)
         srv.command_hooks.append(timed)
         count = {"n": 0}
@@ -287,13 +291,22 @@ def run_flood(workdir: Path, *, rate_hz: float, duration_s: float, seed: int = 2
             if count["n"] % 10 == 0:
                 request_read(m, valid["param_requests"] % 18)
                 valid["param_requests"] += 1
+
         on_each_period(m, probe)
         host, port = m.daemon_address
-        code = FLOOD_CHILD.format(here=str(Path(__file__).resolve().parent), fd=m.gcs.fileno(), host=host,
-                                  port=port, rate=rate_hz, duration=duration_s, seed=seed)
+        code = FLOOD_CHILD.format(
+            here=str(Path(__file__).resolve().parent),
+            fd=m.gcs.fileno(),
+            host=host,
+            port=port,
+            rate=rate_hz,
+            duration=duration_s,
+            seed=seed,
+        )
         resent0, t_flood0 = srv.stats.resent_feedback, srv.plant.t_s
-        child = subprocess.Popen([sys.executable, "-c", code], pass_fds=[m.gcs.fileno()],
-                                 stdout=subprocess.PIPE, text=True)
+        child = subprocess.Popen(
+            [sys.executable, "-c", code], pass_fds=[m.gcs.fileno()], stdout=subprocess.PIPE, text=True
+        )
         while child.poll() is None:
             m.run_until(srv.plant.t_s + 0.2)
         t_flood1 = srv.plant.t_s
@@ -315,8 +328,7 @@ def run_flood(workdir: Path, *, rate_hz: float, duration_s: float, seed: int = 2
         "valid": valid,
         "param_values": len(answers(m, "PARAM_VALUE")),
         "ticks_during_test": len(latencies),
-        "latency_ms": {"median": float(np.median(lat)), "p99": float(np.percentile(lat, 99)),
-                       "max": float(lat.max())},
+        "latency_ms": {"median": float(np.median(lat)), "p99": float(np.percentile(lat, 99)), "max": float(lat.max())},
         "resent_feedback": resent,
         "sim_feedback_sent": sim_fb,
         "alive": alive,

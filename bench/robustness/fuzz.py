@@ -35,8 +35,10 @@ def failures(r: dict) -> list[str]:
     if r["param_values"] != r["valid"]["param_requests"]:
         out.append(f"valid requests {r['valid']['param_requests']}, answers {r['param_values']}")
     if r["sim_resent_feedback"] or r["counters"]["ticks"] != r["sim_feedback_sent"]:
-        out.append(f"feedback lost: {r['sim_feedback_sent']} sent, {r['counters']['ticks']} ticks, "
-                   f"{r['sim_resent_feedback']} resent")
+        out.append(
+            f"feedback lost: {r['sim_feedback_sent']} sent, {r['counters']['ticks']} ticks, "
+            f"{r['sim_resent_feedback']} resent"
+        )
     if r["hover_error_m"] >= 0.02:
         out.append(f"hover error {100 * r['hover_error_m']:.2f} cm")
     if r["counters"]["setpoints_accepted"] != 1:
@@ -55,19 +57,30 @@ def main() -> int:
     t_start = 4.0
     t_end = t_start + periods / 250.0
     t0 = time.monotonic()
-    r = common.run_fuzz(Path(tempfile.mkdtemp(prefix="hexlink-fuzz-")), per_period=a.per_period,
-                        t_start=t_start, t_end=t_end, seed=a.seed)
+    r = common.run_fuzz(
+        Path(tempfile.mkdtemp(prefix="hexlink-fuzz-")),
+        per_period=a.per_period,
+        t_start=t_start,
+        t_end=t_end,
+        seed=a.seed,
+    )
     r["wall_s"] = round(time.monotonic() - t0, 1)
     r.pop("statustexts")
     bad = failures(r)
     if a.json:
         print(json.dumps({**r, "failures": bad}, indent=1))
     else:
-        per_port = {p: sum(v for k, v in r["sent"].items() if k.startswith(p + "/")) for p in ("gcs", "vehicle", "foreign")}
+        per_port = {
+            p: sum(v for k, v in r["sent"].items() if k.startswith(p + "/")) for p in ("gcs", "vehicle", "foreign")
+        }
         print(f"junk datagrams: {r['total_junk']} total; per port {per_port}")
         print(f"  by kind: {r['sent']}")
-        print(f"valid PARAM_REQUEST_READ hidden in the junk: {r['valid']['param_requests']}, answered: {r['param_values']}")
-        print(f"feedback: {r['sim_feedback_sent']} sent, {r['counters']['ticks']} ticks, {r['sim_resent_feedback']} resent")
+        print(
+            f"valid PARAM_REQUEST_READ hidden in the junk: {r['valid']['param_requests']}, answered: {r['param_values']}"
+        )
+        print(
+            f"feedback: {r['sim_feedback_sent']} sent, {r['counters']['ticks']} ticks, {r['sim_resent_feedback']} resent"
+        )
         print(f"hover error during the fuzz: {100 * r['hover_error_m']:.3f} cm; actuators ok: {r['actuators_ok']}")
         print(f"daemon alive: {r['alive']}; Traceback in log: {r['traceback']}; log lines: {r['log_lines']}")
         print(f"daemon counters: {r['counters']}")

@@ -40,14 +40,23 @@ def control_limits(cfg: Config, model: DecouplerModel | None = None) -> limits.L
     in its place (:func:`hexlink.core.limits.resolve` records which is which)."""
     v, c = cfg.vehicle, cfg.control
     model = model if model is not None else decoupler(cfg)
-    derived = limits.derive(model.Map, model.omega2_hover, model.omega2_min, model.omega2_max, v.mass_kg,
-                            v.inertia_kg_m2, v.motor_time_constant_s, c.accel_margin, c.tilt_margin,
-                            c.jerk_time_constants)
+    derived = limits.derive(
+        model.Map,
+        model.omega2_hover,
+        model.omega2_min,
+        model.omega2_max,
+        v.mass_kg,
+        v.inertia_kg_m2,
+        v.motor_time_constant_s,
+        c.accel_margin,
+        c.tilt_margin,
+        c.jerk_time_constants,
+    )
     given: dict[str, float | None] = {}
     for name in DOF_NAMES:
         g = getattr(c, name)
         acc = g.ref_accel_limit
-        pos, neg = (acc if isinstance(acc, tuple) else (acc, acc))
+        pos, neg = acc if isinstance(acc, tuple) else (acc, acc)
         given[f"{name}.accel_pos"], given[f"{name}.accel_neg"] = pos, neg
         given[f"{name}.jerk"] = g.ref_jerk_limit
         given[f"{name}.velocity"] = g.ref_velocity_limit
@@ -74,13 +83,25 @@ def control_params(cfg: Config, model: DecouplerModel | None = None) -> ControlP
     axis_limits = tuple(AxisLimits(lim.accel_pos[j], lim.accel_neg[j], lim.jerk[j], lim.velocity[j]) for j in range(6))
     tilt = tuple(math.radians(lim.tilt_deg[d]) for d in limits.TILT_DIRECTIONS)
     h = c.hover_estimator
-    hover = HoverEstimatorParams(enabled=h.enabled, time_constant_s=h.time_constant_s, filter_s=h.filter_s,
-                                 rate_limit_per_s=h.rate_limit_per_s, scale_min=h.scale_min, scale_max=h.scale_max,
-                                 motor_time_constant_s=v.motor_time_constant_s)
-    return ControlParams(gains=gains, limits=axis_limits, mass_kg=v.mass_kg, inertia_kg_m2=tuple(v.inertia_kg_m2),
-                         tilt_limits_rad=tilt, hover=hover,
-                         lead_s=v.motor_time_constant_s if c.motor_lead else 0.0,
-                         dob_time_constant_s=c.disturbance_observer_s,
-                         dob_motor_time_constant_s=v.motor_time_constant_s,
-                         dob_limit_rad_s2=c.disturbance_limit_rad_s2,
-                         tau_memory_s=c.motor_lag_memory_s if c.estimate_motor_lag else 0.0)
+    hover = HoverEstimatorParams(
+        enabled=h.enabled,
+        time_constant_s=h.time_constant_s,
+        filter_s=h.filter_s,
+        rate_limit_per_s=h.rate_limit_per_s,
+        scale_min=h.scale_min,
+        scale_max=h.scale_max,
+        motor_time_constant_s=v.motor_time_constant_s,
+    )
+    return ControlParams(
+        gains=gains,
+        limits=axis_limits,
+        mass_kg=v.mass_kg,
+        inertia_kg_m2=tuple(v.inertia_kg_m2),
+        tilt_limits_rad=tilt,
+        hover=hover,
+        lead_s=v.motor_time_constant_s if c.motor_lead else 0.0,
+        dob_time_constant_s=c.disturbance_observer_s,
+        dob_motor_time_constant_s=v.motor_time_constant_s,
+        dob_limit_rad_s2=c.disturbance_limit_rad_s2,
+        tau_memory_s=c.motor_lag_memory_s if c.estimate_motor_lag else 0.0,
+    )

@@ -65,8 +65,14 @@ def _each_in(v: Any, lo: float, hi: float, what: str, unit: str = "") -> Any:
 class RotorConfig(Frozen):
     """One rotor in the explicit form of INTERFACE.md (body FRD, from the centre of mass)."""
 
-    position_m: Vec3 = F((0.3, 0.0, 0.0), "m", "rotor hub position, body FRD, from the centre of mass; each component in [-5, 5]")
-    thrust_axis: Vec3 = F((0.0, 0.0, -1.0), "1", "thrust direction, body FRD; each component in [-100, 100], normalised on load (untilted = [0, 0, -1])")
+    position_m: Vec3 = F(
+        (0.3, 0.0, 0.0), "m", "rotor hub position, body FRD, from the centre of mass; each component in [-5, 5]"
+    )
+    thrust_axis: Vec3 = F(
+        (0.0, 0.0, -1.0),
+        "1",
+        "thrust direction, body FRD; each component in [-100, 100], normalised on load (untilted = [0, 0, -1])",
+    )
     spin: Literal["ccw", "cw"] = F("ccw", "-", "sense of rotation seen from above")
 
     @field_validator("position_m")
@@ -103,16 +109,22 @@ class PresetConfig(Frozen):
         0.30, "m", "arm length, one value or six (rotor 1 first); each in [0.02, 5]"
     )
     azimuths_deg: tuple[float, float, float, float, float, float] | None = F(
-        None, "deg", "explicit arm azimuths (rotor 1 first), for uneven spacing; overrides first_rotor_azimuth_deg/numbering; each in [-360, 360]"
+        None,
+        "deg",
+        "explicit arm azimuths (rotor 1 first), for uneven spacing; overrides first_rotor_azimuth_deg/numbering; each in [-360, 360]",
     )
     first_rotor_azimuth_deg: float = F(-60.0, "deg", "azimuth of rotor 1's arm (-60 = front-left)", ge=-360.0, le=360.0)
     numbering: Literal["ccw", "cw"] = F("ccw", "-", "direction in which rotor numbers increase, seen from above")
     tilt_deg: float = F(20.0, "deg", "tilt of each rotor disc against the arm plane", ge=0.0, le=60.0)
-    tilt_kind: Literal["radial", "tangential"] = F("radial", "-", "radial: thrust leans toward/away from the centre; tangential: tilted about the arm")
+    tilt_kind: Literal["radial", "tangential"] = F(
+        "radial", "-", "radial: thrust leans toward/away from the centre; tangential: tilted about the arm"
+    )
     first_tilt_sign: Literal[-1, 1] = F(-1, "1", "tilt sign of rotor 1 (see class doc); neighbours alternate")
     first_spin: Literal["ccw", "cw"] = F("ccw", "-", "spin of rotor 1 seen from above")
     alternate_spin: bool = F(True, "-", "neighbours spin the opposite way")
-    rotor_plane_z_m: float = F(0.0, "m", "z of the rotor plane in FRD (negative = above the centre of mass)", ge=-1.0, le=1.0)
+    rotor_plane_z_m: float = F(
+        0.0, "m", "z of the rotor plane in FRD (negative = above the centre of mass)", ge=-1.0, le=1.0
+    )
 
     @field_validator("arm_length_m")
     @classmethod
@@ -169,13 +181,17 @@ class VehicleConfig(Frozen):
     """
 
     mass_kg: float = F(2.0, "kg", "take-off mass", gt=0.05, le=500.0)
-    inertia_kg_m2: Vec3 = F((0.035, 0.035, 0.065), "kg·m²", "principal inertia Ixx, Iyy, Izz, body FRD; each in (1e-5, 100]")
+    inertia_kg_m2: Vec3 = F(
+        (0.035, 0.035, 0.065), "kg·m²", "principal inertia Ixx, Iyy, Izz, body FRD; each in (1e-5, 100]"
+    )
     thrust_coeff: float = F(8.5e-6, "N/(rad/s)²", "k1: thrust = k1·Ω²", gt=1e-10, le=1e-2)
     drag_coeff: float = F(1.4e-7, "N·m/(rad/s)²", "k2: reaction torque = k2·Ω²", ge=0.0, le=1e-3)
     omega_min_rad_s: float = F(150.0, "rad/s", "armed idle rotor speed", ge=0.0, le=20000.0)
     omega_max_rad_s: float = F(1100.0, "rad/s", "largest rotor speed", gt=0.0, le=20000.0)
     motor_time_constant_s: float = F(0.03, "s", "first-order motor lag", ge=0.0, le=2.0)
-    rotors: tuple[RotorConfig, ...] | None = F(None, "-", "exactly six rotors, rotor 1 first (output order); required unless [vehicle.preset] is given")
+    rotors: tuple[RotorConfig, ...] | None = F(
+        None, "-", "exactly six rotors, rotor 1 first (output order); required unless [vehicle.preset] is given"
+    )
     preset: PresetConfig | None = F(None, "-", "geometry generator; used when rotors is not given")
 
     @field_validator("inertia_kg_m2")
@@ -214,16 +230,30 @@ class VehicleConfig(Frozen):
 class DecouplerConfig(Frozen):
     """Modules 101–110: where M_rel / M_co come from, and the saturation policy."""
 
-    source: Literal["derived", "given"] = F("derived", "-", "derived: M_rel and M_co from the vehicle geometry; given: from m_rel / m_co below")
-    m_rel: tuple[tuple[float, ...], ...] | None = F(None, "1", "6×6 structure matrix (rows x, y, z, pitch, roll, yaw; columns rotors 1..6), entries in [-1, 1]; source = given only")
-    m_co: tuple[float, float, float, float, float, float] | None = F(None, "N/(rad/s)² or N·m/(rad/s)²", "diagonal of M_co, each in (0, 1]; source = given only")
-    saturation: Literal["clip", "prioritized", "airmode"] = F("prioritized", "-", "clip: clamp Ω² into [Ω_min², Ω_max²] (patent-literal); prioritized: scale lower-priority channels first; airmode: prioritized, but groups above z may move the collective (altitude traded for attitude)")
+    source: Literal["derived", "given"] = F(
+        "derived", "-", "derived: M_rel and M_co from the vehicle geometry; given: from m_rel / m_co below"
+    )
+    m_rel: tuple[tuple[float, ...], ...] | None = F(
+        None,
+        "1",
+        "6×6 structure matrix (rows x, y, z, pitch, roll, yaw; columns rotors 1..6), entries in [-1, 1]; source = given only",
+    )
+    m_co: tuple[float, float, float, float, float, float] | None = F(
+        None, "N/(rad/s)² or N·m/(rad/s)²", "diagonal of M_co, each in (0, 1]; source = given only"
+    )
+    saturation: Literal["clip", "prioritized", "airmode"] = F(
+        "prioritized",
+        "-",
+        "clip: clamp Ω² into [Ω_min², Ω_max²] (patent-literal); prioritized: scale lower-priority channels first; airmode: prioritized, but groups above z may move the collective (altitude traded for attitude)",
+    )
     priority: tuple[tuple[DofName, ...], ...] = F(
         (("pitch", "roll"), ("z",), ("yaw",), ("x", "y")),
         "-",
         "channel groups, highest priority first; a group is scaled by one common factor",
     )
-    speed_source: Literal["command", "measured"] = F("command", "-", "Ω²(t) in module 110: the last command, or the measured rotor speed (ESC_TELEMETRY)")
+    speed_source: Literal["command", "measured"] = F(
+        "command", "-", "Ω²(t) in module 110: the last command, or the measured rotor speed (ESC_TELEMETRY)"
+    )
 
     @field_validator("m_rel")
     @classmethod
@@ -274,13 +304,17 @@ class AxisGains(Frozen):
     integral_limit: float = F(2.0, "m/s² or rad/s²", "bound on the integral term's contribution", ge=0.0, le=100.0)
     output_limit: float = F(8.0, "m/s² or rad/s²", "bound on the controller output", gt=0.0, le=1000.0)
     ref_accel_limit: float | tuple[float, float] | None = F(
-        None, "m/s² or rad/s²",
+        None,
+        "m/s² or rad/s²",
         "reference acceleration: one value for both directions or [toward +, toward −], each in (0, 1000]; "
-        "omitted: the airframe's authority at hover × control.accel_margin (z: + is down)")
+        "omitted: the airframe's authority at hover × control.accel_margin (z: + is down)",
+    )
     ref_jerk_limit: float | None = F(
-        None, "m/s³ or rad/s³",
+        None,
+        "m/s³ or rad/s³",
         "reference jerk, in (0, 1e6]; omitted: the larger reference acceleration reached in "
-        "control.jerk_time_constants motor time constants")
+        "control.jerk_time_constants motor time constants",
+    )
     ref_velocity_limit: float | None = F(None, "m/s or rad/s", "reference speed, in (0, 1000]; omitted: none")
 
     @field_validator("ref_accel_limit")
@@ -330,19 +364,69 @@ class ControlConfig(Frozen):
     pitch: AxisGains = F(_gains(64.0, 40.0, 16.0, 10.0, 200.0), "-", "pitch attitude controller")
     roll: AxisGains = F(_gains(64.0, 40.0, 16.0, 10.0, 200.0), "-", "roll attitude controller")
     yaw: AxisGains = F(_gains(25.0, 10.0, 10.0, 5.0, 100.0), "-", "yaw attitude controller")
-    max_tilt_deg: float = F(30.0, "deg", "largest roll/pitch setpoint accepted (beyond the tilt limits below, the reference stops at the limit)", gt=0.0, le=80.0)
-    accel_margin: float = F(0.8, "1", "fraction of the airframe's force and moment at hover the derived reference accelerations use", gt=0.0, le=1.0)
-    tilt_margin: float = F(0.9, "1", "fraction of the static hover envelope the derived tilt limits use", gt=0.0, le=1.0)
-    jerk_time_constants: float = F(8.0, "1", "derived jerk: the reference acceleration is reached in this many motor time constants", ge=0.5, le=100.0)
-    tilt_nose_up_deg: float | None = F(None, "deg", "largest nose-up (pitch +) reference, in (0, 90]; omitted: static hover envelope × tilt_margin", gt=0.0, le=90.0)
-    tilt_nose_down_deg: float | None = F(None, "deg", "largest nose-down (pitch −) reference; as above", gt=0.0, le=90.0)
-    tilt_roll_right_deg: float | None = F(None, "deg", "largest right-side-down (roll +) reference; as above", gt=0.0, le=90.0)
-    tilt_roll_left_deg: float | None = F(None, "deg", "largest left-side-down (roll −) reference; as above", gt=0.0, le=90.0)
-    motor_lead: bool = F(True, "-", "add motor_time_constant_s × the reference's jerk to the acceleration feed-forward (inverts the first-order motor lag)")
-    disturbance_observer_s: float = F(0.02, "s", "time constant of the rotation disturbance observer (angular acceleration measured from the body rates against the commanded one through the motor lag, fed back; rejects a weak rotor's moment in tens of ms); 0 = off", ge=0.0, le=10.0)
-    estimate_motor_lag: bool = F(True, "-", "estimate the motors' time constant in flight (a least-squares fit of the body rates and NED velocity against the commands, pulled toward vehicle.motor_time_constant_s until take-off and steps excite it); the estimate replaces the configured one in the motor-lag lead, the disturbance observer and the reference jerk")
-    motor_lag_memory_s: float = F(60.0, "s", "memory (forgetting time) of the motor time-constant fit", gt=0.0, le=3600.0)
-    disturbance_limit_rad_s2: float = F(50.0, "rad/s²", "bound on each axis's estimated angular-acceleration disturbance", gt=0.0, le=1000.0)
+    max_tilt_deg: float = F(
+        30.0,
+        "deg",
+        "largest roll/pitch setpoint accepted (beyond the tilt limits below, the reference stops at the limit)",
+        gt=0.0,
+        le=80.0,
+    )
+    accel_margin: float = F(
+        0.8,
+        "1",
+        "fraction of the airframe's force and moment at hover the derived reference accelerations use",
+        gt=0.0,
+        le=1.0,
+    )
+    tilt_margin: float = F(
+        0.9, "1", "fraction of the static hover envelope the derived tilt limits use", gt=0.0, le=1.0
+    )
+    jerk_time_constants: float = F(
+        8.0,
+        "1",
+        "derived jerk: the reference acceleration is reached in this many motor time constants",
+        ge=0.5,
+        le=100.0,
+    )
+    tilt_nose_up_deg: float | None = F(
+        None,
+        "deg",
+        "largest nose-up (pitch +) reference, in (0, 90]; omitted: static hover envelope × tilt_margin",
+        gt=0.0,
+        le=90.0,
+    )
+    tilt_nose_down_deg: float | None = F(
+        None, "deg", "largest nose-down (pitch −) reference; as above", gt=0.0, le=90.0
+    )
+    tilt_roll_right_deg: float | None = F(
+        None, "deg", "largest right-side-down (roll +) reference; as above", gt=0.0, le=90.0
+    )
+    tilt_roll_left_deg: float | None = F(
+        None, "deg", "largest left-side-down (roll −) reference; as above", gt=0.0, le=90.0
+    )
+    motor_lead: bool = F(
+        True,
+        "-",
+        "add motor_time_constant_s × the reference's jerk to the acceleration feed-forward (inverts the first-order motor lag)",
+    )
+    disturbance_observer_s: float = F(
+        0.02,
+        "s",
+        "time constant of the rotation disturbance observer (angular acceleration measured from the body rates against the commanded one through the motor lag, fed back; rejects a weak rotor's moment in tens of ms); 0 = off",
+        ge=0.0,
+        le=10.0,
+    )
+    estimate_motor_lag: bool = F(
+        True,
+        "-",
+        "estimate the motors' time constant in flight (a least-squares fit of the body rates and NED velocity against the commands, pulled toward vehicle.motor_time_constant_s until take-off and steps excite it); the estimate replaces the configured one in the motor-lag lead, the disturbance observer and the reference jerk",
+    )
+    motor_lag_memory_s: float = F(
+        60.0, "s", "memory (forgetting time) of the motor time-constant fit", gt=0.0, le=3600.0
+    )
+    disturbance_limit_rad_s2: float = F(
+        50.0, "rad/s²", "bound on each axis's estimated angular-acceleration disturbance", gt=0.0, le=1000.0
+    )
     hover_estimator: HoverEstimatorConfig = F(HoverEstimatorConfig(), "-", "hover-thrust scale estimation")
 
     @model_validator(mode="before")
@@ -357,8 +441,16 @@ class ControlConfig(Frozen):
                     data[name] = {**cls.model_fields[name].default.model_dump(), **given}
         return data
 
-    takeoff_threshold_m: float = F(0.15, "m", "a setpoint this far above the arming position starts the flight (armed idle → flying)", gt=0.0, le=10.0)
-    land_detect_s: float = F(1.0, "s", "setpoint on the ground and vehicle at rest this long → landed (flying → armed idle)", gt=0.0, le=30.0)
+    takeoff_threshold_m: float = F(
+        0.15,
+        "m",
+        "a setpoint this far above the arming position starts the flight (armed idle → flying)",
+        gt=0.0,
+        le=10.0,
+    )
+    land_detect_s: float = F(
+        1.0, "s", "setpoint on the ground and vehicle at rest this long → landed (flying → armed idle)", gt=0.0, le=30.0
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -368,21 +460,49 @@ class ControlConfig(Frozen):
 class LinkConfig(Frozen):
     """The two MAVLink links and the ids on them. URLs as pymavlink writes them."""
 
-    vehicle_url: str = F("udpout:127.0.0.1:14560", "-", "flight controller / simulator link: udpout:HOST:PORT or udpin:HOST:PORT")
+    vehicle_url: str = F(
+        "udpout:127.0.0.1:14560", "-", "flight controller / simulator link: udpout:HOST:PORT or udpin:HOST:PORT"
+    )
     gcs_url: str = F("udpout:127.0.0.1:14550", "-", "ground-station link: udpout:HOST:PORT or udpin:HOST:PORT")
     system_id: int = F(1, "-", "the daemon's MAVLink system id", ge=1, le=255)
     component_id: int = F(191, "-", "the daemon's component id (191 = MAV_COMP_ID_ONBOARD_COMPUTER)", ge=1, le=255)
     vehicle_system_id: int = F(1, "-", "system id accepted on the vehicle link", ge=1, le=255)
-    vehicle_component_id: int = F(1, "-", "component id of the flight controller; target of actuator commands", ge=0, le=255)
+    vehicle_component_id: int = F(
+        1, "-", "component id of the flight controller; target of actuator commands", ge=0, le=255
+    )
     gcs_system_ids: tuple[int, ...] = F((255,), "-", "system ids accepted on the ground-station link; each in [1, 255]")
     heartbeat_rate_hz: float = F(1.0, "Hz", "HEARTBEAT rate on both links", gt=0.0, le=50.0)
     peer_timeout_s: float = F(3.0, "s", "a peer is lost after this long without HEARTBEAT", gt=0.0, le=60.0)
-    actuator_status_rate_hz: float = F(20.0, "Hz", "ACTUATOR_OUTPUT_STATUS rate to the ground station", ge=10.0, le=1000.0)
-    peer_address_only: bool = F(True, "-", "on a udpout link, read only datagrams from the address it sends to (others are counted as foreign_address and dropped)")
-    feedback_rate_hz: float = F(250.0, "Hz", "feedback rate asked of an autopilot (MAV_CMD_SET_MESSAGE_INTERVAL); the controllers run at the rate that arrives (dt from time_boot_ms), this is only the first tick's dt", ge=10.0, le=1000.0)
-    autopilot_arm_timeout_s: float = F(3.0, "s", "a forwarded arm command must be acknowledged and the autopilot's HEARTBEAT show armed within this", gt=0.0, le=30.0)
-    no_vehicle_warning_s: float = F(5.0, "s", "while nothing is heard on the vehicle link, warn this often (naming the link)", gt=0.0, le=600.0)
-    vehicle: Literal["mavlink", "px4-dds"] = F("mavlink", "-", "vehicle back end: mavlink (vehicle_url: ArduPilot, the bundled simulator) or px4-dds (PX4 ≥ 1.15 over uXRCE-DDS, settings in [px4]; vehicle_url unused)")
+    actuator_status_rate_hz: float = F(
+        20.0, "Hz", "ACTUATOR_OUTPUT_STATUS rate to the ground station", ge=10.0, le=1000.0
+    )
+    peer_address_only: bool = F(
+        True,
+        "-",
+        "on a udpout link, read only datagrams from the address it sends to (others are counted as foreign_address and dropped)",
+    )
+    feedback_rate_hz: float = F(
+        250.0,
+        "Hz",
+        "feedback rate asked of an autopilot (MAV_CMD_SET_MESSAGE_INTERVAL); the controllers run at the rate that arrives (dt from time_boot_ms), this is only the first tick's dt",
+        ge=10.0,
+        le=1000.0,
+    )
+    autopilot_arm_timeout_s: float = F(
+        3.0,
+        "s",
+        "a forwarded arm command must be acknowledged and the autopilot's HEARTBEAT show armed within this",
+        gt=0.0,
+        le=30.0,
+    )
+    no_vehicle_warning_s: float = F(
+        5.0, "s", "while nothing is heard on the vehicle link, warn this often (naming the link)", gt=0.0, le=600.0
+    )
+    vehicle: Literal["mavlink", "px4-dds"] = F(
+        "mavlink",
+        "-",
+        "vehicle back end: mavlink (vehicle_url: ArduPilot, the bundled simulator) or px4-dds (PX4 ≥ 1.15 over uXRCE-DDS, settings in [px4]; vehicle_url unused)",
+    )
 
     @field_validator("vehicle_url", "gcs_url")
     @classmethod
@@ -403,10 +523,26 @@ class Px4Config(Frozen):
 
     domain_id: int = F(0, "-", "DDS domain id (PX4's UXRCE_DDS_DOM_ID)", ge=0, le=232)
     namespace: str = F("", "-", "topic namespace of the PX4 instance ('' for /fmu/..., 'px4_1' for /px4_1/fmu/...)")
-    offboard_rate_hz: float = F(10.0, "Hz", "OffboardControlMode rate in PX4's time (sent with the motor commands); PX4 leaves offboard after COM_OF_LOSS_T without one", ge=2.0, le=200.0)
+    offboard_rate_hz: float = F(
+        10.0,
+        "Hz",
+        "OffboardControlMode rate in PX4's time (sent with the motor commands); PX4 leaves offboard after COM_OF_LOSS_T without one",
+        ge=2.0,
+        le=200.0,
+    )
     target_system_id: int = F(1, "-", "PX4's system id (MAV_SYS_ID): target of VehicleCommand", ge=1, le=255)
-    max_odometry_age_s: float = F(0.05, "s", "odometry whose sample is older than this when PX4 publishes it is stale (rejected, counted)", gt=0.0, le=1.0)
-    dds_loopback_only: bool = F(True, "-", "join DDS on 127.0.0.1 only, unicast, no multicast (the agent runs on the same computer); false: cyclonedds defaults / CYCLONEDDS_URI")
+    max_odometry_age_s: float = F(
+        0.05,
+        "s",
+        "odometry whose sample is older than this when PX4 publishes it is stale (rejected, counted)",
+        gt=0.0,
+        le=1.0,
+    )
+    dds_loopback_only: bool = F(
+        True,
+        "-",
+        "join DDS on 127.0.0.1 only, unicast, no multicast (the agent runs on the same computer); false: cyclonedds defaults / CYCLONEDDS_URI",
+    )
 
     @field_validator("namespace")
     @classmethod
@@ -420,17 +556,27 @@ class FailsafeConfig(Frozen):
     """What happens when feedback or the ground station goes quiet."""
 
     feedback_timeout_s: float = F(0.2, "s", "feedback older than this → failsafe", gt=0.0, le=5.0)
-    action: Literal["stop", "descend"] = F("stop", "-", "stop: stop commanding and report CRITICAL (the flight controller's failsafe takes over); descend: open-loop descent, then motors stopped")
+    action: Literal["stop", "descend"] = F(
+        "stop",
+        "-",
+        "stop: stop commanding and report CRITICAL (the flight controller's failsafe takes over); descend: open-loop descent, then motors stopped",
+    )
     descend_time_s: float = F(5.0, "s", "duration of the open-loop descent", ge=0.0, le=120.0)
-    descend_thrust_fraction: float = F(0.9, "1", "thrust during the descent, as a fraction of hover thrust", ge=0.0, le=1.0)
+    descend_thrust_fraction: float = F(
+        0.9, "1", "thrust during the descent, as a fraction of hover thrust", ge=0.0, le=1.0
+    )
     gcs_timeout_s: float = F(3.0, "s", "ground station lost after this long without HEARTBEAT", gt=0.0, le=60.0)
-    gcs_loss_action: Literal["hold", "land"] = F("hold", "-", "on ground-station loss: hold the current setpoint, or land")
+    gcs_loss_action: Literal["hold", "land"] = F(
+        "hold", "-", "on ground-station loss: hold the current setpoint, or land"
+    )
 
 
 class GeofenceConfig(Frozen):
     """Setpoints outside this NED box are rejected."""
 
-    min_ned_m: Vec3 = F((-100.0, -100.0, -50.0), "m", "lower corner of the box (z = -50: 50 m up); each in [-10000, 10000]")
+    min_ned_m: Vec3 = F(
+        (-100.0, -100.0, -50.0), "m", "lower corner of the box (z = -50: 50 m up); each in [-10000, 10000]"
+    )
     max_ned_m: Vec3 = F((100.0, 100.0, 0.5), "m", "upper corner of the box; each in [-10000, 10000]")
 
     @field_validator("min_ned_m", "max_ned_m")
@@ -451,7 +597,9 @@ class SigningConfig(Frozen):
     """MAVLink 2 message signing on the ground-station link."""
 
     required: bool = F(False, "-", "drop unsigned or badly signed messages")
-    key_file: str | None = F(None, "-", "file holding the 32-byte key (raw or 64 hex characters), readable only by its owner")
+    key_file: str | None = F(
+        None, "-", "file holding the 32-byte key (raw or 64 hex characters), readable only by its owner"
+    )
     link_id: int = F(0, "-", "signing link id of outgoing messages", ge=0, le=255)
     allow_unsigned_heartbeat: bool = F(True, "-", "accept unsigned HEARTBEAT when signing is required")
 
@@ -502,14 +650,24 @@ class MismatchConfig(Frozen):
 class ScenarioConfig(Frozen):
     """Initial state, faults and mismatch. May also come from a separate file (``--scenario``)."""
 
-    initial_position_ned_m: Vec3 = F((0.0, 0.0, 0.0), "m", "initial position (z = 0: on the ground); each in [-1000, 1000]")
+    initial_position_ned_m: Vec3 = F(
+        (0.0, 0.0, 0.0), "m", "initial position (z = 0: on the ground); each in [-1000, 1000]"
+    )
     initial_euler_deg: Vec3 = F((0.0, 0.0, 0.0), "deg", "initial roll, pitch, yaw; each in [-180, 180]")
     initial_hover: bool = F(False, "-", "start with the rotors at hover speed (airborne start)")
     faults: tuple[RotorFault, ...] = F((), "-", "rotor faults, by time")
     mismatch: MismatchConfig = F(MismatchConfig(), "-", "plant parameters against the daemon's")
     autopilot_refuse_arm: bool = F(False, "-", "the simulated autopilot answers every arm command DENIED")
-    autopilot_disarm_at_s: float | None = F(None, "s", "the simulated autopilot disarms itself at this simulated time (none: never)", ge=0.0, le=1e6)
-    autopilot_reboot_at_s: float | None = F(None, "s", "the simulated autopilot reboots at this simulated time: disarmed, time_boot_ms restarts (none: never)", ge=0.0, le=1e6)
+    autopilot_disarm_at_s: float | None = F(
+        None, "s", "the simulated autopilot disarms itself at this simulated time (none: never)", ge=0.0, le=1e6
+    )
+    autopilot_reboot_at_s: float | None = F(
+        None,
+        "s",
+        "the simulated autopilot reboots at this simulated time: disarmed, time_boot_ms restarts (none: never)",
+        ge=0.0,
+        le=1e6,
+    )
 
     @field_validator("initial_position_ned_m")
     @classmethod
@@ -531,9 +689,15 @@ class ArduPilotJsonConfig(Frozen):
     script's MOT_PWM_MIN / MOT_PWM_MAX and SERVOn_FUNCTION.
     """
 
-    listen_url: str = F("udpin:127.0.0.1:9002", "-", "where ArduPilot's servo packets arrive (udpin:HOST:PORT; SITL instance -I n sends to 9002 + 10·n); answers go back to the sender")
+    listen_url: str = F(
+        "udpin:127.0.0.1:9002",
+        "-",
+        "where ArduPilot's servo packets arrive (udpin:HOST:PORT; SITL instance -I n sends to 9002 + 10·n); answers go back to the sender",
+    )
     rotor_channels: tuple[int, int, int, int, int, int] = F(
-        (1, 2, 3, 4, 5, 6), "-", "PWM output channel (1-based, SERVOn) driving rotor 1..6, rotor 1 first; each in [1, 32], all different"
+        (1, 2, 3, 4, 5, 6),
+        "-",
+        "PWM output channel (1-based, SERVOn) driving rotor 1..6, rotor 1 first; each in [1, 32], all different",
     )
     pwm_min_us: int = F(1000, "µs", "PWM of rotor speed 0 (the bridge's MOT_PWM_MIN)", ge=500, le=2500)
     pwm_max_us: int = F(2000, "µs", "PWM of omega_max_rad_s (the bridge's MOT_PWM_MAX)", ge=500, le=2500)
@@ -581,7 +745,9 @@ class SimConfig(Frozen):
     seed: int = F(0, "-", "random seed for noise and gusts", ge=0, le=2**32 - 1)
     esc_telemetry: bool = F(False, "-", "also send measured rotor speeds as ESC_TELEMETRY_1_TO_4 / 5_TO_8")
     scenario: ScenarioConfig = F(ScenarioConfig(), "-", "initial state, faults, mismatch")
-    ardupilot_json: ArduPilotJsonConfig = F(ArduPilotJsonConfig(), "-", "ArduPilot SITL JSON physics face (hexlink-sitl --ardupilot-json)")
+    ardupilot_json: ArduPilotJsonConfig = F(
+        ArduPilotJsonConfig(), "-", "ArduPilot SITL JSON physics face (hexlink-sitl --ardupilot-json)"
+    )
 
     @field_validator("listen_url")
     @classmethod
@@ -668,6 +834,7 @@ def load_scenario(path: str | Path) -> ScenarioConfig:
     except ValidationError as exc:
         err = exc.errors()[0]
         raise ConfigError(p, _field_path(("scenario", *err["loc"])), err["msg"].removeprefix("Value error, ")) from None
+
 
 __all__ = [
     "Frozen",

@@ -254,7 +254,11 @@ def _enforced(model: type[BaseModel], name: str, info: FieldInfo, iv: tuple[str,
     # A flat vector probes its first component with the others at their default: an all-middle
     # vector may be invalid for other reasons (a zero-length direction when the bound is ±a).
     default = info.default
-    flat = isinstance(default, tuple) and default and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in default)
+    flat = (
+        isinstance(default, tuple)
+        and default
+        and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in default)
+    )
 
     def probe(v: float) -> Any:
         shaped = _shape_value(t, v, mid)
@@ -289,13 +293,16 @@ def _default_text(info: FieldInfo) -> str:
     return _toml(v)
 
 
-def _walk(model: type[BaseModel], section: str, seen: tuple[type, ...] = ()) -> typing.Iterator[tuple[str, type[BaseModel], str, FieldInfo]]:
+def _walk(
+    model: type[BaseModel], section: str, seen: tuple[type, ...] = ()
+) -> typing.Iterator[tuple[str, type[BaseModel], str, FieldInfo]]:
     for section, model, name, info, _ in _walk_defaults(model, section, seen, None):
         yield section, model, name, info
 
 
-def _walk_defaults(model: type[BaseModel], section: str, seen: tuple[type, ...], parent: Any
-                   ) -> typing.Iterator[tuple[str, type[BaseModel], str, FieldInfo, Any]]:
+def _walk_defaults(
+    model: type[BaseModel], section: str, seen: tuple[type, ...], parent: Any
+) -> typing.Iterator[tuple[str, type[BaseModel], str, FieldInfo, Any]]:
     """Like :func:`_walk`, plus the effective default: a table's own default instance (e.g.
     ``[control.pitch]``'s gains) overrides its model class's field defaults."""
     for name, info in model.model_fields.items():
@@ -306,8 +313,9 @@ def _walk_defaults(model: type[BaseModel], section: str, seen: tuple[type, ...],
         if sub is not None and sub not in seen:
             sub_section = f"{section}.{name}" if section else name
             inst = default if has_parent else (info.default if isinstance(info.default, BaseModel) else None)
-            yield from _walk_defaults(sub, sub_section + ("[]" if is_array else ""), seen + (model,),
-                                      None if is_array else inst)
+            yield from _walk_defaults(
+                sub, sub_section + ("[]" if is_array else ""), seen + (model,), None if is_array else inst
+            )
 
 
 _NO_OVERRIDE = object()
@@ -360,7 +368,9 @@ def missing_metadata(root: type[BaseModel] | None = None) -> list[str]:
         iv = _desc_interval(desc)
         if iv is None:
             half = " (only one side given)" if (lo or hi) else ""
-            problems.append(f"{where}: no bound{half}: give ge/gt and le/lt, or write 'in [a, b]' in the description and enforce it")
+            problems.append(
+                f"{where}: no bound{half}: give ge/gt and le/lt, or write 'in [a, b]' in the description and enforce it"
+            )
             continue
         problems.extend(f"{where}: {p}" for p in _enforced(model, name, info, iv))
     return problems
@@ -379,7 +389,7 @@ def render_markdown(root: type[BaseModel] | None = None) -> str:
         "",
         "Generated from the pydantic models in `hexlink/config/models.py` by `hexlink config-doc`; do not edit by hand.",
         "One TOML file describes a deployment; the daemon and the simulator read the same file.",
-        "Bounds: `[a, b]` closed, `(a, b]` open at a; \"each\" applies to every entry of a vector.",
+        'Bounds: `[a, b]` closed, `(a, b]` open at a; "each" applies to every entry of a vector.',
         "Unit `-`: no physical unit (names, choices, flags, ids); `1`: dimensionless ratio.",
         "`(none)`: leave the key out. `[]` after a table name: an array of tables (`[[...]]` in TOML).",
         "",
@@ -394,7 +404,12 @@ def render_markdown(root: type[BaseModel] | None = None) -> str:
             title = f"`[[{section[:-2]}]]`"
         else:
             title = f"`[{section}]`"
-        lines += [f"## {title}", "", "| key | type | unit | bound | default | description |", "|---|---|---|---|---|---|"]
+        lines += [
+            f"## {title}",
+            "",
+            "| key | type | unit | bound | default | description |",
+            "|---|---|---|---|---|---|",
+        ]
         for d in rows:
             lines.append(
                 f"| `{d.key}` | {_cell(d.type)} | {_cell(d.unit)} | {_cell(d.bound)} | {_cell(d.default)} | {_cell(d.description)} |"

@@ -180,13 +180,20 @@ class ControlParams:
         if len(self.gains) != 6 or len(self.limits) != 6:
             raise ValueError("ControlParams needs six gains and six limits (DOF order)")
         axes = tuple(
-            _Axis(float(g.kp), float(g.ki), float(g.kd), float(g.output_limit),
-                  float(g.integral_limit) / float(g.ki) if g.ki > 0 else math.inf)
+            _Axis(
+                float(g.kp),
+                float(g.ki),
+                float(g.kd),
+                float(g.output_limit),
+                float(g.integral_limit) / float(g.ki) if g.ki > 0 else math.inf,
+            )
             for g in self.gains
         )
         object.__setattr__(self, "axes", axes)
         object.__setattr__(self, "limits", tuple(AxisLimits(*(float(c) for c in lim)) for lim in self.limits))
-        object.__setattr__(self, "inertia", tuple(float(c) for c in np.asarray(self.inertia_kg_m2, dtype=float).tolist()))
+        object.__setattr__(
+            self, "inertia", tuple(float(c) for c in np.asarray(self.inertia_kg_m2, dtype=float).tolist())
+        )
         object.__setattr__(self, "mass", float(self.mass_kg))
 
     def with_gain(self, dof: int, **changes: float) -> ControlParams:
@@ -289,18 +296,28 @@ class ControlOutput(NamedTuple):
 def initial_state(feedback: Feedback, hover_thrust_scale: float = 1.0) -> ControllerState:
     """Reference at the current pose and at rest, integrators empty (nothing jumps); the
     hover-thrust estimate starts at ``hover_thrust_scale`` (pass the last flight's to keep it)."""
-    return ControllerState(ref_pos=tuple(feedback.as_dof().tolist()), ref_vel=(0.0,) * 6, integral=(0.0,) * 6,
-                           ref_acc=(0.0,) * 6,
-                           hover=hover_estimator.initial(float(feedback.position_ned_m[2]),
-                                                         float(feedback.velocity_ned_m_s[2]), hover_thrust_scale))
+    return ControllerState(
+        ref_pos=tuple(feedback.as_dof().tolist()),
+        ref_vel=(0.0,) * 6,
+        integral=(0.0,) * 6,
+        ref_acc=(0.0,) * 6,
+        hover=hover_estimator.initial(
+            float(feedback.position_ned_m[2]), float(feedback.velocity_ned_m_s[2]), hover_thrust_scale
+        ),
+    )
 
 
-def reference_step(ref_pos, ref_vel, ref_acc, target, dt: float,
-                   limits: Sequence[AxisLimits]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def reference_step(
+    ref_pos, ref_vel, ref_acc, target, dt: float, limits: Sequence[AxisLimits]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One tick of all six references (:func:`hexlink.core.reference.reference_step`; yaw,
     index 5, wraps); returns (pos, vel, acc) arrays."""
-    out = [reference_axis_step(float(ref_pos[j]), float(ref_vel[j]), float(ref_acc[j]), float(target[j]), dt,
-                               limits[j], j == 5)[:3] for j in range(6)]
+    out = [
+        reference_axis_step(
+            float(ref_pos[j]), float(ref_vel[j]), float(ref_acc[j]), float(target[j]), dt, limits[j], j == 5
+        )[:3]
+        for j in range(6)
+    ]
     pos, vel, acc = (np.array(c) for c in zip(*out))
     return pos, vel, acc
 
@@ -317,8 +334,9 @@ def euler_rates_to_body(roll: float, pitch: float, rates_euler) -> tuple[float, 
     )
 
 
-def _pid(axis: _Axis, err: float, derr: float, integral: float, ff: float, dt: float,
-         freeze: bool) -> tuple[float, float]:
+def _pid(
+    axis: _Axis, err: float, derr: float, integral: float, ff: float, dt: float, freeze: bool
+) -> tuple[float, float]:
     """One PID axis with conditional integration; returns (output, new integral)."""
     kp, ki, kd, limit = axis.kp, axis.ki, axis.kd, axis.output_limit
     out_unsat = ff + kp * err + ki * integral + kd * derr
@@ -336,8 +354,9 @@ def _pid(axis: _Axis, err: float, derr: float, integral: float, ff: float, dt: f
     return out, integral
 
 
-def controller_step(state: ControllerState, setpoint: Setpoint, fb: Feedback, dt: float,
-                    params: ControlParams, freeze=None) -> tuple[ControllerState, ControlOutput]:
+def controller_step(
+    state: ControllerState, setpoint: Setpoint, fb: Feedback, dt: float, params: ControlParams, freeze=None
+) -> tuple[ControllerState, ControlOutput]:
     """One control tick: setpoint + feedback → the six virtual controls U (body frame).
 
     ``freeze[j]`` true stops integrator j (the decoupler scaled that channel last tick).
@@ -412,15 +431,24 @@ def controller_step(state: ControllerState, setpoint: Setpoint, fb: Feedback, dt
     freeze_translation = bool(freeze[0] or freeze[1] or freeze[2])
     for j in range(3):
         e = ref_pos[j] - pos[j]
-        accel[j], integral[j] = _pid(ax[j], e, ref_vel[j] - vel[j], integral[j], ff[j], dt,
-                                     freeze_translation or ref_vel[j] != 0.0)
+        accel[j], integral[j] = _pid(
+            ax[j], e, ref_vel[j] - vel[j], integral[j], ff[j], dt, freeze_translation or ref_vel[j] != 0.0
+        )
         error[j] = e
     # hover-thrust scale s: estimated from this sample, then F_ned = m s (a − g)
     hover = state.hover
     if params.hover.enabled and not still:
         s_old = hover.scale
-        hover = hover_estimator.step(hover, accel[2], pos[2], vel[2], dt, params.hover, ref_pos[2],
-                                     freeze[0] or freeze[1] or freeze[2] or freeze[3] or freeze[4] or freeze[5])
+        hover = hover_estimator.step(
+            hover,
+            accel[2],
+            pos[2],
+            vel[2],
+            dt,
+            params.hover,
+            ref_pos[2],
+            freeze[0] or freeze[1] or freeze[2] or freeze[3] or freeze[4] or freeze[5],
+        )
         s = hover.scale
         if s != s_old and ax[2].ki > 0:
             # the z integrator hands over to s what s now explains (m s (a − g) stays
@@ -443,8 +471,11 @@ def controller_step(state: ControllerState, setpoint: Setpoint, fb: Feedback, dt
     w = fb.rates_frd_rad_s
     wx, wy, wz = w
     if lead:  # the force arrives a motor lag later, when the body has turned by ω·τ: f − τ ω × f
-        f_x, f_y, f_z = (f_x - lead * (wy * f_z - wz * f_y), f_y - lead * (wz * f_x - wx * f_z),
-                         f_z - lead * (wx * f_y - wy * f_x))
+        f_x, f_y, f_z = (
+            f_x - lead * (wy * f_z - wz * f_y),
+            f_y - lead * (wz * f_x - wx * f_z),
+            f_z - lead * (wx * f_y - wy * f_x),
+        )
 
     # --- rotation, body FRD: error = rotation vector of q⁻¹ ⊗ q_ref ---
     pitch_ref, roll_ref, yaw_ref = ref_pos[3], ref_pos[4], ref_pos[5]
@@ -472,8 +503,9 @@ def controller_step(state: ControllerState, setpoint: Setpoint, fb: Feedback, dt
     alpha = [0.0, 0.0, 0.0]
     for j, axis in ((3, 1), (4, 0), (5, 2)):  # pitch → body y, roll → body x, yaw → body z
         e = e_body[axis]
-        alpha[axis], integral[j] = _pid(ax[j], e, w_ref[axis] - w[axis], integral[j], a_ref[axis], dt,
-                                        bool(freeze[j]) or ref_vel[j] != 0.0)
+        alpha[axis], integral[j] = _pid(
+            ax[j], e, w_ref[axis] - w[axis], integral[j], a_ref[axis], dt, bool(freeze[j]) or ref_vel[j] != 0.0
+        )
         error[j] = e
     obs = state.observer
     if params.dob_time_constant_s > 0.0 or params.tau_memory_s > 0.0:
@@ -489,13 +521,18 @@ def controller_step(state: ControllerState, setpoint: Setpoint, fb: Feedback, dt
         if params.tau_memory_s > 0.0 and params.dob_motor_time_constant_s > 0.0 and dt > 0.0:
             ok = airborne and not freeze_translation
             filters, sums, tau_s, usable = _fit_motor_lag(
-                obs, (vel[0], vel[1], vel[2], wx, wy, wz),
-                (ok, ok, ok, airborne and not held[0], airborne and not held[1], airborne and not held[2]), dt, params)
+                obs,
+                (vel[0], vel[1], vel[2], wx, wy, wz),
+                (ok, ok, ok, airborne and not held[0], airborne and not held[1], airborne and not held[2]),
+                dt,
+                params,
+            )
             force_cmd = (s * accel[0], s * accel[1], s * (accel[2] - GRAVITY_M_S2))
         d0, d1, d2 = est3
         alpha = [alpha[0] - d0, alpha[1] - d1, alpha[2] - d2]
-        obs = RotationObserver((wx, wy, wz), lag3, (alpha[0], alpha[1], alpha[2]), est3, force_cmd, filters, sums,
-                               tau_s, usable)
+        obs = RotationObserver(
+            (wx, wy, wz), lag3, (alpha[0], alpha[1], alpha[2]), est3, force_cmd, filters, sums, tau_s, usable
+        )
     accel[3], accel[4], accel[5] = alpha[1], alpha[0], alpha[2]
     # M = J α + ω × J ω (J diagonal)
     jx, jy, jz = params.inertia
@@ -508,12 +545,14 @@ def controller_step(state: ControllerState, setpoint: Setpoint, fb: Feedback, dt
     ref_vel_t = tuple(ref_vel)
     ref_acc_t = tuple(ref_acc)
     new_state = ControllerState(ref_pos_t, ref_vel_t, tuple(integral), ref_acc_t, hover, obs)
-    return new_state, ControlOutput((f_x, f_y, f_z, m_y, m_x, m_z), tuple(accel), tuple(error), ref_pos_t,
-                                    ref_acc_t, ref_vel_t, s, obs.estimate)
+    return new_state, ControlOutput(
+        (f_x, f_y, f_z, m_y, m_x, m_z), tuple(accel), tuple(error), ref_pos_t, ref_acc_t, ref_vel_t, s, obs.estimate
+    )
 
 
-def _observe(obs: RotationObserver, rates, dt: float, params: ControlParams,
-             hold: tuple[bool, bool, bool]) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+def _observe(
+    obs: RotationObserver, rates, dt: float, params: ControlParams, hold: tuple[bool, bool, bool]
+) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
     """One update of the rotation disturbance observer from this sample's body rates (rad/s);
     ``hold`` per body axis (x, y, z). Returns the new (lag model, estimate); see
     :class:`RotationObserver`."""
@@ -544,8 +583,9 @@ def _observe(obs: RotationObserver, rates, dt: float, params: ControlParams,
     return (lag[0], lag[1], lag[2]), (est[0], est[1], est[2])
 
 
-def _fit_motor_lag(obs: RotationObserver, signals: Sequence[float], active: Sequence[bool], dt: float,
-                   params: ControlParams) -> tuple[tuple, tuple, float | None, tuple]:
+def _fit_motor_lag(
+    obs: RotationObserver, signals: Sequence[float], active: Sequence[bool], dt: float, params: ControlParams
+) -> tuple[tuple, tuple, float | None, tuple]:
     """One step of the motor time-constant fit (:class:`RotationObserver`): ``signals`` this
     sample's NED velocity (m/s) and body rates (rad/s), driven by the commands stored in
     ``obs`` (the last tick's); ``active`` which channels enter the sums this tick. Returns the
@@ -614,18 +654,22 @@ def _fit_motor_lag(obs: RotationObserver, signals: Sequence[float], active: Sequ
 def _rotmat(w: float, x: float, y: float, z: float) -> tuple[float, ...]:
     """:func:`hexlink.frames.quat_to_rotmat` on floats, row-major (r00, r01, … r22)."""
     return (
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+        1 - 2 * (y * y + z * z),
+        2 * (x * y - w * z),
+        2 * (x * z + w * y),
+        2 * (x * y + w * z),
+        1 - 2 * (x * x + z * z),
+        2 * (y * z - w * x),
+        2 * (x * z - w * y),
+        2 * (y * z + w * x),
+        1 - 2 * (x * x + y * y),
     )
 
 
 def _mat_vec(R: tuple[float, ...], v) -> tuple[float, float, float]:
     """R @ v for a row-major 3×3 from :func:`_rotmat`."""
     v0, v1, v2 = v
-    return (R[0] * v0 + R[1] * v1 + R[2] * v2,
-            R[3] * v0 + R[4] * v1 + R[5] * v2,
-            R[6] * v0 + R[7] * v1 + R[8] * v2)
+    return (R[0] * v0 + R[1] * v1 + R[2] * v2, R[3] * v0 + R[4] * v1 + R[5] * v2, R[6] * v0 + R[7] * v1 + R[8] * v2)
 
 
 def _rotvec(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:

@@ -238,8 +238,16 @@ def build_decoupler(vehicle: "VehicleConfig", dec: "DecouplerConfig") -> Decoupl
     priority = tuple(tuple(DOF_INDEX[name] for name in group) for group in dec.priority)
     xi_hat, a_dot_xi, omega2_hover, u_hover = _ro(xi_hat), _ro(a_dot_xi), _ro(omega2_hover), _ro(u_hover)
     saturation = build_policy(  # chosen once: the tick never looks at the name
-        dec.saturation, Map=Map, xi_hat=xi_hat, a_dot_xi=a_dot_xi, M_co=M_co, omega2_min=omega2_min,
-        omega2_max=omega2_max, omega2_hover=omega2_hover, u_hover=u_hover, priority=priority,
+        dec.saturation,
+        Map=Map,
+        xi_hat=xi_hat,
+        a_dot_xi=a_dot_xi,
+        M_co=M_co,
+        omega2_min=omega2_min,
+        omega2_max=omega2_max,
+        omega2_hover=omega2_hover,
+        u_hover=u_hover,
+        priority=priority,
     )
     return DecouplerModel(
         B=_ro(B),
@@ -266,11 +274,13 @@ def _check_hover(omega2_hover: np.ndarray, lo: float, hi: float, source: str) ->
             raise GeometryError(field, f"cannot hover: rotor {i + 1} would need negative Ω² ({w2:.4g} rad²/s²)")
         if w2 > hi * (1 + 1e-12):
             raise GeometryError(
-                "vehicle.omega_max_rad_s", f"cannot hover: rotor {i + 1} needs {math.sqrt(w2):.1f} rad/s > {math.sqrt(hi):.1f}"
+                "vehicle.omega_max_rad_s",
+                f"cannot hover: rotor {i + 1} needs {math.sqrt(w2):.1f} rad/s > {math.sqrt(hi):.1f}",
             )
         if w2 < lo * (1 - 1e-12):
             raise GeometryError(
-                "vehicle.omega_min_rad_s", f"cannot hover: rotor {i + 1} needs {math.sqrt(w2):.1f} rad/s < {math.sqrt(lo):.1f}"
+                "vehicle.omega_min_rad_s",
+                f"cannot hover: rotor {i + 1} needs {math.sqrt(w2):.1f} rad/s < {math.sqrt(lo):.1f}",
             )
 
 
@@ -357,4 +367,3 @@ def decoupler_step(
 
 _ONES = np.ones(6)
 _ONES.setflags(write=False)
-

@@ -52,17 +52,26 @@ class TickResult(NamedTuple):
 def start(model: DecouplerModel, fb: Feedback, measured_omega_rad_s: np.ndarray | None = None) -> FlightState:
     """Controllers from the current pose at rest; the decoupler anchored at idle, or at the
     measured rotor speeds when module 110 uses them."""
-    dec = (decoupler_initial_state(model) if measured_omega_rad_s is None
-           else decoupler_initial_state(model, measured_omega_rad_s ** 2))
+    dec = (
+        decoupler_initial_state(model)
+        if measured_omega_rad_s is None
+        else decoupler_initial_state(model, measured_omega_rad_s**2)
+    )
     return FlightState(controller_initial_state(fb), dec)
 
 
-def fly(state: FlightState, model: DecouplerModel, params: ControlParams, setpoint: Setpoint,
-        fb: Feedback, dt_s: float, measured_omega_rad_s: np.ndarray | None = None
-        ) -> tuple[FlightState, TickResult]:
+def fly(
+    state: FlightState,
+    model: DecouplerModel,
+    params: ControlParams,
+    setpoint: Setpoint,
+    fb: Feedback,
+    dt_s: float,
+    measured_omega_rad_s: np.ndarray | None = None,
+) -> tuple[FlightState, TickResult]:
     """One tick: controllers → decoupler → rotor speeds (rad/s)."""
     ctrl, out = controller_step(state.ctrl, setpoint, fb, dt_s, params, state.freeze)
-    omega2_now = None if measured_omega_rad_s is None else measured_omega_rad_s ** 2
+    omega2_now = None if measured_omega_rad_s is None else measured_omega_rad_s**2
     dec, dout = decoupler_step(model, state.dec, out.u, omega2_now)
     freeze = tuple((dout.channel_scale < 1.0).tolist())
     omega = np.asarray(dout.omega_rad_s, dtype=float)
@@ -89,8 +98,7 @@ def landed(setpoint: Setpoint, fb: Feedback, ground_z_m: float, thrust_fraction:
     height_m = ground_z_m - fb.position_ned_m[2]
     if height_m <= GROUND_BAND_M:
         return True
-    return (height_m <= CONTACT_BAND_M and thrust_fraction is not None
-            and thrust_fraction < PRESSING_THRUST_FRACTION)
+    return height_m <= CONTACT_BAND_M and thrust_fraction is not None and thrust_fraction < PRESSING_THRUST_FRACTION
 
 
 def thrust_fraction(result: TickResult, mass_kg: float) -> float:
@@ -98,13 +106,12 @@ def thrust_fraction(result: TickResult, mass_kg: float) -> float:
     return -result.control.u[2] / (mass_kg * GRAVITY_M_S2)
 
 
-def descent_omega(model: DecouplerModel, elapsed_s: float, descend_time_s: float,
-                  thrust_fraction: float) -> np.ndarray:
+def descent_omega(model: DecouplerModel, elapsed_s: float, descend_time_s: float, thrust_fraction: float) -> np.ndarray:
     """FAILSAFE ``descend``: hover speeds scaled to ``thrust_fraction`` of hover thrust for
     ``descend_time_s``, then all 0 (rad/s)."""
     if elapsed_s >= descend_time_s:
         return np.zeros(6)
-    lo, hi = model.omega_min_rad_s ** 2, model.omega_max_rad_s ** 2
+    lo, hi = model.omega_min_rad_s**2, model.omega_max_rad_s**2
     return np.sqrt(np.clip(model.omega2_hover * thrust_fraction, lo, hi))
 
 

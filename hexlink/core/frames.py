@@ -31,9 +31,7 @@ GRAVITY_NED = np.array([0.0, 0.0, GRAVITY_M_S2])
 
 def wrench_to_dof(force_frd: np.ndarray, moment_frd: np.ndarray) -> np.ndarray:
     """Body force (N) and moment (N·m), FRD, as a 6-vector in the patent's DOF order."""
-    return np.array(
-        [force_frd[0], force_frd[1], force_frd[2], moment_frd[1], moment_frd[0], moment_frd[2]]
-    )
+    return np.array([force_frd[0], force_frd[1], force_frd[2], moment_frd[1], moment_frd[0], moment_frd[2]])
 
 
 def dof_to_wrench(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

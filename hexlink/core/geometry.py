@@ -88,7 +88,8 @@ def structure_from_effectiveness(B: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     for j, m in enumerate(scale):
         if not m > tiny:
             raise GeometryError(
-                "vehicle.rotors", f"no rotor acts on DOF {DOF_NAMES[j]} (row {DOF_NAMES[j]} of B is zero): AIV undefined"
+                "vehicle.rotors",
+                f"no rotor acts on DOF {DOF_NAMES[j]} (row {DOF_NAMES[j]} of B is zero): AIV undefined",
             )
     M_rel = B / scale[:, None]
     return M_rel, np.diag(scale)
@@ -173,7 +174,9 @@ def max_static_hover_angle(
 
     def ok(deg: float) -> bool:
         a = math.radians(sign * deg)
-        u = hover_wrench_at_tilt(mass_kg, roll_rad=a if axis == "roll" else 0.0, pitch_rad=a if axis == "pitch" else 0.0)
+        u = hover_wrench_at_tilt(
+            mass_kg, roll_rad=a if axis == "roll" else 0.0, pitch_rad=a if axis == "pitch" else 0.0
+        )
         return in_box(Minv @ u, omega2_min, omega2_max)
 
     if not ok(0.0):

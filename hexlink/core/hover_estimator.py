@@ -71,8 +71,16 @@ def initial(z_m: float, vz_m_s: float, scale: float = 1.0) -> HoverEstimate:
     return HoverEstimate(scale, g * scale, g * scale, g, vz_m_s, z_m, False)
 
 
-def step(est: HoverEstimate, accel_cmd_z: float, z_m: float, vz_m_s: float, dt: float,
-         p: HoverEstimatorParams, ref_z_m: float | None = None, hold: bool = False) -> HoverEstimate:
+def step(
+    est: HoverEstimate,
+    accel_cmd_z: float,
+    z_m: float,
+    vz_m_s: float,
+    dt: float,
+    p: HoverEstimatorParams,
+    ref_z_m: float | None = None,
+    hold: bool = False,
+) -> HoverEstimate:
     """One tick: this sample's height and vertical velocity (NED), the vertical acceleration
     command a_cmd,z (NED, m/s²) the controller computes from it, and the reference height
     ``ref_z_m`` (NED; for the take-off rule). ``hold``: the last command was not delivered as

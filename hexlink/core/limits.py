@@ -56,15 +56,26 @@ class Limits:
         """JSON-ready: per DOF and per tilt direction, value and source."""
         out: dict[str, dict] = {}
         for j, name in enumerate(DOF_NAMES):
-            out[name] = {k: {"value": getattr(self, k)[j], "source": self.source[f"{name}.{k}"]}
-                         for k in ("accel_pos", "accel_neg", "jerk", "velocity")}
+            out[name] = {
+                k: {"value": getattr(self, k)[j], "source": self.source[f"{name}.{k}"]}
+                for k in ("accel_pos", "accel_neg", "jerk", "velocity")
+            }
         out["tilt_deg"] = {d: {"value": self.tilt_deg[d], "source": self.source[f"tilt.{d}"]} for d in TILT_DIRECTIONS}
         return out
 
 
-def derive(Map: np.ndarray, omega2_hover: np.ndarray, omega2_min: float, omega2_max: float,
-           mass_kg: float, inertia_kg_m2: Sequence[float], motor_time_constant_s: float,
-           accel_margin: float, tilt_margin: float, jerk_time_constants: float) -> Limits:
+def derive(
+    Map: np.ndarray,
+    omega2_hover: np.ndarray,
+    omega2_min: float,
+    omega2_max: float,
+    mass_kg: float,
+    inertia_kg_m2: Sequence[float],
+    motor_time_constant_s: float,
+    accel_margin: float,
+    tilt_margin: float,
+    jerk_time_constants: float,
+) -> Limits:
     """Limits from the geometry alone (every source ``"derived"``; velocity unlimited)."""
     auth = geometry.hover_authority(Map, omega2_hover, omega2_min, omega2_max)
     jx, jy, jz = (float(c) for c in inertia_kg_m2)
@@ -74,8 +85,12 @@ def derive(Map: np.ndarray, omega2_hover: np.ndarray, omega2_min: float, omega2_
     tau = max(float(motor_time_constant_s), MIN_MOTOR_TIME_CONSTANT_S)
     jerk = tuple(max(p, n) / (jerk_time_constants * tau) for p, n in zip(pos, neg))
     angle = lambda axis, sign: geometry.max_static_hover_angle(Map, mass_kg, omega2_min, omega2_max, axis, sign)
-    tilt = {"nose_up": angle("pitch", +1.0) * tilt_margin, "nose_down": angle("pitch", -1.0) * tilt_margin,
-            "roll_right": angle("roll", +1.0) * tilt_margin, "roll_left": angle("roll", -1.0) * tilt_margin}
+    tilt = {
+        "nose_up": angle("pitch", +1.0) * tilt_margin,
+        "nose_down": angle("pitch", -1.0) * tilt_margin,
+        "roll_right": angle("roll", +1.0) * tilt_margin,
+        "roll_left": angle("roll", -1.0) * tilt_margin,
+    }
     source = {f"{n}.{k}": "derived" for n in DOF_NAMES for k in ("accel_pos", "accel_neg", "jerk", "velocity")}
     source.update({f"tilt.{d}": "derived" for d in TILT_DIRECTIONS})
     return Limits(pos, neg, jerk, (math.inf,) * 6, tilt, source)

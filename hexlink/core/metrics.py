@@ -23,13 +23,22 @@ class StepMetrics:
         k = 1.0 if unit == "m" else 180.0 / np.pi
         worst_t = max((v for d, v in self.coupling.items() if d in ("x", "y", "z")), default=0.0)
         worst_r = max((v for d, v in self.coupling.items() if d not in ("x", "y", "z")), default=0.0)
-        return (f"{self.dof:>5} step {self.step * k:+7.2f} {unit:3} overshoot {100 * self.overshoot:5.1f} %  "
-                f"settle {self.settling_s:5.2f} s  final {self.final_error * k:+.4f} {unit:3}  "
-                f"others ≤ {100 * worst_t:.2f} cm / {np.degrees(worst_r):.2f}°")
+        return (
+            f"{self.dof:>5} step {self.step * k:+7.2f} {unit:3} overshoot {100 * self.overshoot:5.1f} %  "
+            f"settle {self.settling_s:5.2f} s  final {self.final_error * k:+.4f} {unit:3}  "
+            f"others ≤ {100 * worst_t:.2f} cm / {np.degrees(worst_r):.2f}°"
+        )
 
 
-def step_metrics(t_s: np.ndarray, y: np.ndarray, setpoint: np.ndarray, dof: int, t_step: float,
-                 start_value: float, band: float = 0.02) -> StepMetrics:
+def step_metrics(
+    t_s: np.ndarray,
+    y: np.ndarray,
+    setpoint: np.ndarray,
+    dof: int,
+    t_step: float,
+    start_value: float,
+    band: float = 0.02,
+) -> StepMetrics:
     """Metrics of a step in DOF ``dof`` commanded at ``t_step``.
 
     ``y`` and ``setpoint`` are (N, 6) arrays in DOF order (angles in rad) sampled at ``t_s``;

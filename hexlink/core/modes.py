@@ -115,23 +115,32 @@ class GcsLost:
     action: str
 
 
-Event = (ArmRequest | DisarmRequest | AutopilotArmed | AutopilotArmRefused | AutopilotDisarmed
-         | TakeoffSetpoint | Landed | FeedbackTimeout | GcsLost)
+Event = (
+    ArmRequest
+    | DisarmRequest
+    | AutopilotArmed
+    | AutopilotArmRefused
+    | AutopilotDisarmed
+    | TakeoffSetpoint
+    | Landed
+    | FeedbackTimeout
+    | GcsLost
+)
 
 
 # ---------------------------------------------------------------------- actions
 class Do(enum.Enum):
     """Side effects the session carries out after a transition, in order."""
 
-    HOLD_POSE = "hold pose"                 # no setpoint yet: the current pose becomes it
-    SET_GROUND = "set ground"               # the current altitude is the ground reference
-    START_FLIGHT = "start flight"           # controllers and decoupler from the current pose
-    TAKE_OFF = "take off"                   # airborne re-arm: IDLE → FLYING at once (take-off row)
-    START_DESCENT = "start descent"         # failsafe: the descent clock starts now
-    ANSWER_PENDING = "answer pending"       # answer the feedback a failsafe left unanswered
-    FORWARD_ARM = "forward arm"             # ask the autopilot to arm (target 1/1)
-    FORWARD_DISARM = "forward disarm"       # ask the autopilot to disarm
-    LAND_SETPOINT = "land setpoint"         # the setpoint moves to the ground below it
+    HOLD_POSE = "hold pose"  # no setpoint yet: the current pose becomes it
+    SET_GROUND = "set ground"  # the current altitude is the ground reference
+    START_FLIGHT = "start flight"  # controllers and decoupler from the current pose
+    TAKE_OFF = "take off"  # airborne re-arm: IDLE → FLYING at once (take-off row)
+    START_DESCENT = "start descent"  # failsafe: the descent clock starts now
+    ANSWER_PENDING = "answer pending"  # answer the feedback a failsafe left unanswered
+    FORWARD_ARM = "forward arm"  # ask the autopilot to arm (target 1/1)
+    FORWARD_DISARM = "forward disarm"  # ask the autopilot to disarm
+    LAND_SETPOINT = "land setpoint"  # the setpoint moves to the ground below it
 
 
 @dataclass(frozen=True)
@@ -150,8 +159,13 @@ class Outcome:
 Rule = Callable[[Mode, "Event"], Outcome]
 
 
-def _stay(mode: Mode, reply: Reply | None = None, text: str | None = None,
-          severity: Severity = Severity.INFO, actions: tuple[Do, ...] = ()) -> Outcome:
+def _stay(
+    mode: Mode,
+    reply: Reply | None = None,
+    text: str | None = None,
+    severity: Severity = Severity.INFO,
+    actions: tuple[Do, ...] = (),
+) -> Outcome:
     return Outcome(mode, reply, text, severity, actions)
 
 
@@ -174,8 +188,9 @@ def _arm_from_failsafe(mode: Mode, ev: ArmRequest) -> Outcome:
 
 def _autopilot_armed(mode: Mode, ev: AutopilotArmed) -> Outcome:
     if mode is Mode.DISARMED:
-        return Outcome(Mode.IDLE, Reply.ACCEPTED, "arm command",
-                       actions=(Do.HOLD_POSE, Do.SET_GROUND, Do.ANSWER_PENDING))
+        return Outcome(
+            Mode.IDLE, Reply.ACCEPTED, "arm command", actions=(Do.HOLD_POSE, Do.SET_GROUND, Do.ANSWER_PENDING)
+        )
     flight = (Do.TAKE_OFF,) if ev.airborne else ()
     return Outcome(Mode.IDLE, Reply.ACCEPTED, "arm command", actions=(Do.HOLD_POSE, *flight, Do.ANSWER_PENDING))
 

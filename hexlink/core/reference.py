@@ -73,8 +73,9 @@ def _brake(v: float, a: float, a_brake: float, j: float) -> float:
     return d + v1 * t3 - 0.5 * A * t3 * t3 + j * t3 * t3 * t3 / 6.0
 
 
-def _margin(jk: float, e: float, v: float, a: float, dt: float, dt2: float, dt3: float,
-            up: float, dn: float, J: float) -> float:
+def _margin(
+    jk: float, e: float, v: float, a: float, dt: float, dt2: float, dt3: float, up: float, dn: float, J: float
+) -> float:
     """Distance left (≥ 0: no overshoot) after one tick with jerk jk from (e, v, a), target
     ahead, and the fastest stop from there (dt2 = dt²/2, dt3 = dt³/6)."""
     a1 = a + jk * dt
@@ -95,8 +96,9 @@ def stop_displacement(v: float, a: float, accel_pos: float, accel_neg: float, je
     return -_brake(-v, -a, accel_pos, jerk)
 
 
-def reference_step(p: float, v: float, a: float, target: float, dt: float, lim: AxisLimits,
-                   wrap: bool = False, coast: bool = False) -> tuple[float, float, float, float]:
+def reference_step(
+    p: float, v: float, a: float, target: float, dt: float, lim: AxisLimits, wrap: bool = False, coast: bool = False
+) -> tuple[float, float, float, float]:
     """One tick of the reference toward ``target``; returns (p, v, a, jerk) after ``dt`` (s).
 
     ``wrap``: the axis is an angle in (−π, π] (yaw) and takes the short way round.
@@ -198,7 +200,7 @@ class Profile(NamedTuple):
             h = min(dur, t_s)
             if h <= 0.0:
                 break
-            p += v * h + a * h * h / 2.0 + j * h ** 3 / 6.0
+            p += v * h + a * h * h / 2.0 + j * h**3 / 6.0
             v += a * h + j * h * h / 2.0
             a += j * h
             t_s -= h
@@ -223,8 +225,9 @@ def _speed_up(vp: float, a_max: float, j: float) -> tuple[float, float, float]:
     return a_max / j, vp / a_max - a_max / j, a_max
 
 
-def min_time_profile(distance: float, accel_up: float, accel_down: float, jerk: float,
-                     velocity: float = math.inf) -> Profile:
+def min_time_profile(
+    distance: float, accel_up: float, accel_down: float, jerk: float, velocity: float = math.inf
+) -> Profile:
     """The minimum-time rest-to-rest motion over ``distance`` (> 0) accelerating with at most
     ``accel_up``, braking with at most ``accel_down``, jerk ≤ ``jerk``, speed ≤ ``velocity``.
 

@@ -145,8 +145,9 @@ class PrioritizedSaturation:
 # airmode
 
 
-def _ray_alpha_free(c: list[float], v: list[float], x: tuple[float, ...], lo: float, hi: float
-                    ) -> tuple[float, float, float]:
+def _ray_alpha_free(
+    c: list[float], v: list[float], x: tuple[float, ...], lo: float, hi: float
+) -> tuple[float, float, float]:
     """Largest α in [0, 1] such that some β puts c + α v + β x inside [lo, hi]; returns
     (α, β_min, β_max) — the β that work at that α. c is inside (α = β = 0 works).
 
@@ -250,17 +251,30 @@ def _groups(priority: tuple[tuple[int, ...], ...]) -> np.ndarray:
 
 def _prioritized(Map, xi_hat, a_dot_xi, M_co, lo, hi, omega2_hover, u_hover, priority) -> PrioritizedSaturation:
     return PrioritizedSaturation(
-        Map=Map, xi_hat=xi_hat, lo=lo, hi=hi, u_hover=u_hover, inv_a=_ro(1.0 / a_dot_xi),
-        group_matrix=_groups(priority), hover=tuple(float(x) for x in omega2_hover),
+        Map=Map,
+        xi_hat=xi_hat,
+        lo=lo,
+        hi=hi,
+        u_hover=u_hover,
+        inv_a=_ro(1.0 / a_dot_xi),
+        group_matrix=_groups(priority),
+        hover=tuple(float(x) for x in omega2_hover),
     )
 
 
 def _airmode(Map, xi_hat, a_dot_xi, M_co, lo, hi, omega2_hover, u_hover, priority) -> AirmodeSaturation:
     z = DOF_INDEX["z"]
     return AirmodeSaturation(
-        Map=Map, xi_hat=xi_hat, lo=lo, hi=hi, u_hover=u_hover, inv_a=_ro(1.0 / a_dot_xi),
-        group_matrix=_groups(priority), hover=tuple(float(x) for x in omega2_hover),
-        xi_z=tuple(float(x) for x in xi_hat[z]), z_group=next(i for i, g in enumerate(priority) if z in g),
+        Map=Map,
+        xi_hat=xi_hat,
+        lo=lo,
+        hi=hi,
+        u_hover=u_hover,
+        inv_a=_ro(1.0 / a_dot_xi),
+        group_matrix=_groups(priority),
+        hover=tuple(float(x) for x in omega2_hover),
+        xi_z=tuple(float(x) for x in xi_hat[z]),
+        z_group=next(i for i, g in enumerate(priority) if z in g),
     )
 
 

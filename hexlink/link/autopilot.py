@@ -89,21 +89,37 @@ class Autopilot:
         for r in self.requests.values():
             if r.result is None and r.tries < REQUEST_TRIES and now_s - r.sent_at_s >= REQUEST_RETRY_S:
                 r.sent_at_s, r.tries = now_s, r.tries + 1
-                out.append(mav.MAVLink_command_long_message(
-                    self.system_id, self.component_id, mav.MAV_CMD_SET_MESSAGE_INTERVAL, r.tries - 1,
-                    float(r.msg_id), float(r.interval_us), 0, 0, 0, 0, 0))
+                out.append(
+                    mav.MAVLink_command_long_message(
+                        self.system_id,
+                        self.component_id,
+                        mav.MAV_CMD_SET_MESSAGE_INTERVAL,
+                        r.tries - 1,
+                        float(r.msg_id),
+                        float(r.interval_us),
+                        0,
+                        0,
+                        0,
+                        0,
+                        0,
+                    )
+                )
         return out
 
     def next_request_s(self) -> float:
-        pending = [r.sent_at_s + REQUEST_RETRY_S for r in self.requests.values()
-                   if r.result is None and r.tries < REQUEST_TRIES]
+        pending = [
+            r.sent_at_s + REQUEST_RETRY_S
+            for r in self.requests.values()
+            if r.result is None and r.tries < REQUEST_TRIES
+        ]
         return min(pending, default=float("inf"))
 
     def on_interval_ack(self, result: int) -> StreamRequest | None:
         """A COMMAND_ACK for SET_MESSAGE_INTERVAL: MAVLink's ACK does not say which message it
         answers, so it answers the oldest request still waiting."""
-        waiting = sorted((r for r in self.requests.values() if r.result is None and r.tries > 0),
-                         key=lambda r: r.sent_at_s)
+        waiting = sorted(
+            (r for r in self.requests.values() if r.result is None and r.tries > 0), key=lambda r: r.sent_at_s
+        )
         if not waiting:
             return None
         waiting[0].result = result
@@ -111,9 +127,12 @@ class Autopilot:
 
     def failed_requests(self) -> list[StreamRequest]:
         """Requests refused, or never answered after every try."""
-        return [r for r in self.requests.values()
-                if (r.result is not None and r.result != mav.MAV_RESULT_ACCEPTED)
-                or (r.result is None and r.tries >= REQUEST_TRIES)]
+        return [
+            r
+            for r in self.requests.values()
+            if (r.result is not None and r.result != mav.MAV_RESULT_ACCEPTED)
+            or (r.result is None and r.tries >= REQUEST_TRIES)
+        ]
 
     # -- the rate that arrives ----------------------------------------------------------
     def count_feedback(self, time_boot_ms: int) -> float | None:

@@ -44,8 +44,7 @@ def get(params: ControlParams, name: str) -> float:
     return float(getattr(params.gains[dof], field))
 
 
-def set_value(params: ControlParams, name: str, value: float, param_type: int
-              ) -> tuple[ControlParams, str | None]:
+def set_value(params: ControlParams, name: str, value: float, param_type: int) -> tuple[ControlParams, str | None]:
     """Returns (params, None) on success or (unchanged params, reason) when refused."""
     if name not in BOUNDS:
         return params, f"param {name[:16]} unknown"

@@ -195,10 +195,18 @@ def settings_from_config(cfg: Config) -> SessionSettings:
 class DaemonSession:
     """The daemon's protocol and control state. No sockets, no clock: see the module doc."""
 
-    def __init__(self, settings: SessionSettings, model: DecouplerModel, control_params: ControlParams,
-                 *, signing_key: bytes | None = None, signing_link_id: int = 0,
-                 framing: dict[str, str] | None = None, observer: Observer | None = None,
-                 vehicle_backend: VehicleBackend | None = None):
+    def __init__(
+        self,
+        settings: SessionSettings,
+        model: DecouplerModel,
+        control_params: ControlParams,
+        *,
+        signing_key: bytes | None = None,
+        signing_link_id: int = 0,
+        framing: dict[str, str] | None = None,
+        observer: Observer | None = None,
+        vehicle_backend: VehicleBackend | None = None,
+    ):
         s = self.settings = settings
         self.model = model
         self.control_params = control_params
@@ -208,8 +216,11 @@ class DaemonSession:
         self.backend = vehicle_backend
         self.codec = Codec(s.system_id, s.component_id)
         self.verifier = None if signing_key is None else signing.Verifier(signing_key)
-        self.gcs_codec = self.codec if signing_key is None else signing.SigningCodec(
-            s.system_id, s.component_id, signing_key, signing_link_id)
+        self.gcs_codec = (
+            self.codec
+            if signing_key is None
+            else signing.SigningCodec(s.system_id, s.component_id, signing_key, signing_link_id)
+        )
         framing = framing or {}
         #: per side, a StreamDecoder for byte streams; datagram sides parse each datagram alone
         self._streams = {side: self._stream_decoder(framing.get(side, "datagram")) for side in (VEHICLE, GCS)}
@@ -262,7 +273,7 @@ class DaemonSession:
         """Handle what arrived on ``side`` ("vehicle" or "gcs"): one datagram, or any part
         of a byte stream."""
         stream = self._streams[side]
-        for msg in (self.codec.decode(data) if stream is None else stream.feed(data)):
+        for msg in self.codec.decode(data) if stream is None else stream.feed(data):
             self.handle(side, msg, now_s)
 
     def handle(self, side: str, msg, now_s: float) -> None:
@@ -288,8 +299,7 @@ class DaemonSession:
         if now_s >= self.next_heartbeat_s:
             self.next_heartbeat_s = now_s + 1.0 / s.heartbeat_rate_hz
             self._heartbeat()
-        if (self.gcs_heartbeat_s is not None and not self.gcs_lost
-                and now_s - self.gcs_heartbeat_s > s.gcs_timeout_s):
+        if self.gcs_heartbeat_s is not None and not self.gcs_lost and now_s - self.gcs_heartbeat_s > s.gcs_timeout_s:
             self.gcs_lost = True
             self._apply(GcsLost(s.gcs_loss_action))
         ap = self.autopilot
@@ -359,20 +369,23 @@ class DaemonSession:
         c = {k: v for k, v in self.counters.__dict__.items() if k != "extra"}
         c.update(self.counters.extra)
         st = self.codec.stats
-        c.update(datagrams=st.datagrams, bad_datagrams=st.bad_datagrams, bad_frames=st.bad_frames,
-                 unknown_msgid=st.unknown)
+        c.update(
+            datagrams=st.datagrams, bad_datagrams=st.bad_datagrams, bad_frames=st.bad_frames, unknown_msgid=st.unknown
+        )
         return c
 
     def feedback_fresh(self) -> bool:
-        return (self.last_feedback_s is not None
-                and self._now - self.last_feedback_s <= self.settings.feedback_timeout_s)
+        return self.last_feedback_s is not None and self._now - self.last_feedback_s <= self.settings.feedback_timeout_s
 
     def statustext(self, severity: int, text: str, log_template: str = "%s", log_args: tuple | None = None) -> None:
         """Log and send one STATUSTEXT to the ground station (text cut to MAVLink's 50)."""
         # The log's repeat limiter keys on the template: state changes pass their own (a small
         # fixed set), so one transition is never suppressed as a "repeat" of another STATUSTEXT.
-        log.log(logging.WARNING if severity <= mav.MAV_SEVERITY_WARNING else logging.INFO,
-                log_template, *(log_args if log_args is not None else (text,)))
+        log.log(
+            logging.WARNING if severity <= mav.MAV_SEVERITY_WARNING else logging.INFO,
+            log_template,
+            *(log_args if log_args is not None else (text,)),
+        )
         self._send(GCS, mav.MAVLink_statustext_message(severity, text[:50].encode()))
 
     # ------------------------------------------------------------------ sending
@@ -391,14 +404,21 @@ class DaemonSession:
 
     def _heartbeat(self) -> None:
         base_mode = mav.MAV_MODE_FLAG_SAFETY_ARMED if self.mode.armed else 0
-        hb = mav.MAVLink_heartbeat_message(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID,
-                                           base_mode, 0, _STATUS[self.mode], HEARTBEAT_MAVLINK_VERSION)
+        hb = mav.MAVLink_heartbeat_message(
+            mav.MAV_TYPE_ONBOARD_CONTROLLER,
+            mav.MAV_AUTOPILOT_INVALID,
+            base_mode,
+            0,
+            _STATUS[self.mode],
+            HEARTBEAT_MAVLINK_VERSION,
+        )
         self._send(GCS, hb)
         self._send(VEHICLE, hb)
 
     def _ack(self, msg, result: int) -> None:
-        self._send(GCS, mav.MAVLink_command_ack_message(
-            msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+        self._send(
+            GCS, mav.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+        )
 
     # ------------------------------------------------------------------ modes
     def _apply(self, event: Event, command=None) -> None:
@@ -463,8 +483,18 @@ class DaemonSession:
     # ------------------------------------------------------------------ arming with an autopilot
     def _arm_command(self, arm: bool):
         return mav.MAVLink_command_long_message(
-            self.settings.vehicle_system_id, self.settings.vehicle_component_id,
-            mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1.0 if arm else 0.0, 0, 0, 0, 0, 0, 0)
+            self.settings.vehicle_system_id,
+            self.settings.vehicle_component_id,
+            mav.MAV_CMD_COMPONENT_ARM_DISARM,
+            0,
+            1.0 if arm else 0.0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
 
     def _forward_arm(self, command) -> None:
         if self.pending_arm is not None:  # a second arm while one is pending: answer it alone
@@ -499,9 +529,22 @@ class DaemonSession:
             return
         s = self.settings
         self.relayed[msg.command] = (msg, self._now + s.arm_timeout_s)
-        self._send(VEHICLE, mav.MAVLink_command_long_message(
-            s.vehicle_system_id, s.vehicle_component_id, msg.command, 0, msg.param1, msg.param2, msg.param3,
-            msg.param4, msg.param5, msg.param6, msg.param7))
+        self._send(
+            VEHICLE,
+            mav.MAVLink_command_long_message(
+                s.vehicle_system_id,
+                s.vehicle_component_id,
+                msg.command,
+                0,
+                msg.param1,
+                msg.param2,
+                msg.param3,
+                msg.param4,
+                msg.param5,
+                msg.param6,
+                msg.param7,
+            ),
+        )
 
     def _on_arm_ack(self, result: int) -> None:
         if self.pending_arm is None or result == mav.MAV_RESULT_IN_PROGRESS:
@@ -544,8 +587,12 @@ class DaemonSession:
         if self.settings.measured_speeds:
             ids += [mav.MAVLINK_MSG_ID_ESC_TELEMETRY_1_TO_4, mav.MAVLINK_MSG_ID_ESC_TELEMETRY_5_TO_8]
         self.autopilot.want_streams(tuple(ids), self.settings.feedback_rate_hz)
-        log.info("autopilot %s (type %s): asking for feedback at %g Hz", why, self.autopilot.autopilot_type,
-                 self.settings.feedback_rate_hz)
+        log.info(
+            "autopilot %s (type %s): asking for feedback at %g Hz",
+            why,
+            self.autopilot.autopilot_type,
+            self.settings.feedback_rate_hz,
+        )
         for cmd in self.autopilot.due_requests(self._now):
             self._send(VEHICLE, cmd)
 
@@ -562,8 +609,13 @@ class DaemonSession:
                 self.counters.feedback_rejected += 1
                 return
             _, pos, vel = self.position
-            self._tick(msg.time_boot_ms, pos, vel, (msg.q1, msg.q2, msg.q3, msg.q4),
-                       (msg.rollspeed, msg.pitchspeed, msg.yawspeed))
+            self._tick(
+                msg.time_boot_ms,
+                pos,
+                vel,
+                (msg.q1, msg.q2, msg.q3, msg.q4),
+                (msg.rollspeed, msg.pitchspeed, msg.yawspeed),
+            )
         elif mid == mav.MAVLINK_MSG_ID_ODOMETRY:
             if msg.frame_id != mav.MAV_FRAME_LOCAL_NED or msg.child_frame_id != mav.MAV_FRAME_BODY_FRD:
                 self.counters.feedback_rejected += 1
@@ -603,8 +655,9 @@ class DaemonSession:
                     self._apply(AutopilotDisarmed("autopilot rebooted"))
             rate = ap.count_feedback(t_ms)
             if rate is not None:
-                self.statustext(mav.MAV_SEVERITY_INFO,
-                                f"feedback {rate:.0f} Hz (asked {self.settings.feedback_rate_hz:g})")
+                self.statustext(
+                    mav.MAV_SEVERITY_INFO, f"feedback {rate:.0f} Hz (asked {self.settings.feedback_rate_hz:g})"
+                )
         t_s = t_ms / 1000.0
         if self.last_tick_t_s is not None and t_s == self.last_tick_t_s:
             # the same sample again (a lockstep plant resending after a lost answer, a link
@@ -650,13 +703,24 @@ class DaemonSession:
         self._command(t_ms, flight.controls_from_omega(omega, self.omega_max))
         if t_s - self.last_status_t_s >= 1.0 / self.settings.actuator_status_rate_hz - 1e-9:
             self.last_status_t_s = t_s
-            self._send(GCS, mav.MAVLink_actuator_output_status_message(
-                t_ms * 1000, ACTIVE_ROTORS_MASK, omega.tolist() + [0.0] * 26))
-        if (self.mode is Mode.FLYING and self.last_result is not None
-                and t_s - self.last_hover_report_t_s >= HOVER_REPORT_PERIOD_S - 1e-9):
+            self._send(
+                GCS,
+                mav.MAVLink_actuator_output_status_message(
+                    t_ms * 1000, ACTIVE_ROTORS_MASK, omega.tolist() + [0.0] * 26
+                ),
+            )
+        if (
+            self.mode is Mode.FLYING
+            and self.last_result is not None
+            and t_s - self.last_hover_report_t_s >= HOVER_REPORT_PERIOD_S - 1e-9
+        ):
             self.last_hover_report_t_s = t_s
-            self._send(GCS, mav.MAVLink_named_value_float_message(
-                t_ms & 0xFFFFFFFF, b"HOVER_THR", float(self.last_result.control.hover_thrust_scale)))
+            self._send(
+                GCS,
+                mav.MAVLink_named_value_float_message(
+                    t_ms & 0xFFFFFFFF, b"HOVER_THR", float(self.last_result.control.hover_thrust_scale)
+                ),
+            )
 
     def _command(self, t_ms: int, controls) -> None:
         self.last_controls = controls
@@ -665,8 +729,15 @@ class DaemonSession:
             self.backend.command(t_ms, controls, self.mode.armed)
             return
         s = self.settings
-        self._send_new(VEHICLE, mav.MAVLink_set_actuator_control_target_message,
-                       t_ms * 1000, 0, s.vehicle_system_id, s.vehicle_component_id, controls)
+        self._send_new(
+            VEHICLE,
+            mav.MAVLink_set_actuator_control_target_message,
+            t_ms * 1000,
+            0,
+            s.vehicle_system_id,
+            s.vehicle_component_id,
+            controls,
+        )
 
     def _fly(self, fb: Feedback, dt: float) -> np.ndarray:
         measured = self.measured_omega if self.settings.measured_speeds else None
@@ -679,7 +750,9 @@ class DaemonSession:
         return result.omega_rad_s
 
     def _detect_landing(self, fb: Feedback, t_s: float) -> None:
-        thrust = None if self.last_result is None else flight.thrust_fraction(self.last_result, self.control_params.mass_kg)
+        thrust = (
+            None if self.last_result is None else flight.thrust_fraction(self.last_result, self.control_params.mass_kg)
+        )
         if flight.landed(self.setpoint, fb, self.ground_z, thrust):
             if self.landed_since is None:
                 self.landed_since = t_s
@@ -694,8 +767,7 @@ class DaemonSession:
             return None
         if self.failsafe_since is None:
             self.failsafe_since = t_s
-        return flight.descent_omega(self.model, t_s - self.failsafe_since, s.descend_time_s,
-                                    s.descend_thrust_fraction)
+        return flight.descent_omega(self.model, t_s - self.failsafe_since, s.descend_time_s, s.descend_thrust_fraction)
 
     # ------------------------------------------------------------------ ground-station link
     def _targets_me(self, msg) -> bool:
@@ -711,12 +783,18 @@ class DaemonSession:
         if verdict is signing.Verdict.OK:
             return True
         s = self.settings
-        if verdict is signing.Verdict.UNSIGNED and (not s.signing_required or (
-                s.allow_unsigned_heartbeat and msg.get_msgId() == mav.MAVLINK_MSG_ID_HEARTBEAT)):
+        if verdict is signing.Verdict.UNSIGNED and (
+            not s.signing_required or (s.allow_unsigned_heartbeat and msg.get_msgId() == mav.MAVLINK_MSG_ID_HEARTBEAT)
+        ):
             return True
         self.counters.count(f"signing_{verdict.value}")
-        log.warning("signing: dropped %s message %s from %d/%d", verdict.value, msg.get_type(),
-                    msg.get_srcSystem(), msg.get_srcComponent())
+        log.warning(
+            "signing: dropped %s message %s from %d/%d",
+            verdict.value,
+            msg.get_type(),
+            msg.get_srcSystem(),
+            msg.get_srcComponent(),
+        )
         return False
 
     def _on_gcs(self, msg) -> None:
@@ -738,12 +816,29 @@ class DaemonSession:
 
     # -- setpoints
     def _on_position_target(self, msg) -> None:
-        self._apply_setpoint(*position_target(self._setpoint_base(), msg.coordinate_frame, msg.type_mask,
-                                              msg.x, msg.y, msg.z, msg.yaw, self.settings.geofence))
+        self._apply_setpoint(
+            *position_target(
+                self._setpoint_base(),
+                msg.coordinate_frame,
+                msg.type_mask,
+                msg.x,
+                msg.y,
+                msg.z,
+                msg.yaw,
+                self.settings.geofence,
+            )
+        )
 
     def _on_attitude_target(self, msg) -> None:
-        self._apply_setpoint(*attitude_target(self._setpoint_base(), msg.type_mask, tuple(msg.q),
-                                              self.settings.max_tilt_rad, self.control_params.tilt_limits_rad))
+        self._apply_setpoint(
+            *attitude_target(
+                self._setpoint_base(),
+                msg.type_mask,
+                tuple(msg.q),
+                self.settings.max_tilt_rad,
+                self.control_params.tilt_limits_rad,
+            )
+        )
 
     def _setpoint_base(self) -> Setpoint:
         if self.setpoint is not None:
@@ -783,9 +878,16 @@ class DaemonSession:
             self._param_value(name, paramtable.index_of(name))
 
     def _param_value(self, name: str, index: int) -> None:
-        self._send(GCS, mav.MAVLink_param_value_message(
-            name.encode(), paramtable.get(self.control_params, name), mav.MAV_PARAM_TYPE_REAL32,
-            len(paramtable.NAMES), index))
+        self._send(
+            GCS,
+            mav.MAVLink_param_value_message(
+                name.encode(),
+                paramtable.get(self.control_params, name),
+                mav.MAV_PARAM_TYPE_REAL32,
+                len(paramtable.NAMES),
+                index,
+            ),
+        )
 
     # -- commands
     def _on_command(self, msg) -> None:
@@ -800,8 +902,14 @@ class DaemonSession:
             self.statustext(mav.MAV_SEVERITY_WARNING, "rejected: arm param1 must be 0 or 1")
             return
         if msg.param1 == 1.0:
-            self._apply(ArmRequest(self.feedback_fresh(), self.autopilot.present and not self.autopilot.silent(self._now),
-                                   self._airborne()), msg)
+            self._apply(
+                ArmRequest(
+                    self.feedback_fresh(),
+                    self.autopilot.present and not self.autopilot.silent(self._now),
+                    self._airborne(),
+                ),
+                msg,
+            )
         else:
             self._apply(DisarmRequest(forced=msg.param2 == FORCE_DISARM_MAGIC), msg)
 

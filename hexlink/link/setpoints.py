@@ -16,8 +16,11 @@ from hexlink.link.codec import dialect as mav
 
 MAV_FRAME_LOCAL_NED = mav.MAV_FRAME_LOCAL_NED
 #: SET_POSITION_TARGET_LOCAL_NED type_mask bits: any of x, y, z ignored → refused; yaw optional.
-POS_IGNORE_XYZ = (mav.POSITION_TARGET_TYPEMASK_X_IGNORE | mav.POSITION_TARGET_TYPEMASK_Y_IGNORE
-                  | mav.POSITION_TARGET_TYPEMASK_Z_IGNORE)
+POS_IGNORE_XYZ = (
+    mav.POSITION_TARGET_TYPEMASK_X_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_Y_IGNORE
+    | mav.POSITION_TARGET_TYPEMASK_Z_IGNORE
+)
 POS_IGNORE_YAW = mav.POSITION_TARGET_TYPEMASK_YAW_IGNORE
 #: SET_ATTITUDE_TARGET type_mask bit: attitude ignored → refused.
 ATT_IGNORE_ATTITUDE = mav.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
@@ -27,8 +30,9 @@ def _finite(*vals: float) -> bool:
     return all(math.isfinite(v) for v in vals)
 
 
-def position_target(current: Setpoint, frame: int, type_mask: int, x: float, y: float, z: float,
-                    yaw: float, fence: GeofenceConfig) -> tuple[Setpoint | None, str | None]:
+def position_target(
+    current: Setpoint, frame: int, type_mask: int, x: float, y: float, z: float, yaw: float, fence: GeofenceConfig
+) -> tuple[Setpoint | None, str | None]:
     """SET_POSITION_TARGET_LOCAL_NED → setpoint (x, y, z, and yaw unless ignored)."""
     if frame != MAV_FRAME_LOCAL_NED:
         return None, f"rejected: position frame {frame} unsupported"
@@ -47,9 +51,13 @@ def position_target(current: Setpoint, frame: int, type_mask: int, x: float, y: 
     return sp, None
 
 
-def attitude_target(current: Setpoint, type_mask: int, q: tuple[float, float, float, float],
-                    max_tilt_rad: float, tilt_limits_rad: tuple[float, float, float, float] | None = None,
-                    ) -> tuple[Setpoint | None, str | None]:
+def attitude_target(
+    current: Setpoint,
+    type_mask: int,
+    q: tuple[float, float, float, float],
+    max_tilt_rad: float,
+    tilt_limits_rad: tuple[float, float, float, float] | None = None,
+) -> tuple[Setpoint | None, str | None]:
     """SET_ATTITUDE_TARGET → roll, pitch, yaw setpoint (rates and thrust ignored).
 
     Refused beyond ``max_tilt_rad`` either way, and beyond the airframe's per-direction limits
@@ -66,8 +74,12 @@ def attitude_target(current: Setpoint, type_mask: int, q: tuple[float, float, fl
         return None, f"rejected: tilt over {math.degrees(max_tilt_rad):.0f} deg"
     if tilt_limits_rad is not None:
         up, down, right, left = tilt_limits_rad
-        for what, angle, limit in (("nose up", pitch, up), ("nose down", -pitch, down),
-                                   ("roll right", roll, right), ("roll left", -roll, left)):
+        for what, angle, limit in (
+            ("nose up", pitch, up),
+            ("nose down", -pitch, down),
+            ("roll right", roll, right),
+            ("roll left", -roll, left),
+        ):
             if angle > limit + 1e-9:
                 return None, f"rejected: {what} over {math.degrees(limit):.1f} deg"
     return replace(current, roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw), None

@@ -75,7 +75,9 @@ def parse_key(raw: bytes) -> bytes:
     else:
         text = raw.strip()
         if len(text) != 2 * KEY_BYTES:
-            raise ValueError(f"key must be {KEY_BYTES} raw bytes or {2 * KEY_BYTES} hex characters, got {len(raw)} bytes")
+            raise ValueError(
+                f"key must be {KEY_BYTES} raw bytes or {2 * KEY_BYTES} hex characters, got {len(raw)} bytes"
+            )
         try:
             key = bytes.fromhex(text.decode("ascii"))
         except (UnicodeDecodeError, ValueError):
@@ -103,8 +105,11 @@ def load_key(key_file: str, config_path: str = "<config>") -> bytes:
         if not stat.S_ISREG(st.st_mode):
             raise ConfigError(config_path, KEY_FIELD, f"{str(path)!r} is not a regular file")
         if st.st_mode & 0o077:
-            raise ConfigError(config_path, KEY_FIELD,
-                              f"{str(path)!r} is open to group or others (mode {stat.S_IMODE(st.st_mode):04o}); chmod 600 it")
+            raise ConfigError(
+                config_path,
+                KEY_FIELD,
+                f"{str(path)!r} is open to group or others (mode {stat.S_IMODE(st.st_mode):04o}); chmod 600 it",
+            )
         try:
             raw = os.read(fd, 4 * KEY_BYTES + 1)
         except OSError as exc:
@@ -222,8 +227,9 @@ class SigningCodec(Codec):
     as a stale stream); it never goes backwards.
     """
 
-    def __init__(self, system_id: int, component_id: int, key: bytes, link_id: int,
-                 clock: Callable[[], int] = timestamp_now):
+    def __init__(
+        self, system_id: int, component_id: int, key: bytes, link_id: int, clock: Callable[[], int] = timestamp_now
+    ):
         super().__init__(system_id, component_id)
         s = self.mav.signing
         s.secret_key = key

@@ -83,11 +83,21 @@ def _layout(cls: type) -> Layout | None:
     by_name = dict(zip(wire, arrays))
     blank = cls(*[[0] * by_name[f] if by_name[f] else 0 for f in cls.fieldnames])
     template = {k: v for k, v in vars(blank).items() if k not in cls.fieldnames}
-    return Layout(cls, cls.id, cls.crc_extra, cls.unpacker, tuple(zip(wire, arrays)), ctor,
-                  operator.attrgetter(*wire) if len(wire) > 1 else (lambda m, _n=wire[0]: (getattr(m, _n),)),
-                  any(arrays), bytes((cls.crc_extra,)), template, tuple(cls.fieldnames),
-                  tuple(cls.orders.index(j) for j in range(len(wire))),
-                  None if any(arrays) else _getter(*(start for start, _ in ctor)))
+    return Layout(
+        cls,
+        cls.id,
+        cls.crc_extra,
+        cls.unpacker,
+        tuple(zip(wire, arrays)),
+        ctor,
+        operator.attrgetter(*wire) if len(wire) > 1 else (lambda m, _n=wire[0]: (getattr(m, _n),)),
+        any(arrays),
+        bytes((cls.crc_extra,)),
+        template,
+        tuple(cls.fieldnames),
+        tuple(cls.orders.index(j) for j in range(len(wire))),
+        None if any(arrays) else _getter(*(start for start, _ in ctor)),
+    )
 
 
 def _getter(*indices: int):
@@ -194,7 +204,9 @@ def unpack_frame(data: bytes, start: int) -> tuple[mavlink2.MAVLink_message, int
     frame = bytearray(data[start:end])
     attrs = lay.template.copy()
     if lay.has_arrays:
-        attrs.update(zip(lay.fieldnames, [t[i] if not count else list(t[i : i + count]) for i, count in lay.ctor_slices]))
+        attrs.update(
+            zip(lay.fieldnames, [t[i] if not count else list(t[i : i + count]) for i, count in lay.ctor_slices])
+        )
     else:
         attrs.update(zip(lay.fieldnames, lay.arrange(t)))
     attrs["_msgbuf"] = frame

@@ -35,8 +35,16 @@ class Daemon:
     watchdog (:class:`Recorder`), or any object with its four methods.
     """
 
-    def __init__(self, cfg: Config, *, vehicle_url: str | None = None, gcs_url: str | None = None,
-                 clock=time.monotonic, hooks=None, config_path: str = "<config>"):
+    def __init__(
+        self,
+        cfg: Config,
+        *,
+        vehicle_url: str | None = None,
+        gcs_url: str | None = None,
+        clock=time.monotonic,
+        hooks=None,
+        config_path: str = "<config>",
+    ):
         self.cfg = cfg
         self.clock = clock
         self.hooks = hooks
@@ -45,10 +53,13 @@ class Daemon:
         v = cfg.vehicle
         period_s = 1.0 / cfg.link.feedback_rate_hz
         if cfg.decoupler.speed_source == "measured" and v.motor_time_constant_s > period_s / 5:
-            log.warning("speed_source = measured adds each increment to the measured rotor speed: with "
-                        "motor_time_constant_s %.3g s > a fifth of the %.3g s control period most of each "
-                        "increment is lost and the vehicle may not even take off (use 'command')",
-                        v.motor_time_constant_s, period_s)
+            log.warning(
+                "speed_source = measured adds each increment to the measured rotor speed: with "
+                "motor_time_constant_s %.3g s > a fifth of the %.3g s control period most of each "
+                "increment is lost and the vehicle may not even take off (use 'command')",
+                v.motor_time_constant_s,
+                period_s,
+            )
         key = signing.key_from_config(cfg.signing, config_path)  # ConfigError before any socket
         self._model = decoupler(cfg, config_path)
         self._params = control_params(cfg)
@@ -69,21 +80,36 @@ class Daemon:
             try:
                 from hexlink.service.px4.backend import Px4Link
             except ImportError as exc:  # the optional extra: one line, exit 2
-                raise LinkOpenError("vehicle", "px4-dds", f"needs the 'px4' extra: pip install 'hexlink[px4]' ({exc.name} is not installed)") from None
+                raise LinkOpenError(
+                    "vehicle",
+                    "px4-dds",
+                    f"needs the 'px4' extra: pip install 'hexlink[px4]' ({exc.name} is not installed)",
+                ) from None
             self.vehicle = Px4Link(self.cfg).__enter__()
             self.backend, self.vehicle_url = self.vehicle.backend, self.vehicle.url
         else:
-            self.vehicle = open_link(self.vehicle_url, name="vehicle", peer_only=self.cfg.link.peer_address_only).__enter__()
+            self.vehicle = open_link(
+                self.vehicle_url, name="vehicle", peer_only=self.cfg.link.peer_address_only
+            ).__enter__()
         try:
             self.gcs = open_link(self.gcs_url, name="gcs", peer_only=self.cfg.link.peer_address_only).__enter__()
         except BaseException:
             self.vehicle.__exit__(None, None, None)
             raise
-        framing = {VEHICLE: "stream" if self.vehicle.is_stream else "datagram",
-                   GCS: "stream" if self.gcs.is_stream else "datagram"}
-        self.session = DaemonSession(settings_from_config(self.cfg), self._model, self._params,
-                                     signing_key=self._key, signing_link_id=self.cfg.signing.link_id,
-                                     framing=framing, observer=self.hooks, vehicle_backend=self.backend)
+        framing = {
+            VEHICLE: "stream" if self.vehicle.is_stream else "datagram",
+            GCS: "stream" if self.gcs.is_stream else "datagram",
+        }
+        self.session = DaemonSession(
+            settings_from_config(self.cfg),
+            self._model,
+            self._params,
+            signing_key=self._key,
+            signing_link_id=self.cfg.signing.link_id,
+            framing=framing,
+            observer=self.hooks,
+            vehicle_backend=self.backend,
+        )
         if self.backend is not None:
             self.backend.attach(self.session)
         self._sel = LinkSelector([self.gcs, self.vehicle])  # the ground station first
@@ -236,6 +262,7 @@ def run_from_args(args: argparse.Namespace) -> int:
 
     def _stop(signum, _frame):
         daemon.stop_requested = signal.Signals(signum).name
+
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
 
@@ -245,9 +272,13 @@ def run_from_args(args: argparse.Namespace) -> int:
         if lc.tlog_path:
             tlog = stack.enter_context(TlogWriter(expand_log_path(lc.tlog_path)))
         if lc.tick_log_path:
-            ticklog = stack.enter_context(TickLogWriter(
-                expand_log_path(lc.tick_log_path), omega_min_rad_s=cfg.vehicle.omega_min_rad_s,
-                omega_max_rad_s=cfg.vehicle.omega_max_rad_s))
+            ticklog = stack.enter_context(
+                TickLogWriter(
+                    expand_log_path(lc.tick_log_path),
+                    omega_min_rad_s=cfg.vehicle.omega_min_rad_s,
+                    omega_max_rad_s=cfg.vehicle.omega_max_rad_s,
+                )
+            )
         health_path = os.environ.get(ENV_HEALTH_FILE)
         daemon.hooks = Recorder(tlog, ticklog, HealthBeat(health_path) if health_path else None, notifier)
         try:

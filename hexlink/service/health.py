@@ -78,7 +78,9 @@ class HealthBeat:
             self._next = now + self.period_s
 
 
-def check(path: str | Path, max_age_s: float = DEFAULT_MAX_AGE_S, *, out: IO[str] | None = None, now: float | None = None) -> int:
+def check(
+    path: str | Path, max_age_s: float = DEFAULT_MAX_AGE_S, *, out: IO[str] | None = None, now: float | None = None
+) -> int:
     """0 when ``path`` was touched within ``max_age_s`` seconds, else 1; one line on ``out`` (stdout)."""
     out = sys.stdout if out is None else out
     now = time.time() if now is None else now
@@ -103,15 +105,24 @@ def run_health(args) -> int:
 
 def add_arguments(parser) -> None:
     """The ``hexlink health`` options, for cli.py: ``--file F``, ``--max-age S``."""
-    parser.add_argument("--file", default=None, help=f"heartbeat file (default: ${ENV_HEALTH_FILE} or {DEFAULT_HEALTH_FILE})")
-    parser.add_argument("--max-age", type=float, default=DEFAULT_MAX_AGE_S, help=f"seconds without a touch before unhealthy (default {DEFAULT_MAX_AGE_S:g})")
+    parser.add_argument(
+        "--file", default=None, help=f"heartbeat file (default: ${ENV_HEALTH_FILE} or {DEFAULT_HEALTH_FILE})"
+    )
+    parser.add_argument(
+        "--max-age",
+        type=float,
+        default=DEFAULT_MAX_AGE_S,
+        help=f"seconds without a touch before unhealthy (default {DEFAULT_MAX_AGE_S:g})",
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m hexlink.service.health [--file F] [--max-age S]``: the same check without cli.py."""
     import argparse
 
-    p = argparse.ArgumentParser(prog="hexlink health", description="exit 0 when the control loop touched its heartbeat file recently")
+    p = argparse.ArgumentParser(
+        prog="hexlink health", description="exit 0 when the control loop touched its heartbeat file recently"
+    )
     add_arguments(p)
     return run_health(p.parse_args(argv))
 

@@ -72,8 +72,9 @@ class Link(Protocol):
 AnyLink = Union[UdpLink, TcpClientLink, TcpServerLink, SerialLink]
 
 
-def open_link(url: str | LinkSpec, *, name: str, peer_only: bool = False,
-              clock: Callable[[], float] | None = None) -> AnyLink:
+def open_link(
+    url: str | LinkSpec, *, name: str, peer_only: bool = False, clock: Callable[[], float] | None = None
+) -> AnyLink:
     """The link for ``url`` (not opened: use it as a context manager).
 
     ``name`` ("vehicle", "gcs") appears in every log line of the link. ``peer_only`` applies

@@ -69,8 +69,14 @@ class SerialLink:
 
     is_stream = True
 
-    def __init__(self, url: str, *, name: str | None = None, clock: Callable[[], float] = time.monotonic,
-                 backoff: Backoff | None = None):
+    def __init__(
+        self,
+        url: str,
+        *,
+        name: str | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        backoff: Backoff | None = None,
+    ):
         spec = parse_link_url(url)
         if not isinstance(spec, SerialSpec):
             raise ValueError(f"{url!r} is not a serial URL")

@@ -167,8 +167,14 @@ class _Stream:
 class TcpClientLink(_Stream):
     """``tcp:HOST:PORT``: connects, and reconnects with backoff whenever the peer goes away."""
 
-    def __init__(self, url: str, *, name: str | None = None, clock: Callable[[], float] = time.monotonic,
-                 backoff: Backoff | None = None):
+    def __init__(
+        self,
+        url: str,
+        *,
+        name: str | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        backoff: Backoff | None = None,
+    ):
         spec = _spec(url, "tcp")
         super().__init__(url, name or "tcp", clock)
         self.host, self.port = spec.host, spec.port
@@ -193,8 +199,13 @@ class TcpClientLink(_Stream):
             self.conn = None
 
     def describe(self) -> str:
-        state = (f"connected to {self.peer[0]}:{self.peer[1]}" if self.conn is not None and self.peer
-                 else "connecting" if self._connecting is not None else "disconnected")
+        state = (
+            f"connected to {self.peer[0]}:{self.peer[1]}"
+            if self.conn is not None and self.peer
+            else "connecting"
+            if self._connecting is not None
+            else "disconnected"
+        )
         return f"{self.name} {self.url} ({state})"
 
     def filenos(self) -> tuple[int, ...]:
@@ -253,8 +264,14 @@ class TcpClientLink(_Stream):
             return
         peer = s.getpeername()[:2]
         self._adopt(s, peer)
-        log.info("%s link %s: connected to %s:%d%s", self.name, self.url, peer[0], peer[1],
-                 f" (reconnect {self.counters.reconnects})" if self.counters.reconnects else "")
+        log.info(
+            "%s link %s: connected to %s:%d%s",
+            self.name,
+            self.url,
+            peer[0],
+            peer[1],
+            f" (reconnect {self.counters.reconnects})" if self.counters.reconnects else "",
+        )
 
     def service(self, now_s: float) -> float:
         """Flush queued bytes; start or finish a connect when one is due. Returns the next
@@ -281,8 +298,9 @@ class TcpClientLink(_Stream):
 class TcpServerLink(_Stream):
     """``tcpin:HOST:PORT``: listens; serves one client at a time, refuses (closes) the others."""
 
-    def __init__(self, url: str, *, name: str | None = None, clock: Callable[[], float] = time.monotonic,
-                 backlog: int = 4):
+    def __init__(
+        self, url: str, *, name: str | None = None, clock: Callable[[], float] = time.monotonic, backlog: int = 4
+    ):
         spec = _spec(url, "tcpin")
         super().__init__(url, name or "tcpin", clock)
         self.host, self.port = spec.host, spec.port
@@ -293,7 +311,9 @@ class TcpServerLink(_Stream):
         try:
             fam, addr = resolve(self.host, self.port, passive=True, type_=socket.SOCK_STREAM)
         except OSError as exc:
-            raise LinkOpenError(self.name, self.url, f"host {self.host!r} does not resolve: {os_error_text(exc)}") from None
+            raise LinkOpenError(
+                self.name, self.url, f"host {self.host!r} does not resolve: {os_error_text(exc)}"
+            ) from None
         s = socket.socket(fam, socket.SOCK_STREAM)
         try:
             s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -302,7 +322,9 @@ class TcpServerLink(_Stream):
             s.setblocking(False)
         except OSError as exc:
             s.close()
-            raise LinkOpenError(self.name, self.url, f"cannot listen on {self.host}:{self.port}: {os_error_text(exc)}") from None
+            raise LinkOpenError(
+                self.name, self.url, f"cannot listen on {self.host}:{self.port}: {os_error_text(exc)}"
+            ) from None
         self.listener = s
         log.info("%s link %s: listening on %s:%d", self.name, self.url, *self.local_address)
         return self
@@ -356,8 +378,14 @@ class TcpServerLink(_Stream):
             addr = addr[:2]
             if self.conn is not None:
                 self.counters.rejected_clients += 1
-                log.warning("%s link %s: refused %s:%d: already serving %s:%d (one client at a time)",
-                            self.name, self.url, addr[0], addr[1], *(self.peer or ("?", 0)))
+                log.warning(
+                    "%s link %s: refused %s:%d: already serving %s:%d (one client at a time)",
+                    self.name,
+                    self.url,
+                    addr[0],
+                    addr[1],
+                    *(self.peer or ("?", 0)),
+                )
                 conn.close()
                 continue
             self._adopt(conn, addr)
@@ -376,4 +404,3 @@ class TcpServerLink(_Stream):
         """Flush queued bytes. Returns inf (nothing timed)."""
         self._flush()
         return math.inf
-

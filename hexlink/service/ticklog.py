@@ -109,8 +109,17 @@ class TickLogWriter:
         """One row from a flight tick: ``fb`` the tick's feedback (hexlink.core.control.Feedback),
         ``result`` its hexlink.core.flight.TickResult — what the daemon's recorder writes."""
         out, dout = result.control, result.decoupler
-        self.write(fb.time_s, setpoint6, fb.as_dof(), out.u, dout.du, dout.omega_rad_s, dout.saturated,
-                   dout.channel_scale, out.hover_thrust_scale)
+        self.write(
+            fb.time_s,
+            setpoint6,
+            fb.as_dof(),
+            out.u,
+            dout.du,
+            dout.omega_rad_s,
+            dout.saturated,
+            dout.channel_scale,
+            out.hover_thrust_scale,
+        )
 
     def write(
         self,
@@ -135,7 +144,11 @@ class TickLogWriter:
             _ROW_FMT
             % (
                 t_s,
-                *_l(setpoint6), *_l(state6), *_l(u6), *_l(du6), *_l(omega6),
+                *_l(setpoint6),
+                *_l(state6),
+                *_l(u6),
+                *_l(du6),
+                *_l(omega6),
                 1 if saturated else 0,
                 *_l(channel_scale6),
                 math.nan if hover_thrust_scale is None else float(hover_thrust_scale),

@@ -127,8 +127,9 @@ class UdpLink:
 
     is_stream = False
 
-    def __init__(self, url: str, *, recv_buffer_bytes: int = 4 * 1024 * 1024, name: str | None = None,
-                 peer_only: bool = False):
+    def __init__(
+        self, url: str, *, recv_buffer_bytes: int = 4 * 1024 * 1024, name: str | None = None, peer_only: bool = False
+    ):
         self.url = url
         self.mode, self.host, self.port = parse_udp_url(url)
         self.name = name or self.mode
@@ -152,7 +153,9 @@ class UdpLink:
         try:
             fam, addr = resolve(self.host, self.port, passive=self.mode == "udpin")
         except OSError as exc:
-            raise LinkOpenError(self.name, self.url, f"host {self.host!r} does not resolve: {os_error_text(exc)}") from None
+            raise LinkOpenError(
+                self.name, self.url, f"host {self.host!r} does not resolve: {os_error_text(exc)}"
+            ) from None
         s = socket.socket(fam, socket.SOCK_DGRAM)
         try:
             s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self._recv_buffer_bytes)

@@ -97,7 +97,9 @@ def mixer_factors(B: np.ndarray) -> np.ndarray:
 def frame_motors(B: np.ndarray) -> list[MotorFactors]:
     """One :class:`MotorFactors` per rotor (non-reversible: fixed-pitch rotors only push)."""
     F = mixer_factors(B)
-    return [MotorFactors(i, *(float(v) for v in F[i]), reversible=False, testing_order=i + 1) for i in range(F.shape[0])]
+    return [
+        MotorFactors(i, *(float(v) for v in F[i]), reversible=False, testing_order=i + 1) for i in range(F.shape[0])
+    ]
 
 
 def _num(v: float) -> str:

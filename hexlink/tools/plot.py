@@ -136,7 +136,9 @@ def _series(recs: list[tuple[float, Any]], fn: Any) -> tuple[np.ndarray, np.ndar
     return np.array([t for t, _ in recs]), np.array([fn(m) for _, m in recs], dtype=float)
 
 
-def _plot_tlog(records: list[tuple[int, Any]], out_dir: Path, omega_min: float | None, omega_max: float | None) -> list[Path]:
+def _plot_tlog(
+    records: list[tuple[int, Any]], out_dir: Path, omega_min: float | None, omega_max: float | None
+) -> list[Path]:
     t0 = records[0][0]
     by: dict[str, list[tuple[float, Any]]] = {}
     for t_us, m in records:
@@ -144,7 +146,12 @@ def _plot_tlog(records: list[tuple[int, Any]], out_dir: Path, omega_min: float |
     written: list[Path] = []
 
     counts = Counter({k: len(v) for k, v in by.items()})
-    fig, axes = _figure(1, 1, f"messages in the tlog ({len(records)} records, {records[-1][0] / 1e6 - t0 / 1e6:.1f} s)", height=max(3.0, 0.3 * len(counts) + 1.0))  # noqa: E501
+    fig, axes = _figure(
+        1,
+        1,
+        f"messages in the tlog ({len(records)} records, {records[-1][0] / 1e6 - t0 / 1e6:.1f} s)",
+        height=max(3.0, 0.3 * len(counts) + 1.0),
+    )  # noqa: E501
     ax = axes[0][0]
     names = sorted(counts, key=counts.get)
     ax.barh(names, [counts[n] for n in names])
@@ -156,8 +163,16 @@ def _plot_tlog(records: list[tuple[int, Any]], out_dir: Path, omega_min: float |
         by.get("ATTITUDE_QUATERNION", []),
         lambda m: _pitch_roll_yaw(quat_to_euler(np.array([m.q1, m.q2, m.q3, m.q4]))),
     )
-    sp_pos = [(t, m) for t, m in by.get("SET_POSITION_TARGET_LOCAL_NED", []) if m.coordinate_frame == dialect.MAV_FRAME_LOCAL_NED]
-    sp_att = [(t, m) for t, m in by.get("SET_ATTITUDE_TARGET", []) if not (m.type_mask & dialect.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE)]
+    sp_pos = [
+        (t, m)
+        for t, m in by.get("SET_POSITION_TARGET_LOCAL_NED", [])
+        if m.coordinate_frame == dialect.MAV_FRAME_LOCAL_NED
+    ]
+    sp_att = [
+        (t, m)
+        for t, m in by.get("SET_ATTITUDE_TARGET", [])
+        if not (m.type_mask & dialect.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE)
+    ]
     if len(pos_t) or len(att_t):
         sp = _setpoint_steps(sp_pos, sp_att)
         fig, axes = _figure(3, 2, "DOFs against their setpoints (tlog)")
@@ -174,7 +189,14 @@ def _plot_tlog(records: list[tuple[int, Any]], out_dir: Path, omega_min: float |
             if sp[d]:
                 st, sv = zip(*sp[d])
                 end = max(tt[-1] if len(tt) else st[-1], st[-1])
-                ax.step(list(st) + [end], [v * k for v in sv] + [sv[-1] * k], where="post", lw=1, ls="--", label=f"{d} setpoint")
+                ax.step(
+                    list(st) + [end],
+                    [v * k for v in sv] + [sv[-1] * k],
+                    where="post",
+                    lw=1,
+                    ls="--",
+                    label=f"{d} setpoint",
+                )
             ax.set_ylabel(f"{d} ({'deg' if ang else 'm'})")
             ax.legend(loc="best", fontsize=7)
         for ax in axes[-1]:
@@ -220,9 +242,12 @@ def _setpoint_steps(sp_pos: list, sp_att: list) -> dict[str, list[tuple[float, f
     events = [(t, 0, m) for t, m in sp_pos] + [(t, 1, m) for t, m in sp_att]
     for t, kind, m in sorted(events, key=lambda e: e[0]):
         if kind == 0:
-            for bit, d, v in ((dialect.POSITION_TARGET_TYPEMASK_X_IGNORE, "x", m.x), (dialect.POSITION_TARGET_TYPEMASK_Y_IGNORE, "y", m.y),
-                             (dialect.POSITION_TARGET_TYPEMASK_Z_IGNORE, "z", m.z),
-                             (dialect.POSITION_TARGET_TYPEMASK_YAW_IGNORE, "yaw", m.yaw)):
+            for bit, d, v in (
+                (dialect.POSITION_TARGET_TYPEMASK_X_IGNORE, "x", m.x),
+                (dialect.POSITION_TARGET_TYPEMASK_Y_IGNORE, "y", m.y),
+                (dialect.POSITION_TARGET_TYPEMASK_Z_IGNORE, "z", m.z),
+                (dialect.POSITION_TARGET_TYPEMASK_YAW_IGNORE, "yaw", m.yaw),
+            ):
                 if not (m.type_mask & bit):
                     out[d].append((t, v))
         else:

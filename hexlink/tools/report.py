@@ -29,8 +29,9 @@ WEAK_YAW_FRACTION = 0.25
 LATERAL_MARGIN_FRACTION = 0.10
 
 
-def tuning_warnings(cfg: Any, lateral: dict[str, float], yaw: dict[str, float],
-                    angles: dict[str, dict[str, float]]) -> list[str]:
+def tuning_warnings(
+    cfg: Any, lateral: dict[str, float], yaw: dict[str, float], angles: dict[str, dict[str, float]]
+) -> list[str]:
     """Where a value ``[control]`` gives asks more than the airframe gives at hover.
 
     Not errors (the saturation policy absorbs them), but a reference that asks for more than
@@ -47,20 +48,29 @@ def tuning_warnings(cfg: Any, lateral: dict[str, float], yaw: dict[str, float],
         for sign, asked in (("+", pos), ("-", neg)):
             avail = lateral[f"{sign}{axis}"] / v.mass_kg
             if asked > avail:
-                out.append(f"control.{axis}.ref_accel_limit {asked:g} m/s² exceeds the {avail:.3g} m/s² "
-                           f"the rotors give along {sign}{axis} at hover")
+                out.append(
+                    f"control.{axis}.ref_accel_limit {asked:g} m/s² exceeds the {avail:.3g} m/s² "
+                    f"the rotors give along {sign}{axis} at hover"
+                )
     acc = c.yaw.ref_accel_limit
     if acc is not None:
         avail = min(yaw.values()) / v.inertia_kg_m2[2]
         if max(acc if isinstance(acc, tuple) else (acc,)) > avail:
-            out.append(f"control.yaw.ref_accel_limit {acc} rad/s² exceeds the {avail:.3g} rad/s² "
-                       f"the rotors give at hover")
-    for key, (ax, sign) in {"tilt_nose_up_deg": ("pitch", "positive"), "tilt_nose_down_deg": ("pitch", "negative"),
-                            "tilt_roll_right_deg": ("roll", "positive"), "tilt_roll_left_deg": ("roll", "negative")}.items():
+            out.append(
+                f"control.yaw.ref_accel_limit {acc} rad/s² exceeds the {avail:.3g} rad/s² the rotors give at hover"
+            )
+    for key, (ax, sign) in {
+        "tilt_nose_up_deg": ("pitch", "positive"),
+        "tilt_nose_down_deg": ("pitch", "negative"),
+        "tilt_roll_right_deg": ("roll", "positive"),
+        "tilt_roll_left_deg": ("roll", "negative"),
+    }.items():
         given = getattr(c, key)
         if given is not None and given > angles[ax][sign]:
-            out.append(f"control.{key} {given:g}° accepts tilts the airframe cannot hold in static hover "
-                       f"(it holds {angles[ax][sign]:.3g}°)")
+            out.append(
+                f"control.{key} {given:g}° accepts tilts the airframe cannot hold in static hover "
+                f"(it holds {angles[ax][sign]:.3g}°)"
+            )
     return out
 
 
@@ -78,9 +88,14 @@ def weak_rotor_hover(model: Any, mass_kg: float, efficiency: float) -> list[dict
         M = np.array(model.Map, dtype=float)
         M[:, i] *= efficiency
         w2 = np.linalg.solve(M, u)
-        out.append({"rotor": i + 1, "efficiency": efficiency,
-                    "feasible": geometry.in_box(w2, model.omega2_min, model.omega2_max),
-                    "largest_omega_rad_s": float(np.sqrt(max(float(np.max(w2)), 0.0)))})
+        out.append(
+            {
+                "rotor": i + 1,
+                "efficiency": efficiency,
+                "feasible": geometry.in_box(w2, model.omega2_min, model.omega2_max),
+                "largest_omega_rad_s": float(np.sqrt(max(float(np.max(w2)), 0.0))),
+            }
+        )
     return out
 
 
@@ -116,7 +131,12 @@ def frame_report(cfg: Any) -> dict[str, Any]:
     }
     auth = geometry.hover_authority(Map, model.omega2_hover, lo, hi)
     per_dof = {name: {"plus": float(auth.plus[j]), "minus": float(auth.minus[j])} for j, name in enumerate(DOF_NAMES)}
-    lateral = {"+x": float(auth.plus[0]), "-x": float(auth.minus[0]), "+y": float(auth.plus[1]), "-y": float(auth.minus[1])}
+    lateral = {
+        "+x": float(auth.plus[0]),
+        "-x": float(auth.minus[0]),
+        "+y": float(auth.plus[1]),
+        "-y": float(auth.minus[1]),
+    }
     yaw = {"+yaw": float(auth.plus[5]), "-yaw": float(auth.minus[5])}
 
     warnings = list(model.warnings)
@@ -209,23 +229,36 @@ def format_text(r: dict[str, Any]) -> str:
     L.append("yaw moment at hover [N·m]: " + ", ".join(f"{k} {x:.4f}" for k, x in yaw.items()))
     cl = r.get("control_limits")
     if cl:
-        L.append(f"controller limits (accel_margin {cl['accel_margin']:g}, tilt_margin {cl['tilt_margin']:g}, "
-                 f"jerk in {cl['jerk_time_constants']:g} motor time constants; z + is down):")
+        L.append(
+            f"controller limits (accel_margin {cl['accel_margin']:g}, tilt_margin {cl['tilt_margin']:g}, "
+            f"jerk in {cl['jerk_time_constants']:g} motor time constants; z + is down):"
+        )
         for name in DOF_NAMES:
             unit = "m" if name in ("x", "y", "z") else "rad"
             e = cl[name]
             vel = e["velocity"]["value"]
-            L.append(f"  {name:>5}: accel +{e['accel_pos']['value']:.3g} ({e['accel_pos']['source']}) "
-                     f"−{e['accel_neg']['value']:.3g} ({e['accel_neg']['source']}) {unit}/s², "
-                     f"jerk {e['jerk']['value']:.4g} {unit}/s³ ({e['jerk']['source']}), "
-                     f"speed {'none' if vel is None else format(vel, '.3g') + ' ' + unit + '/s'} ({e['velocity']['source']})")
+            L.append(
+                f"  {name:>5}: accel +{e['accel_pos']['value']:.3g} ({e['accel_pos']['source']}) "
+                f"−{e['accel_neg']['value']:.3g} ({e['accel_neg']['source']}) {unit}/s², "
+                f"jerk {e['jerk']['value']:.4g} {unit}/s³ ({e['jerk']['source']}), "
+                f"speed {'none' if vel is None else format(vel, '.3g') + ' ' + unit + '/s'} ({e['velocity']['source']})"
+            )
         t = cl["tilt_deg"]
-        L.append("  tilt: " + ", ".join(f"{d.replace('_', ' ')} {t[d]['value']:.2f}° ({t[d]['source']})"
-                                        for d in ("nose_up", "nose_down", "roll_right", "roll_left")))
+        L.append(
+            "  tilt: "
+            + ", ".join(
+                f"{d.replace('_', ' ')} {t[d]['value']:.2f}° ({t[d]['source']})"
+                for d in ("nose_up", "nose_down", "roll_right", "roll_left")
+            )
+        )
     weak = r.get("hover_with_weak_rotor")
     if weak:
-        L.append(f"level hover with one rotor at {weak[0]['efficiency']:.0%}: " + ", ".join(
-            f"{w['rotor']}: {'yes' if w['feasible'] else 'NO'} ({w['largest_omega_rad_s']:.0f} rad/s)" for w in weak))
+        L.append(
+            f"level hover with one rotor at {weak[0]['efficiency']:.0%}: "
+            + ", ".join(
+                f"{w['rotor']}: {'yes' if w['feasible'] else 'NO'} ({w['largest_omega_rad_s']:.0f} rad/s)" for w in weak
+            )
+        )
     for w in r["warnings"]:
         L.append(f"warning: {w}")
     return "\n".join(L) + "\n"

@@ -19,8 +19,17 @@ from hexlink.errors import ConfigError
 PIPE_PROGRESS_S = 30.0
 
 
-def run_campaign(loaded, out_dir: Path, *, workers: int | None = None, scheduler: str | None = None, client=None,
-                 runner: str | None = None, progress: bool = True, limit: int | None = None) -> dict:
+def run_campaign(
+    loaded,
+    out_dir: Path,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    client=None,
+    runner: str | None = None,
+    progress: bool = True,
+    limit: int | None = None,
+) -> dict:
     """Fly every unfinished run of the campaign into ``out_dir``; return the summary data.
 
     ``limit``: stop after this many new runs (tests of resume). Interrupted (Ctrl-C), the
@@ -38,8 +47,10 @@ def run_campaign(loaded, out_dir: Path, *, workers: int | None = None, scheduler
             todo = todo[:limit]
         runs = (make_run(loaded, i) for i in todo)
         desc, start, close = engine.results(runs, workers=workers, scheduler=scheduler, client=client, runner=runner)
-        print(f"hexlink campaign: {len(todo)} runs to fly ({len(table.done)} already in {out_dir / TABLE}) on {desc}",
-              file=sys.stderr)
+        print(
+            f"hexlink campaign: {len(todo)} runs to fly ({len(table.done)} already in {out_dir / TABLE}) on {desc}",
+            file=sys.stderr,
+        )
         bar = None
         try:
             from tqdm import tqdm
@@ -49,9 +60,16 @@ def run_campaign(loaded, out_dir: Path, *, workers: int | None = None, scheduler
             # on a terminal the bar redraws 10 times a second; into a file or a pipe (nohup, CI,
             # systemd) every redraw would be a line, so there it writes one every PIPE_PROGRESS_S
             interactive = sys.stderr.isatty()
-            bar = tqdm(total=spec.runs, initial=len(table.done), unit="run", desc="campaign", dynamic_ncols=True,
-                       file=sys.stderr, mininterval=0.1 if interactive else PIPE_PROGRESS_S,
-                       maxinterval=10.0 if interactive else PIPE_PROGRESS_S)
+            bar = tqdm(
+                total=spec.runs,
+                initial=len(table.done),
+                unit="run",
+                desc="campaign",
+                dynamic_ncols=True,
+                file=sys.stderr,
+                mininterval=0.1 if interactive else PIPE_PROGRESS_S,
+                maxinterval=10.0 if interactive else PIPE_PROGRESS_S,
+            )
         fails = 0
         try:
             for res in start():
@@ -90,8 +108,10 @@ def replay(loaded, seed: int, out_dir: Path, runner: str | None = None) -> int:
     if res.error:
         print(f"run could not fly: {res.error}")
         return 1
-    print(f"flew {res.metrics['flown_s']:.2f} s in {res.wall_s:.1f} s of wall time"
-          + (f" — {res.metrics['crash']} at t = {res.metrics['crash_t_s']:.2f} s" if res.metrics["crash"] else ""))
+    print(
+        f"flew {res.metrics['flown_s']:.2f} s in {res.wall_s:.1f} s of wall time"
+        + (f" — {res.metrics['crash']} at t = {res.metrics['crash_t_s']:.2f} s" if res.metrics["crash"] else "")
+    )
     for k, v in res.metrics.items():
         print(f"  {k:34} {v}")
     print("checks:", ", ".join(f"{k.removeprefix('pass_')} {'ok' if v else 'FAIL'}" for k, v in res.checks.items()))
@@ -124,7 +144,9 @@ def main(args: argparse.Namespace) -> int:
         print(f"hexlink: campaign: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print(f"\ninterrupted: the finished runs are kept in {out}; run the same command again to resume", file=sys.stderr)
+        print(
+            f"\ninterrupted: the finished runs are kept in {out}; run the same command again to resume", file=sys.stderr
+        )
         return 1
     finally:
         signal.signal(signal.SIGTERM, previous)

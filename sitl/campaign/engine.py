@@ -108,8 +108,14 @@ def default_workers() -> int:
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
 
 
-def results(runs: Iterable[RunSpec], *, workers: int | None = None, scheduler: str | None = None,
-            client=None, runner: str | None = None) -> tuple[str, Callable[[], Iterator[RunResult]], Callable[[], None]]:
+def results(
+    runs: Iterable[RunSpec],
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    client=None,
+    runner: str | None = None,
+) -> tuple[str, Callable[[], Iterator[RunResult]], Callable[[], None]]:
     """Pick the engine: (description, start() → iterator of results, close())."""
     if client is not None or scheduler is not None:
         own = client is None
@@ -131,11 +137,16 @@ def results(runs: Iterable[RunSpec], *, workers: int | None = None, scheduler: s
             address = scheduler or getattr(client.scheduler, "address", "?")
             if own:
                 client.close()
-            raise EngineError(f"no Dask worker joined the scheduler {address} within "
-                              f"{WORKER_WAIT_S:g} s (start one: dask worker {address})") from None
+            raise EngineError(
+                f"no Dask worker joined the scheduler {address} within "
+                f"{WORKER_WAIT_S:g} s (start one: dask worker {address})"
+            ) from None
         n = len(client.scheduler_info()["workers"])
-        return (f"dask {client.scheduler.address} ({n} workers)", lambda: run_dask(runs, client, runner),
-                (client.close if own else (lambda: None)))
+        return (
+            f"dask {client.scheduler.address} ({n} workers)",
+            lambda: run_dask(runs, client, runner),
+            (client.close if own else (lambda: None)),
+        )
     workers = default_workers() if workers is None else workers
     if workers <= 1:
         return "serial (this process)", lambda: run_serial(runs, runner), lambda: None

@@ -76,7 +76,9 @@ class CrashMonitor:
             kind = "attitude"
         elif in_window and h <= GROUND_CONTACT_M:
             kind = "ground"
-        elif self.lo is not None and not (self.lo[0] <= x <= self.hi[0] and self.lo[1] <= y <= self.hi[1] and z >= self.lo[2]):
+        elif self.lo is not None and not (
+            self.lo[0] <= x <= self.hi[0] and self.lo[1] <= y <= self.hi[1] and z >= self.lo[2]
+        ):
             kind = "flyaway"
         if kind:
             self.crash, self.crash_t_s = kind, t_s
@@ -94,13 +96,33 @@ def metric_columns(mission) -> tuple[str, ...]:
     for s in mission.step:
         u = "m" if s.dof in TRANSLATION else "deg"
         k = slug(s.name)
-        cols += [f"{k}_overshoot_pct", f"{k}_settling_s", f"{k}_final_error_{u}", f"{k}_coupling_m", f"{k}_coupling_deg"]
+        cols += [
+            f"{k}_overshoot_pct",
+            f"{k}_settling_s",
+            f"{k}_final_error_{u}",
+            f"{k}_coupling_m",
+            f"{k}_coupling_deg",
+        ]
     return tuple(cols) + SUMMARY_COLUMNS
 
 
-SUMMARY_COLUMNS = ("max_overshoot_pct", "max_settling_s", "max_final_position_error_m", "max_final_attitude_error_deg",
-                   "max_coupling_m", "max_coupling_deg", "max_hold_error_m", "max_tilt_deg", "min_altitude_margin_m",
-                   "saturated_ticks", "failsafes", "ticks", "flown_s", "crash", "crash_t_s")
+SUMMARY_COLUMNS = (
+    "max_overshoot_pct",
+    "max_settling_s",
+    "max_final_position_error_m",
+    "max_final_attitude_error_deg",
+    "max_coupling_m",
+    "max_coupling_deg",
+    "max_hold_error_m",
+    "max_tilt_deg",
+    "min_altitude_margin_m",
+    "saturated_ticks",
+    "failsafes",
+    "ticks",
+    "flown_s",
+    "crash",
+    "crash_t_s",
+)
 
 #: threshold field → (metric column, "max" | "min")
 CHECKS = {
@@ -131,8 +153,17 @@ def _nanmax(vals) -> float:
     return max(vals)
 
 
-def evaluate(mission, t: np.ndarray, pose: np.ndarray, sp: np.ndarray, monitor: CrashMonitor,
-             saturated_ticks: int, failsafes: int, ticks: int, flown_s: float) -> dict:
+def evaluate(
+    mission,
+    t: np.ndarray,
+    pose: np.ndarray,
+    sp: np.ndarray,
+    monitor: CrashMonitor,
+    saturated_ticks: int,
+    failsafes: int,
+    ticks: int,
+    flown_s: float,
+) -> dict:
     """All metric columns of one run (see :func:`metric_columns`)."""
     out: dict = {}
     over, settle, fpos, fatt, cm, cd = [], [], [], [], [], []
@@ -165,13 +196,28 @@ def evaluate(mission, t: np.ndarray, pose: np.ndarray, sp: np.ndarray, monitor: 
             hold.append(math.nan)
             continue
         sel = (t >= h.t_start_s) & (t < h.t_end_s)
-        hold.append(float(np.max(np.linalg.norm(pose[sel, 0:3] - np.asarray(h.position_ned_m), axis=1))) if sel.any() else math.nan)
-    out.update(max_overshoot_pct=_nanmax(over), max_settling_s=_nanmax(settle), max_final_position_error_m=_nanmax(fpos),
-               max_final_attitude_error_deg=_nanmax(fatt), max_coupling_m=_nanmax(cm), max_coupling_deg=_nanmax(cd),
-               max_hold_error_m=_nanmax(hold), max_tilt_deg=float(monitor.max_tilt),
-               min_altitude_margin_m=float(monitor.altitude_margin_m), saturated_ticks=int(saturated_ticks),
-               failsafes=int(failsafes), ticks=int(ticks), flown_s=float(flown_s), crash=monitor.crash,
-               crash_t_s=float(monitor.crash_t_s))
+        hold.append(
+            float(np.max(np.linalg.norm(pose[sel, 0:3] - np.asarray(h.position_ned_m), axis=1)))
+            if sel.any()
+            else math.nan
+        )
+    out.update(
+        max_overshoot_pct=_nanmax(over),
+        max_settling_s=_nanmax(settle),
+        max_final_position_error_m=_nanmax(fpos),
+        max_final_attitude_error_deg=_nanmax(fatt),
+        max_coupling_m=_nanmax(cm),
+        max_coupling_deg=_nanmax(cd),
+        max_hold_error_m=_nanmax(hold),
+        max_tilt_deg=float(monitor.max_tilt),
+        min_altitude_margin_m=float(monitor.altitude_margin_m),
+        saturated_ticks=int(saturated_ticks),
+        failsafes=int(failsafes),
+        ticks=int(ticks),
+        flown_s=float(flown_s),
+        crash=monitor.crash,
+        crash_t_s=float(monitor.crash_t_s),
+    )
     return out
 
 

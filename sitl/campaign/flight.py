@@ -65,8 +65,15 @@ def run_config_dict(run: RunSpec, record_dir: Path | None = None) -> dict:
     """The config the daemon and plant use for this run: base + [sim] overrides (+ log paths)."""
     d = _merge(run.config_dict, {"sim": dict(run.sim_overrides)})
     if record_dir is not None:
-        d = _merge(d, {"logging": {"tlog_path": str((record_dir / "flight.tlog").resolve()),
-                                   "tick_log_path": str((record_dir / "ticks.csv").resolve())}})
+        d = _merge(
+            d,
+            {
+                "logging": {
+                    "tlog_path": str((record_dir / "flight.tlog").resolve()),
+                    "tick_log_path": str((record_dir / "ticks.csv").resolve()),
+                }
+            },
+        )
     return d
 
 
@@ -138,8 +145,14 @@ def _fly_inproc(run: RunSpec, record_dir: Path | None):
             record_dir.mkdir(parents=True, exist_ok=True)
             observer = _TickCounter(
                 stack.enter_context(TlogWriter(record_dir / "flight.tlog", append=False)),
-                stack.enter_context(TickLogWriter(record_dir / "ticks.csv", omega_min_rad_s=cfg.vehicle.omega_min_rad_s,
-                                                  omega_max_rad_s=cfg.vehicle.omega_max_rad_s)))
+                stack.enter_context(
+                    TickLogWriter(
+                        record_dir / "ticks.csv",
+                        omega_min_rad_s=cfg.vehicle.omega_min_rad_s,
+                        omega_max_rad_s=cfg.vehicle.omega_max_rad_s,
+                    )
+                ),
+            )
             state_log = stack.enter_context(StateCsvLog(record_dir / "sim.csv"))
 
         class _Flight(InProcessFlight):
@@ -153,8 +166,15 @@ def _fly_inproc(run: RunSpec, record_dir: Path | None):
                 if not self.stopped and monitor.update(plant.t_s, plant.state):
                     self.stopped = True
 
-        with _Flight(cfg, scenario=run.scenario, source=run.label, feedback_drop_rate=run.feedback_drop_rate,
-                     feedback_delay_periods=run.feedback_delay_periods, seed=run.seed, observer=observer) as f:
+        with _Flight(
+            cfg,
+            scenario=run.scenario,
+            source=run.label,
+            feedback_drop_rate=run.feedback_drop_rate,
+            feedback_delay_periods=run.feedback_delay_periods,
+            seed=run.seed,
+            observer=observer,
+        ) as f:
             run.mission.schedule(f)
             end, t = run.mission.end_s, 0.0
             while t < end - 1e-9 and not f.stopped:
@@ -162,8 +182,12 @@ def _fly_inproc(run: RunSpec, record_dir: Path | None):
                 f.run_until(t)
             texts = f.statustexts()
     tt, pose, sp, _ = f.trace.arrays()
-    counts = dict(saturated_ticks=f.session.counters.saturated_ticks, failsafes=sum("->FAILSAFE" in s for s in texts),
-                  ticks=observer.ticks, flown_s=float(tt[-1]) if len(tt) else 0.0)
+    counts = dict(
+        saturated_ticks=f.session.counters.saturated_ticks,
+        failsafes=sum("->FAILSAFE" in s for s in texts),
+        ticks=observer.ticks,
+        flown_s=float(tt[-1]) if len(tt) else 0.0,
+    )
     if record_dir is not None:
         _record_plots(f.trace, record_dir, cfg, run)
     return (tt, pose, sp), monitor, counts
@@ -178,7 +202,9 @@ def _fly_udp(run: RunSpec, record_dir: Path | None):
     from sitl.mission import Mission
 
     if run.feedback_drop_rate > 0:
-        raise ValueError("feedback_drop_rate > 0 needs the in-process runner (a lockstep UDP flight cannot lose feedback)")
+        raise ValueError(
+            "feedback_drop_rate > 0 needs the in-process runner (a lockstep UDP flight cannot lose feedback)"
+        )
     workdir = Path(tempfile.mkdtemp(prefix="hexlink-campaign-")) if record_dir is None else record_dir
     rec = workdir if record_dir is not None else None
     cfg_dict = run_config_dict(run, rec)
@@ -202,6 +228,7 @@ def _fly_udp(run: RunSpec, record_dir: Path | None):
                     first.append(fb)
                 out = channel.push(fb)
                 return out if out is not None else first[0]
+
             plant.feedback = delayed
             super().wait_for_daemon()
 
@@ -214,8 +241,13 @@ def _fly_udp(run: RunSpec, record_dir: Path | None):
     try:
         cfg_file = workdir / "run-config.toml"
         cfg_file.write_text(tomli_w.dumps(cfg_dict), "utf-8")
-        with _M(cfg_file, scenario=run.scenario, workdir=workdir,
-                sim_log=(rec / "sim.csv") if rec else None, wall_timeout_s=600.0) as m:
+        with _M(
+            cfg_file,
+            scenario=run.scenario,
+            workdir=workdir,
+            sim_log=(rec / "sim.csv") if rec else None,
+            wall_timeout_s=600.0,
+        ) as m:
             run.mission.schedule(m)
             t = 0.0
             while t < end - 1e-9 and not m.stop:
@@ -225,8 +257,12 @@ def _fly_udp(run: RunSpec, record_dir: Path | None):
             texts = m.statustexts()
         tt, pose, sp, _ = m.trace.arrays()
         sat, ticks = _tick_counts(workdir / "ticks.csv")
-        counts = dict(saturated_ticks=sat, failsafes=sum("->FAILSAFE" in s for s in texts), ticks=ticks,
-                      flown_s=float(tt[-1]) if len(tt) else 0.0)
+        counts = dict(
+            saturated_ticks=sat,
+            failsafes=sum("->FAILSAFE" in s for s in texts),
+            ticks=ticks,
+            flown_s=float(tt[-1]) if len(tt) else 0.0,
+        )
         if rec is not None:
             _record_plots(m.trace, rec, cfg, run)
         return (tt, pose, sp), monitor, counts
@@ -257,5 +293,6 @@ def _tick_counts(path: Path) -> tuple[int, int]:
 def _record_plots(trace, out: Path, cfg, run: RunSpec) -> list[Path]:
     from sitl.demo import _plot_trace
 
-    return _plot_trace(trace, out, cfg.vehicle.omega_min_rad_s, cfg.vehicle.omega_max_rad_s,
-                       f"{run.label} seed {run.seed}")
+    return _plot_trace(
+        trace, out, cfg.vehicle.omega_min_rad_s, cfg.vehicle.omega_max_rad_s, f"{run.label} seed {run.seed}"
+    )

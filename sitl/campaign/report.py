@@ -19,9 +19,17 @@ import numpy as np
 
 from sitl.campaign.evaluate import CHECKS
 
-HIST_METRICS = ("max_tilt_deg", "min_altitude_margin_m", "max_overshoot_pct", "max_settling_s",
-                "max_final_position_error_m", "max_coupling_m", "max_coupling_deg", "max_hold_error_m",
-                "saturated_ticks")
+HIST_METRICS = (
+    "max_tilt_deg",
+    "min_altitude_margin_m",
+    "max_overshoot_pct",
+    "max_settling_s",
+    "max_final_position_error_m",
+    "max_coupling_m",
+    "max_coupling_deg",
+    "max_hold_error_m",
+    "saturated_ticks",
+)
 
 
 def average_ranks(x: np.ndarray) -> np.ndarray:
@@ -34,7 +42,7 @@ def average_ranks(x: np.ndarray) -> np.ndarray:
         j = i
         while j + 1 < len(xs) and xs[j + 1] == xs[i]:
             j += 1
-        ranks[order[i:j + 1]] = 0.5 * (i + j) + 1.0
+        ranks[order[i : j + 1]] = 0.5 * (i + j) + 1.0
         i = j + 1
     return ranks
 
@@ -100,16 +108,29 @@ def summarize(table: dict[str, list], loaded) -> dict:
     for i in order[:5]:
         if passed[i]:
             break
-        worst.append({
-            "run": table["run"][i], "seed": table["seed"][i],
-            "failed": [c.removeprefix("pass_") for c in checks if not table[c][i]] or (["error"] if table["error"][i] else []),
-            "crash": table["crash"][i] if "crash" in table else "",
-            "max_tilt_deg": table["max_tilt_deg"][i], "min_altitude_margin_m": table["min_altitude_margin_m"][i],
-            "params": {p: table[p][i] for p in [a[0] for a in assoc[:3]]},
-            "error": table["error"][i],
-        })
-    return {"runs": n, "passed": int(passed.sum()), "per_check": per_check, "errors": errors, "crashes": crashes,
-            "association": assoc, "worst": worst, "params": params}
+        worst.append(
+            {
+                "run": table["run"][i],
+                "seed": table["seed"][i],
+                "failed": [c.removeprefix("pass_") for c in checks if not table[c][i]]
+                or (["error"] if table["error"][i] else []),
+                "crash": table["crash"][i] if "crash" in table else "",
+                "max_tilt_deg": table["max_tilt_deg"][i],
+                "min_altitude_margin_m": table["min_altitude_margin_m"][i],
+                "params": {p: table[p][i] for p in [a[0] for a in assoc[:3]]},
+                "error": table["error"][i],
+            }
+        )
+    return {
+        "runs": n,
+        "passed": int(passed.sum()),
+        "per_check": per_check,
+        "errors": errors,
+        "crashes": crashes,
+        "association": assoc,
+        "worst": worst,
+        "params": params,
+    }
 
 
 def _pct(k: int, n: int) -> str:
@@ -118,28 +139,45 @@ def _pct(k: int, n: int) -> str:
 
 def render_markdown(s: dict, loaded, engine: str = "", wall_s: float | None = None) -> str:
     spec = loaded.spec
-    lines = [f"# Campaign: {loaded.base_config_path.name}, mission {loaded.mission.name}", "",
-             f"- runs: {s['runs']} of {spec.runs}, seed {spec.seed}" + (f", engine: {engine}" if engine else "")
-             + (f", wall time {wall_s:.1f} s" if wall_s is not None else ""),
-             f"- **passed: {s['passed']} / {s['runs']} ({_pct(s['passed'], s['runs'])})**",
-             f"- crashes / fly-aways: {', '.join(f'{k} {v}' for k, v in s['crashes'].items()) or 'none'}"
-             + (f"; runs that could not fly: {len(s['errors'])}" if s["errors"] else ""), "",
-             "| threshold | limit | pass rate |", "|---|---|---|"]
+    lines = [
+        f"# Campaign: {loaded.base_config_path.name}, mission {loaded.mission.name}",
+        "",
+        f"- runs: {s['runs']} of {spec.runs}, seed {spec.seed}"
+        + (f", engine: {engine}" if engine else "")
+        + (f", wall time {wall_s:.1f} s" if wall_s is not None else ""),
+        f"- **passed: {s['passed']} / {s['runs']} ({_pct(s['passed'], s['runs'])})**",
+        f"- crashes / fly-aways: {', '.join(f'{k} {v}' for k, v in s['crashes'].items()) or 'none'}"
+        + (f"; runs that could not fly: {len(s['errors'])}" if s["errors"] else ""),
+        "",
+        "| threshold | limit | pass rate |",
+        "|---|---|---|",
+    ]
     for name, (k, n) in s["per_check"].items():
         limit = "no crash or fly-away" if name == "no_crash" else f"{getattr(spec.thresholds, name):g}"
         lines.append(f"| {name} | {limit} | {k} / {n} ({_pct(k, n)}) |")
-    lines += ["", "Parameters most associated with failure (rank-biserial r = 2·AUC − 1; + = failures at larger values):", "",
-              "| parameter | rank-biserial r | point-biserial r |", "|---|---|---|"]
+    lines += [
+        "",
+        "Parameters most associated with failure (rank-biserial r = 2·AUC − 1; + = failures at larger values):",
+        "",
+        "| parameter | rank-biserial r | point-biserial r |",
+        "|---|---|---|",
+    ]
     for p, r, pb in s["association"][:8]:
         lines.append(f"| {p} | {r:+.3f} | {pb:+.3f} |" if not math.isnan(r) else f"| {p} | - | - |")
     if s["worst"]:
-        lines += ["", "Worst runs (`hexlink campaign SPEC --replay SEED` flies one again with plots and logs):", "",
-                  "| run | seed | failed | crash | max tilt (deg) | min altitude margin (m) | top parameters |",
-                  "|---|---|---|---|---|---|---|"]
+        lines += [
+            "",
+            "Worst runs (`hexlink campaign SPEC --replay SEED` flies one again with plots and logs):",
+            "",
+            "| run | seed | failed | crash | max tilt (deg) | min altitude margin (m) | top parameters |",
+            "|---|---|---|---|---|---|---|",
+        ]
         for w in s["worst"]:
             ps = ", ".join(f"{k}={v:.4g}" for k, v in w["params"].items())
-            lines.append(f"| {w['run']} | {w['seed']} | {', '.join(w['failed'])} | {w['crash'] or '-'} | "
-                         f"{w['max_tilt_deg']:.2f} | {w['min_altitude_margin_m']:.3f} | {ps} |")
+            lines.append(
+                f"| {w['run']} | {w['seed']} | {', '.join(w['failed'])} | {w['crash'] or '-'} | "
+                f"{w['max_tilt_deg']:.2f} | {w['min_altitude_margin_m']:.3f} | {ps} |"
+            )
     if s["errors"]:
         lines += ["", "Runs that could not fly:", ""] + [f"- run {r} (seed {sd}): {e}" for r, sd, e in s["errors"][:10]]
     return "\n".join(lines) + "\n"
@@ -171,11 +209,16 @@ def plot(table: dict[str, list], s: dict, out_dir: Path) -> list[Path]:
         if fin.any():
             lo, hi = float(np.min(x[fin])), float(np.max(x[fin]))
             bins = np.linspace(lo, hi if hi > lo else lo + 1.0, 31)
-            ax.hist([x[fin & passed], x[fin & ~passed]], bins=bins, stacked=True, color=["tab:blue", "tab:red"],
-                    label=["pass", "fail"])
+            ax.hist(
+                [x[fin & passed], x[fin & ~passed]],
+                bins=bins,
+                stacked=True,
+                color=["tab:blue", "tab:red"],
+                label=["pass", "fail"],
+            )
         ax.set_title(m + (f"  ({int((~fin).sum())} not finite)" if (~fin).any() else ""), fontsize="small")
         ax.grid(True, alpha=0.3)
-    for ax in axes[len(mets):]:
+    for ax in axes[len(mets) :]:
         ax.set_visible(False)
     axes[0].legend(fontsize="small")
     fig.suptitle(f"{n} runs: metric histograms (red: failed runs)")

@@ -102,10 +102,20 @@ def make_run(loaded: LoadedSpec, index: int | None = None, seed: int | None = No
     params = sample_parameters(loaded, seed)
     cfg = config_from_dict(loaded.config_dict, str(loaded.base_config_path))
     scenario, sim_over, delay, drop = apply_parameters(cfg, params, seed)
-    return RunSpec(index=-1 if index is None else index, seed=seed, params=params, config_dict=loaded.config_dict,
-                   mission=loaded.mission, thresholds=loaded.spec.thresholds, crash=loaded.spec.crash,
-                   label=loaded.base_config_path.name, scenario=scenario, sim_overrides=sim_over,
-                   feedback_delay_periods=delay, feedback_drop_rate=drop)
+    return RunSpec(
+        index=-1 if index is None else index,
+        seed=seed,
+        params=params,
+        config_dict=loaded.config_dict,
+        mission=loaded.mission,
+        thresholds=loaded.spec.thresholds,
+        crash=loaded.spec.crash,
+        label=loaded.base_config_path.name,
+        scenario=scenario,
+        sim_overrides=sim_over,
+        feedback_delay_periods=delay,
+        feedback_drop_rate=drop,
+    )
 
 
 def apply_parameters(cfg, params: dict[str, float], seed: int) -> tuple[ScenarioConfig, dict, int, float]:
@@ -135,20 +145,28 @@ def apply_parameters(cfg, params: dict[str, float], seed: int) -> tuple[Scenario
     pos[0], pos[1] = g("initial_x_m", pos[0]), g("initial_y_m", pos[1])
     eul = list(sc.initial_euler_deg)
     eul[0], eul[1], eul[2] = g("initial_roll_deg", eul[0]), g("initial_pitch_deg", eul[1]), g("initial_yaw_deg", eul[2])
-    scenario = sc.model_copy(update={"mismatch": mismatch, "faults": tuple(faults),
-                                     "initial_position_ned_m": tuple(pos), "initial_euler_deg": tuple(eul)})
+    scenario = sc.model_copy(
+        update={
+            "mismatch": mismatch,
+            "faults": tuple(faults),
+            "initial_position_ned_m": tuple(pos),
+            "initial_euler_deg": tuple(eul),
+        }
+    )
     over: dict[str, Any] = {"seed": seed & 0xFFFFFFFF}
     if "wind_speed_m_s" in params or "wind_direction_deg" in params:
         w = sim.wind_ned_m_s
         speed = g("wind_speed_m_s", math.hypot(w[0], w[1]))
         d = math.radians(g("wind_direction_deg", math.degrees(math.atan2(w[1], w[0]))))
         over["wind_ned_m_s"] = [speed * math.cos(d), speed * math.sin(d), w[2]]
-    for name, key, k in (("gust_amplitude_m_s", "gust_amplitude_m_s", 1.0),
-                         ("gust_time_constant_s", "gust_time_constant_s", 1.0),
-                         ("position_noise_m", "position_noise_m", 1.0),
-                         ("velocity_noise_m_s", "velocity_noise_m_s", 1.0),
-                         ("attitude_noise_deg", "attitude_noise_rad", math.pi / 180.0),
-                         ("rate_noise_deg_s", "rate_noise_rad_s", math.pi / 180.0)):
+    for name, key, k in (
+        ("gust_amplitude_m_s", "gust_amplitude_m_s", 1.0),
+        ("gust_time_constant_s", "gust_time_constant_s", 1.0),
+        ("position_noise_m", "position_noise_m", 1.0),
+        ("velocity_noise_m_s", "velocity_noise_m_s", 1.0),
+        ("attitude_noise_deg", "attitude_noise_rad", math.pi / 180.0),
+        ("rate_noise_deg_s", "rate_noise_rad_s", math.pi / 180.0),
+    ):
         if name in params:
             over[key] = params[name] * k
     delay = int(round(g("feedback_delay_s", 0.0) * sim.feedback_rate_hz))

@@ -172,8 +172,9 @@ def standard_mission() -> MissionScript:
     demo.script(rec)
     steps = [{"name": s.name, "dof": s.dof, "t_start_s": s.t_start, "t_end_s": s.t_end} for s in demo.STEPS]
     hold = [{"t_start_s": demo.TILTED_HOVER[0], "t_end_s": demo.TILTED_HOVER[1], "position_ned_m": demo.HOVER_POINT}]
-    return MissionScript.model_validate({"name": "standard", "end_s": demo.END_S, "event": rec.events,
-                                         "step": steps, "hold": hold})
+    return MissionScript.model_validate(
+        {"name": "standard", "end_s": demo.END_S, "event": rec.events, "step": steps, "hold": hold}
+    )
 
 
 def mission_from_dict(data: dict, source: str = "<mission>") -> MissionScript:

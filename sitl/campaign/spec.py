@@ -57,29 +57,61 @@ class Parameter:
 
 #: Every parameter a spec may put under ``[distributions]``, in table-column order.
 PARAMETERS: tuple[Parameter, ...] = (
-    Parameter("mass_scale", "1", 0.11, 10.0, "plant mass = [vehicle].mass_kg × this (the daemon keeps the nominal mass)"),
+    Parameter(
+        "mass_scale", "1", 0.11, 10.0, "plant mass = [vehicle].mass_kg × this (the daemon keeps the nominal mass)"
+    ),
     Parameter("inertia_scale", "1", 0.11, 10.0, "plant inertia (all three axes) = [vehicle].inertia_kg_m2 × this"),
     Parameter("k1_scale", "1", 0.11, 10.0, "plant thrust coefficient k1 = [vehicle].thrust_coeff × this"),
     Parameter("k2_scale", "1", 0.0, 10.0, "plant drag-torque coefficient k2 = [vehicle].drag_coeff × this"),
     Parameter("motor_tau_scale", "1", 0.0, 20.0, "plant motor time constant = [vehicle].motor_time_constant_s × this"),
-    Parameter("rotor_efficiency", "1", 0.0, 1.0, "thrust and torque factor of each rotor from t = 0, drawn once per rotor (columns efficiency_1..6)"),
-    Parameter("fault_rotor", "-", 0.0, 6.0, "rotor that fails during the flight (0 = none); choice of integers", integer=True),
+    Parameter(
+        "rotor_efficiency",
+        "1",
+        0.0,
+        1.0,
+        "thrust and torque factor of each rotor from t = 0, drawn once per rotor (columns efficiency_1..6)",
+    ),
+    Parameter(
+        "fault_rotor", "-", 0.0, 6.0, "rotor that fails during the flight (0 = none); choice of integers", integer=True
+    ),
     Parameter("fault_time_s", "s", 0.0, 1e6, "when the fault starts (simulated time)"),
-    Parameter("fault_efficiency", "1", 0.0, 1.0, "the failed rotor's thrust and torque factor from fault_time_s on (0 = lost)"),
+    Parameter(
+        "fault_efficiency", "1", 0.0, 1.0, "the failed rotor's thrust and torque factor from fault_time_s on (0 = lost)"
+    ),
     Parameter("wind_speed_m_s", "m/s", 0.0, 50.0, "steady horizontal wind speed"),
-    Parameter("wind_direction_deg", "deg", -360.0, 360.0, "direction the steady wind blows toward, from north, clockwise seen from above"),
-    Parameter("gust_amplitude_m_s", "m/s", 0.0, 30.0, "gust amplitude (the simulator's low-pass filtered random gusts, each axis)"),
+    Parameter(
+        "wind_direction_deg",
+        "deg",
+        -360.0,
+        360.0,
+        "direction the steady wind blows toward, from north, clockwise seen from above",
+    ),
+    Parameter(
+        "gust_amplitude_m_s",
+        "m/s",
+        0.0,
+        30.0,
+        "gust amplitude (the simulator's low-pass filtered random gusts, each axis)",
+    ),
     Parameter("gust_time_constant_s", "s", 0.01, 100.0, "gust correlation time"),
     Parameter("position_noise_m", "m", 0.0, 10.0, "feedback position noise, std dev"),
     Parameter("velocity_noise_m_s", "m/s", 0.0, 10.0, "feedback velocity noise, std dev"),
     Parameter("attitude_noise_deg", "deg", 0.0, 57.0, "feedback attitude noise, std dev per axis"),
     Parameter("rate_noise_deg_s", "deg/s", 0.0, 570.0, "feedback body-rate noise, std dev"),
     Parameter("feedback_delay_s", "s", 0.0, 1.0, "feedback transport delay, rounded to whole feedback periods"),
-    Parameter("feedback_drop_rate", "1", 0.0, 0.9, "probability that a feedback period is lost on the way to the daemon"),
+    Parameter(
+        "feedback_drop_rate", "1", 0.0, 0.9, "probability that a feedback period is lost on the way to the daemon"
+    ),
     Parameter("initial_x_m", "m", -1000.0, 1000.0, "initial north position (the mission's setpoints are absolute)"),
     Parameter("initial_y_m", "m", -1000.0, 1000.0, "initial east position"),
     Parameter("initial_yaw_deg", "deg", -180.0, 180.0, "initial heading"),
-    Parameter("initial_roll_deg", "deg", -180.0, 180.0, "initial roll (a ground start is levelled by the ground at once; matters for airborne starts)"),
+    Parameter(
+        "initial_roll_deg",
+        "deg",
+        -180.0,
+        180.0,
+        "initial roll (a ground start is levelled by the ground at once; matters for airborne starts)",
+    ),
     Parameter("initial_pitch_deg", "deg", -180.0, 180.0, "initial pitch (as initial_roll_deg)"),
 )
 PARAMETER_BY_NAME: dict[str, Parameter] = {p.name: p for p in PARAMETERS}
@@ -171,14 +203,34 @@ class Thresholds(Frozen):
     always fail a run (threshold ``no_crash``)."""
 
     max_overshoot_pct: float | None = F(None, "%", "largest overshoot of any measured step", ge=0.0, le=1000.0)
-    max_settling_s: float | None = F(None, "s", "largest 2 % settling time of any measured step (inf if it never settles)", gt=0.0, le=1000.0)
-    max_final_position_error_m: float | None = F(None, "m", "largest absolute final error of a translation step (x, y, z)", gt=0.0, le=1000.0)
-    max_final_attitude_error_deg: float | None = F(None, "deg", "largest absolute final error of a rotation step (pitch, roll, yaw)", gt=0.0, le=180.0)
-    max_coupling_m: float | None = F(None, "m", "largest deviation of a translation DOF during another DOF's step", gt=0.0, le=1000.0)
-    max_coupling_deg: float | None = F(None, "deg", "largest deviation of a rotation DOF during another DOF's step", gt=0.0, le=180.0)
-    max_hold_error_m: float | None = F(None, "m", "largest distance from the hold point during the mission's hold windows (standard: tilted hover)", gt=0.0, le=1000.0)
-    max_tilt_deg: float | None = F(None, "deg", "largest tilt (angle of body z from vertical) in the whole flight", gt=0.0, le=180.0)
-    min_altitude_margin_m: float | None = F(None, "m", "smallest height above ground while airborne (see docs/campaigns.md)", ge=0.0, le=1000.0)
+    max_settling_s: float | None = F(
+        None, "s", "largest 2 % settling time of any measured step (inf if it never settles)", gt=0.0, le=1000.0
+    )
+    max_final_position_error_m: float | None = F(
+        None, "m", "largest absolute final error of a translation step (x, y, z)", gt=0.0, le=1000.0
+    )
+    max_final_attitude_error_deg: float | None = F(
+        None, "deg", "largest absolute final error of a rotation step (pitch, roll, yaw)", gt=0.0, le=180.0
+    )
+    max_coupling_m: float | None = F(
+        None, "m", "largest deviation of a translation DOF during another DOF's step", gt=0.0, le=1000.0
+    )
+    max_coupling_deg: float | None = F(
+        None, "deg", "largest deviation of a rotation DOF during another DOF's step", gt=0.0, le=180.0
+    )
+    max_hold_error_m: float | None = F(
+        None,
+        "m",
+        "largest distance from the hold point during the mission's hold windows (standard: tilted hover)",
+        gt=0.0,
+        le=1000.0,
+    )
+    max_tilt_deg: float | None = F(
+        None, "deg", "largest tilt (angle of body z from vertical) in the whole flight", gt=0.0, le=180.0
+    )
+    min_altitude_margin_m: float | None = F(
+        None, "m", "smallest height above ground while airborne (see docs/campaigns.md)", ge=0.0, le=1000.0
+    )
     max_saturated_ticks: int | None = F(None, "ticks", "control ticks in which the decoupler saturated", ge=0, le=10**9)
     max_failsafes: int | None = F(0, "-", "entries into FAILSAFE", ge=0, le=10**6)
 
@@ -187,8 +239,14 @@ class CrashConfig(Frozen):
     """``[crash]``: what ends a flight early as a crash or a fly-away (always a failure)."""
 
     attitude_limit_deg: float = F(60.0, "deg", "tilt beyond this is a crash", gt=0.0, le=180.0)
-    geofence_min_ned_m: tuple[float, float, float] | None = F(None, "m", "fly-away box, lower corner (default: the base config's [geofence])")
-    geofence_max_ned_m: tuple[float, float, float] | None = F(None, "m", "fly-away box, upper corner (default: the base config's [geofence]); z is ignored (the ground is the lower limit)")
+    geofence_min_ned_m: tuple[float, float, float] | None = F(
+        None, "m", "fly-away box, lower corner (default: the base config's [geofence])"
+    )
+    geofence_max_ned_m: tuple[float, float, float] | None = F(
+        None,
+        "m",
+        "fly-away box, upper corner (default: the base config's [geofence]); z is ignored (the ground is the lower limit)",
+    )
 
     @model_validator(mode="after")
     def _box(self) -> CrashConfig:
@@ -208,13 +266,23 @@ class CrashConfig(Frozen):
 class CampaignSpec(Frozen):
     """One campaign: what to fly, how often, over which uncertainties, judged how."""
 
-    base_config: str = F(..., "-", "the airframe's hexlink config file (relative paths: from the spec file's directory)")
-    mission: str = F("standard", "-", "'standard' (the demo's 66 s mission) or a mission file (relative to the spec file)")
+    base_config: str = F(
+        ..., "-", "the airframe's hexlink config file (relative paths: from the spec file's directory)"
+    )
+    mission: str = F(
+        "standard", "-", "'standard' (the demo's 66 s mission) or a mission file (relative to the spec file)"
+    )
     runs: int = F(..., "-", "number of flights", ge=1, le=10_000_000)
     seed: int = F(0, "-", "campaign seed: run i's seed and parameters derive from (seed, i)", ge=0, le=2**63 - 1)
-    physics_rate_hz: float | None = F(None, "Hz", "the simulator's integration rate in every run, a whole multiple of the "
-                                      "base config's feedback rate (default: the base config's [sim] physics_rate_hz; "
-                                      "see docs/campaigns.md for what the rate changes)", gt=0.0, le=100_000.0)
+    physics_rate_hz: float | None = F(
+        None,
+        "Hz",
+        "the simulator's integration rate in every run, a whole multiple of the "
+        "base config's feedback rate (default: the base config's [sim] physics_rate_hz; "
+        "see docs/campaigns.md for what the rate changes)",
+        gt=0.0,
+        le=100_000.0,
+    )
     distributions: dict[str, Distribution] = F({}, "-", "parameter = distribution (see PARAMETERS)")
     thresholds: Thresholds = F(Thresholds(), "-", "pass/fail limits")
     crash: CrashConfig = F(CrashConfig(), "-", "crash and fly-away detection")
@@ -236,16 +304,22 @@ class CampaignSpec(Frozen):
             lo, hi = dist.support()
             if isinstance(dist, Normal):
                 if not (p.low <= dist.mean <= p.high):
-                    raise ValueError(f"distributions.{name}: mean {dist.mean:g} outside [{p.low:g}, {p.high:g}] {p.unit}")
+                    raise ValueError(
+                        f"distributions.{name}: mean {dist.mean:g} outside [{p.low:g}, {p.high:g}] {p.unit}"
+                    )
                 lo, hi = max(lo, p.low), min(hi, p.high)
                 if dist.std > 0 and _normal_mass(dist.mean, dist.std, lo, hi) < 1e-3:
                     raise ValueError(f"distributions.{name}: truncation [{lo:g}, {hi:g}] keeps < 0.1 % of the normal")
             if lo < p.low or hi > p.high:
-                raise ValueError(f"distributions.{name}: support [{lo:g}, {hi:g}] outside the parameter's bounds "
-                                 f"[{p.low:g}, {p.high:g}] {p.unit}")
+                raise ValueError(
+                    f"distributions.{name}: support [{lo:g}, {hi:g}] outside the parameter's bounds "
+                    f"[{p.low:g}, {p.high:g}] {p.unit}"
+                )
             if p.integer:
                 if not isinstance(dist, Choice) or any(v != int(v) for v in dist.values):
-                    raise ValueError(f"distributions.{name}: an integer parameter needs kind = 'choice' with whole values")
+                    raise ValueError(
+                        f"distributions.{name}: an integer parameter needs kind = 'choice' with whole values"
+                    )
         return self
 
     def sampled(self) -> tuple[str, ...]:
@@ -277,7 +351,11 @@ class LoadedSpec:
 
 def _error(path: str, exc: ValidationError, prefix: tuple = ()) -> ConfigError:
     err = exc.errors()[0]
-    loc = tuple(p for p in err["loc"] if not (isinstance(p, str) and (p.startswith("function-") or p in ("uniform", "normal", "choice"))))
+    loc = tuple(
+        p
+        for p in err["loc"]
+        if not (isinstance(p, str) and (p.startswith("function-") or p in ("uniform", "normal", "choice")))
+    )
     msg = err["msg"].removeprefix("Value error, ")
     field = _field_path(prefix + loc)
     head, sep, rest = msg.partition(": ")
@@ -321,8 +399,13 @@ def spec_from_dict(data: dict, path: str | Path = "<spec>") -> LoadedSpec:
         feedback_period_steps(cfg.sim, str(base))
     mission = load_mission(spec.mission, here, str(path))
     if spec.crash.geofence_min_ned_m is None:
-        spec = spec.model_copy(update={"crash": CrashConfig(geofence_min_ned_m=cfg.geofence.min_ned_m,
-                                                            geofence_max_ned_m=cfg.geofence.max_ned_m)})
+        spec = spec.model_copy(
+            update={
+                "crash": CrashConfig(
+                    geofence_min_ned_m=cfg.geofence.min_ned_m, geofence_max_ned_m=cfg.geofence.max_ned_m
+                )
+            }
+        )
     h = hashlib.sha256()
     h.update(spec.fingerprint().encode())
     h.update(raw)

@@ -42,8 +42,13 @@ def param_columns(spec) -> tuple[str, ...]:
 def columns(loaded) -> tuple[str, ...]:
     """Every column of the run table, in order."""
     spec = loaded.spec
-    return (("run", "seed") + param_columns(spec) + metric_columns(loaded.mission)
-            + tuple(c for c in check_columns(spec.thresholds)) + ("pass", "error"))
+    return (
+        ("run", "seed")
+        + param_columns(spec)
+        + metric_columns(loaded.mission)
+        + tuple(c for c in check_columns(spec.thresholds))
+        + ("pass", "error")
+    )
 
 
 def _fmt(v) -> str:
@@ -91,10 +96,16 @@ class RunTable:
         if meta_path.exists():
             meta = json.loads(meta_path.read_text("utf-8"))
             if meta.get("fingerprint") != self.fingerprint or tuple(meta.get("columns", ())) != self.columns:
-                raise ConfigError(str(self.dir), "--out", "holds a different campaign (spec, base config or mission "
-                                  "changed); choose another --out or delete it")
+                raise ConfigError(
+                    str(self.dir),
+                    "--out",
+                    "holds a different campaign (spec, base config or mission "
+                    "changed); choose another --out or delete it",
+                )
         else:
-            meta_path.write_text(json.dumps({"fingerprint": self.fingerprint, "columns": list(self.columns)}, indent=1), "utf-8")
+            meta_path.write_text(
+                json.dumps({"fingerprint": self.fingerprint, "columns": list(self.columns)}, indent=1), "utf-8"
+            )
         if self.path.exists():
             self._recover()
         else:

@@ -78,7 +78,7 @@ def free_instance(first: int = 3, last: int = 40) -> int:
 
 @dataclass(frozen=True)
 class ServoPacket:
-    t_s: float           # arrival, time.monotonic()
+    t_s: float  # arrival, time.monotonic()
     frame_rate_hz: int
     frame_count: int
     pwm_us: tuple[int, ...]
@@ -157,7 +157,7 @@ class RestingPhysics:
 
 @dataclass(frozen=True)
 class Received:
-    t_s: float           # arrival, time.monotonic()
+    t_s: float  # arrival, time.monotonic()
     msg: object
 
 
@@ -241,9 +241,16 @@ class ArduPilotSitl:
     as one more defaults file.
     """
 
-    def __init__(self, workdir: Path, binary: Path | None = None, instance: int | None = None,
-                 speedup: float = 1.0, scripts: tuple[Path, ...] = (BRIDGE,),
-                 defaults: tuple[Path, ...] = (BRIDGE_PARM,), extra_params: dict[str, float] | None = None):
+    def __init__(
+        self,
+        workdir: Path,
+        binary: Path | None = None,
+        instance: int | None = None,
+        speedup: float = 1.0,
+        scripts: tuple[Path, ...] = (BRIDGE,),
+        defaults: tuple[Path, ...] = (BRIDGE_PARM,),
+        extra_params: dict[str, float] | None = None,
+    ):
         self.binary = binary or find_binary()
         self.workdir = Path(workdir)
         self.instance = free_instance() if instance is None else instance
@@ -276,12 +283,22 @@ class ArduPilotSitl:
             extra = self.workdir / "extra.parm"
             extra.write_text("".join(f"{k} {v}\n" for k, v in self.extra_params.items()))
             parms.append(extra)
-        cmd = [str(self.binary), "--model", "JSON:127.0.0.1", "--speedup", str(self.speedup),
-               f"-I{self.instance}", "--home", "47.0,8.0,500,0",
-               "--defaults", ",".join(str(p) for p in parms)]
+        cmd = [
+            str(self.binary),
+            "--model",
+            "JSON:127.0.0.1",
+            "--speedup",
+            str(self.speedup),
+            f"-I{self.instance}",
+            "--home",
+            "47.0,8.0,500,0",
+            "--defaults",
+            ",".join(str(p) for p in parms),
+        ]
         self._log = open(self.log_path, "wb")  # noqa: SIM115 -- lives as long as the process; closed in stop()
-        self.proc = subprocess.Popen(cmd, cwd=self.workdir, stdout=self._log, stderr=subprocess.STDOUT,
-                                     start_new_session=True)
+        self.proc = subprocess.Popen(
+            cmd, cwd=self.workdir, stdout=self._log, stderr=subprocess.STDOUT, start_new_session=True
+        )
 
     def stop(self) -> None:
         """SIGTERM, then SIGKILL after 5 s; always closes the log."""
@@ -350,10 +367,20 @@ class ChainFlight:
     :meth:`record_samples` (for the fallback's touchdown).
     """
 
-    def __init__(self, workdir: Path, config_path: Path, *, binary: Path | None = None, speedup: float = 1.0,
-                 scripts: tuple[Path, ...] = (BRIDGE,), defaults: tuple[Path, ...] = (BRIDGE_PARM,),
-                 extra_params: dict[str, float] | None = None, overrides: dict | None = None,
-                 trace_rate_hz: float = 250.0, wall_timeout_s: float = 300.0):
+    def __init__(
+        self,
+        workdir: Path,
+        config_path: Path,
+        *,
+        binary: Path | None = None,
+        speedup: float = 1.0,
+        scripts: tuple[Path, ...] = (BRIDGE,),
+        defaults: tuple[Path, ...] = (BRIDGE_PARM,),
+        extra_params: dict[str, float] | None = None,
+        overrides: dict | None = None,
+        trace_rate_hz: float = 250.0,
+        wall_timeout_s: float = 300.0,
+    ):
         import tomllib
 
         from hexlink.config import config_from_dict
@@ -363,8 +390,9 @@ class ChainFlight:
         raw = tomllib.loads(Path(config_path).read_text("utf-8"))
         self.config_dict = _merge(raw, overrides or {})
         self.cfg = config_from_dict(self.config_dict, str(config_path))
-        self.sitl = ArduPilotSitl(self.workdir, binary=binary, speedup=speedup, scripts=scripts,
-                                  defaults=defaults, extra_params=extra_params)
+        self.sitl = ArduPilotSitl(
+            self.workdir, binary=binary, speedup=speedup, scripts=scripts, defaults=defaults, extra_params=extra_params
+        )
         self.trace_period_s = 1.0 / trace_rate_hz
         self.wall_deadline = time.monotonic() + wall_timeout_s
         self.t0_s: float | None = None  # physics time of mission t = 0
@@ -411,12 +439,30 @@ class ChainFlight:
             self._daemon_log = open(self.daemon_log_path, "w")  # noqa: SIM115 -- closed in __exit__
             import sys
 
-            cmd = [sys.executable, "-m", "hexlink.cli", "run", "--config", str(cfg_file),
-                   "--vehicle", f"tcp:127.0.0.1:{self.sitl.mavlink_port}", "--gcs", f"udpout:127.0.0.1:{gcs_port}"]
+            cmd = [
+                sys.executable,
+                "-m",
+                "hexlink.cli",
+                "run",
+                "--config",
+                str(cfg_file),
+                "--vehicle",
+                f"tcp:127.0.0.1:{self.sitl.mavlink_port}",
+                "--gcs",
+                f"udpout:127.0.0.1:{gcs_port}",
+            ]
             self.daemon_cmd = cmd
-            self.daemon = subprocess.Popen(cmd, stdout=self._daemon_log, stderr=subprocess.STDOUT, cwd=ROOT,
-                                           env=dict(os.environ, PYTHONUNBUFFERED="1"), start_new_session=True)
-            self.ap = MavlinkPeer(self.sitl.mavlink_port + SERIAL1_OFFSET, sysid=255, compid=190, connect_timeout_s=60.0)
+            self.daemon = subprocess.Popen(
+                cmd,
+                stdout=self._daemon_log,
+                stderr=subprocess.STDOUT,
+                cwd=ROOT,
+                env=dict(os.environ, PYTHONUNBUFFERED="1"),
+                start_new_session=True,
+            )
+            self.ap = MavlinkPeer(
+                self.sitl.mavlink_port + SERIAL1_OFFSET, sysid=255, compid=190, connect_timeout_s=60.0
+            )
             self._beat = threading.Thread(target=self._ap_heartbeat, name="ap-heartbeat", daemon=True)
             self._beat.start()
         except BaseException:
@@ -520,15 +566,18 @@ class ChainFlight:
         while not predicate():
             self.check()
             if time.monotonic() > deadline:
-                raise RuntimeError(f"timed out ({timeout_s:g} s) waiting for {what}\n--- daemon:\n"
-                                   f"{self.daemon_log_tail()}\n--- SITL:\n{self.sitl.log_tail()}")
+                raise RuntimeError(
+                    f"timed out ({timeout_s:g} s) waiting for {what}\n--- daemon:\n"
+                    f"{self.daemon_log_tail()}\n--- SITL:\n{self.sitl.log_tail()}"
+                )
             time.sleep(poll_s)
 
     def wait_ap_text(self, fragment: str, timeout_s: float) -> Received:
         r = self.ap.wait_for(lambda m: m.get_type() == "STATUSTEXT" and fragment in m.text, timeout_s)
         if r is None:
-            raise RuntimeError(f"no STATUSTEXT with {fragment!r} from ArduPilot within {timeout_s:g} s\n"
-                               f"{self.sitl.log_tail()}")
+            raise RuntimeError(
+                f"no STATUSTEXT with {fragment!r} from ArduPilot within {timeout_s:g} s\n{self.sitl.log_tail()}"
+            )
         return r
 
     def ap_command(self, cmd: int, *params: float, timeout_s: float = 10.0) -> int | None:
@@ -536,8 +585,9 @@ class ChainFlight:
         p = list(params) + [0.0] * (7 - len(params))
         since = time.monotonic()
         self.ap.send(mav.MAVLink_command_long_message(1, 1, cmd, 0, *p))
-        ack = self.ap.wait_for(lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd,
-                               timeout_s=timeout_s, since_s=since)
+        ack = self.ap.wait_for(
+            lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd, timeout_s=timeout_s, since_s=since
+        )
         return None if ack is None else ack.msg.result
 
     def set_mode(self, custom_mode: int, timeout_s: float = 10.0) -> None:
@@ -546,8 +596,14 @@ class ChainFlight:
         if result != mav.MAV_RESULT_ACCEPTED:
             raise RuntimeError(f"ArduPilot refused mode {custom_mode}: result {result}")
         since = time.monotonic()
-        if self.ap.wait_for(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1
-                            and m.custom_mode == custom_mode, timeout_s, since_s=since) is None:
+        if (
+            self.ap.wait_for(
+                lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1 and m.custom_mode == custom_mode,
+                timeout_s,
+                since_s=since,
+            )
+            is None
+        ):
             raise RuntimeError(f"HEARTBEAT never showed mode {custom_mode}")
 
     def set_param(self, name: str, value: float, timeout_s: float = 10.0) -> float:
@@ -563,9 +619,14 @@ class ChainFlight:
         """The ground station's arm to the daemon (it forwards to ArduPilot); waits for IDLE."""
         link = self.cfg.link
         since = time.monotonic()
-        self._gcs_send(mav.MAVLink_command_long_message(link.system_id, link.component_id,
-                                                        mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
-        self.wait(lambda: any("->IDLE" in t for t in self.gcs_texts(since)), timeout_s, "the daemon to go IDLE after arm")
+        self._gcs_send(
+            mav.MAVLink_command_long_message(
+                link.system_id, link.component_id, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+            )
+        )
+        self.wait(
+            lambda: any("->IDLE" in t for t in self.gcs_texts(since)), timeout_s, "the daemon to go IDLE after arm"
+        )
 
     def start_mission(self) -> None:
         """Mission time 0 is now (physics time); the trace starts."""

@@ -320,7 +320,11 @@ class Gcs:
         while not self._stop.is_set():
             now = time.monotonic()
             if now >= next_hb:
-                self.send(dialect.MAVLink_heartbeat_message(dialect.MAV_TYPE_GCS, dialect.MAV_AUTOPILOT_INVALID, 0, 0, dialect.MAV_STATE_ACTIVE, 3))
+                self.send(
+                    dialect.MAVLink_heartbeat_message(
+                        dialect.MAV_TYPE_GCS, dialect.MAV_AUTOPILOT_INVALID, 0, 0, dialect.MAV_STATE_ACTIVE, 3
+                    )
+                )
                 next_hb = now + 1.0
             try:
                 data, _ = self.sock.recvfrom(65536)
@@ -335,7 +339,9 @@ class Gcs:
         with self._lock:
             return [r for r in self.messages if r.t_s >= since_s]
 
-    def wait(self, pred: Callable[[dialect.MAVLink_message], bool], timeout_s: float, since_s: float = 0.0) -> dialect.MAVLink_message | None:
+    def wait(
+        self, pred: Callable[[dialect.MAVLink_message], bool], timeout_s: float, since_s: float = 0.0
+    ) -> dialect.MAVLink_message | None:
         """The first message (arrived at or after ``since_s``) for which ``pred`` holds, waiting up
         to ``timeout_s``; None if none came."""
         deadline = time.monotonic() + timeout_s
@@ -350,7 +356,9 @@ class Gcs:
                 return None
             time.sleep(0.05)
 
-    def command_long(self, target_system: int, command: int, *params: float, timeout_s: float = 10.0) -> dialect.MAVLink_message | None:
+    def command_long(
+        self, target_system: int, command: int, *params: float, timeout_s: float = 10.0
+    ) -> dialect.MAVLink_message | None:
         """Send COMMAND_LONG to (target_system, 1); the COMMAND_ACK for it, or None."""
         p = list(params) + [0.0] * (7 - len(params))
         t0 = time.monotonic()

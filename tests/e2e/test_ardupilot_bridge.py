@@ -29,8 +29,8 @@ import pytest
 from e2e.ardupilot import mav
 
 RATE_HZ = 250.0
-PWM_MIN, PWM_MAX = 1000, 2000            # MOT_PWM_MIN/MAX in hexlink-sitl.parm
-TIMEOUT_MS = 100                          # HXL_TIMEOUT_MS in hexlink-sitl.parm
+PWM_MIN, PWM_MAX = 1000, 2000  # MOT_PWM_MIN/MAX in hexlink-sitl.parm
+TIMEOUT_MS = 100  # HXL_TIMEOUT_MS in hexlink-sitl.parm
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 FORCE_ARM_MAGIC = 21196
 
@@ -86,7 +86,8 @@ class FrameSender:
         while not self._stop.is_set():
             pwm = pwm_pattern(k)
             msg = mav.MAVLink_set_actuator_control_target_message(
-                k * 4000, 0, self.target[0], self.target[1], controls_for(pwm))
+                k * 4000, 0, self.target[0], self.target[1], controls_for(pwm)
+            )
             t = time.monotonic()
             if self.codec is None:
                 self.peer.send(msg)
@@ -113,25 +114,40 @@ class FrameSender:
 def heartbeat_loop(peer, stop: threading.Event) -> None:
     """The daemon's 1 Hz HEARTBEAT: an onboard controller, no autopilot of its own."""
     while not stop.is_set():
-        peer.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID,
-                                                0, 0, mav.MAV_STATE_ACTIVE, 3))
+        peer.send(
+            mav.MAVLink_heartbeat_message(
+                mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE, 3
+            )
+        )
         stop.wait(1.0)
 
 
 def armed(msg) -> bool:
-    return msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1 and bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+    return (
+        msg.get_type() == "HEARTBEAT"
+        and msg.get_srcComponent() == 1
+        and bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+    )
 
 
 def disarmed(msg) -> bool:
-    return msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1 and not msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED
+    return (
+        msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1 and not msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED
+    )
 
 
 def arm(peer, force: bool) -> int | None:
     t = time.monotonic()
-    peer.send(mav.MAVLink_command_long_message(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0,
-                                               1, FORCE_ARM_MAGIC if force else 0, 0, 0, 0, 0, 0))
-    ack = peer.wait_for(lambda m: m.get_type() == "COMMAND_ACK" and m.command == mav.MAV_CMD_COMPONENT_ARM_DISARM,
-                        timeout_s=3.0, since_s=t)
+    peer.send(
+        mav.MAVLink_command_long_message(
+            1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, FORCE_ARM_MAGIC if force else 0, 0, 0, 0, 0, 0
+        )
+    )
+    ack = peer.wait_for(
+        lambda m: m.get_type() == "COMMAND_ACK" and m.command == mav.MAV_CMD_COMPONENT_ARM_DISARM,
+        timeout_s=3.0,
+        since_s=t,
+    )
     return None if ack is None else ack.msg.result
 
 
@@ -211,7 +227,7 @@ def first_showing(packets, sent: list[Sent]) -> list[float]:
     lags = []
     for s in sent:
         i0 = int(np.searchsorted(times, s.t_s))
-        window = pwms[i0:i0 + 600]      # 0.5 s of packets at 1200 Hz
+        window = pwms[i0 : i0 + 600]  # 0.5 s of packets at 1200 Hz
         hit = np.nonzero((window == np.array(s.pwm)).all(axis=1))[0]
         if hit.size:
             lags.append(times[i0 + hit[0]] - s.t_s)
@@ -229,8 +245,9 @@ def test_disarmed_frames_do_not_reach_the_outputs(scenario, ardupilot):
     commanded = {s.pwm for s in scenario.disarmed_sent}
     leaked = [p for p in packets if p.pwm_us[:6] in commanded]
     assert not leaked, f"{len(leaked)} servo packets carried commanded PWM while disarmed: {leaked[0]}"
-    assert all(max(p.pwm_us[:6]) <= PWM_MIN for p in packets), \
+    assert all(max(p.pwm_us[:6]) <= PWM_MIN for p in packets), (
         f"disarmed outputs above MOT_PWM_MIN: {max(max(p.pwm_us[:6]) for p in packets)}"
+    )
 
 
 def test_wrong_sender_and_wrong_target_are_ignored_and_named(scenario, ardupilot):
@@ -242,8 +259,9 @@ def test_wrong_sender_and_wrong_target_are_ignored_and_named(scenario, ardupilot
     packets = packets_between(ardupilot.physics, t0, t1)
     commanded = {s.pwm for s in scenario.ignored_sent}
     leaked = [p for p in packets if p.pwm_us[:6] in commanded]
-    assert len(packets) > 500 and not leaked, \
+    assert len(packets) > 500 and not leaked, (
         f"{len(leaked)} of {len(packets)} packets carried the ignored frames' PWM (armed): {leaked[:1]}"
+    )
 
 
 def test_armed_outputs_carry_exactly_the_commanded_pwm(scenario, ardupilot):
@@ -257,14 +275,17 @@ def test_armed_outputs_carry_exactly_the_commanded_pwm(scenario, ardupilot):
     commanded = {s.pwm for s in scenario.armed_sent}
     # once passing, every servo packet in the window shows some commanded frame exactly
     on = [p for p in packets if p.pwm_us[:6] in commanded]
-    assert len(on) / len(packets) > 0.99, \
-        f"{len(packets) - len(on)} of {len(packets)} packets while armed and streaming show no commanded PWM: " \
+    assert len(on) / len(packets) > 0.99, (
+        f"{len(packets) - len(on)} of {len(packets)} packets while armed and streaming show no commanded PWM: "
         f"{next(p for p in packets if p.pwm_us[:6] not in commanded)}"
+    )
     lags = first_showing(packets, scenario.armed_sent)
     assert len(lags) > 0.5 * len(scenario.armed_sent), f"only {len(lags)} of {len(scenario.armed_sent)} frames showed"
     lag_ms = np.array(lags) * 1000
-    print(f"\nframe -> servo packet lag over {len(lags)} of {len(scenario.armed_sent)} frames: "
-          f"p50 {np.percentile(lag_ms, 50):.1f} ms, p99 {np.percentile(lag_ms, 99):.1f} ms, max {lag_ms.max():.1f} ms")
+    print(
+        f"\nframe -> servo packet lag over {len(lags)} of {len(scenario.armed_sent)} frames: "
+        f"p50 {np.percentile(lag_ms, 50):.1f} ms, p99 {np.percentile(lag_ms, 99):.1f} ms, max {lag_ms.max():.1f} ms"
+    )
     assert np.percentile(lag_ms, 50) < 100, f"lag p50 {np.percentile(lag_ms, 50):.1f} ms"
 
 
@@ -274,8 +295,10 @@ def test_bridge_reports_its_rates(scenario, ardupilot):
     runs = [m.value for m in nv if m.name == "HXL_RUNS"]
     fps = [m.value for m in nv if m.name == "HXL_FPS"]
     assert runs and fps, f"no HXL_RUNS/HXL_FPS in the armed window: {nv}"
-    print(f"\nbridge runs/s {np.median(runs):.0f} (min {min(runs):.0f}), accepted frames/s {np.median(fps):.0f} "
-          f"(sent at {RATE_HZ:.0f})")
+    print(
+        f"\nbridge runs/s {np.median(runs):.0f} (min {min(runs):.0f}), accepted frames/s {np.median(fps):.0f} "
+        f"(sent at {RATE_HZ:.0f})"
+    )
     # all frames at 250 Hz arrive (the queue of 25 drains every run)
     assert min(fps) > 0.9 * RATE_HZ, f"frames/s {fps} below the 250 Hz sent"
 
@@ -286,16 +309,22 @@ def test_frames_stop_disarm_fallback_and_text(scenario, ardupilot):
     assert gap_s < 1.5, f"disarm seen {gap_s:.2f} s after the last frame"  # heartbeat at 1 Hz
     texts = ardupilot.peer.texts(since_s=scenario.stop_s)
     assert "hexlink: no frame for 100 ms: disarming" in texts or any(
-        t.startswith("hexlink: no frame for 10") and t.endswith("ms: disarming") for t in texts), f"texts: {texts}"
-    said = [r.t_s for r in ardupilot.peer.of_type("STATUSTEXT", since_s=scenario.stop_s) if "Disarming motors" in r.msg.text]
+        t.startswith("hexlink: no frame for 10") and t.endswith("ms: disarming") for t in texts
+    ), f"texts: {texts}"
+    said = [
+        r.t_s for r in ardupilot.peer.of_type("STATUSTEXT", since_s=scenario.stop_s) if "Disarming motors" in r.msg.text
+    ]
     assert said, f"no 'Disarming motors' from ArduPilot; texts: {texts}"
     packets = packets_between(ardupilot.physics, scenario.stop_s, scenario.end_s)
     last = scenario.armed_sent[-1].pwm
     still = [p for p in packets if p.pwm_us[:6] == last]
     held_s = (still[-1].t_s - scenario.stop_s) if still else 0.0
-    print(f"\nlast commanded PWM held {held_s * 1000:.0f} ms after the last frame; 'Disarming motors' after "
-          f"{(said[0] - scenario.stop_s) * 1000:.0f} ms, disarm in HEARTBEAT (1 Hz) after {gap_s * 1000:.0f} ms")
+    print(
+        f"\nlast commanded PWM held {held_s * 1000:.0f} ms after the last frame; 'Disarming motors' after "
+        f"{(said[0] - scenario.stop_s) * 1000:.0f} ms, disarm in HEARTBEAT (1 Hz) after {gap_s * 1000:.0f} ms"
+    )
     assert held_s < 0.5, f"commanded PWM still on the outputs {held_s:.2f} s after the last frame"
     tail = packets_between(ardupilot.physics, scenario.stop_s + 0.5, scenario.end_s)
-    assert tail and all(max(p.pwm_us[:6]) <= PWM_MIN for p in tail), \
+    assert tail and all(max(p.pwm_us[:6]) <= PWM_MIN for p in tail), (
         f"outputs after fallback: {tail[-1].pwm_us[:6] if tail else None}"
+    )

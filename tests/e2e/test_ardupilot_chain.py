@@ -142,8 +142,14 @@ def boot_and_arm(c: ChainFlight) -> None:
 def chain(ardupilot_binary, tmp_path_factory) -> ChainResult:
     t_start = time.monotonic()
     workdir = tmp_path_factory.mktemp("chain")
-    with ChainFlight(workdir, CONFIG, binary=ardupilot_binary, speedup=SPEEDUP, wall_timeout_s=WALL_BUDGET_S,
-                     overrides={"logging": {"tick_log_path": str(workdir / "ticks.csv")}}) as c:
+    with ChainFlight(
+        workdir,
+        CONFIG,
+        binary=ardupilot_binary,
+        speedup=SPEEDUP,
+        wall_timeout_s=WALL_BUDGET_S,
+        overrides={"logging": {"tick_log_path": str(workdir / "ticks.csv")}},
+    ) as c:
         boot_and_arm(c)
         t_mission = time.monotonic()
         c.start_mission()
@@ -162,9 +168,21 @@ def chain(ardupilot_binary, tmp_path_factory) -> ChainResult:
     texts = c.gcs_texts()
     print(f"\nchain flight: workdir {workdir} (daemon.log, ticks.csv = the daemon's view, arducopter.log)")
     return ChainResult(
-        t, pose, sp, {s.name: m for s, m in zip(demo.STEPS, demo.evaluate(t, pose, sp))}, _evaluate_wide(t, pose, sp),
-        texts, c.ap.texts(), _feedback_rates(texts), time.monotonic() - t_start, t_mission - t_start, t_end - t_mission,
-        c.sim.stats, fps, workdir, c.t0_s,
+        t,
+        pose,
+        sp,
+        {s.name: m for s, m in zip(demo.STEPS, demo.evaluate(t, pose, sp))},
+        _evaluate_wide(t, pose, sp),
+        texts,
+        c.ap.texts(),
+        _feedback_rates(texts),
+        time.monotonic() - t_start,
+        t_mission - t_start,
+        t_end - t_mission,
+        c.sim.stats,
+        fps,
+        workdir,
+        c.t0_s,
     )
 
 
@@ -199,8 +217,10 @@ def estimator_error(chain: ChainResult) -> tuple[float, dict[str, tuple[float, f
 
 def test_report(chain):
     """Print what was measured (always passes once the flight flew; the other tests judge)."""
-    print(f"\nArduPilot chain (speedup {SPEEDUP:g}): wall {chain.wall_s:.1f} s (boot to armed {chain.boot_wall_s:.1f} s, "
-          f"mission {demo.END_S:.0f} s physics in {chain.mission_wall_s:.1f} s)")
+    print(
+        f"\nArduPilot chain (speedup {SPEEDUP:g}): wall {chain.wall_s:.1f} s (boot to armed {chain.boot_wall_s:.1f} s, "
+        f"mission {demo.END_S:.0f} s physics in {chain.mission_wall_s:.1f} s)"
+    )
     for seg in demo.STEPS:
         line = f"  {seg.name:11} {chain.metrics[seg.name].row()}"
         if seg.name in chain.wide:
@@ -208,26 +228,42 @@ def test_report(chain):
         print(line)
     for seg in demo.STEPS:
         m = chain.metrics[seg.name]
-        print(f"    {seg.name:11} coupling: " + ", ".join(
-            f"{d} {v * 100:.2f} cm" if d in ("x", "y", "z") else f"{d} {math.degrees(v):.2f}°" for d, v in m.coupling.items()))
+        print(
+            f"    {seg.name:11} coupling: "
+            + ", ".join(
+                f"{d} {v * 100:.2f} cm" if d in ("x", "y", "z") else f"{d} {math.degrees(v):.2f}°"
+                for d, v in m.coupling.items()
+            )
+        )
     try:
         shift, err = estimator_error(chain)
-        print(f"  ArduPilot's estimate vs the truth (clocks aligned by {1000 * shift:+.0f} ms; rms / max): " + ", ".join(
-            f"{d} {100 * r:.1f}/{100 * mx:.1f} cm" if d in ("x", "y", "z") else f"{d} {math.degrees(r):.2f}/{math.degrees(mx):.2f}°"
-            for d, (r, mx) in err.items()))
+        print(
+            f"  ArduPilot's estimate vs the truth (clocks aligned by {1000 * shift:+.0f} ms; rms / max): "
+            + ", ".join(
+                f"{d} {100 * r:.1f}/{100 * mx:.1f} cm"
+                if d in ("x", "y", "z")
+                else f"{d} {math.degrees(r):.2f}/{math.degrees(mx):.2f}°"
+                for d, (r, mx) in err.items()
+            )
+        )
         from hexlink.service.ticklog import read_tick_log
 
         t_boot = read_tick_log(chain.workdir / "ticks.csv").columns["t_s"]
         gaps_ms = np.round(np.diff(t_boot) * 1000).astype(int)
         kinds, counts = np.unique(gaps_ms, return_counts=True)
         top = sorted(zip(counts, kinds), reverse=True)[:4]
-        print(f"  feedback intervals (ArduPilot's time_boot_ms): {len(t_boot)} ticks, "
-              + ", ".join(f"{k} ms ×{n}" for n, k in top) + f", longest {gaps_ms.max()} ms")
+        print(
+            f"  feedback intervals (ArduPilot's time_boot_ms): {len(t_boot)} ticks, "
+            + ", ".join(f"{k} ms ×{n}" for n, k in top)
+            + f", longest {gaps_ms.max()} ms"
+        )
     except Exception as e:  # the report must not hide the flight's numbers
         print(f"  (estimator error not computed: {e!r})")
     print(f"  tilted hover: position held within {100 * demo.tilted_hover_position_error(chain.t, chain.pose):.2f} cm")
-    print(f"  feedback through ArduPilot: {chain.feedback_rates_hz} Hz (asked 250); bridge HXL_FPS "
-          f"median {np.median(chain.hxl_fps) if chain.hxl_fps else float('nan'):.0f}; JSON face {chain.json_stats}")
+    print(
+        f"  feedback through ArduPilot: {chain.feedback_rates_hz} Hz (asked 250); bridge HXL_FPS "
+        f"median {np.median(chain.hxl_fps) if chain.hxl_fps else float('nan'):.0f}; JSON face {chain.json_stats}"
+    )
     print("  daemon said:", "; ".join(chain.texts))
     assert len(chain.t) > 0
 
@@ -241,7 +277,9 @@ def test_feedback_rate_through_ardupilot(chain):
 def test_take_off_to_two_metres(chain):
     m = chain.metrics["take-off"]
     assert m.overshoot < OVERSHOOT, f"take-off overshoot {m.overshoot:.1%}"
-    assert chain.wide["take-off"].settling_s <= SETTLE_LIMIT_S["z"], f"take-off settled (±{CHAIN_BAND_M} m) in {chain.wide['take-off'].settling_s:.2f} s"
+    assert chain.wide["take-off"].settling_s <= SETTLE_LIMIT_S["z"], (
+        f"take-off settled (±{CHAIN_BAND_M} m) in {chain.wide['take-off'].settling_s:.2f} s"
+    )
     assert abs(m.final_error) < 0.02, f"take-off ends {m.final_error:+.3f} m off"
 
 
@@ -271,8 +309,9 @@ def test_lands_and_disarms_ardupilot_too(chain):
     assert "FLYING->IDLE: landed" in chain.texts, chain.texts
     assert "IDLE->DISARMED: disarm command" in chain.texts, chain.texts
     assert "Disarming motors" in chain.ap_texts, f"ArduPilot did not disarm with the daemon: {chain.ap_texts[-8:]}"
-    assert not any(t.startswith("hexlink: no frame") for t in chain.ap_texts), \
+    assert not any(t.startswith("hexlink: no frame") for t in chain.ap_texts), (
         f"the bridge timed out during the flight: {chain.ap_texts}"
+    )
 
 
 # ------------------------------------------------------------------------------------------------
@@ -293,8 +332,15 @@ def test_daemon_killed_in_hover_ardupilot_lands(ardupilot_binary, tmp_path):
     t_start = time.monotonic()
     frame = tmp_path / "hexlink-frame.lua"  # what `hexlink export ardupilot-frame` writes
     frame.write_text(export_frame(config_from_dict(tomllib.loads(CONFIG.read_text())), source=str(CONFIG)))
-    with ChainFlight(tmp_path, CONFIG, binary=ardupilot_binary, speedup=SPEEDUP, scripts=(BRIDGE, frame),
-                     extra_params={"FRAME_CLASS": 16}, wall_timeout_s=FALLBACK_WALL_BUDGET_S) as c:
+    with ChainFlight(
+        tmp_path,
+        CONFIG,
+        binary=ardupilot_binary,
+        speedup=SPEEDUP,
+        scripts=(BRIDGE, frame),
+        extra_params={"FRAME_CLASS": 16},
+        wall_timeout_s=FALLBACK_WALL_BUDGET_S,
+    ) as c:
         c.wait_ap_text("EKF3 IMU0 origin set", EKF_TIMEOUT_WALL_S)
         c.wait_ap_text("is using GPS", EKF_TIMEOUT_WALL_S)
         # script parameters: not reachable from --defaults, so over MAVLink (as a GCS would)
@@ -315,9 +361,14 @@ def test_daemon_killed_in_hover_ardupilot_lands(ardupilot_binary, tmp_path):
         t_kill = c.sim.t_s
         since = time.monotonic()
         c.kill_daemon()
-        land = c.ap.wait_for(lambda m: m.get_type() == "STATUSTEXT" and m.text.startswith("hexlink: no frame"), 10.0, since_s=since)
-        disarmed = c.ap.wait_for(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1
-                                 and not m.base_mode & 128, 30.0, since_s=since)
+        land = c.ap.wait_for(
+            lambda m: m.get_type() == "STATUSTEXT" and m.text.startswith("hexlink: no frame"), 10.0, since_s=since
+        )
+        disarmed = c.ap.wait_for(
+            lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1 and not m.base_mode & 128,
+            30.0,
+            since_s=since,
+        )
         t_disarm = c.sim.t_s
         time.sleep(0.5)
         c.record_samples(False)
@@ -337,11 +388,13 @@ def test_daemon_killed_in_hover_ardupilot_lands(ardupilot_binary, tmp_path):
     assert ground.size, "never touched the ground"
     touch = int(ground[0])
     v_touch = float(vz[touch - 1])
-    print(f"\nfallback (speedup {SPEEDUP:g}, FRAME_CLASS 16 exported frame, HXL_ACTION 2): hover at {z_hover:.2f} m; "
-          f"daemon killed at physics {t_kill:.2f} s; bridge: {land.msg.text!r}; touchdown after {t[touch] - t_kill:.2f} s "
-          f"at {v_touch:.2f} m/s; highest {-z.min():.2f} m (climb {-z.min() - z_hover:+.2f} m after the hand-over); "
-          f"fastest descent {vz.max():.2f} m/s; tilt ≤ {tilt.max():.2f}°; disarmed {t_disarm - t_kill:.1f} s after the kill; "
-          f"wall {wall_s:.1f} s; ArduPilot said: {ap_texts}")
+    print(
+        f"\nfallback (speedup {SPEEDUP:g}, FRAME_CLASS 16 exported frame, HXL_ACTION 2): hover at {z_hover:.2f} m; "
+        f"daemon killed at physics {t_kill:.2f} s; bridge: {land.msg.text!r}; touchdown after {t[touch] - t_kill:.2f} s "
+        f"at {v_touch:.2f} m/s; highest {-z.min():.2f} m (climb {-z.min() - z_hover:+.2f} m after the hand-over); "
+        f"fastest descent {vz.max():.2f} m/s; tilt ≤ {tilt.max():.2f}°; disarmed {t_disarm - t_kill:.1f} s after the kill; "
+        f"wall {wall_s:.1f} s; ArduPilot said: {ap_texts}"
+    )
     assert abs(z_hover - HOVER_M) < 0.1, f"hexlink hovered at {z_hover:.2f} m"
     assert tilt.max() < MAX_TILT_DEG, f"tilted {tilt.max():.1f}° during the fallback"
     assert 0.0 < v_touch < MAX_TOUCHDOWN_M_S, f"touchdown at {v_touch:.2f} m/s"

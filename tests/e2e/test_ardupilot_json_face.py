@@ -59,7 +59,9 @@ def test_arducopter_flies_on_the_json_face(ardupilot_binary, tmp_path):
     sim = ArduPilotJsonSim(cfg)
     stop = threading.Event()
     with ArduPilotJsonServer(sim, f"udpin:127.0.0.1:{sitl.physics_port}") as srv:
-        loop = threading.Thread(target=srv.run, kwargs={"stop_event": stop, "poll_s": 0.02}, name="json-face", daemon=True)
+        loop = threading.Thread(
+            target=srv.run, kwargs={"stop_event": stop, "poll_s": 0.02}, name="json-face", daemon=True
+        )
         loop.start()
         peer = None
         beat_stop = threading.Event()
@@ -89,7 +91,11 @@ def test_arducopter_flies_on_the_json_face(ardupilot_binary, tmp_path):
             origin = peer.wait_for(on_text("EKF3 IMU0 origin set"), timeout_s=EKF_TIMEOUT_S)
             assert origin is not None, "no 'EKF3 IMU0 origin set'; SITL console:\n" + sitl.log_tail()
 
-            peer.send(mav.MAVLink_command_long_message(1, 1, MAV_CMD_SET_MESSAGE_INTERVAL, 0, MAVLINK_MSG_ID_ATTITUDE, 100_000, 0, 0, 0, 0, 0))
+            peer.send(
+                mav.MAVLink_command_long_message(
+                    1, 1, MAV_CMD_SET_MESSAGE_INTERVAL, 0, MAVLINK_MSG_ID_ATTITUDE, 100_000, 0, 0, 0, 0, 0
+                )
+            )
             since = time.monotonic() + 1.0  # let the estimate settle a little after the origin
             att = peer.wait_for(lambda m: m.get_type() == "ATTITUDE", timeout_s=20.0, since_s=since)
             assert att is not None, "no ATTITUDE after SET_MESSAGE_INTERVAL"
@@ -104,7 +110,12 @@ def test_arducopter_flies_on_the_json_face(ardupilot_binary, tmp_path):
             loop.join(timeout=2.0)
 
     console = sitl.log_path.read_text(errors="replace")
-    for bad in ("Failed to parse", "Did not contain all mandatory fields", "Did not receive attitude", "Failed to find"):
+    for bad in (
+        "Failed to parse",
+        "Did not contain all mandatory fields",
+        "Did not receive attitude",
+        "Failed to find",
+    ):
         assert bad not in console, f"SITL complained: {bad!r}\n{sitl.log_tail()}"
     block = console.split("JSON received:", 1)
     assert len(block) == 2, "SITL lists the JSON keys it got"
@@ -162,7 +173,9 @@ def _command(peer: MavlinkPeer, cmd: int, *params: float, timeout_s: float = 10.
     p = list(params) + [0.0] * (7 - len(params))
     since = time.monotonic()
     peer.send(mav.MAVLink_command_long_message(1, 1, cmd, 0, *p))
-    ack = peer.wait_for(lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd, timeout_s=timeout_s, since_s=since)
+    ack = peer.wait_for(
+        lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd, timeout_s=timeout_s, since_s=since
+    )
     return None if ack is None else ack.msg.result
 
 
@@ -179,7 +192,9 @@ def test_arducopter_flies_and_lands_the_exported_frame(ardupilot_binary, tmp_pat
     sim = ArduPilotJsonSim(cfg, observer=rec)
     stop = threading.Event()
     with ArduPilotJsonServer(sim, f"udpin:127.0.0.1:{sitl.physics_port}") as srv:
-        loop = threading.Thread(target=srv.run, kwargs={"stop_event": stop, "poll_s": 0.02}, name="json-face", daemon=True)
+        loop = threading.Thread(
+            target=srv.run, kwargs={"stop_event": stop, "poll_s": 0.02}, name="json-face", daemon=True
+        )
         loop.start()
         peer = None
         beat_stop = threading.Event()
@@ -197,10 +212,10 @@ def test_arducopter_flies_and_lands_the_exported_frame(ardupilot_binary, tmp_pat
                 lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1 and m.type == mav.MAV_TYPE_HEXAROTOR,
                 timeout_s=30.0,
             )  # the first ones say QUADROTOR: the frame exists once the script has run
-            assert hb is not None, (
-                "Motors_6DoF:init(6) took the frame (HEARTBEAT type HEXAROTOR)\n" + sitl.log_tail()
+            assert hb is not None, "Motors_6DoF:init(6) took the frame (HEARTBEAT type HEXAROTOR)\n" + sitl.log_tail()
+            gps = peer.wait_for(
+                lambda m: m.get_type() == "STATUSTEXT" and "is using GPS" in m.text, timeout_s=EKF_TIMEOUT_S
             )
-            gps = peer.wait_for(lambda m: m.get_type() == "STATUSTEXT" and "is using GPS" in m.text, timeout_s=EKF_TIMEOUT_S)
             assert gps is not None, "EKF never used GPS (GUIDED needs it)"
             assert _command(peer, MAV_CMD_DO_SET_MODE, 1, COPTER_GUIDED) == 0, "GUIDED accepted"
             assert _command(peer, MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0, "armed"
@@ -228,7 +243,9 @@ def test_arducopter_flies_and_lands_the_exported_frame(ardupilot_binary, tmp_pat
 
     z_hover = [r[1] for r in hover]
     tilt_hover = max(r[3] for r in hover)
-    assert abs(sum(z_hover) / len(z_hover) + TAKEOFF_M) < 0.3, f"hovers at {TAKEOFF_M} m: mean z {sum(z_hover) / len(z_hover):.2f}"
+    assert abs(sum(z_hover) / len(z_hover) + TAKEOFF_M) < 0.3, (
+        f"hovers at {TAKEOFF_M} m: mean z {sum(z_hover) / len(z_hover):.2f}"
+    )
     assert tilt_hover < 2.0, f"hovers level: tilt up to {tilt_hover:.2f}°"
     landing = rec.rows[n_before_land:]
     touch = next(i for i, r in enumerate(landing) if r[1] == 0.0 and i > 0)

@@ -90,7 +90,14 @@ ODOMETRY_HZ = 100.0  #: dds_topics.yaml's limit on vehicle_odometry
 LOCKSTEP_TIMEOUT_S = float(os.environ.get("HEXLINK_PX4_CHAIN_STALL_S", "0.002"))
 MAV_SYS_STATUS_PREARM_CHECK = 0x10000000
 PX4_MODES = {  # PX4 custom_mode main mode (bits 16..23) → name (px4_custom_mode.h)
-    1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED", 8: "RATTITUDE",
+    1: "MANUAL",
+    2: "ALTCTL",
+    3: "POSCTL",
+    4: "AUTO",
+    5: "ACRO",
+    6: "OFFBOARD",
+    7: "STABILIZED",
+    8: "RATTITUDE",
 }
 PX4_AUTO_SUB = {2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW", 9: "PRECLAND"}
 
@@ -245,11 +252,24 @@ class Chain:
         raw = dict(self.raw, logging=dict(self.raw["logging"], tick_log_path=str(self.workdir / f"{name}-ticks.csv")))
         self.config_file = self.workdir / f"{name}.toml"
         self.config_file.write_text(tomli_w.dumps(raw), "utf-8")
-        cmd = [sys.executable, "-m", "hexlink.cli", "run", "--config", str(self.config_file),
-               "--gcs", f"udpout:127.0.0.1:{self.gcs_port}"]
+        cmd = [
+            sys.executable,
+            "-m",
+            "hexlink.cli",
+            "run",
+            "--config",
+            str(self.config_file),
+            "--gcs",
+            f"udpout:127.0.0.1:{self.gcs_port}",
+        ]
         self._log_f = open(self.daemon_log, "w")  # noqa: SIM115 — closed in stop_daemon
-        self.daemon = subprocess.Popen(cmd, stdout=self._log_f, stderr=subprocess.STDOUT,
-                                       env=dict(os.environ, PYTHONUNBUFFERED="1"), start_new_session=True)
+        self.daemon = subprocess.Popen(
+            cmd,
+            stdout=self._log_f,
+            stderr=subprocess.STDOUT,
+            env=dict(os.environ, PYTHONUNBUFFERED="1"),
+            start_new_session=True,
+        )
 
     def stop_daemon(self, sig=signal.SIGTERM) -> str:
         p = self.daemon
@@ -292,8 +312,9 @@ class Chain:
         return f"--- daemon ---\n{d}\n--- PX4 ---\n{self.sitl.log_text()[-2500:]}"
 
 
-def loop_delays(changes: list[tuple[int, tuple[float, ...]]], tick_t_s: np.ndarray, tick_omega: np.ndarray,
-                tol: float = 0.6) -> np.ndarray:
+def loop_delays(
+    changes: list[tuple[int, tuple[float, ...]]], tick_t_s: np.ndarray, tick_omega: np.ndarray, tol: float = 0.6
+) -> np.ndarray:
     """Per daemon tick whose command reached the plant: (tick time, face time it took effect),
     s, [N, 2]. Matched by value, in order, all six rotors within ``tol`` rad/s: PX4 SITL's
     output stage quantises a motor command to 1/1000 of its range (integer PWM µs: 1.1 rad/s of
@@ -307,7 +328,7 @@ def loop_delays(changes: list[tuple[int, tuple[float, ...]]], tick_t_s: np.ndarr
         if prev is not None and np.max(np.abs(w - prev)) < 2 * tol:
             continue
         prev = w
-        window = cmds[j:j + 60]
+        window = cmds[j : j + 60]
         if not len(window):
             break
         hit = np.nonzero(np.max(np.abs(window - w), axis=1) < tol)[0]
@@ -368,8 +389,9 @@ def chain() -> Iterator[Chain]:
     raw = tomllib.loads(config.read_text("utf-8"))
     raw.setdefault("sim", {})["feedback_rate_hz"] = SIM_RATE_HZ
     raw["control"] = dict(raw.get("control", {}), **CHAIN_CONTROL)
-    raw.setdefault("link", {}).update(vehicle="px4-dds", feedback_rate_hz=ODOMETRY_HZ, peer_timeout_s=10.0,
-                                      autopilot_arm_timeout_s=10.0)
+    raw.setdefault("link", {}).update(
+        vehicle="px4-dds", feedback_rate_hz=ODOMETRY_HZ, peer_timeout_s=10.0, autopilot_arm_timeout_s=10.0
+    )
     # the default staleness bound (0.05 s): PX4 publishes samples up to ~28 ms late here
     # (px4_odometry_age_us_*); a later one is rejected, counted and still answered
     raw["px4"] = {"domain_id": domain, "namespace": namespace, "target_system_id": 1 + instance}
@@ -380,18 +402,24 @@ def chain() -> Iterator[Chain]:
     cfg = config_from_dict(raw, str(config))
     config_file = work / "chain.toml"
 
-    env = {"PX4_UXRCE_DDS_PORT": str(agent_port), "PX4_UXRCE_DDS_NS": namespace, "ROS_DOMAIN_ID": str(domain),
-           # lockstep: PX4's clock is the simulation's, not the agent's wall clock
-           "PX4_PARAM_UXRCE_DDS_SYNCT": "0",
-           "PX4_PARAM_SDLOG_BACKEND": "0",  # no logger at all: arming would start a ULog (disk, CPU)
-           # the face's GPS has no latency; PX4's default 110 ms made its height estimate
-           # 10–26 cm wrong in flight (what the controller then holds)
-           "PX4_PARAM_EKF2_GPS_DELAY": "0"}
+    env = {
+        "PX4_UXRCE_DDS_PORT": str(agent_port),
+        "PX4_UXRCE_DDS_NS": namespace,
+        "ROS_DOMAIN_ID": str(domain),
+        # lockstep: PX4's clock is the simulation's, not the agent's wall clock
+        "PX4_PARAM_UXRCE_DDS_SYNCT": "0",
+        "PX4_PARAM_SDLOG_BACKEND": "0",  # no logger at all: arming would start a ULog (disk, CPU)
+        # the face's GPS has no latency; PX4's default 110 ms made its height estimate
+        # 10–26 cm wrong in flight (what the controller then holds)
+        "PX4_PARAM_EKF2_GPS_DELAY": "0",
+    }
     # the airframe for PX4's own allocator and the offboard-loss failsafe (Land), as a user sets them
     if os.environ.get("HEXLINK_PX4_CHAIN_AIRFRAME", "exported") == "exported":
         env.update({f"PX4_PARAM_{p.name}": p.text() for p in PX4_PARAMS(cfg)})
     else:  # the comparison of docs/autopilots.md: none_iris's quad geometry with six outputs
-        env.update({"PX4_PARAM_PWM_MAIN_FUNC5": "105", "PX4_PARAM_PWM_MAIN_FUNC6": "106", "PX4_PARAM_CA_ROTOR_COUNT": "6"})
+        env.update(
+            {"PX4_PARAM_PWM_MAIN_FUNC5": "105", "PX4_PARAM_PWM_MAIN_FUNC6": "106", "PX4_PARAM_CA_ROTOR_COUNT": "6"}
+        )
     # more parameters for an experiment: HEXLINK_PX4_CHAIN_SET="COM_DISARM_LAND=-1,COM_OBL_RC_ACT=0"
     for item in filter(None, os.environ.get("HEXLINK_PX4_CHAIN_SET", "").split(",")):
         name, _, value = item.partition("=")
@@ -427,8 +455,10 @@ def chain() -> Iterator[Chain]:
 
 def _wait_prearm(c: Chain) -> float:
     """Simulated time at which PX4 first reports its pre-arm checks passed."""
-    m = c.px4_gcs.wait(lambda m: m.get_type() == "SYS_STATUS" and m.onboard_control_sensors_health & MAV_SYS_STATUS_PREARM_CHECK,
-                       max(5.0, c.left_s() - 200.0))
+    m = c.px4_gcs.wait(
+        lambda m: m.get_type() == "SYS_STATUS" and m.onboard_control_sensors_health & MAV_SYS_STATUS_PREARM_CHECK,
+        max(5.0, c.left_s() - 200.0),
+    )
     assert m is not None, f"PX4's pre-arm checks never passed\n{c.tail()}"
     return c.plant.t_s
 
@@ -438,7 +468,9 @@ def _wait_daemon_ticking(c: Chain, timeout_s: float = 30.0) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         c.gs.drain()
-        if c.gs.daemon_address is not None and any(m.get_type() == "ACTUATOR_OUTPUT_STATUS" for m in c.gs.gcs_messages[-50:]):
+        if c.gs.daemon_address is not None and any(
+            m.get_type() == "ACTUATOR_OUTPUT_STATUS" for m in c.gs.gcs_messages[-50:]
+        ):
             return
         time.sleep(0.02)
     pytest.fail(f"the daemon never ticked on PX4's odometry\n{c.tail()}")
@@ -469,14 +501,20 @@ def test_standard_mission_through_px4(chain):
         t, pose, sp, _ = gs.trace.arrays()
     ticks = counters.get("ticks", 0)
     np.savez(c.workdir / "trace.npz", t=t, pose=pose, sp=sp)  # kept with HEXLINK_KEEP_PX4_DIR
-    print(f"\nPX4 chain: PX4 ready (pre-arm) at sim {t_ready:.1f} s; mission {sim_s:.1f} s simulated in {wall_s:.1f} s wall "
-          f"({sim_s / wall_s:.2f}x real time)")
-    print(f"  daemon ticks {ticks} (one per vehicle_odometry) over {gs.trace.t_s[-1] - gs.trace.t_s[0]:.1f} s traced; "
-          f"odometry → ActuatorMotors in the daemon: p50 {counters.get('px4_latency_us_p50')} µs, "
-          f"p99 {counters.get('px4_latency_us_p99')} µs, max {counters.get('px4_latency_us_max')} µs "
-          f"(n {counters.get('px4_latency_us_n')})")
-    print(f"  face: {st.actuator_messages} HIL_ACTUATOR_CONTROLS, {st.stalled_periods} periods advanced by the "
-          f"{LOCKSTEP_TIMEOUT_S * 1e3:.0f} ms lockstep timeout, {st.free_run_periods} free-run periods before PX4's first output")
+    print(
+        f"\nPX4 chain: PX4 ready (pre-arm) at sim {t_ready:.1f} s; mission {sim_s:.1f} s simulated in {wall_s:.1f} s wall "
+        f"({sim_s / wall_s:.2f}x real time)"
+    )
+    print(
+        f"  daemon ticks {ticks} (one per vehicle_odometry) over {gs.trace.t_s[-1] - gs.trace.t_s[0]:.1f} s traced; "
+        f"odometry → ActuatorMotors in the daemon: p50 {counters.get('px4_latency_us_p50')} µs, "
+        f"p99 {counters.get('px4_latency_us_p99')} µs, max {counters.get('px4_latency_us_max')} µs "
+        f"(n {counters.get('px4_latency_us_n')})"
+    )
+    print(
+        f"  face: {st.actuator_messages} HIL_ACTUATOR_CONTROLS, {st.stalled_periods} periods advanced by the "
+        f"{LOCKSTEP_TIMEOUT_S * 1e3:.0f} ms lockstep timeout, {st.free_run_periods} free-run periods before PX4's first output"
+    )
     print(f"  counters: {counters}")
     print("  ground station saw:", "; ".join(texts))
     for seg, m_ in zip(demo.STEPS, demo.evaluate(t, pose, sp)):
@@ -490,18 +528,25 @@ def test_standard_mission_through_px4(chain):
     tick_t = read_tick_log(c.workdir / "daemon-mission-ticks.csv").columns["t_s"]  # PX4 sample times in flight
     hz = (len(tick_t) - 1) / (tick_t[-1] - tick_t[0])
     gaps = np.diff(tick_t)
-    print(f"  odometry delivered in flight: {hz:.1f} Hz of PX4 time (gaps median {1e3 * np.median(gaps):.0f} ms, "
-          f"p99 {1e3 * np.percentile(gaps, 99):.0f} ms, max {1e3 * gaps.max():.0f} ms); sample age when PX4 published it: "
-          f"p50 {counters.get('px4_odometry_age_us_p50')} µs, p99 {counters.get('px4_odometry_age_us_p99')} µs")
+    print(
+        f"  odometry delivered in flight: {hz:.1f} Hz of PX4 time (gaps median {1e3 * np.median(gaps):.0f} ms, "
+        f"p99 {1e3 * np.percentile(gaps, 99):.0f} ms, max {1e3 * gaps.max():.0f} ms); sample age when PX4 published it: "
+        f"p50 {counters.get('px4_odometry_age_us_p50')} µs, p99 {counters.get('px4_odometry_age_us_p99')} µs"
+    )
     tl = read_tick_log(c.workdir / "daemon-mission-ticks.csv").columns
-    np.savez(c.workdir / "changes.npz", t_us=np.array([t for t, _ in c.recorder.changes]),
-             cmd=np.array([w for _, w in c.recorder.changes]))  # kept with HEXLINK_KEEP_PX4_DIR
+    np.savez(
+        c.workdir / "changes.npz",
+        t_us=np.array([t for t, _ in c.recorder.changes]),
+        cmd=np.array([w for _, w in c.recorder.changes]),
+    )  # kept with HEXLINK_KEEP_PX4_DIR
     pairs = loop_delays(c.recorder.changes, tl["t_s"], np.column_stack([tl[f"omega_{i}_rad_s"] for i in range(1, 7)]))
     d = pairs[:, 1] - (pairs[:, 0] + clock_offset(c))
     q = {k: 1e3 * float(np.percentile(d, k)) for k in (1, 50, 99)}
-    print(f"  loop delay (odometry sample → its command at the rotors, {len(d)} of {len(tl['t_s'])} ticks matched; "
-          f"the clocks' offset fitted on attitude): p1 {q[1]:.0f} ms, p50 {q[50]:.0f} ms, p99 {q[99]:.0f} ms, "
-          f"max {1e3 * d.max():.0f} ms")
+    print(
+        f"  loop delay (odometry sample → its command at the rotors, {len(d)} of {len(tl['t_s'])} ticks matched; "
+        f"the clocks' offset fitted on attitude): p1 {q[1]:.0f} ms, p50 {q[50]:.0f} ms, p99 {q[99]:.0f} ms, "
+        f"max {1e3 * d.max():.0f} ms"
+    )
     c.results["loop_delay_ms"] = q
     assert 90.0 <= hz <= 101.0, f"odometry at {hz:.1f} Hz of PX4 time (dds_topics.yaml: 100)"
     assert "DISARMED->IDLE: arm command" in texts, f"armed through PX4 (OFFBOARD, then arm): {texts}\n{c.tail()}"
@@ -541,17 +586,25 @@ def test_step_metrics_through_px4(chain):
         tsel = (t >= seg.t_start - 1e-9) & (t < seg.t_end)
         relaxed = step_metrics(t[tsel], pose[tsel], sp[tsel], j, seg.t_start, seg.start_value, band=band)
         limit_s = 4.0 if seg.name == "take-off" else SETTLE_LIMIT_S[seg.dof]
-        print(f"  {seg.name:11} PX4 estimate off by ≤ {e[j] * (1 if j < 3 else 57.2958):.3f} {'m' if j < 3 else 'deg'}: "
-              f"overshoot limit {100 * (0.10 + rel):.1f} %, band {100 * band:.1f} % → settled in {relaxed.settling_s:.2f} s")
+        print(
+            f"  {seg.name:11} PX4 estimate off by ≤ {e[j] * (1 if j < 3 else 57.2958):.3f} {'m' if j < 3 else 'deg'}: "
+            f"overshoot limit {100 * (0.10 + rel):.1f} %, band {100 * band:.1f} % → settled in {relaxed.settling_s:.2f} s"
+        )
         out = failures
         os_limit = TILT_OVERSHOOT_LIMIT.get(seg.name, 0.10) + rel
         if seg.name in DELAY_SENSITIVE and m_.overshoot >= 0.10 + rel:
-            shortfalls.append(f"{seg.name}: overshoot {100 * m_.overshoot:.1f} % (the flight tests' 10 % + {100 * rel:.1f} % estimator)")
+            shortfalls.append(
+                f"{seg.name}: overshoot {100 * m_.overshoot:.1f} % (the flight tests' 10 % + {100 * rel:.1f} % estimator)"
+            )
         if not m_.overshoot < os_limit:
-            out.append(f"{seg.name}: overshoot {100 * m_.overshoot:.1f} % (limit {100 * os_limit:.1f} % incl. "
-                       f"{100 * rel:.1f} % estimator)")
+            out.append(
+                f"{seg.name}: overshoot {100 * m_.overshoot:.1f} % (limit {100 * os_limit:.1f} % incl. "
+                f"{100 * rel:.1f} % estimator)"
+            )
         if not relaxed.settling_s <= limit_s:
-            out.append(f"{seg.name}: settled in {relaxed.settling_s:.2f} s in the {100 * band:.1f} % band (limit {limit_s} s)")
+            out.append(
+                f"{seg.name}: settled in {relaxed.settling_s:.2f} s in the {100 * band:.1f} % band (limit {limit_s} s)"
+            )
         for other, dev in m_.coupling.items():
             k = DOF_INDEX[other]
             limit = (COUPLING_M if k < 3 else COUPLING_RAD) + e[k]
@@ -562,7 +615,9 @@ def test_step_metrics_through_px4(chain):
     if not err < 0.05 + e_pos:
         failures.append(f"tilted hover: {100 * err:.2f} cm (limit 5 cm + {100 * e_pos:.2f} cm estimator)")
     c.results["failures"], c.results["shortfalls"] = failures, shortfalls
-    print("  over the flight tests' 10 %, within TILT_OVERSHOOT_LIMIT (the loop delay):", "; ".join(shortfalls) or "none")
+    print(
+        "  over the flight tests' 10 %, within TILT_OVERSHOOT_LIMIT (the loop delay):", "; ".join(shortfalls) or "none"
+    )
     assert not failures, "\n".join(failures)
 
 
@@ -598,7 +653,8 @@ def test_daemon_dies_in_a_hover(chain):
     c.start_daemon("daemon-hover")
     deadline = time.monotonic() + 30.0
     while time.monotonic() < deadline and not any(
-            m.get_type() == "ACTUATOR_OUTPUT_STATUS" for m in gs.gcs_messages[n_before:]):
+        m.get_type() == "ACTUATOR_OUTPUT_STATUS" for m in gs.gcs_messages[n_before:]
+    ):
         gs.drain()
         time.sleep(0.05)
     assert gs.daemon_address is not None and len(gs.gcs_messages) > n_before, c.tail()
@@ -610,7 +666,9 @@ def test_daemon_dies_in_a_hover(chain):
     c.wait_sim(t_start + 10.0, "a 2 m hover")
     z_before = c.plant.state[2]
     texts = gs.statustexts()
-    assert abs(z_before + 2.0) < 0.3, f"hovering at 2 m (± PX4's height error) before the kill: z {z_before:.3f}; {texts}\n{c.tail()}"
+    assert abs(z_before + 2.0) < 0.3, (
+        f"hovering at 2 m (± PX4's height error) before the kill: z {z_before:.3f}; {texts}\n{c.tail()}"
+    )
     # PX4's own view of the hover: EXTENDED_SYS_STATE.landed_state (1 on ground, 2 in air)
     ext = [r.msg for r in c.px4_gcs.snapshot(time.monotonic() - 3.0) if r.msg.get_type() == "EXTENDED_SYS_STATE"]
     landed_state = ext[-1].landed_state if ext else None
@@ -643,7 +701,9 @@ def test_daemon_dies_in_a_hover(chain):
     t_rel, z, vz, tilt, cmd = rows[:, 0] - t_kill, rows[:, 1], rows[:, 2], rows[:, 3], rows[:, 4]
     ground = np.nonzero(z >= -GROUND_Z_M)[0]
     i_touch = int(ground[0]) if len(ground) else None
-    touch_v = float(np.max(vz[max(0, i_touch - 5):i_touch + 1])) if i_touch is not None else math.nan  # just before contact
+    touch_v = (
+        float(np.max(vz[max(0, i_touch - 5) : i_touch + 1])) if i_touch is not None else math.nan
+    )  # just before contact
     airborne = slice(0, i_touch if i_touch is not None else len(z))
     max_tilt = float(np.max(tilt[airborne]))
     max_descent = float(np.max(vz[airborne]))
@@ -654,26 +714,51 @@ def test_daemon_dies_in_a_hover(chain):
     print(f"\ndaemon SIGKILLed in a hover at z {z_before:.2f} m (sim t {t_kill:.1f} s)")
     print(f"  PX4 modes after (sim s since the kill, mode, armed): {modes}")
     print(f"  PX4 said: {px4_texts}")
-    touch = f"touchdown {t_rel[i_touch]:.2f} s after the kill at {touch_v:.2f} m/s" if i_touch is not None else "no touchdown"
-    print(f"  descent: {touch}"
-          f"; fastest descent {max_descent:.2f} m/s; largest tilt in the air {max_tilt:.1f}°; z min {z.min():.2f}, "
-          f"highest {-z.min():.2f} m; rotor commands " + (f"all below 5 % in the air from {t_rel[cut[0]]:.2f} s, "
-          f"{len(cut)} periods, longest {1e3 * longest_cut_s:.0f} ms" if len(cut) else "never all cut in the air")
-          + "; PX4 " + (f"disarmed {t_disarm:.2f} s after the kill" if t_disarm is not None else "still armed"))
-    c.results["death"] = {"modes": modes, "px4_texts": px4_texts, "touchdown_s": None if i_touch is None else float(t_rel[i_touch]),
-                          "touchdown_m_s": touch_v, "longest_cut_s": longest_cut_s,
-                          "max_tilt_deg": max_tilt, "max_descent_m_s": max_descent, "disarm_s": t_disarm}
-    assert landed_state == 2, (f"PX4 took the hover for landed_state {landed_state} (2 = in air): on an offboard loss "
-                               "its position controller would start from 'not taken off', with zero thrust")
+    touch = (
+        f"touchdown {t_rel[i_touch]:.2f} s after the kill at {touch_v:.2f} m/s"
+        if i_touch is not None
+        else "no touchdown"
+    )
+    print(
+        f"  descent: {touch}"
+        f"; fastest descent {max_descent:.2f} m/s; largest tilt in the air {max_tilt:.1f}°; z min {z.min():.2f}, "
+        f"highest {-z.min():.2f} m; rotor commands "
+        + (
+            f"all below 5 % in the air from {t_rel[cut[0]]:.2f} s, "
+            f"{len(cut)} periods, longest {1e3 * longest_cut_s:.0f} ms"
+            if len(cut)
+            else "never all cut in the air"
+        )
+        + "; PX4 "
+        + (f"disarmed {t_disarm:.2f} s after the kill" if t_disarm is not None else "still armed")
+    )
+    c.results["death"] = {
+        "modes": modes,
+        "px4_texts": px4_texts,
+        "touchdown_s": None if i_touch is None else float(t_rel[i_touch]),
+        "touchdown_m_s": touch_v,
+        "longest_cut_s": longest_cut_s,
+        "max_tilt_deg": max_tilt,
+        "max_descent_m_s": max_descent,
+        "disarm_s": t_disarm,
+    }
+    assert landed_state == 2, (
+        f"PX4 took the hover for landed_state {landed_state} (2 = in air): on an offboard loss "
+        "its position controller would start from 'not taken off', with zero thrust"
+    )
     left = [m for m in modes if m[1] != "OFFBOARD"]
     assert left, f"PX4 stayed in OFFBOARD after the daemon died: {modes}\n{c.sitl.log_text()[-2000:]}"
     assert left[0][0] <= 1.0 + 1.0 + 0.5, f"PX4 left OFFBOARD {left[0][0]:.2f} s after the kill (COM_OF_LOSS_T 1 s)"
     assert any(m[1] == "AUTO.LAND" for m in modes), f"COM_OBL_RC_ACT 4: PX4 lands: {modes}"
     assert i_touch is not None, f"PX4 landed the vehicle within {DEATH_FOLLOW_S} s: z last {z[-1]:.2f} m; {modes}"
-    assert touch_v <= TOUCHDOWN_LIMIT_M_S, f"touchdown at {touch_v:.2f} m/s (limit {TOUCHDOWN_LIMIT_M_S}: MPC_LAND_SPEED 0.7 + margin)"
+    assert touch_v <= TOUCHDOWN_LIMIT_M_S, (
+        f"touchdown at {touch_v:.2f} m/s (limit {TOUCHDOWN_LIMIT_M_S}: MPC_LAND_SPEED 0.7 + margin)"
+    )
     assert max_descent <= DESCENT_LIMIT_M_S, f"descended at up to {max_descent:.2f} m/s (limit {DESCENT_LIMIT_M_S})"
     assert max_tilt <= TILT_LIMIT_DEG, f"tilted up to {max_tilt:.1f}° in the air (limit {TILT_LIMIT_DEG}°)"
-    assert longest_cut_s <= CUT_LIMIT_S, (f"PX4 cut every rotor in the air for {1e3 * longest_cut_s:.0f} ms "
-                                          f"from {t_rel[cut[0]]:.2f} s after the kill (limit {1e3 * CUT_LIMIT_S:.0f} ms)")
+    assert longest_cut_s <= CUT_LIMIT_S, (
+        f"PX4 cut every rotor in the air for {1e3 * longest_cut_s:.0f} ms "
+        f"from {t_rel[cut[0]]:.2f} s after the kill (limit {1e3 * CUT_LIMIT_S:.0f} ms)"
+    )
     assert -z.min() <= -z_before + CLIMB_LIMIT_M, f"PX4 climbed to {-z.min():.2f} m (Land should not climb)"
     assert t_disarm is not None and t_disarm >= t_rel[i_touch], f"PX4 disarmed after touching down: {modes}"

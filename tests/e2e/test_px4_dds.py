@@ -118,7 +118,9 @@ def test_vehicle_odometry_reaches_python_with_the_generated_types(dds_chain):
     # let the estimator settle, then look at a sample
     session = chain.face.session
     t_settle = session.plant.t_s + 10.0
-    _collect(chain, "/fmu/out/vehicle_odometry", lambda got: session.plant.t_s >= t_settle or time.monotonic() > deadline)
+    _collect(
+        chain, "/fmu/out/vehicle_odometry", lambda got: session.plant.t_s >= t_settle or time.monotonic() > deadline
+    )
     odo = _collect(chain, "/fmu/out/vehicle_odometry", lambda got: got or time.monotonic() > deadline)[-1]
     assert odo.pose_frame == odo.POSE_FRAME_NED and odo.velocity_frame == odo.VELOCITY_FRAME_NED, odo
     assert math.hypot(*odo.position[:2]) < 0.5 and abs(odo.position[2]) < 0.5, f"at the origin: {odo.position}"
@@ -129,7 +131,9 @@ def test_vehicle_odometry_reaches_python_with_the_generated_types(dds_chain):
     status = _collect(chain, "/fmu/out/vehicle_status", lambda got: got or time.monotonic() > deadline)
     assert status, "vehicle_status over DDS (versioned topic name)"
     s = status[-1]
-    assert s.arming_state == s.ARMING_STATE_DISARMED and s.pre_flight_checks_pass, f"arming {s.arming_state}, pre-flight {s.pre_flight_checks_pass}"
+    assert s.arming_state == s.ARMING_STATE_DISARMED and s.pre_flight_checks_pass, (
+        f"arming {s.arming_state}, pre-flight {s.pre_flight_checks_pass}"
+    )
 
 
 def test_vehicle_odometry_rate_per_simulated_second(dds_chain):

@@ -71,7 +71,9 @@ def chain() -> Iterator[Chain]:
 
 
 def _wait_ready(chain: Chain) -> None:
-    assert chain.sitl.wait_for("Simulator connected", BOOT_TIMEOUT_S), f"PX4 did not connect to the face:\n{chain.sitl.log_text()[-3000:]}"
+    assert chain.sitl.wait_for("Simulator connected", BOOT_TIMEOUT_S), (
+        f"PX4 did not connect to the face:\n{chain.sitl.log_text()[-3000:]}"
+    )
     m = chain.gcs.wait(
         lambda m: m.get_type() == "SYS_STATUS" and m.onboard_control_sensors_health & MAV_SYS_STATUS_PREARM_CHECK,
         READY_TIMEOUT_S,
@@ -92,14 +94,18 @@ def test_px4_estimator_converges_on_the_face_sensors(chain):
     assert att and lpos and gpos, "attitude and position streams"
     assert abs(math.degrees(att.roll)) < 1.0 and abs(math.degrees(att.pitch)) < 1.0, f"level on the ground: {att}"
     yaw_err = (math.degrees(att.yaw) - YAW_DEG + 180.0) % 360.0 - 180.0
-    assert abs(yaw_err) < 3.0, f"PX4's heading {math.degrees(att.yaw):.1f}° vs the plant's {YAW_DEG}° (magnetometer + declination)"
+    assert abs(yaw_err) < 3.0, (
+        f"PX4's heading {math.degrees(att.yaw):.1f}° vs the plant's {YAW_DEG}° (magnetometer + declination)"
+    )
     assert math.hypot(lpos.x, lpos.y) < 0.5 and abs(lpos.z) < 0.5, f"local position at the origin: {lpos}"
     f = chain.face_cfg
     north_m = (gpos.lat / 1e7 - f.home_lat_deg) * math.radians(1.0) * 6371000.0
     east_m = (gpos.lon / 1e7 - f.home_lon_deg) * math.radians(1.0) * 6371000.0 * math.cos(math.radians(f.home_lat_deg))
     assert math.hypot(north_m, east_m) < 1.0, f"global position at home: {north_m:.2f} m N, {east_m:.2f} m E"
     assert abs(gpos.alt / 1000.0 - f.home_alt_m) < 1.0, f"altitude AMSL {gpos.alt / 1000.0} m vs home {f.home_alt_m} m"
-    assert chain.face.stats.connections == 1 and chain.face.session.stats.actuator_messages > 100, "PX4 answers in lockstep"
+    assert chain.face.stats.connections == 1 and chain.face.session.stats.actuator_messages > 100, (
+        "PX4 answers in lockstep"
+    )
 
 
 def test_px4_arms_unforced_and_its_actuator_messages_say_armed(chain):
@@ -109,12 +115,16 @@ def test_px4_arms_unforced_and_its_actuator_messages_say_armed(chain):
     ack = gcs.command_long(chain.sitl.system_id, MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)  # arm, not forced
     assert ack is not None and ack.result == 0, f"arm refused: {ack}\n{chain.sitl.log_text()[-2000:]}"
     t_arm = time.monotonic()
-    hb = gcs.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1 and m.base_mode & 128, 5.0, since_s=t_arm)
+    hb = gcs.wait(
+        lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1 and m.base_mode & 128, 5.0, since_s=t_arm
+    )
     assert hb is not None, "PX4's HEARTBEAT says armed"
     deadline = time.monotonic() + 5.0
     while st.armed_messages == 0 and time.monotonic() < deadline:
         time.sleep(0.02)
-    assert st.armed_messages > 0 and st.last_mode & MAV_MODE_FLAG_SAFETY_ARMED, f"HIL_ACTUATOR_CONTROLS mode {st.last_mode}"
+    assert st.armed_messages > 0 and st.last_mode & MAV_MODE_FLAG_SAFETY_ARMED, (
+        f"HIL_ACTUATOR_CONTROLS mode {st.last_mode}"
+    )
     ack = gcs.command_long(chain.sitl.system_id, MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 0.0)
     assert ack is not None and ack.result == 0, f"disarm refused: {ack}"
     deadline = time.monotonic() + 5.0
@@ -135,10 +145,16 @@ def test_px4_restart_resets_the_physics_and_px4_gets_ready_again(chain):
     deadline = time.monotonic() + BOOT_TIMEOUT_S
     while face.stats.connections == before and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert face.stats.connections == before + 1 and face.stats.resets >= 1, f"PX4 did not reconnect:\n{chain.sitl.log_text()[-2000:]}"
+    assert face.stats.connections == before + 1 and face.stats.resets >= 1, (
+        f"PX4 did not reconnect:\n{chain.sitl.log_text()[-2000:]}"
+    )
     new = face.session
     assert new is not old_session and new.plant.t_s < flown_s, "a fresh session from the initial state"
     t0 = time.monotonic()
-    m = chain.gcs.wait(lambda m: m.get_type() == "SYS_STATUS" and m.onboard_control_sensors_health & MAV_SYS_STATUS_PREARM_CHECK, READY_TIMEOUT_S, since_s=t0)
+    m = chain.gcs.wait(
+        lambda m: m.get_type() == "SYS_STATUS" and m.onboard_control_sensors_health & MAV_SYS_STATUS_PREARM_CHECK,
+        READY_TIMEOUT_S,
+        since_s=t0,
+    )
     assert m is not None, f"the restarted PX4 never passed its pre-arm checks:\n{chain.sitl.log_text()[-3000:]}"
     assert new.stats.actuator_messages > 0 and chain.face.session is new, "lockstep with the new PX4"

@@ -19,8 +19,9 @@ TICK_S = 1.0 / 250.0
 
 
 def _hover_then_cut(tmp_path, failsafe: dict) -> tuple[Mission, float, int, float]:
-    m = Mission(AIRFRAMES["patent-hex"], overrides={"failsafe": {"feedback_timeout_s": TIMEOUT_S, **failsafe}},
-                workdir=tmp_path)
+    m = Mission(
+        AIRFRAMES["patent-hex"], overrides={"failsafe": {"feedback_timeout_s": TIMEOUT_S, **failsafe}}, workdir=tmp_path
+    )
     m.__enter__()
     m.arm(0.5)
     m.goto(1.0, 0.0, 0.0, -1.5)
@@ -62,7 +63,8 @@ def test_feedback_loss_stops_commanding_and_reports_critical(tmp_path):
         # one command may still have been in flight at the cut (the answer to the last feedback
         # before it); none may answer a feedback sent after the timeout
         assert m.server.stats.commands <= commands_at_cut + 1, (
-            f"{m.server.stats.commands - commands_at_cut} actuator commands after the failsafe")
+            f"{m.server.stats.commands - commands_at_cut} actuator commands after the failsafe"
+        )
         assert m.server.plant.t_s <= t_cut + TICK_S + 1e-9, "simulated time advanced past the failsafe"
     finally:
         m.__exit__(None, None, None)
@@ -80,8 +82,9 @@ def test_failsafe_needs_a_new_arm(tmp_path):
         while not accepted and time.monotonic() < end:
             m.send(mav.MAVLink_command_long_message(1, 191, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
             m.idle(0.05)
-            accepted = any(x.get_type() == "COMMAND_ACK" and x.result == mav.MAV_RESULT_ACCEPTED
-                           for x in m.gcs_messages[seen:])
+            accepted = any(
+                x.get_type() == "COMMAND_ACK" and x.result == mav.MAV_RESULT_ACCEPTED for x in m.gcs_messages[seen:]
+            )
         assert accepted, "re-arming after failsafe was never accepted"
         m.run_until(t + 3.0)
         assert m.server.plant.t_s >= t + 3.0 - 1e-9, "arming again must resume control"
@@ -93,13 +96,15 @@ def test_failsafe_needs_a_new_arm(tmp_path):
 
 
 def test_descend_action_descends_open_loop_then_stops(tmp_path):
-    m, _, _, t_cut = _hover_then_cut(tmp_path, {"action": "descend", "descend_time_s": 1.0, "descend_thrust_fraction": 0.9})
+    m, _, _, t_cut = _hover_then_cut(
+        tmp_path, {"action": "descend", "descend_time_s": 1.0, "descend_thrust_fraction": 0.9}
+    )
     try:
         start = len(m.trace.t_s)
         m.run_until(t_cut + 1.5)  # the simulator re-sends its feedback; the daemon descends in lockstep
         # from the second period on: the first still carries the command sent before the cut
-        cmds = np.array(m.trace.omega_cmd[start + 1:])
-        t = np.array(m.trace.t_s[start + 1:])
+        cmds = np.array(m.trace.omega_cmd[start + 1 :])
+        t = np.array(m.trace.t_s[start + 1 :])
         descending = cmds[t < t[0] + 0.9]
         assert np.all(descending > 0), "descent: motors must be spinning"
         # open loop: the same speed on every rotor of this symmetric airframe, √0.9 of hover speed

@@ -25,8 +25,13 @@ pytestmark = pytest.mark.integration
 
 #: The issue's goals (s): patent-hex, tilted-hex.
 GOAL_S = {
-    "take-off": (2.0, 2.0), "x +1 m": (2.0, 1.8), "y +1 m": (2.0, 1.8), "z -1 m": (1.5, 1.5),
-    "roll +10°": (0.4, 0.4), "pitch +10°": (0.4, 0.4), "yaw +30°": (0.9, 0.6),
+    "take-off": (2.0, 2.0),
+    "x +1 m": (2.0, 1.8),
+    "y +1 m": (2.0, 1.8),
+    "z -1 m": (1.5, 1.5),
+    "roll +10°": (0.4, 0.4),
+    "pitch +10°": (0.4, 0.4),
+    "yaw +30°": (0.9, 0.6),
 }
 FAST_COUPLING_M, FAST_COUPLING_RAD = 0.005, math.radians(0.1)
 # No known shortfall left: the 10° roll step on patent-hex (90 % of its 11.2° static roll

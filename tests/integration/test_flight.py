@@ -119,8 +119,9 @@ def nominal_takeoff_s(tmp_path_factory):
             t, pose, sp, _ = m.trace.arrays()
             seg = demo.STEPS[0]
             sel = (t >= seg.t_start - 1e-9) & (t < seg.t_end)
-            cache[name] = step_metrics(t[sel], pose[sel], sp[sel], DOF_INDEX[seg.dof], seg.t_start,
-                                       seg.start_value).settling_s
+            cache[name] = step_metrics(
+                t[sel], pose[sel], sp[sel], DOF_INDEX[seg.dof], seg.t_start, seg.start_value
+            ).settling_s
         return cache[name]
 
     return get
@@ -157,8 +158,9 @@ def _fly_in_process(name: str, scenario: dict, overrides: dict | None = None):
 
     from .conftest import AIRFRAMES, OVERRIDES
 
-    with from_file(AIRFRAMES[name], overrides={**OVERRIDES, **(overrides or {})},
-                   scenario=ScenarioConfig(**scenario)) as f:
+    with from_file(
+        AIRFRAMES[name], overrides={**OVERRIDES, **(overrides or {})}, scenario=ScenarioConfig(**scenario)
+    ) as f:
         demo.script(f)
         f.run_until(56.0)
     return f.trace.arrays()[:3]
@@ -191,7 +193,8 @@ def test_rotor_fault_without_the_disturbance_observer_breaks_the_attitude_goal()
     t, pose, sp = _fly_in_process("patent-hex", ROTOR_FAULT, {"control": {"disturbance_observer_s": 0.0}})
     position, attitude = _fault_errors(t, pose, sp, 20.0, 25.0)
     assert attitude > 3 * FAULT_ATTITUDE_RAD and position > FAULT_POSITION_M, (
-        f"without the observer: {math.degrees(attitude):.1f}°, {100 * position:.1f} cm")
+        f"without the observer: {math.degrees(attitude):.1f}°, {100 * position:.1f} cm"
+    )
 
 
 def test_tick_log_reports_the_hover_thrust_estimate(tmp_path):
@@ -208,8 +211,9 @@ def test_tick_log_reports_the_hover_thrust_estimate(tmp_path):
     path = tmp_path / "ticks.csv"
     with TickLogWriter(path) as w:
         scenario = ScenarioConfig(mismatch={"mass_scale": 1.2, "thrust_coeff_scale": 0.9})
-        with from_file(AIRFRAMES["patent-hex"], overrides=OVERRIDES, scenario=scenario,
-                       observer=Recorder(ticklog=w)) as f:
+        with from_file(
+            AIRFRAMES["patent-hex"], overrides=OVERRIDES, scenario=scenario, observer=Recorder(ticklog=w)
+        ) as f:
             f.arm(0.5)
             f.goto(1.0, 0.0, 0.0, -2.0)
             f.run_until(8.0)

@@ -68,8 +68,14 @@ def logged(tmp_path_factory) -> Logged:
         demo.script(m)
         m.at(3.0, lambda: m.send(mav.MAVLink_param_request_list_message(sysid, compid)))
         m.at(3.5, lambda: m.send(mav.MAVLink_param_request_read_message(sysid, compid, b"PITCH_KP", -1)))
-        m.at(4.0, lambda: m.send(mav.MAVLink_param_set_message(sysid, compid, b"PITCH_KP", kp, mav.MAV_PARAM_TYPE_REAL32)))
-        m.at(4.5, lambda: m.send(mav.MAVLink_param_set_message(sysid, compid, b"PITCH_KP", 1e9, mav.MAV_PARAM_TYPE_REAL32)))
+        m.at(
+            4.0,
+            lambda: m.send(mav.MAVLink_param_set_message(sysid, compid, b"PITCH_KP", kp, mav.MAV_PARAM_TYPE_REAL32)),
+        )
+        m.at(
+            4.5,
+            lambda: m.send(mav.MAVLink_param_set_message(sysid, compid, b"PITCH_KP", 1e9, mav.MAV_PARAM_TYPE_REAL32)),
+        )
         m.run_until(demo.END_S)
         m.idle(0.2)
     m.proc.wait(5)
@@ -91,7 +97,9 @@ def _read_with_pymavlink(path: Path) -> list:
 
 @pytest.fixture(scope="module")
 def tlog_messages(logged) -> list:
-    assert logged.tlog.exists() and logged.tlog.stat().st_size > 0, f"the daemon wrote {logged.tlog}:\n{logged.daemon_log[-2000:]}"
+    assert logged.tlog.exists() and logged.tlog.stat().st_size > 0, (
+        f"the daemon wrote {logged.tlog}:\n{logged.daemon_log[-2000:]}"
+    )
     return _read_with_pymavlink(logged.tlog)
 
 
@@ -109,12 +117,18 @@ def test_tlog_opens_with_pymavlink_and_holds_every_interface_message(tlog_messag
     for m in msgs:
         senders.setdefault(m.get_type(), set()).add((m.get_srcSystem(), m.get_srcComponent()))
     missing = sorted(set(EXPECTED) - set(senders))
-    assert not missing, f"the tlog holds every INTERFACE.md message type of the flight; missing {missing}, has {sorted(senders)}"
+    assert not missing, (
+        f"the tlog holds every INTERFACE.md message type of the flight; missing {missing}, has {sorted(senders)}"
+    )
     for name, who in EXPECTED.items():
-        assert who <= senders[name], f"{name} recorded from {sorted(who)} (both links), found from {sorted(senders[name])}"
+        assert who <= senders[name], (
+            f"{name} recorded from {sorted(who)} (both links), found from {sorted(senders[name])}"
+        )
     stamps = [m._timestamp for m in msgs]
     assert all(b >= a for a, b in zip(stamps, stamps[1:])), "tlog timestamps never go backwards"
-    assert 0 < stamps[-1] - stamps[0] < 600, f"timestamps are wall-clock seconds of the flight ({stamps[-1] - stamps[0]:.1f} s)"
+    assert 0 < stamps[-1] - stamps[0] < 600, (
+        f"timestamps are wall-clock seconds of the flight ({stamps[-1] - stamps[0]:.1f} s)"
+    )
 
 
 def test_tlog_has_one_record_per_frame(tlog_messages):
@@ -125,7 +139,9 @@ def test_tlog_has_one_record_per_frame(tlog_messages):
         f"one command per feedback, each recorded once: {n['SET_ACTUATOR_CONTROL_TARGET']} vs {n['ATTITUDE_QUATERNION']}"
     )
     periods = demo.END_S / 0.004  # at least the 66 s flight at ≥ 250 Hz would be ~16 500 rows
-    assert n["ATTITUDE_QUATERNION"] > 0.5 * periods, f"a whole flight's feedback is recorded ({n['ATTITUDE_QUATERNION']})"
+    assert n["ATTITUDE_QUATERNION"] > 0.5 * periods, (
+        f"a whole flight's feedback is recorded ({n['ATTITUDE_QUATERNION']})"
+    )
     arm = mav.MAV_CMD_COMPONENT_ARM_DISARM  # the mission runner may add commands of its own
     cmds = [m for m in tlog_messages if m.get_type() == "COMMAND_LONG" and m.command == arm]
     from_gcs = [m for m in cmds if m.get_srcSystem() == 255]
@@ -134,20 +150,27 @@ def test_tlog_has_one_record_per_frame(tlog_messages):
     # the ground station's arm and disarm, each forwarded to the autopilot (the simulator plays
     # one); all four recorded once and each acknowledged once (daemon → GCS, autopilot → daemon)
     assert len(from_gcs) == 2 and len(forwarded) == 2 and len(cmds) == 4, (
-        f"arm and disarm from the GCS, each forwarded once: {len(from_gcs)} + {len(forwarded)} of {len(cmds)}")
+        f"arm and disarm from the GCS, each forwarded once: {len(from_gcs)} + {len(forwarded)} of {len(cmds)}"
+    )
     assert n_ack == 4, f"every command acknowledged once: {n_ack} ACKs"
 
 
 def test_tlog_parameter_protocol(logged, tlog_messages):
     values = [m for m in tlog_messages if m.get_type() == "PARAM_VALUE"]
     names = {m.param_id for m in values}
-    assert len(names) == N_PARAMS and "PITCH_KP" in names, f"PARAM_REQUEST_LIST answered with every gain: {sorted(names)}"
+    assert len(names) == N_PARAMS and "PITCH_KP" in names, (
+        f"PARAM_REQUEST_LIST answered with every gain: {sorted(names)}"
+    )
     assert all(m.param_count == N_PARAMS for m in values), "param_count is the table's size"
     kp = [m.param_value for m in values if m.param_id == "PITCH_KP"]
     # list (1) + read (1) + accepted set (1) + refused set (1, unchanged)
     assert len(kp) == 4, f"PITCH_KP answered for list, read, set and refused set: {kp}"
-    assert all(v == pytest.approx(logged.pitch_kp, rel=1e-6) for v in kp), f"the refused set leaves PITCH_KP at {logged.pitch_kp}: {kp}"
-    assert any(t.startswith("rejected:") for t in logged.texts), f"the refused set is reported by STATUSTEXT: {logged.texts}"
+    assert all(v == pytest.approx(logged.pitch_kp, rel=1e-6) for v in kp), (
+        f"the refused set leaves PITCH_KP at {logged.pitch_kp}: {kp}"
+    )
+    assert any(t.startswith("rejected:") for t in logged.texts), (
+        f"the refused set is reported by STATUSTEXT: {logged.texts}"
+    )
 
 
 def test_tick_log_has_one_row_per_flying_tick(logged, tlog_messages):
@@ -158,7 +181,9 @@ def test_tick_log_has_one_row_per_flying_tick(logged, tlog_messages):
     assert np.all(np.diff(t) > 0), "tick times increase"
     assert t[0] >= 1.0 - 0.1 and t[-1] <= demo.END_S, f"rows span the flight after take-off ({t[0]:.2f}..{t[-1]:.2f} s)"
     assert np.isfinite(np.column_stack(list(log.columns.values()))).all(), "every value is finite"
-    assert log.meta_float("omega_max_rad_s") and log.meta_float("omega_min_rad_s") is not None, f"rotor limits in the header: {log.meta}"
+    assert log.meta_float("omega_max_rad_s") and log.meta_float("omega_min_rad_s") is not None, (
+        f"rotor limits in the header: {log.meta}"
+    )
 
 
 def _check_pngs(printed: str, out: Path, want: set[str]) -> None:

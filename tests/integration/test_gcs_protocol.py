@@ -83,16 +83,32 @@ def lifecycle(tmp_path_factory):
     """One flight through every state: disarmed, armed idle, flying, a refused disarm in flight,
     landing, disarm, re-arm, take-off, forced disarm in flight. Times are simulated seconds
     from the first period after the disarmed idle."""
-    m = TimedMission(AIRFRAMES["patent-hex"], overrides=OVERRIDES, workdir=tmp_path_factory.mktemp("lifecycle"),
-                     scenario={"initial_position_ned_m": (*START_XY, 0.0), "initial_euler_deg": (0.0, 0.0, START_YAW_DEG)})
+    m = TimedMission(
+        AIRFRAMES["patent-hex"],
+        overrides=OVERRIDES,
+        workdir=tmp_path_factory.mktemp("lifecycle"),
+        scenario={"initial_position_ned_m": (*START_XY, 0.0), "initial_euler_deg": (0.0, 0.0, START_YAW_DEG)},
+    )
     with m:
         m.idle(3.3)  # disarmed: ≥ 3 periodic HEARTBEATs
         m.disarmed_until_wall = time.monotonic()
         t0 = m.server.plant.t_s
         x0, y0 = START_XY
-        ev = m.events = {k: t0 + v for k, v in dict(
-            unknown=0.1, arm=0.5, takeoff=2.0, disarm_refused=7.0, land=10.0, disarm=17.0,
-            rearm=18.0, takeoff2=18.5, force_disarm=23.0, end=25.0).items()}
+        ev = m.events = {
+            k: t0 + v
+            for k, v in dict(
+                unknown=0.1,
+                arm=0.5,
+                takeoff=2.0,
+                disarm_refused=7.0,
+                land=10.0,
+                disarm=17.0,
+                rearm=18.0,
+                takeoff2=18.5,
+                force_disarm=23.0,
+                end=25.0,
+            ).items()
+        }
         for i, cmd in enumerate(UNKNOWN_COMMANDS):
             m.command(ev["unknown"] + 0.01 * i, cmd, 1.0)
         m.arm(ev["arm"])  # no setpoint before it: arming takes the current pose
@@ -113,15 +129,22 @@ def test_heartbeat_identity_and_rate(lifecycle):
     hbs = [(a, x) for a, x in zip(m.arrivals, m.gcs_messages) if x.get_type() == "HEARTBEAT"]
     assert hbs, "no HEARTBEAT from the daemon on the ground-station link"
     for _, hb in hbs:
-        assert (hb.get_srcSystem(), hb.get_srcComponent()) == ME, f"HEARTBEAT from {hb.get_srcSystem()}/{hb.get_srcComponent()}"
+        assert (hb.get_srcSystem(), hb.get_srcComponent()) == ME, (
+            f"HEARTBEAT from {hb.get_srcSystem()}/{hb.get_srcComponent()}"
+        )
         assert hb.type == mav.MAV_TYPE_ONBOARD_CONTROLLER, f"HEARTBEAT type {hb.type}, want ONBOARD_CONTROLLER (18)"
         assert hb.autopilot == mav.MAV_AUTOPILOT_INVALID, f"HEARTBEAT autopilot {hb.autopilot}, want INVALID (8)"
         assert hb.mavlink_version == 3, f"HEARTBEAT mavlink_version {hb.mavlink_version}"
     # ~1 Hz: the periodic ones (not the extra HEARTBEAT each state change sends right after its
     # STATUSTEXT) come about a second apart
-    periodic = [a for i, (a, x) in enumerate(zip(m.arrivals, m.gcs_messages)) if x.get_type() == "HEARTBEAT"
-                and not (i > 0 and m.gcs_messages[i - 1].get_type() == "STATUSTEXT"
-                         and TRANSITION_MARK in m.gcs_messages[i - 1].text)]
+    periodic = [
+        a
+        for i, (a, x) in enumerate(zip(m.arrivals, m.gcs_messages))
+        if x.get_type() == "HEARTBEAT"
+        and not (
+            i > 0 and m.gcs_messages[i - 1].get_type() == "STATUSTEXT" and TRANSITION_MARK in m.gcs_messages[i - 1].text
+        )
+    ]
     gaps = np.diff(periodic)
     assert len(gaps) >= 4, f"only {len(periodic)} periodic HEARTBEATs in the whole flight"
     assert 0.85 <= float(np.median(gaps)) <= 1.15, f"HEARTBEAT period median {np.median(gaps):.3f} s, want ~1 s"
@@ -130,12 +153,17 @@ def test_heartbeat_identity_and_rate(lifecycle):
 
 def test_heartbeat_reports_armed_and_status(lifecycle):
     m = lifecycle
-    disarmed = [x for a, x in zip(m.arrivals, m.gcs_messages)
-                if x.get_type() == "HEARTBEAT" and a <= m.disarmed_until_wall]
+    disarmed = [
+        x for a, x in zip(m.arrivals, m.gcs_messages) if x.get_type() == "HEARTBEAT" and a <= m.disarmed_until_wall
+    ]
     assert len(disarmed) >= 3, f"{len(disarmed)} HEARTBEATs in 3.3 s disarmed, want ≥ 3 (1 Hz)"
     for hb in disarmed:
-        assert hb.system_status == mav.MAV_STATE_STANDBY, f"disarmed: system_status {hb.system_status}, want STANDBY (3)"
-        assert not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED, f"disarmed: base_mode {hb.base_mode} has the armed bit"
+        assert hb.system_status == mav.MAV_STATE_STANDBY, (
+            f"disarmed: system_status {hb.system_status}, want STANDBY (3)"
+        )
+        assert not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED, (
+            f"disarmed: base_mode {hb.base_mode} has the armed bit"
+        )
     # every HEARTBEAT sent while armed (between the arm's and the disarm's STATUSTEXT) says so
     state, armed_seen = "DISARMED", 0
     for x in m.gcs_messages:
@@ -145,7 +173,9 @@ def test_heartbeat_reports_armed_and_status(lifecycle):
             if state in ("IDLE", "FLYING"):
                 armed_seen += 1
                 assert x.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED, f"{state}: base_mode {x.base_mode} lacks bit 128"
-                assert x.system_status == mav.MAV_STATE_ACTIVE, f"{state}: system_status {x.system_status}, want ACTIVE (4)"
+                assert x.system_status == mav.MAV_STATE_ACTIVE, (
+                    f"{state}: system_status {x.system_status}, want ACTIVE (4)"
+                )
             elif state == "DISARMED":
                 assert not x.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED, f"disarmed: base_mode {x.base_mode}"
                 assert x.system_status == mav.MAV_STATE_STANDBY, f"disarmed: system_status {x.system_status}"
@@ -155,8 +185,15 @@ def test_heartbeat_reports_armed_and_status(lifecycle):
 
 
 def test_every_state_change_is_reported(lifecycle):
-    expected = ["DISARMED->IDLE", "IDLE->FLYING", "FLYING->IDLE", "IDLE->DISARMED",
-                "DISARMED->IDLE", "IDLE->FLYING", "FLYING->DISARMED"]
+    expected = [
+        "DISARMED->IDLE",
+        "IDLE->FLYING",
+        "FLYING->IDLE",
+        "IDLE->DISARMED",
+        "DISARMED->IDLE",
+        "IDLE->FLYING",
+        "FLYING->DISARMED",
+    ]
     got = _transitions(lifecycle)
     assert got == expected, f"state-change STATUSTEXTs {got}, want {expected} (all: {lifecycle.statustexts()})"
     # and in the daemon's log: its repeat limiter may fold identical lines, but never one
@@ -171,12 +208,15 @@ def test_command_acks(lifecycle):
     acks = m.of_type("COMMAND_ACK")
     for a in acks:
         assert (a.target_system, a.target_component) == (GCS_SYSTEM, GCS_COMPONENT), (
-            f"COMMAND_ACK addressed to {a.target_system}/{a.target_component}, want the sender {GCS_SYSTEM}/{GCS_COMPONENT}")
-        assert (a.get_srcSystem(), a.get_srcComponent()) == ME, f"COMMAND_ACK from {a.get_srcSystem()}/{a.get_srcComponent()}"
+            f"COMMAND_ACK addressed to {a.target_system}/{a.target_component}, want the sender {GCS_SYSTEM}/{GCS_COMPONENT}"
+        )
+        assert (a.get_srcSystem(), a.get_srcComponent()) == ME, (
+            f"COMMAND_ACK from {a.get_srcSystem()}/{a.get_srcComponent()}"
+        )
     arm = mav.MAV_CMD_COMPONENT_ARM_DISARM
     want = [(c, mav.MAV_RESULT_UNSUPPORTED) for c in UNKNOWN_COMMANDS] + [
         (arm, mav.MAV_RESULT_ACCEPTED),  # arm
-        (arm, mav.MAV_RESULT_DENIED),    # disarm in flight without force
+        (arm, mav.MAV_RESULT_DENIED),  # disarm in flight without force
         (arm, mav.MAV_RESULT_ACCEPTED),  # disarm on the ground
         (arm, mav.MAV_RESULT_ACCEPTED),  # re-arm
         (arm, mav.MAV_RESULT_ACCEPTED),  # forced disarm in flight (param2 21196)
@@ -187,11 +227,15 @@ def test_command_acks(lifecycle):
 
 def test_refused_disarm_keeps_flying(lifecycle):
     m, ev = lifecycle, lifecycle.events
-    assert any("disarm in flight needs force" in t for t in m.statustexts()), f"no STATUSTEXT for the refused disarm: {m.statustexts()}"
+    assert any("disarm in flight needs force" in t for t in m.statustexts()), (
+        f"no STATUSTEXT for the refused disarm: {m.statustexts()}"
+    )
     i0, i1 = m.index_at(ev["disarm_refused"]), m.index_at(ev["land"])
     z = np.array([p[2] for p in m.trace.pose[i0:i1]])
-    assert np.all(np.abs(z - HOVER_Z) < 0.02), f"after the refused disarm z ranged {z.min():.3f}..{z.max():.3f}, want {HOVER_Z}"
-    cmds = np.array(m.trace.omega_cmd[i0 + 1:i1])
+    assert np.all(np.abs(z - HOVER_Z) < 0.02), (
+        f"after the refused disarm z ranged {z.min():.3f}..{z.max():.3f}, want {HOVER_Z}"
+    )
+    cmds = np.array(m.trace.omega_cmd[i0 + 1 : i1])
     assert np.all(cmds > m.cfg.vehicle.omega_min_rad_s * 0.99), "motors must keep running after a refused disarm"
 
 
@@ -202,29 +246,35 @@ def test_forced_disarm_stops_the_motors(lifecycle):
     assert np.all(before > 100.0), f"the vehicle should have been flying before the forced disarm: {before}"
     assert m.pose_at(ev["force_disarm"])[2] < HOVER_Z + 0.05, "the vehicle should have been airborne"
     # from the period after the command (its feedback is the first the daemon sees disarmed) on
-    after = np.array(m.trace.omega_cmd[i + LAG:])
+    after = np.array(m.trace.omega_cmd[i + LAG :])
     zero = np.all(np.array(m.trace.omega_cmd[i:]) == 0.0, axis=1)
     assert len(after) > 100 and np.all(after == 0.0), (
         f"after the forced disarm the motor commands must be 0 (first 0 {int(np.argmax(zero))} periods after the "
-        f"command, simulator re-sent {m.server.stats.resent_feedback} feedbacks): {after[:3]}")
+        f"command, simulator re-sent {m.server.stats.resent_feedback} feedbacks): {after[:3]}"
+    )
 
 
 def test_ground_disarm_stops_the_motors(lifecycle):
     m, ev = lifecycle, lifecycle.events
-    cmds = np.array(m.trace.omega_cmd[m.index_at(ev["disarm"]) + LAG:m.index_at(ev["rearm"])])
+    cmds = np.array(m.trace.omega_cmd[m.index_at(ev["disarm"]) + LAG : m.index_at(ev["rearm"])])
     assert len(cmds) and np.all(cmds == 0.0), "disarmed on the ground: motor commands must be 0"
 
 
 def test_arming_takes_the_current_pose(lifecycle):
     m, ev = lifecycle, lifecycle.events
     omin = m.cfg.vehicle.omega_min_rad_s
-    idle = np.array(m.trace.omega_cmd[m.index_at(ev["arm"]) + LAG:m.index_at(ev["takeoff"])])
+    idle = np.array(m.trace.omega_cmd[m.index_at(ev["arm"]) + LAG : m.index_at(ev["takeoff"])])
     assert len(idle) and np.allclose(idle, omin), f"armed idle: every motor at Ω_min = {omin}, got {idle[-1]}"
     start = m.pose_at(ev["arm"])
-    hover = np.array(m.trace.pose[m.index_at(ev["takeoff"]):m.index_at(ev["land"])])
+    hover = np.array(m.trace.pose[m.index_at(ev["takeoff"]) : m.index_at(ev["land"])])
     assert hover[:, 2].min() < HOVER_Z + 0.05, f"the take-off did not reach {HOVER_Z} m (min z {hover[:, 2].min():.2f})"
-    for j, name, tol in ((0, "x", 0.02), (1, "y", 0.02), (3, "pitch", math.radians(0.5)),
-                         (4, "roll", math.radians(0.5)), (5, "yaw", math.radians(0.5))):
+    for j, name, tol in (
+        (0, "x", 0.02),
+        (1, "y", 0.02),
+        (3, "pitch", math.radians(0.5)),
+        (4, "roll", math.radians(0.5)),
+        (5, "yaw", math.radians(0.5)),
+    ):
         dev = float(np.max(np.abs(hover[:, j] - start[j])))
         assert dev <= tol, f"take-off after arming without a setpoint: {name} moved {dev:.4f} from {start[j]:.4f}"
     assert start[5] == pytest.approx(math.radians(START_YAW_DEG), abs=1e-3), "scenario yaw not applied?"
@@ -250,7 +300,9 @@ def param_flight(tmp_path_factory):
             def act():
                 marks[name] = len(m.gcs_messages)
                 m.send(msg)
+
             return act
+
         # the parameter exchanges, each at its own simulated time (answers arrive before the next)
         m.at(o + 0.05, request("list", mav.MAVLink_param_request_list_message(*ME)))
         m.at(o + 0.30, request("read_name", mav.MAVLink_param_request_read_message(*ME, b"YAW_KD", -1)))
@@ -264,7 +316,10 @@ def param_flight(tmp_path_factory):
         m.goto(m.steps[0], 0.0, 0.0, HOVER_Z + Z_STEP)
         m.goto(o + 11.5, 0.0, 0.0, HOVER_Z)
         for k, (name, value) in enumerate(LOW_Z_GAINS.items()):
-            m.at(o + 15.5 + 0.01 * k, request(f"set_{name}", mav.MAVLink_param_set_message(*ME, name.encode(), value, REAL32)))
+            m.at(
+                o + 15.5 + 0.01 * k,
+                request(f"set_{name}", mav.MAVLink_param_set_message(*ME, name.encode(), value, REAL32)),
+            )
         m.goto(m.steps[1], 0.0, 0.0, HOVER_Z + Z_STEP)
         m.run_until(o + 21.5)
         m.idle(0.1)
@@ -286,14 +341,17 @@ def test_param_request_list_sends_all_gains(param_flight):
     assert len(vals) == 18, f"PARAM_REQUEST_LIST answered with {len(vals)} PARAM_VALUE: {names}"
     want = {f"{a}_{g}" for a in ("X", "Y", "Z", "PITCH", "ROLL", "YAW") for g in ("KP", "KI", "KD")}
     assert set(names) == want, f"parameter names {sorted(names)}"
-    assert sorted(v.param_index for v in vals) == list(range(18)), f"indices {[v.param_index for v in vals]}, want 0..17 once each"
+    assert sorted(v.param_index for v in vals) == list(range(18)), (
+        f"indices {[v.param_index for v in vals]}, want 0..17 once each"
+    )
     for v in vals:
         assert v.param_count == 18, f"{_pid(v.param_id)}: param_count {v.param_count}"
         assert v.param_type == REAL32, f"{_pid(v.param_id)}: param_type {v.param_type}, want REAL32 (9)"
         axis, gain = _pid(v.param_id).rsplit("_", 1)
         configured = getattr(getattr(m.cfg.control, axis.lower()), gain.lower())
         assert v.param_value == pytest.approx(configured, rel=1e-6), (
-            f"{_pid(v.param_id)} = {v.param_value}, the config file says {configured}")
+            f"{_pid(v.param_id)} = {v.param_value}, the config file says {configured}"
+        )
     # the overrides really went through the config file (not just the defaults)
     by_name = {_pid(v.param_id): v.param_value for v in vals}
     assert by_name["X_KI"] == pytest.approx(5.5) and by_name["YAW_KD"] == pytest.approx(11.0), by_name
@@ -319,7 +377,8 @@ def test_param_set_answers_and_sticks(param_flight):
     answer = _values(m, m.marks["set"], m.marks["read_after_set"])
     assert len(answer) == 1, f"PARAM_SET PITCH_KP answered with {len(answer)} PARAM_VALUE"
     assert _pid(answer[0].param_id) == "PITCH_KP" and answer[0].param_value == pytest.approx(50.0), (
-        f"PARAM_SET PITCH_KP 50 answered with {answer[0]}")
+        f"PARAM_SET PITCH_KP 50 answered with {answer[0]}"
+    )
     assert answer[0].param_index == paramtable.index_of("PITCH_KP") and answer[0].param_count == 18, answer[0]
     again = _values(m, m.marks["read_after_set"], m.marks["read_after_set"] + 40)
     assert again and again[0].param_value == pytest.approx(50.0), f"reading PITCH_KP after the set gave {again[:1]}"
@@ -347,13 +406,16 @@ def test_live_gain_change_changes_the_flight(param_flight):
     before, after = (_step_response(m, t) for t in m.steps)
     assert before["settling_s"] <= 3.0, f"z step with the config's gains: {before}"
     assert after["settling_s"] >= before["settling_s"] + 1.0, (
-        f"after Z_KP/Z_KD/Z_KI were lowered live the same z step should settle much later: before {before}, after {after}")
+        f"after Z_KP/Z_KD/Z_KI were lowered live the same z step should settle much later: before {before}, after {after}"
+    )
     assert after["error_at_4s"] > 3 * before["error_at_4s"] + 0.005, (
-        f"lower z gains should leave a larger error 4 s into the step: before {before}, after {after}")
+        f"lower z gains should leave a larger error 4 s into the step: before {before}, after {after}"
+    )
     assert after["peak_speed"] < before["peak_speed"] - 0.02, f"peak z speed before {before}, after {after}"
 
 
 # ---------------------------------------------------------------------------- setpoint yaw sources
+
 
 @pytest.fixture(scope="module")
 def yaw_flight(tmp_path_factory):
@@ -370,28 +432,53 @@ def yaw_flight(tmp_path_factory):
     return m
 
 
-@pytest.mark.parametrize("t_s, yaw_deg, why", [
-    (4.9, 0.0, "take-off with type_mask 3576 keeps the arming yaw"),
-    (7.9, 20.0, "SET_ATTITUDE_TARGET set yaw 20°"),
-    (10.9, 20.0, "SET_POSITION_TARGET_LOCAL_NED with type_mask 3576 (yaw ignored) must not touch yaw"),
-    (13.9, -10.0, "SET_POSITION_TARGET_LOCAL_NED with type_mask 2552 set yaw −10°"),
-    (16.9, 15.0, "SET_ATTITUDE_TARGET set yaw 15° last"),
-])
+@pytest.mark.parametrize(
+    "t_s, yaw_deg, why",
+    [
+        (4.9, 0.0, "take-off with type_mask 3576 keeps the arming yaw"),
+        (7.9, 20.0, "SET_ATTITUDE_TARGET set yaw 20°"),
+        (10.9, 20.0, "SET_POSITION_TARGET_LOCAL_NED with type_mask 3576 (yaw ignored) must not touch yaw"),
+        (13.9, -10.0, "SET_POSITION_TARGET_LOCAL_NED with type_mask 2552 set yaw −10°"),
+        (16.9, 15.0, "SET_ATTITUDE_TARGET set yaw 15° last"),
+    ],
+)
 def test_yaw_comes_from_the_last_message_that_set_it(yaw_flight, t_s, yaw_deg, why):
     pose = yaw_flight.pose_at(yaw_flight.yaw_offset + t_s)
     assert math.degrees(pose[5]) == pytest.approx(yaw_deg, abs=0.5), f"{why}: yaw {math.degrees(pose[5]):.2f}°"
     assert abs(pose[2] - HOVER_Z) < 0.02, f"{why}: altitude {pose[2]:.3f}"
-    assert abs(math.degrees(pose[3])) < 0.5 and abs(math.degrees(pose[4])) < 0.5, f"{why}: tilted {np.degrees(pose[3:5])}"
+    assert abs(math.degrees(pose[3])) < 0.5 and abs(math.degrees(pose[4])) < 0.5, (
+        f"{why}: tilted {np.degrees(pose[3:5])}"
+    )
     if t_s > 10:
-        assert abs(pose[0] - 0.3) < 0.02, f"{why}: the position part of the 3576 target was not applied (x {pose[0]:.3f})"
+        assert abs(pose[0] - 0.3) < 0.02, (
+            f"{why}: the position part of the 3576 target was not applied (x {pose[0]:.3f})"
+        )
 
 
 # ---------------------------------------------------------------------------- ODOMETRY feedback
 
+
 def _odometry(time_usec: int, z: float = 0.0):
     return mav.MAVLink_odometry_message(
-        time_usec, mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_BODY_FRD, 0.0, 0.0, z, [1.0, 0.0, 0.0, 0.0],
-        0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [float("nan")] * 21, [float("nan")] * 21, 0, 0, 100)
+        time_usec,
+        mav.MAV_FRAME_LOCAL_NED,
+        mav.MAV_FRAME_BODY_FRD,
+        0.0,
+        0.0,
+        z,
+        [1.0, 0.0, 0.0, 0.0],
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        [float("nan")] * 21,
+        [float("nan")] * 21,
+        0,
+        0,
+        100,
+    )
 
 
 class _Peer:
@@ -438,9 +525,23 @@ def test_odometry_replaces_the_position_attitude_pair(tmp_path):
     with UdpLink(f"udpin:127.0.0.1:{vport}") as vlink, UdpLink(f"udpin:127.0.0.1:{gport}") as glink:
         vehicle, gcs = _Peer(vlink, Codec(1, 1)), _Peer(glink, Codec(GCS_SYSTEM, GCS_COMPONENT))
         log = open(tmp_path / "daemon.log", "w")
-        proc = subprocess.Popen([sys.executable, "-m", "hexlink.cli", "run", "--config", str(config_file),
-                                 "--vehicle", f"udpout:127.0.0.1:{vport}", "--gcs", f"udpout:127.0.0.1:{gport}"],
-                                stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "hexlink.cli",
+                "run",
+                "--config",
+                str(config_file),
+                "--vehicle",
+                f"udpout:127.0.0.1:{vport}",
+                "--gcs",
+                f"udpout:127.0.0.1:{gport}",
+            ],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            env=dict(os.environ, PYTHONUNBUFFERED="1"),
+        )
         try:
             _wait([vehicle, gcs], lambda: vehicle.daemon and gcs.daemon, 30.0, "the daemon's HEARTBEAT on both links")
             gcs.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
@@ -472,7 +573,8 @@ def test_odometry_replaces_the_position_attitude_pair(tmp_path):
                 assert (a.target_system, a.target_component, a.group_mlx) == (1, 1, 0), a
                 assert list(a.controls) == [0.0] * 8, f"disarmed: all controls must be 0, got {list(a.controls)}"
             assert answers[-1].time_usec % 1000 == 0 and abs(answers[-1].time_usec - odd) < 1000, (
-                f"ODOMETRY time_usec {odd} answered with time_usec {answers[-1].time_usec}: want its ms × 1000")
+                f"ODOMETRY time_usec {odd} answered with time_usec {answers[-1].time_usec}: want its ms × 1000"
+            )
 
             # ODOMETRY is fresh feedback on its own: arming is accepted, armed idle commands Ω_min
             gcs.send(mav.MAVLink_command_long_message(*ME, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
@@ -491,7 +593,8 @@ def test_odometry_replaces_the_position_attitude_pair(tmp_path):
             for k, a in enumerate(answers):
                 assert a.time_usec == t_us + 4_000 * k, f"armed answer {k}: time_usec {a.time_usec}"
                 assert list(a.controls[:6]) == pytest.approx([idle] * 6, rel=1e-6), (
-                    f"armed idle: controls[0..5] = Ω_min/Ω_max = {idle:.4f}, got {list(a.controls[:6])}")
+                    f"armed idle: controls[0..5] = Ω_min/Ω_max = {idle:.4f}, got {list(a.controls[:6])}"
+                )
                 assert list(a.controls[6:]) == [0.0, 0.0], f"controls[6..7] must be 0, got {list(a.controls[6:])}"
             gcs.pump()
             assert any("DISARMED->IDLE" in x.text for x in gcs.take("STATUSTEXT")), "no STATUSTEXT for the arm"

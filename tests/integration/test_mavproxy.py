@@ -45,8 +45,9 @@ class _MissionForGcs(Mission):
         deadline = time.monotonic() + 30.0
         while self.server.plant.steps == 0:
             if self.proc.poll() is not None:
-                raise RuntimeError(f"daemon exited with {self.proc.returncode}: "
-                                   f"{(self.workdir / 'daemon.log').read_text()[-2000:]}")
+                raise RuntimeError(
+                    f"daemon exited with {self.proc.returncode}: {(self.workdir / 'daemon.log').read_text()[-2000:]}"
+                )
             if time.monotonic() > deadline:
                 raise RuntimeError("the daemon never talked to the simulator within 30 s")
             self.server.poll_once(0.02)
@@ -59,11 +60,27 @@ class MavProxy:
         self.home = home
         home.mkdir(parents=True, exist_ok=True)
         env = dict(os.environ, HOME=str(home), MAVLINK20="1", TERM="dumb")
-        self.cmd = [MAVPROXY, f"--master=udpin:127.0.0.1:{port}", "--target-system=1", "--target-component=191",
-                    "--source-system=255", "--nowait", "--mav20", f"--state-basedir={home}",
-                    "--default-modules=param,arm,cmdlong,log"]
-        self.proc = subprocess.Popen(self.cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, text=True, env=env, cwd=home, bufsize=1)
+        self.cmd = [
+            MAVPROXY,
+            f"--master=udpin:127.0.0.1:{port}",
+            "--target-system=1",
+            "--target-component=191",
+            "--source-system=255",
+            "--nowait",
+            "--mav20",
+            f"--state-basedir={home}",
+            "--default-modules=param,arm,cmdlong,log",
+        ]
+        self.proc = subprocess.Popen(
+            self.cmd,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=env,
+            cwd=home,
+            bufsize=1,
+        )
         self.lines: list[str] = []
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
@@ -121,8 +138,12 @@ def _tlog_messages(path: Path):
 
 def test_mavproxy_sees_lists_sets_and_arms(tmp_path):
     port = free_udp_port()
-    with _MissionForGcs(AIRFRAMES["patent-hex"], overrides=OVERRIDES, workdir=tmp_path / "mission",
-                        daemon_args=("--gcs", f"udpout:127.0.0.1:{port}")) as m:  # the last --gcs wins
+    with _MissionForGcs(
+        AIRFRAMES["patent-hex"],
+        overrides=OVERRIDES,
+        workdir=tmp_path / "mission",
+        daemon_args=("--gcs", f"udpout:127.0.0.1:{port}"),
+    ) as m:  # the last --gcs wins
         gcs = MavProxy(port, tmp_path / "mavproxy")
         try:
             # 1. sees the daemon: MAVProxy detects component 1:191 from its HEARTBEAT
@@ -137,7 +158,8 @@ def test_mavproxy_sees_lists_sets_and_arms(tmp_path):
             gcs.send("param show PITCH_KP")
             found = gcs.wait_for(r"PITCH_KP\s+([-\d.]+)", m, start=mark)
             assert float(found.group(1)) == pytest.approx(m.cfg.control.pitch.kp), (
-                f"MAVProxy shows PITCH_KP = {found.group(1)}, the config says {m.cfg.control.pitch.kp}")
+                f"MAVProxy shows PITCH_KP = {found.group(1)}, the config says {m.cfg.control.pitch.kp}"
+            )
 
             # 3. sets PITCH_KP (MAVProxy retries PARAM_SET until a matching PARAM_VALUE answers; its
             #    `param show` cache holds the values received in PARAM_VALUE)
@@ -157,7 +179,8 @@ def test_mavproxy_sees_lists_sets_and_arms(tmp_path):
             m.idle(1.5)  # at least one more HEARTBEAT
             omin = m.cfg.vehicle.omega_min_rad_s
             assert all(w == pytest.approx(omin) for w in m.trace.omega_cmd[-1]), (
-                f"armed idle: the simulator's motor commands should be Ω_min = {omin}, got {m.trace.omega_cmd[-1]}")
+                f"armed idle: the simulator's motor commands should be Ω_min = {omin}, got {m.trace.omega_cmd[-1]}"
+            )
 
             # 5. and disarms it (MAVProxy's `disarm` addresses component 0, which the daemon accepts)
             mark = len(gcs.lines)
@@ -165,7 +188,9 @@ def test_mavproxy_sees_lists_sets_and_arms(tmp_path):
             gcs.wait_for(r"COMMAND_ACK: COMPONENT_ARM_DISARM: ACCEPTED", m, start=mark)
             gcs.wait_for(r"IDLE->DISARMED", m, start=mark)
             m.idle(1.5)
-            assert all(w == 0.0 for w in m.trace.omega_cmd[-1]), f"disarmed: motors must stop, got {m.trace.omega_cmd[-1]}"
+            assert all(w == 0.0 for w in m.trace.omega_cmd[-1]), (
+                f"disarmed: motors must stop, got {m.trace.omega_cmd[-1]}"
+            )
         finally:
             gcs.close()
 
@@ -180,12 +205,15 @@ def test_mavproxy_sees_lists_sets_and_arms(tmp_path):
     msgs = _tlog_messages(tlogs[0])
     values = [x for x in msgs if x.get_type() == "PARAM_VALUE"]
     names = {x.param_id for x in values}
-    assert len(names) == 18 and all(x.param_count == 18 for x in values), f"PARAM_VALUEs seen by MAVProxy: {sorted(names)}"
+    assert len(names) == 18 and all(x.param_count == 18 for x in values), (
+        f"PARAM_VALUEs seen by MAVProxy: {sorted(names)}"
+    )
     pitch = [x.param_value for x in values if x.param_id == "PITCH_KP"]
     assert pitch[-1] == pytest.approx(50.0), f"the daemon's last PITCH_KP answer was {pitch[-1]}, not 50"
     hb = [x for x in msgs if x.get_type() == "HEARTBEAT"]
     assert hb and not hb[0].base_mode & 128, "the daemon's first HEARTBEAT should be disarmed"
     armed = [x for x in hb if x.base_mode & 128]
     assert armed and all(x.system_status == 4 for x in armed), (
-        f"after `arm throttle` the daemon's HEARTBEAT should say armed/ACTIVE: {[(x.base_mode, x.system_status) for x in hb]}")
+        f"after `arm throttle` the daemon's HEARTBEAT should say armed/ACTIVE: {[(x.base_mode, x.system_status) for x in hb]}"
+    )
     assert not hb[-1].base_mode & 128 and hb[-1].system_status == 3, f"after `disarm`: STANDBY, disarmed: {hb[-1]}"

@@ -19,8 +19,12 @@ pytestmark = pytest.mark.integration
 
 
 def _overrides(tau_s: float) -> dict:
-    return {"failsafe": {"feedback_timeout_s": 2.0}, "sim": {"esc_telemetry": True},
-            "decoupler": {"speed_source": "measured"}, "vehicle": {"motor_time_constant_s": tau_s}}
+    return {
+        "failsafe": {"feedback_timeout_s": 2.0},
+        "sim": {"esc_telemetry": True},
+        "decoupler": {"speed_source": "measured"},
+        "vehicle": {"motor_time_constant_s": tau_s},
+    }
 
 
 def test_measured_speeds_fly_with_fast_motors(tmp_path):
@@ -31,7 +35,9 @@ def test_measured_speeds_fly_with_fast_motors(tmp_path):
     t, pose, _, omega = m.trace.arrays()
     hold = t > 7.0
     # ESC rpm are integers: increments smaller than one rpm step vanish, so a few cm remain
-    assert np.all(np.abs(pose[hold, 2] + 2.0) < 0.10), f"hover at 2 m: z in {pose[hold, 2].min():.3f}..{pose[hold, 2].max():.3f}"
+    assert np.all(np.abs(pose[hold, 2] + 2.0) < 0.10), (
+        f"hover at 2 m: z in {pose[hold, 2].min():.3f}..{pose[hold, 2].max():.3f}"
+    )
     assert np.all(np.abs(pose[hold, 0:2]) < 0.05), "x, y held"
     assert np.ptp(omega[hold], axis=0).max() < 20.0, "no rotor oscillation while holding"
     log = (tmp_path / "daemon.log").read_text()

@@ -31,8 +31,12 @@ AGGRESSIVE = {
 
 def _fly(tmp_path, airframe: str, policy: str):
     ticks = tmp_path / "ticks.csv"
-    overrides = {"failsafe": {"feedback_timeout_s": 2.0}, "control": AGGRESSIVE,
-                 "decoupler": {"saturation": policy}, "logging": {"tick_log_path": str(ticks)}}
+    overrides = {
+        "failsafe": {"feedback_timeout_s": 2.0},
+        "control": AGGRESSIVE,
+        "decoupler": {"saturation": policy},
+        "logging": {"tick_log_path": str(ticks)},
+    }
     with Mission(AIRFRAMES[airframe], overrides=overrides, workdir=tmp_path) as m:
         m.arm(0.5)
         m.goto(1.0, 0.0, 0.0, -2.0)
@@ -46,8 +50,7 @@ def _fly(tmp_path, airframe: str, policy: str):
 
 def _worst(t, pose, t0, t1):
     sel = (t >= t0) & (t < t1)
-    return (float(np.max(np.abs(pose[sel, 2] + 2.0))),
-            math.degrees(float(np.max(np.abs(pose[sel, 3:5])))))
+    return (float(np.max(np.abs(pose[sel, 2] + 2.0))), math.degrees(float(np.max(np.abs(pose[sel, 3:5])))))
 
 
 @pytest.mark.parametrize("policy", ["prioritized", "airmode"])
@@ -60,7 +63,8 @@ def test_prioritized_saturation_keeps_altitude_and_attitude(tmp_path, airframe, 
         assert dz < 0.02, f"{airframe} {name}: altitude moved {100 * dz:.2f} cm while saturated"
         assert tilt < 0.5, f"{airframe} {name}: pitch/roll moved {tilt:.3f}° while saturated"
     assert abs(pose[-1, 0] - 4.0) < 0.02 and abs(math.degrees(pose[-1, 5]) - 90.0) < 0.5, (
-        f"{airframe}: the saturated steps still arrive: {pose[-1]}")
+        f"{airframe}: the saturated steps still arrive: {pose[-1]}"
+    )
 
 
 def test_clip_loses_altitude_where_prioritized_does_not(tmp_path):

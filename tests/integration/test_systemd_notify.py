@@ -29,7 +29,9 @@ ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / "config" / "patent-hex.toml"
 WATCHDOG_USEC = 200_000  # pings expected every 0.1 s (half of it)
 
-pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="AF_UNIX notify socket, /proc and SIGSTOP: Linux only")
+pytestmark = pytest.mark.skipif(
+    not sys.platform.startswith("linux"), reason="AF_UNIX notify socket, /proc and SIGSTOP: Linux only"
+)
 
 
 class Daemon:
@@ -46,13 +48,27 @@ class Daemon:
             s.bind(("127.0.0.1", 0))
             self.peers.append(s)
         p1, p2 = (s.getsockname()[1] for s in self.peers)
-        environ = {k: v for k, v in os.environ.items() if k not in ("NOTIFY_SOCKET", "WATCHDOG_USEC", "WATCHDOG_PID", "HEXLINK_HEALTH_FILE")}
+        environ = {
+            k: v
+            for k, v in os.environ.items()
+            if k not in ("NOTIFY_SOCKET", "WATCHDOG_USEC", "WATCHDOG_PID", "HEXLINK_HEALTH_FILE")
+        }
         environ.update(NOTIFY_SOCKET=self.notify_path, WATCHDOG_USEC=str(WATCHDOG_USEC), PYTHONUNBUFFERED="1")
         environ.update(env or {})
         self.log_path = tmp / "daemon.log"
         self.log = open(self.log_path, "w")
-        cmd = [sys.executable, "-m", "hexlink.cli", "run", "--config", str(config),
-               "--vehicle", vehicle or f"udpout:127.0.0.1:{p1}", "--gcs", f"udpout:127.0.0.1:{p2}"]
+        cmd = [
+            sys.executable,
+            "-m",
+            "hexlink.cli",
+            "run",
+            "--config",
+            str(config),
+            "--vehicle",
+            vehicle or f"udpout:127.0.0.1:{p1}",
+            "--gcs",
+            f"udpout:127.0.0.1:{p2}",
+        ]
         self.proc = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.STDOUT, env=environ, cwd=tmp)
         self.messages: list[tuple[float, str]] = []
 
@@ -171,10 +187,14 @@ def _wait_state(pid: int, want: str, timeout_s: float = 2.0) -> bool:
 def test_ready_watchdog_stall_and_sigterm(start):
     d = start()
     ready = d.wait_for("READY=1", 20.0)
-    assert ready is not None, f"READY=1 arrives once the daemon is up; got {d.messages}, rc {d.proc.poll()}:\n{d.output()}"
+    assert ready is not None, (
+        f"READY=1 arrives once the daemon is up; got {d.messages}, rc {d.proc.poll()}:\n{d.output()}"
+    )
     n_udp = _udp_sockets_of(d.proc.pid)
     assert n_udp >= 2, f"when READY=1 arrives both UDP links are already open (daemon holds {n_udp} UDP sockets)"
-    assert any(line.startswith("STATUS=links open") for line in ready.splitlines()), f"READY carries a status line: {ready!r}"
+    assert any(line.startswith("STATUS=links open") for line in ready.splitlines()), (
+        f"READY carries a status line: {ready!r}"
+    )
     t_ready = time.monotonic()
     for name, peer in zip(("vehicle", "gcs"), d.peers):
         assert _heartbeat_within(peer, 1.5), f"the {name} link is open at READY: its HEARTBEAT arrives within 1.5 s"
@@ -238,9 +258,13 @@ def test_no_ready_when_a_link_cannot_open(start):
             pytest.fail(f"the daemon exits when its vehicle port is taken:\n{d.output()}")
         msgs = d.drain()
         assert rc == 2, f"a link that cannot open is a usage error (exit 2), got {rc}:\n{d.output()}"
-        assert not any("READY=1" in m.splitlines() for m in msgs), f"READY=1 is never sent when a link cannot open: {msgs}"
+        assert not any("READY=1" in m.splitlines() for m in msgs), (
+            f"READY=1 is never sent when a link cannot open: {msgs}"
+        )
         out = d.output()
-        assert "--vehicle: vehicle link" in out and "Address already in use" in out, f"the daemon says why, in one line:\n{out}"
+        assert "--vehicle: vehicle link" in out and "Address already in use" in out, (
+            f"the daemon says why, in one line:\n{out}"
+        )
         assert "Traceback" not in out, out
     finally:
         taken.close()

@@ -98,8 +98,13 @@ def _fly_with_a_drop(tmp_path: Path, feedback_timeout_s: float, end_s: float = 1
     sim_port = _free_port()
     relay = TcpRelay(("127.0.0.1", sim_port))
     # the daemon's vehicle link goes to the relay (the last --vehicle on its command line wins)
-    m = Mission(CONFIG, overrides={"failsafe": {"feedback_timeout_s": feedback_timeout_s}}, workdir=tmp_path,
-                sim_port=sim_port, daemon_args=("--vehicle", f"tcp:127.0.0.1:{relay.port}"))
+    m = Mission(
+        CONFIG,
+        overrides={"failsafe": {"feedback_timeout_s": feedback_timeout_s}},
+        workdir=tmp_path,
+        sim_port=sim_port,
+        daemon_args=("--vehicle", f"tcp:127.0.0.1:{relay.port}"),
+    )
     relay.start()
     try:
         with m:
@@ -133,7 +138,8 @@ def test_flight_goes_on_after_a_tcp_reconnect(tmp_path):
     after = pose[t > 12.0]
     assert after.size, "the flight went on after the drop"
     assert np.max(np.abs(after[:, 0] - 1.0)) < 0.02 and np.max(np.abs(after[:, 2] + 2.0)) < 0.02, (
-        f"the x step after the reconnect settled: x {after[-1, 0]:.3f}, z {after[-1, 2]:.3f}")
+        f"the x step after the reconnect settled: x {after[-1, 0]:.3f}, z {after[-1, 2]:.3f}"
+    )
 
 
 def test_a_gap_longer_than_the_timeout_is_a_failsafe(tmp_path):

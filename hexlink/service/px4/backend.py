@@ -95,8 +95,11 @@ RETRY_US = 500_000
 RETRIES = 5
 _COMMAND_NAMES = {176: "DO_SET_MODE", 400: "COMPONENT_ARM_DISARM"}
 
-_NAV_NAMES = {v: k.removeprefix("NAVIGATION_STATE_") for k, v in vars(VS).items()
-              if k.startswith("NAVIGATION_STATE_") and isinstance(v, int)}
+_NAV_NAMES = {
+    v: k.removeprefix("NAVIGATION_STATE_")
+    for k, v in vars(VS).items()
+    if k.startswith("NAVIGATION_STATE_") and isinstance(v, int)
+}
 
 
 def nav_state_name(nav_state: int) -> str:
@@ -157,9 +160,17 @@ class Px4Backend:
     ``VehicleBackend`` (:meth:`command`, :meth:`arm`); :meth:`attach` the session, then feed
     every DDS sample to :meth:`receive` with the time (s, the session's clock)."""
 
-    def __init__(self, bus, *, offboard_rate_hz: float = 10.0, target_system_id: int = 1,
-                 source_system_id: int = 1, source_component_id: int = 191,
-                 max_odometry_age_s: float = 0.05, clock: Callable[[], float] = time.perf_counter):
+    def __init__(
+        self,
+        bus,
+        *,
+        offboard_rate_hz: float = 10.0,
+        target_system_id: int = 1,
+        source_system_id: int = 1,
+        source_component_id: int = 191,
+        max_odometry_age_s: float = 0.05,
+        clock: Callable[[], float] = time.perf_counter,
+    ):
         self.bus = bus
         self.session = None
         self.offboard_period_us = 1e6 / offboard_rate_hz
@@ -215,8 +226,10 @@ class Px4Backend:
         elif o.velocity_frame not in (VO.VELOCITY_FRAME_NED, VO.VELOCITY_FRAME_BODY_FRD):
             why = "px4_odometry_frame"
         elif self.last_sample_us is not None and o.timestamp_sample + CLOCK_RESTART_US < self.last_sample_us:
-            log.warning("PX4's clock went back %.1f s (a restarted PX4): the tick clock starts again",
-                        (self.last_sample_us - o.timestamp_sample) / 1e6)
+            log.warning(
+                "PX4's clock went back %.1f s (a restarted PX4): the tick clock starts again",
+                (self.last_sample_us - o.timestamp_sample) / 1e6,
+            )
             self._count("px4_clock_restart")
             self.origin_us = None
             self.last_sample_us = None
@@ -227,8 +240,14 @@ class Px4Backend:
         if why is not None:
             self.session.counters.feedback_rejected += 1
             self._count(why)
-            log.warning("PX4 odometry rejected (%s): pose_frame %d, velocity_frame %d, sample %d µs, published %d µs",
-                        why.removeprefix("px4_odometry_"), o.pose_frame, o.velocity_frame, o.timestamp_sample, o.timestamp)
+            log.warning(
+                "PX4 odometry rejected (%s): pose_frame %d, velocity_frame %d, sample %d µs, published %d µs",
+                why.removeprefix("px4_odometry_"),
+                o.pose_frame,
+                o.velocity_frame,
+                o.timestamp_sample,
+                o.timestamp,
+            )
             self._publish_motors(self.last_controls, int(o.timestamp_sample))  # answer it: lockstep waits
             return
         self.last_sample_us = int(o.timestamp_sample)
@@ -239,8 +258,14 @@ class Px4Backend:
         vel = tuple(float(c) for c in o.velocity)
         if o.velocity_frame == VO.VELOCITY_FRAME_BODY_FRD:
             vel = rotate_body_to_ned(q, vel)
-        self.session.feedback_sample((self.last_sample_us - self.origin_us) // 1000, tuple(float(c) for c in o.position), vel, q,
-                                     tuple(float(c) for c in o.angular_velocity), now_s)
+        self.session.feedback_sample(
+            (self.last_sample_us - self.origin_us) // 1000,
+            tuple(float(c) for c in o.position),
+            vel,
+            q,
+            tuple(float(c) for c in o.angular_velocity),
+            now_s,
+        )
 
     @property
     def offboard_armed(self) -> bool:
@@ -264,8 +289,11 @@ class Px4Backend:
             if not self.px4_armed:
                 log.warning("PX4 disarmed (latest_disarming_reason %d): stop commanding", s.latest_disarming_reason)
             else:
-                log.warning("PX4 nav_state left OFFBOARD (now %s, failsafe %s): stop commanding",
-                            nav_state_name(self.nav_state), bool(s.failsafe))
+                log.warning(
+                    "PX4 nav_state left OFFBOARD (now %s, failsafe %s): stop commanding",
+                    nav_state_name(self.nav_state),
+                    bool(s.failsafe),
+                )
         if self.arm_step == "mode" and self.nav_state == VS.NAVIGATION_STATE_OFFBOARD:
             self.arm_step = "arm"  # in OFFBOARD: arm, whether or not DO_SET_MODE's ack came through
             self._command(VC.VEHICLE_CMD_COMPONENT_ARM_DISARM, 1.0)
@@ -349,8 +377,11 @@ class Px4Backend:
             # failsafe (it returns to the OFFBOARD it was in) and our all-NaN ActuatorMotors would
             # then stop the motors in the air: publish nothing until PX4 disarms.
             if self.withheld_foreign_armed == 0:
-                log.warning("PX4 is armed (nav_state %s) by an arm this daemon did not send: publishing "
-                            "nothing to it until it disarms", nav_state_name(self.nav_state or 0))
+                log.warning(
+                    "PX4 is armed (nav_state %s) by an arm this daemon did not send: publishing "
+                    "nothing to it until it disarms",
+                    nav_state_name(self.nav_state or 0),
+                )
             self.withheld_foreign_armed += 1
             return
         if self.last_offboard_us is None or now_us - self.last_offboard_us >= self.offboard_period_us - 1:
@@ -363,14 +394,19 @@ class Px4Backend:
             # another mode, our NaN would stop the motors between its commands.
             self.withheld_not_offboard += 1
             return
-        self.bus.publish(MOTORS, msgs.ActuatorMotors(timestamp=now_us, timestamp_sample=sample_us,
-                                                     control=list(controls)))
+        self.bus.publish(
+            MOTORS, msgs.ActuatorMotors(timestamp=now_us, timestamp_sample=sample_us, control=list(controls))
+        )
         self.sent[MOTORS] += 1
         # PX4's land detector judges "landed" on vehicle_thrust_setpoint, which nothing of PX4's
         # publishes in direct-actuator offboard: without this it calls a steady hover landed, and
         # on an offboard loss its position controller starts from "not taken off" with zero thrust
-        self.bus.publish(THRUST, msgs.VehicleThrustSetpoint(timestamp=now_us, timestamp_sample=sample_us,
-                                                            xyz=[0.0, 0.0, -collective_thrust(controls)]))
+        self.bus.publish(
+            THRUST,
+            msgs.VehicleThrustSetpoint(
+                timestamp=now_us, timestamp_sample=sample_us, xyz=[0.0, 0.0, -collective_thrust(controls)]
+            ),
+        )
         self.sent[THRUST] += 1
         if self._t_taken is not None:
             self.latency.add((self.clock() - self._t_taken) * 1e6)
@@ -379,18 +415,36 @@ class Px4Backend:
         self.last_command = (command, p1, p2, self.px4_time_us, tries)
         # one template per command: the daemon's log limiter keys on the template
         log.info("PX4 VehicleCommand " + _COMMAND_NAMES.get(command, str(command)) + " (%g, %g)", p1, p2)
-        self.bus.publish(COMMAND, msgs.VehicleCommand(
-            timestamp=self.px4_time_us, param1=p1, param2=p2, param3=0.0, param4=0.0, param5=0.0, param6=0.0,
-            param7=0.0, command=command, target_system=self.target_system_id, target_component=1,
-            source_system=self.source_system_id, source_component=self.source_component_id,
-            from_external=True))
+        self.bus.publish(
+            COMMAND,
+            msgs.VehicleCommand(
+                timestamp=self.px4_time_us,
+                param1=p1,
+                param2=p2,
+                param3=0.0,
+                param4=0.0,
+                param5=0.0,
+                param6=0.0,
+                param7=0.0,
+                command=command,
+                target_system=self.target_system_id,
+                target_component=1,
+                source_system=self.source_system_id,
+                source_component=self.source_component_id,
+                from_external=True,
+            ),
+        )
         self.sent[COMMAND] += 1
 
     def summary(self) -> dict[str, int]:
         """Counts and the latency percentiles (µs), flat, for the daemon's counter summary."""
-        out = {"px4_actuator_motors": self.sent[MOTORS], "px4_offboard_control_mode": self.sent[OFFBOARD],
-               "px4_vehicle_command": self.sent[COMMAND], "px4_motors_not_offboard": self.withheld_not_offboard,
-               "px4_foreign_armed": self.withheld_foreign_armed}
+        out = {
+            "px4_actuator_motors": self.sent[MOTORS],
+            "px4_offboard_control_mode": self.sent[OFFBOARD],
+            "px4_vehicle_command": self.sent[COMMAND],
+            "px4_motors_not_offboard": self.withheld_not_offboard,
+            "px4_foreign_armed": self.withheld_foreign_armed,
+        }
         out.update({f"px4_latency_us_{k}": v for k, v in self.latency.summary().items()})
         out.update({f"px4_odometry_age_us_{k}": v for k, v in self.age.summary().items() if k != "n"})
         return out
@@ -429,18 +483,23 @@ class DdsBus:
         self.participant = DomainParticipant(domain_id)
         listener = Listener(on_data_available=self._wake)
         rqos = Qos(Policy.Reliability.BestEffort, Policy.Durability.Volatile, Policy.History.KeepLast(200))
-        wqos = Qos(Policy.Reliability.Reliable(max_blocking_time=duration(milliseconds=10)), Policy.Durability.Volatile,
-                   Policy.History.KeepLast(4))
+        wqos = Qos(
+            Policy.Reliability.Reliable(max_blocking_time=duration(milliseconds=10)),
+            Policy.Durability.Volatile,
+            Policy.History.KeepLast(4),
+        )
         self.readers = {}
         for key in SUBSCRIBED:
             _, cls, _ = msgs.TOPICS[key]
-            self.readers[key] = DataReader(self.participant, Topic(self.participant, topic_name(key, namespace), cls),
-                                           qos=rqos, listener=listener)
+            self.readers[key] = DataReader(
+                self.participant, Topic(self.participant, topic_name(key, namespace), cls), qos=rqos, listener=listener
+            )
         self.writers = {}
         for key in PUBLISHED:
             _, cls, _ = msgs.TOPICS[key]
-            self.writers[key] = DataWriter(self.participant, Topic(self.participant, topic_name(key, namespace), cls),
-                                           qos=wqos)
+            self.writers[key] = DataWriter(
+                self.participant, Topic(self.participant, topic_name(key, namespace), cls), qos=wqos
+            )
         self._listener = listener
 
     def _wake(self, _reader) -> None:
@@ -505,9 +564,14 @@ class Px4Link:
         except Exception as exc:  # cyclonedds raises DDSException and plain errors alike
             raise LinkOpenError("vehicle", self.url, f"cannot join DDS: {exc}") from None
         self.counters.connects += 1
-        self.backend = Px4Backend(self.bus, offboard_rate_hz=p.offboard_rate_hz, target_system_id=p.target_system_id,
-                                  source_system_id=link.system_id, source_component_id=link.component_id,
-                                  max_odometry_age_s=p.max_odometry_age_s)
+        self.backend = Px4Backend(
+            self.bus,
+            offboard_rate_hz=p.offboard_rate_hz,
+            target_system_id=p.target_system_id,
+            source_system_id=link.system_id,
+            source_component_id=link.component_id,
+            max_odometry_age_s=p.max_odometry_age_s,
+        )
         return self
 
     def __exit__(self, *exc: object) -> None:
