@@ -10,7 +10,8 @@ Prints, per airframe:
    minimize ‖W (Map Ω² − U)‖² subject to Ω²_min ≤ Ω² ≤ Ω²_max;
 2. the wrench error under saturation over random demands outside the attainable set, rows
    normalised by M_co·Ω²_max (so N and N·m are comparable: a unit is one rotor's full
-   authority on that DOF): total ‖(M_co Ω²_max)⁻¹(U_achieved − U)‖ and the same restricted to the highest-priority group.
+   authority on that DOF): total ‖(M_co Ω²_max)⁻¹(U_achieved − U)‖ and the same restricted to the
+   highest-priority group.
    Two QPs: W = M_co⁻¹ (plain least squares) and W = M_co⁻¹ × group weights 10⁴, 10³, 10², 1
    (a soft version of the priority order).
 """
@@ -140,7 +141,8 @@ def run(path: Path, n: int) -> None:
         for name, qp in qps.items():
             results[name] = np.array([qp(u) for u in us])
         print(
-            f"  {'allocator':18s} {'total mean':>11s} {'total med':>10s} {'top mean':>10s} {'top med':>10s} {'top <1e-6':>10s}"
+            f"  {'allocator':18s} {'total mean':>11s} {'total med':>10s} "
+            f"{'top mean':>10s} {'top med':>10s} {'top <1e-6':>10s}"
         )
         for name, w2 in results.items():
             ok = (
@@ -154,7 +156,8 @@ def run(path: Path, n: int) -> None:
             tp = np.linalg.norm(e[:, top], axis=1)
             exact = np.mean(tp < 1e-6)
             print(
-                f"  {name:18s} {tot.mean():11.4f} {np.median(tot):10.4f} {tp.mean():10.4f} {np.median(tp):10.4f} {exact:10.1%}"
+                f"  {name:18s} {tot.mean():11.4f} {np.median(tot):10.4f} "
+                f"{tp.mean():10.4f} {np.median(tp):10.4f} {exact:10.1%}"
             )
 
 

@@ -33,10 +33,12 @@ Two numbers per responder, measured the same way for floor and daemon:
   may run before the responder takes its stamp.
 
 Phase 0 (in process, no sockets): µs per call of ``controller_step``, ``decoupler_step`` and
-one whole flying tick of the daemon on the decoded feedback pair. Phase 1 (ping-pong): one datagram in flight at a time, round-robin echo → floor → daemon, so
+one whole flying tick of the daemon on the decoded feedback pair. Phase 1 (ping-pong): one
+datagram in flight at a time, round-robin echo → floor → daemon, so
 machine noise hits all three alike; ``--n`` round trips each. Phase 2 (sustained): feedback at
 1 kHz for ``--seconds`` (60; 5 with ``--quick``) to floor and daemon (offset by half a
-period); every tick must be answered, p99 of the latency. With ``HEXLINK_BENCH_PROFILE=FILE`` the daemon process runs under cProfile and
+period); every tick must be answered, p99 of the latency. With ``HEXLINK_BENCH_PROFILE=FILE``
+the daemon process runs under cProfile and
 writes its stats to FILE (timings are then meaningless). Timing only — nothing is asserted
 (STYLE.md); the shared 2-core machine makes p99 noisy, so repeat and compare medians.
 """

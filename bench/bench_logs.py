@@ -29,7 +29,8 @@ def _report(name: str, ns: list[int]) -> None:
     us = sorted(x / 1000 for x in ns)
     q = lambda p: us[min(len(us) - 1, int(p * len(us)))]  # noqa: E731
     print(
-        f"{name:<34} median {statistics.median(us):7.2f} µs   p90 {q(0.90):7.2f}   p99 {q(0.99):7.2f}   max {us[-1]:8.1f}   (n={len(us)})"
+        f"{name:<34} median {statistics.median(us):7.2f} µs   p90 {q(0.90):7.2f}   "
+        f"p99 {q(0.99):7.2f}   max {us[-1]:8.1f}   (n={len(us)})"
     )
 
 

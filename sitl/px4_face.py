@@ -391,7 +391,9 @@ class Px4Session:
         return dialect.MAVLink_hil_sensor_message(
             self.time_usec,
             acc[0] + g(f.accel_noise_m_s2), acc[1] + g(f.accel_noise_m_s2), acc[2] + g(f.accel_noise_m_s2),
-            s[physics.IP] + g(f.gyro_noise_rad_s), s[physics.IQ] + g(f.gyro_noise_rad_s), s[physics.IR] + g(f.gyro_noise_rad_s),
+            s[physics.IP] + g(f.gyro_noise_rad_s),
+            s[physics.IQ] + g(f.gyro_noise_rad_s),
+            s[physics.IR] + g(f.gyro_noise_rad_s),
             mag[0] + g(f.mag_noise_gauss), mag[1] + g(f.mag_noise_gauss), mag[2] + g(f.mag_noise_gauss),
             isa_pressure_hpa(alt), 0.0, alt, isa_temperature_c(alt),
             HIL_SENSOR_FIELDS, 0,

@@ -138,7 +138,10 @@ def test_bad_mission_file_names_its_field(tmp_path):
 def test_cli_bad_spec_exits_2_with_one_line(tmp_path):
     p = tmp_path / "s.toml"
     p.write_text(
-        f'base_config = "{PATENT}"\nruns = 2\n[distributions]\nwind_speed_m_s = {{ kind = "uniform", low = -1, high = 2 }}\n',
+        (
+            f'base_config = "{PATENT}"\nruns = 2\n[distributions]\n'
+            'wind_speed_m_s = { kind = "uniform", low = -1, high = 2 }\n'
+        ),
         "utf-8",
     )
     r = subprocess.run(
@@ -164,7 +167,10 @@ def test_physics_rate_reaches_every_run_and_the_fingerprint(tmp_path):
 
 
 def test_hexlink_cli_does_not_import_sitl():
-    code = "import sys, hexlink.cli; hexlink.cli.build_parser(); print(any(m == 'sitl' or m.startswith('sitl.') for m in sys.modules))"
+    code = (
+        "import sys, hexlink.cli; hexlink.cli.build_parser(); "
+        "print(any(m == 'sitl' or m.startswith('sitl.') for m in sys.modules))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert out.stdout.strip() == "False", out.stderr
 

@@ -241,8 +241,8 @@ def test_errors_carry_the_flag_for_the_cli():
     with pytest.raises(LinkOpenError) as ei:
         open_link("/dev/ttyNOPE-hexlink,57600", name="vehicle").__enter__()
     err = ei.value.with_flag("--vehicle")
-    assert (
-        str(err)
-        == "--vehicle: vehicle link /dev/ttyNOPE-hexlink,57600: cannot open serial device /dev/ttyNOPE-hexlink: no such device"
+    assert str(err) == (
+        "--vehicle: vehicle link /dev/ttyNOPE-hexlink,57600: "
+        "cannot open serial device /dev/ttyNOPE-hexlink: no such device"
     )
     assert isinstance(err, HexlinkError) and err.name == "vehicle"

@@ -167,13 +167,15 @@ def test_committed_file_is_what_the_generator_makes():
 def test_cli_writes_the_same_file(tmp_path):
     out = tmp_path / "msgs.py"
     r = subprocess.run(
-        [sys.executable, "-m", "hexlink.service.px4.gen_msgs", "--msg-dir", str(MSG_DIR), "--topics", str(TOPICS_YAML), "--out", str(out)],
+        [sys.executable, "-m", "hexlink.service.px4.gen_msgs",
+         "--msg-dir", str(MSG_DIR), "--topics", str(TOPICS_YAML), "--out", str(out)],
         check=False, cwd=ROOT, capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert r.returncode == 0, r.stderr
     assert out.read_text() == COMMITTED.read_text()
     bad = subprocess.run(
-        [sys.executable, "-m", "hexlink.service.px4.gen_msgs", "--msg-dir", str(tmp_path), "--topics", str(TOPICS_YAML)],
+        [sys.executable, "-m", "hexlink.service.px4.gen_msgs",
+         "--msg-dir", str(tmp_path), "--topics", str(TOPICS_YAML)],
         check=False, cwd=ROOT, capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert bad.returncode == 2 and "not found" in bad.stderr and bad.stderr.count("\n") == 1, bad.stderr
@@ -317,7 +319,8 @@ def test_nested_types_generate_and_round_trip(tmp_path):
     )
     y = tmp_path / "t.yaml"
     y.write_text(
-        "publications:\n  - topic: /fmu/out/outer\n    type: px4_msgs::msg::Outer\n    rate_limit: 10.\nsubscriptions:\n"
+        "publications:\n  - topic: /fmu/out/outer\n    type: px4_msgs::msg::Outer\n"
+        "    rate_limit: 10.\nsubscriptions:\n"
     )
     text = gen_msgs.generate(d, y, ("Outer",))
     assert text.index("class Inner(") < text.index("class Outer("), "nested type first"

@@ -464,7 +464,8 @@ def test_cli_px4_flag_serves_and_stops_after_duration(tmp_path):
     port = _free_tcp_port()
     log = tmp_path / "px4.csv"
     p = subprocess.Popen(
-        [sys.executable, "-m", "sitl.cli", "--config", str(CONFIG), "--px4", f"tcp:127.0.0.1:{port}", "--duration", "0.1", "--log", str(log)],
+        [sys.executable, "-m", "sitl.cli", "--config", str(CONFIG), "--px4", f"tcp:127.0.0.1:{port}",
+         "--duration", "0.1", "--log", str(log)],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONUNBUFFERED="1"),
     )  # fmt: skip
     try:

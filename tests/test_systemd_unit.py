@@ -65,7 +65,10 @@ def test_unit_has_the_required_keys():
 
 @pytest.mark.skipif(
     shutil.which("systemd-analyze") is None,
-    reason="systemd-analyze is not installed on this machine (apt-get install systemd provides it); the key check above still ran",
+    reason=(
+        "systemd-analyze is not installed on this machine (apt-get install systemd provides it); "
+        "the key check above still ran"
+    ),
 )
 def test_systemd_analyze_verify(tmp_path):
     # verify insists that ExecStart's binary exists; /opt/hexlink is not installed here, so
@@ -101,7 +104,10 @@ def test_serial_dropin_opens_one_device_and_nothing_else():
 
 @pytest.mark.skipif(
     shutil.which("systemd-analyze") is None,
-    reason="systemd-analyze is not installed on this machine (apt-get install systemd provides it); the key check above still ran",
+    reason=(
+        "systemd-analyze is not installed on this machine (apt-get install systemd provides it); "
+        "the key check above still ran"
+    ),
 )
 def test_serial_dropin_systemd_analyze_verify(tmp_path):
     def verify(dropin_text: str, where) -> list[str]:

@@ -70,7 +70,8 @@ def test_mavutil_reads_back_every_message_with_its_timestamp(tmp_path):
     conn.close()
     want = [(t, typ) for t, _, typ in frames]
     assert got == want, (
-        f"mavutil read back {len(got)} of {len(want)} records; first differences: {[g for g in got if g not in want][:3]}"
+        f"mavutil read back {len(got)} of {len(want)} records; "
+        f"first differences: {[g for g in got if g not in want][:3]}"
     )
 
 

@@ -52,7 +52,8 @@ def _flip(rng: random.Random, frame: bytes, first_byte: int = 0) -> bytes:
     covered bytes (odd counts and pairs) — but a flip in the message id also changes the
     CRC-extra byte, so now and then a flipped frame survives as a valid frame of another
     type (the flood's pool holds one: SET_POSITION_TARGET_GLOBAL_INT from system 116). The
-    daemon must cope with those too; the harness counts them via the daemon's counters. (A flip of only the *signed* flag, byte 2, is not caught by the CRC —
+    daemon must cope with those too; the harness counts them via the daemon's counters. (A flip
+    of only the *signed* flag, byte 2, is not caught by the CRC —
     it makes the next 13 bytes a signature — so frames placed back to back are flipped from
     byte 10 on: otherwise the payload would arrive intact.)"""
     f = bytearray(frame)

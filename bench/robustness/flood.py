@@ -31,7 +31,8 @@ def failures(r: dict, p99_limit_ms: float) -> list[str]:
         out.append("daemon died or logged a Traceback")
     if r["resent_feedback"] or r["counters"]["ticks"] != r["sim_feedback_sent"]:
         out.append(
-            f"feedback unanswered: {r['resent_feedback']} resent, {r['counters']['ticks']} ticks of {r['sim_feedback_sent']}"
+            f"feedback unanswered: {r['resent_feedback']} resent, "
+            f"{r['counters']['ticks']} ticks of {r['sim_feedback_sent']}"
         )
     if r["param_values"] != r["valid"]["param_requests"]:
         out.append(f"valid requests {r['valid']['param_requests']}, answered {r['param_values']}")
@@ -59,21 +60,25 @@ def main() -> int:
         print(json.dumps({**r, "failures": bad}, indent=1))
     else:
         print(
-            f"junk sent: {r['junk_sent']} in {r['flood_wall_s']:.2f} s wall ({r['junk_sent'] / max(r['flood_wall_s'], 1e-9):.0f}/s); "
+            f"junk sent: {r['junk_sent']} in {r['flood_wall_s']:.2f} s wall "
+            f"({r['junk_sent'] / max(r['flood_wall_s'], 1e-9):.0f}/s); "
             f"{r['flood_sim_s']:.2f} s of simulated flight meanwhile"
         )
         print(
-            f"feedback: {r['counters']['ticks']} ticks of {r['sim_feedback_sent']} sent, {r['resent_feedback']} resent (lost)"
+            f"feedback: {r['counters']['ticks']} ticks of {r['sim_feedback_sent']} sent, "
+            f"{r['resent_feedback']} resent (lost)"
         )
         print(f"valid PARAM_REQUEST_READ: {r['valid']['param_requests']}, answered {r['param_values']}")
         lat = r["latency_ms"]
         print(
-            f"latency feedback→command: median {lat['median']:.3f} ms, p99 {lat['p99']:.3f} ms, max {lat['max']:.3f} ms "
+            f"latency feedback→command: median {lat['median']:.3f} ms, p99 {lat['p99']:.3f} ms, "
+            f"max {lat['max']:.3f} ms "
             f"over {r['ticks_during_test']} ticks"
         )
         print(f"hover error during the flood: {100 * r['hover_error_m']:.3f} cm; actuators ok: {r['actuators_ok']}")
         print(
-            f"daemon log: {r['log_lines']} lines, {r['log_bytes']} bytes; alive {r['alive']}, Traceback {r['traceback']}"
+            f"daemon log: {r['log_lines']} lines, {r['log_bytes']} bytes; "
+            f"alive {r['alive']}, Traceback {r['traceback']}"
         )
         print(f"daemon counters: {r['counters']}")
         print("PASS" if not bad else "FAIL: " + "; ".join(bad))

@@ -76,10 +76,12 @@ def main() -> int:
         print(f"junk datagrams: {r['total_junk']} total; per port {per_port}")
         print(f"  by kind: {r['sent']}")
         print(
-            f"valid PARAM_REQUEST_READ hidden in the junk: {r['valid']['param_requests']}, answered: {r['param_values']}"
+            f"valid PARAM_REQUEST_READ hidden in the junk: {r['valid']['param_requests']}, "
+            f"answered: {r['param_values']}"
         )
         print(
-            f"feedback: {r['sim_feedback_sent']} sent, {r['counters']['ticks']} ticks, {r['sim_resent_feedback']} resent"
+            f"feedback: {r['sim_feedback_sent']} sent, {r['counters']['ticks']} ticks, "
+            f"{r['sim_resent_feedback']} resent"
         )
         print(f"hover error during the fuzz: {100 * r['hover_error_m']:.3f} cm; actuators ok: {r['actuators_ok']}")
         print(f"daemon alive: {r['alive']}; Traceback in log: {r['traceback']}; log lines: {r['log_lines']}")

@@ -387,7 +387,10 @@ def render_markdown(root: type[BaseModel] | None = None) -> str:
     lines = [
         "# Configuration reference",
         "",
-        "Generated from the pydantic models in `hexlink/config/models.py` by `hexlink config-doc`; do not edit by hand.",
+        (
+            "Generated from the pydantic models in `hexlink/config/models.py` by `hexlink config-doc`; "
+            "do not edit by hand."
+        ),
         "One TOML file describes a deployment; the daemon and the simulator read the same file.",
         'Bounds: `[a, b]` closed, `(a, b]` open at a; "each" applies to every entry of a vector.',
         "Unit `-`: no physical unit (names, choices, flags, ids); `1`: dimensionless ratio.",
@@ -412,7 +415,8 @@ def render_markdown(root: type[BaseModel] | None = None) -> str:
         ]
         for d in rows:
             lines.append(
-                f"| `{d.key}` | {_cell(d.type)} | {_cell(d.unit)} | {_cell(d.bound)} | {_cell(d.default)} | {_cell(d.description)} |"
+                f"| `{d.key}` | {_cell(d.type)} | {_cell(d.unit)} | {_cell(d.bound)} | "
+                f"{_cell(d.default)} | {_cell(d.description)} |"
             )
         lines.append("")
     return "\n".join(lines)

@@ -23,7 +23,8 @@ thrust): updates start once the vehicle has risen ``airborne_height_m`` above th
 :func:`initial`, and never when the measured upward specific force is below a third of g
 (free fall, touchdown bounce). The exception is take-off: while the vehicle is still on the
 ground and its reference has climbed more than ``takeoff_lag_m`` above it, the thrust is
-evidently short and the scale rises at the rate limit until the vehicle lifts off. Nor during thrust transients: the motors are a first-order lag
+evidently short and the scale rises at the rate limit until the vehicle lifts off. Nor during
+thrust transients: the motors are a first-order lag
 in Ω, so thrust (∝ Ω²) follows large changes only roughly like the model; updates wait until
 the asked force has stayed within ``steady_band_m_s2`` of its lagged and filtered values, and
 hold while the decoupler saturates: a force that was asked but not delivered is not a thrust

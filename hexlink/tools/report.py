@@ -199,12 +199,14 @@ def format_text(r: dict[str, Any]) -> str:
     v = r["vehicle"]
     L = [
         f"vehicle: mass {v['mass_kg']} kg, k1 {v['thrust_coeff']:g}, k2 {v['drag_coeff']:g}, "
-        f"Ω {v['omega_min_rad_s']}…{v['omega_max_rad_s']} rad/s; M_rel/M_co {r['source']}; saturation {r['saturation']}",
+        f"Ω {v['omega_min_rad_s']}…{v['omega_max_rad_s']} rad/s; M_rel/M_co {r['source']}; "
+        f"saturation {r['saturation']}",
     ]
     for i, rot in enumerate(v["rotors"], 1):
         p, n = rot["position_m"], rot["thrust_axis"]
         L.append(
-            f"  rotor {i}: p = ({p[0]:+.4f}, {p[1]:+.4f}, {p[2]:+.4f}) m, n = ({n[0]:+.4f}, {n[1]:+.4f}, {n[2]:+.4f}), {rot['spin']}"
+            f"  rotor {i}: p = ({p[0]:+.4f}, {p[1]:+.4f}, {p[2]:+.4f}) m, "
+            f"n = ({n[0]:+.4f}, {n[1]:+.4f}, {n[2]:+.4f}), {rot['spin']}"
         )
     L += _mat("B [N or N·m per (rad/s)²]", np.array(r["B"]), "+.4e")
     L += _mat("M_rel", np.array(r["M_rel"]), "+.4f")
@@ -218,10 +220,12 @@ def format_text(r: dict[str, Any]) -> str:
     L.append("hover rotor speeds [rad/s]: " + ", ".join(f"{w:.1f}" for w in r["hover_omega_rad_s"]))
     hp, hr = r["hover_pitch_deg"], r["hover_roll_deg"]
     L.append(
-        f"max static hover pitch: {r['max_hover_pitch_deg']:.2f}° (nose up {hp['positive']:.2f}°, down {hp['negative']:.2f}°)"
+        f"max static hover pitch: {r['max_hover_pitch_deg']:.2f}° "
+        f"(nose up {hp['positive']:.2f}°, down {hp['negative']:.2f}°)"
     )
     L.append(
-        f"max static hover roll:  {r['max_hover_roll_deg']:.2f}° (right down {hr['positive']:.2f}°, left down {hr['negative']:.2f}°)"
+        f"max static hover roll:  {r['max_hover_roll_deg']:.2f}° "
+        f"(right down {hr['positive']:.2f}°, left down {hr['negative']:.2f}°)"
     )
     lat = r["lateral_force_at_hover_n"]
     L.append("lateral force at hover [N]: " + ", ".join(f"{k} {x:.3f}" for k, x in lat.items()))

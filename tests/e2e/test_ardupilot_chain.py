@@ -390,9 +390,11 @@ def test_daemon_killed_in_hover_ardupilot_lands(ardupilot_binary, tmp_path):
     v_touch = float(vz[touch - 1])
     print(
         f"\nfallback (speedup {SPEEDUP:g}, FRAME_CLASS 16 exported frame, HXL_ACTION 2): hover at {z_hover:.2f} m; "
-        f"daemon killed at physics {t_kill:.2f} s; bridge: {land.msg.text!r}; touchdown after {t[touch] - t_kill:.2f} s "
+        f"daemon killed at physics {t_kill:.2f} s; bridge: {land.msg.text!r}; "
+        f"touchdown after {t[touch] - t_kill:.2f} s "
         f"at {v_touch:.2f} m/s; highest {-z.min():.2f} m (climb {-z.min() - z_hover:+.2f} m after the hand-over); "
-        f"fastest descent {vz.max():.2f} m/s; tilt ≤ {tilt.max():.2f}°; disarmed {t_disarm - t_kill:.1f} s after the kill; "
+        f"fastest descent {vz.max():.2f} m/s; tilt ≤ {tilt.max():.2f}°; "
+        f"disarmed {t_disarm - t_kill:.1f} s after the kill; "
         f"wall {wall_s:.1f} s; ArduPilot said: {ap_texts}"
     )
     assert abs(z_hover - HOVER_M) < 0.1, f"hexlink hovered at {z_hover:.2f} m"

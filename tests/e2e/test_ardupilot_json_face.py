@@ -138,7 +138,8 @@ def test_arducopter_flies_on_the_json_face(ardupilot_binary, tmp_path):
         f"\nArduPilot JSON face: frame_rate {st.frame_rate_hz} Hz ({st.rate_changes} changes), "
         f"'ArduPilot Ready' after {texts_at['ArduPilot Ready'][0]:.2f} s wall, "
         f"EKF origin after {w_origin:.2f} s wall / {p_origin:.2f} s physics (speedup {SPEEDUP:g}), "
-        f"{frames_then / wall_s:.0f} frames per wall second ({frames_then} frames in {wall_s:.2f} s wall), duplicates {st.duplicates}"
+        f"{frames_then / wall_s:.0f} frames per wall second ({frames_then} frames in {wall_s:.2f} s wall), "
+        f"duplicates {st.duplicates}"
     )
 
 
@@ -255,7 +256,8 @@ def test_arducopter_flies_and_lands_the_exported_frame(ardupilot_binary, tmp_pat
     assert 0.0 < v_touch < 1.0, f"touchdown at {v_touch:.2f} m/s (down)"
     assert rec.rows[-1][1] == 0.0, "on the ground at the end"
     print(
-        f"\n{airframe}: ArduPilot's own control of the exported frame on the JSON face: hover at {-sum(z_hover) / len(z_hover):.2f} m, "
+        f"\n{airframe}: ArduPilot's own control of the exported frame on the JSON face: "
+        f"hover at {-sum(z_hover) / len(z_hover):.2f} m, "
         f"tilt ≤ {tilt_hover:.2f}° in hover, ≤ {tilt_max:.2f}° overall; LAND from {TAKEOFF_M} m took "
         f"{landing[touch][0] - landing[0][0]:.1f} s physics, touchdown {v_touch:.2f} m/s"
     )

@@ -2,7 +2,8 @@
 physics + the real daemon (``hexlink run``, subprocess) on the px4-dds back end + a scripted
 MAVLink ground station flying the standard mission (sitl/demo.py).
 
-    face (this process) ⇄ TCP simulator_mavlink ⇄ PX4 ⇄ UDP uXRCE-DDS ⇄ agent ⇄ DDS (loopback) ⇄ daemon ⇄ UDP MAVLink ⇄ ground station
+    face (this process) ⇄ TCP simulator_mavlink ⇄ PX4 ⇄ UDP uXRCE-DDS ⇄ agent ⇄ DDS (loopback) ⇄ daemon
+        ⇄ UDP MAVLink ⇄ ground station
 
 Lockstep: the face advances one period per HIL_ACTUATOR_CONTROLS; in OFFBOARD with
 direct_actuator PX4 sends one per ActuatorMotors, which the daemon sends once per
@@ -502,7 +503,8 @@ def test_standard_mission_through_px4(chain):
     ticks = counters.get("ticks", 0)
     np.savez(c.workdir / "trace.npz", t=t, pose=pose, sp=sp)  # kept with HEXLINK_KEEP_PX4_DIR
     print(
-        f"\nPX4 chain: PX4 ready (pre-arm) at sim {t_ready:.1f} s; mission {sim_s:.1f} s simulated in {wall_s:.1f} s wall "
+        f"\nPX4 chain: PX4 ready (pre-arm) at sim {t_ready:.1f} s; "
+        f"mission {sim_s:.1f} s simulated in {wall_s:.1f} s wall "
         f"({sim_s / wall_s:.2f}x real time)"
     )
     print(
@@ -513,7 +515,8 @@ def test_standard_mission_through_px4(chain):
     )
     print(
         f"  face: {st.actuator_messages} HIL_ACTUATOR_CONTROLS, {st.stalled_periods} periods advanced by the "
-        f"{LOCKSTEP_TIMEOUT_S * 1e3:.0f} ms lockstep timeout, {st.free_run_periods} free-run periods before PX4's first output"
+        f"{LOCKSTEP_TIMEOUT_S * 1e3:.0f} ms lockstep timeout, "
+        f"{st.free_run_periods} free-run periods before PX4's first output"
     )
     print(f"  counters: {counters}")
     print("  ground station saw:", "; ".join(texts))
@@ -530,7 +533,8 @@ def test_standard_mission_through_px4(chain):
     gaps = np.diff(tick_t)
     print(
         f"  odometry delivered in flight: {hz:.1f} Hz of PX4 time (gaps median {1e3 * np.median(gaps):.0f} ms, "
-        f"p99 {1e3 * np.percentile(gaps, 99):.0f} ms, max {1e3 * gaps.max():.0f} ms); sample age when PX4 published it: "
+        f"p99 {1e3 * np.percentile(gaps, 99):.0f} ms, max {1e3 * gaps.max():.0f} ms); "
+        "sample age when PX4 published it: "
         f"p50 {counters.get('px4_odometry_age_us_p50')} µs, p99 {counters.get('px4_odometry_age_us_p99')} µs"
     )
     tl = read_tick_log(c.workdir / "daemon-mission-ticks.csv").columns
@@ -588,13 +592,15 @@ def test_step_metrics_through_px4(chain):
         limit_s = 4.0 if seg.name == "take-off" else SETTLE_LIMIT_S[seg.dof]
         print(
             f"  {seg.name:11} PX4 estimate off by ≤ {e[j] * (1 if j < 3 else 57.2958):.3f} {'m' if j < 3 else 'deg'}: "
-            f"overshoot limit {100 * (0.10 + rel):.1f} %, band {100 * band:.1f} % → settled in {relaxed.settling_s:.2f} s"
+            f"overshoot limit {100 * (0.10 + rel):.1f} %, band {100 * band:.1f} % "
+            f"→ settled in {relaxed.settling_s:.2f} s"
         )
         out = failures
         os_limit = TILT_OVERSHOOT_LIMIT.get(seg.name, 0.10) + rel
         if seg.name in DELAY_SENSITIVE and m_.overshoot >= 0.10 + rel:
             shortfalls.append(
-                f"{seg.name}: overshoot {100 * m_.overshoot:.1f} % (the flight tests' 10 % + {100 * rel:.1f} % estimator)"
+                f"{seg.name}: overshoot {100 * m_.overshoot:.1f} % "
+                f"(the flight tests' 10 % + {100 * rel:.1f} % estimator)"
             )
         if not m_.overshoot < os_limit:
             out.append(

@@ -136,7 +136,8 @@ def test_tlog_has_one_record_per_frame(tlog_messages):
     assert n["LOCAL_POSITION_NED"] == n["ATTITUDE_QUATERNION"], f"feedback pairs recorded whole: {n}"
     # one SET_ACTUATOR_CONTROL_TARGET answers every ATTITUDE_QUATERNION (INTERFACE.md), each recorded once
     assert abs(n["SET_ACTUATOR_CONTROL_TARGET"] - n["ATTITUDE_QUATERNION"]) <= 1, (
-        f"one command per feedback, each recorded once: {n['SET_ACTUATOR_CONTROL_TARGET']} vs {n['ATTITUDE_QUATERNION']}"
+        "one command per feedback, each recorded once: "
+        f"{n['SET_ACTUATOR_CONTROL_TARGET']} vs {n['ATTITUDE_QUATERNION']}"
     )
     periods = demo.END_S / 0.004  # at least the 66 s flight at ≥ 250 Hz would be ~16 500 rows
     assert n["ATTITUDE_QUATERNION"] > 0.5 * periods, (

@@ -208,7 +208,8 @@ def test_command_acks(lifecycle):
     acks = m.of_type("COMMAND_ACK")
     for a in acks:
         assert (a.target_system, a.target_component) == (GCS_SYSTEM, GCS_COMPONENT), (
-            f"COMMAND_ACK addressed to {a.target_system}/{a.target_component}, want the sender {GCS_SYSTEM}/{GCS_COMPONENT}"
+            f"COMMAND_ACK addressed to {a.target_system}/{a.target_component}, "
+            f"want the sender {GCS_SYSTEM}/{GCS_COMPONENT}"
         )
         assert (a.get_srcSystem(), a.get_srcComponent()) == ME, (
             f"COMMAND_ACK from {a.get_srcSystem()}/{a.get_srcComponent()}"
@@ -406,7 +407,8 @@ def test_live_gain_change_changes_the_flight(param_flight):
     before, after = (_step_response(m, t) for t in m.steps)
     assert before["settling_s"] <= 3.0, f"z step with the config's gains: {before}"
     assert after["settling_s"] >= before["settling_s"] + 1.0, (
-        f"after Z_KP/Z_KD/Z_KI were lowered live the same z step should settle much later: before {before}, after {after}"
+        "after Z_KP/Z_KD/Z_KI were lowered live the same z step should settle much later: "
+        f"before {before}, after {after}"
     )
     assert after["error_at_4s"] > 3 * before["error_at_4s"] + 0.005, (
         f"lower z gains should leave a larger error 4 s into the step: before {before}, after {after}"

@@ -214,6 +214,7 @@ def test_mavproxy_sees_lists_sets_and_arms(tmp_path):
     assert hb and not hb[0].base_mode & 128, "the daemon's first HEARTBEAT should be disarmed"
     armed = [x for x in hb if x.base_mode & 128]
     assert armed and all(x.system_status == 4 for x in armed), (
-        f"after `arm throttle` the daemon's HEARTBEAT should say armed/ACTIVE: {[(x.base_mode, x.system_status) for x in hb]}"
+        "after `arm throttle` the daemon's HEARTBEAT should say armed/ACTIVE: "
+        f"{[(x.base_mode, x.system_status) for x in hb]}"
     )
     assert not hb[-1].base_mode & 128 and hb[-1].system_status == 3, f"after `disarm`: STANDBY, disarmed: {hb[-1]}"
