@@ -1,0 +1,44 @@
+"""Session-wide test configuration.
+
+Per-run temporary folders: pytest's default base (``$TMPDIR/pytest-of-<user>/pytest-N``) is
+shared by every run of the same user on the machine, and each run prunes the old ``pytest-N``
+folders — so a second run (another clone, or another pytest in this clone) could delete the
+files of a flight still running. Unless ``--basetemp`` is given, each run gets its own fresh
+folder from :func:`tempfile.mkdtemp` (unique, made atomically), so no run can pick, clear or
+prune another's. The folder is removed when the run passes and kept, and named, when it fails,
+so a failure's logs stay to read. The test command stays ``python -m pytest -q``.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+
+import pytest
+
+#: Prefix of the per-run base folders in the system temp directory.
+BASETEMP_PREFIX = "hexlink-pytest-"
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_configure(config: pytest.Config) -> None:
+    # xdist workers get their basetemp from the controller; an explicit --basetemp wins.
+    if config.option.basetemp is None:
+        config.option.basetemp = tempfile.mkdtemp(prefix=BASETEMP_PREFIX)
+        config._hexlink_own_basetemp = config.option.basetemp
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    own = getattr(session.config, "_hexlink_own_basetemp", None)
+    if own is None:
+        return
+    if exitstatus == pytest.ExitCode.OK or exitstatus == pytest.ExitCode.NO_TESTS_COLLECTED:
+        shutil.rmtree(own, ignore_errors=True)
+    else:
+        session.config._hexlink_kept_basetemp = own
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus: int, config: pytest.Config) -> None:
+    kept = getattr(config, "_hexlink_kept_basetemp", None)
+    if kept is not None:
+        terminalreporter.write_line(f"temporary files of this run kept in {kept}")
