@@ -13,10 +13,12 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from hexlink.link.codec import Codec
 from hexlink.link.codec import dialect as mav
+from hexlink.service.ticklog import read_tick_log
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench" / "robustness"))
 import common  # noqa: E402
@@ -55,7 +57,7 @@ def test_only_configured_sources_are_obeyed(tmp_path):
     spoofer = Codec(9, 1)  # a "vehicle" with the wrong system id
     impostor = Codec(1, 1)  # the right system id, from the wrong address
     foreign = common.foreign_socket()
-    m = common.hover_mission(tmp_path)
+    m = common.hover_mission(tmp_path, {"logging": {"tick_log_path": str(tmp_path / "ticks.csv")}})
     setpoint = mav.MAVLink_set_position_target_local_ned_message(
         0, 1, 191, 1, 3576, 3.0, 0, -2.0, 0, 0, 0, 0, 0, 0, 0, 0
     )
@@ -73,12 +75,22 @@ def test_only_configured_sources_are_obeyed(tmp_path):
         m.at(4.3, lambda: common.send_quiet(foreign, bogus_feedback(impostor), m.server.peer))
         m.run_until(6.0)
         texts = m.statustexts()
-        sim_fb = m.server.stats.feedback_sent
+        periods = m.server.stats.feedback_sent - m.server.stats.resent_feedback  # distinct samples sent
+        period_ms = 1000.0 / m.cfg.sim.feedback_rate_hz
     foreign.close()
     c = common.daemon_counters(m)
     assert c["foreign_source"] == 4, f"stranger's 2 messages + spoofer's 2 frames counted: {c}"
     assert c["foreign_address"] == 1, f"the impostor's datagram dropped unread: {c}"
-    assert c["ticks"] == sim_fb, f"no extra control tick from spoofed feedback: {c['ticks']} vs {sim_fb}"
+    # No extra control tick from spoofed feedback: a tick on it would sit in the tick log with the
+    # spoofer's sample time (0 ms, "the clock went back") and position (5, 5, −5). Every tick in
+    # flight is one of the simulator's samples, one per period, none twice, none left out. The
+    # count is compared to the simulator's with the last sample allowed unread: the simulator sent
+    # it when run_until ended, and whether the daemon read it before SIGTERM is scheduling.
+    tl = read_tick_log(tmp_path / "ticks.csv").columns
+    t_ms = np.round(tl["t_s"] * 1000.0)
+    assert np.all(np.diff(t_ms) == period_ms), f"ticks not one per {period_ms} ms period: {np.unique(np.diff(t_ms))}"
+    assert not np.any((tl["x_m"] > 1.0) | (tl["y_m"] > 1.0)), "a tick flew on the spoofed position"
+    assert periods - 1 <= c["ticks"] <= periods, f"one tick per sample: {c['ticks']} ticks, {periods} samples sent"
     assert c["setpoints_accepted"] == 1, f"only our ground station's setpoint: {c}"
     assert len(common.answers(m, "COMMAND_ACK")) == 1, "only our arm command was acknowledged, not the stranger's"
     assert not any(t.startswith("rejected") or "->" in t for t in texts[2:]), f"ignored silently: {texts}"

@@ -159,6 +159,7 @@ class RestingPhysics:
 class Received:
     t_s: float  # arrival, time.monotonic()
     msg: object
+    mission_s: float | None = None  # ChainFlight's ground-station link: mission time at arrival
 
 
 class MavlinkPeer:
@@ -507,7 +508,7 @@ class ChainFlight:
             for m in self.codec.decode(data):
                 if m.get_srcComponent() == self.cfg.link.component_id:
                     self.daemon_address = addr
-                self.gcs_messages.append(Received(t, m))
+                self.gcs_messages.append(Received(t, m, self.mission_t_s()))
                 self.script.on_gcs_message(m)
 
     def _gcs_send(self, msg) -> None:

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
+from e2e import spread
 from e2e.ardupilot import BRIDGE, COPTER_GUIDED, ROOT, ChainFlight, mav
 from hexlink.core.frames import DOF_INDEX
 from hexlink.core.metrics import StepMetrics
@@ -53,6 +54,8 @@ EKF_TIMEOUT_WALL_S = 120.0
 #: cores with ArduPilot, the physics and other jobs, and a scheduling stall there is not a link
 #: loss. 250 ms still ends the fallback flight's hover 0.25 s after the kill.
 HXL_TIMEOUT_MS = 250
+#: sitl/demo.py's mission: the land setpoint at 56 s
+LAND_AT_S = 56.0
 # --- the integration test's thresholds (tests/integration/test_flight.py) -----------------------
 SETTLE_LIMIT_S = {"x": 4.0, "y": 4.0, "z": 4.0, "pitch": 1.5, "roll": 1.5, "yaw": 2.5}
 COUPLING_M, COUPLING_RAD = 0.02, math.radians(0.5)
@@ -102,6 +105,7 @@ class ChainResult:
     hxl_fps: list[float] = field(default_factory=list)
     workdir: object = None
     t0_s: float = 0.0  # physics time of mission t = 0
+    landed_s: float | None = None  # mission time of the daemon's "FLYING->IDLE: landed"
 
 
 def _evaluate_wide(t, pose, sp) -> dict[str, StepMetrics]:
@@ -166,8 +170,13 @@ def chain(ardupilot_binary, tmp_path_factory) -> ChainResult:
     t, pose, sp, _ = c.script.trace.arrays()
     fps = [r.msg.value for r in c.ap.of_type("NAMED_VALUE_FLOAT") if r.msg.name == "HXL_FPS"]
     texts = c.gcs_texts()
+    landed = [
+        r.mission_s
+        for r in c.gcs_messages
+        if r.msg.get_type() == "STATUSTEXT" and r.msg.text == "FLYING->IDLE: landed" and r.mission_s is not None
+    ]
     print(f"\nchain flight: workdir {workdir} (daemon.log, ticks.csv = the daemon's view, arducopter.log)")
-    return ChainResult(
+    result = ChainResult(
         t,
         pose,
         sp,
@@ -183,7 +192,37 @@ def chain(ardupilot_binary, tmp_path_factory) -> ChainResult:
         fps,
         workdir,
         c.t0_s,
+        landed[0] if landed else None,
     )
+    _record(result)
+    return result
+
+
+def _record(chain: ChainResult) -> None:
+    """Every metric the tests below assert on, one JSON line per flight (tests/e2e/spread.py)."""
+    m: dict[str, float | None] = {}
+    for seg in demo.STEPS:
+        sm = chain.metrics[seg.name]
+        m[f"{seg.name}: overshoot"] = sm.overshoot
+        m[f"{seg.name}: settling_s"] = chain.wide[seg.name].settling_s if seg.name in chain.wide else sm.settling_s
+        for other, dev in sm.coupling.items():
+            m[f"{seg.name}: coupling {other}"] = dev
+    m["take-off: final_error"] = abs(chain.metrics["take-off"].final_error)
+    m["tilted hover: position error m"] = demo.tilted_hover_position_error(chain.t, chain.pose)
+    at = lambda ts: chain.pose[np.argmin(np.abs(chain.t - ts))]  # noqa: E731
+    m["tilted hover: pitch error deg"] = abs(math.degrees(at(38.5)[DOF_INDEX["pitch"]]) - 10.0)
+    m["tilted hover: roll error deg"] = abs(math.degrees(at(44.5)[DOF_INDEX["roll"]]) - 8.0)
+    m["feedback rate min Hz"] = min(chain.feedback_rates_hz) if chain.feedback_rates_hz else None
+    m["landed: s after the land command"] = None if chain.landed_s is None else chain.landed_s - LAND_AT_S
+    m["end z m"] = chain.pose[-1][2]
+    try:
+        _, err = estimator_error(chain)
+        for d, (rms, mx) in err.items():
+            m[f"estimate error rms {d}"], m[f"estimate error max {d}"] = rms, mx
+    except Exception:  # a missing tick log must not lose the flight's numbers
+        pass
+    m["wall s"], m["boot wall s"], m["mission wall s"] = chain.wall_s, chain.boot_wall_s, chain.mission_wall_s
+    spread.record(__file__, "mission", m, speedup=SPEEDUP)
 
 
 def estimator_error(chain: ChainResult) -> tuple[float, dict[str, tuple[float, float]]]:
@@ -376,6 +415,7 @@ def test_daemon_killed_in_hover_ardupilot_lands(ardupilot_binary, tmp_path):
         ap_texts = c.ap.texts(since_s=since)
         modes = [r.msg.custom_mode for r in c.ap.of_type("HEARTBEAT", since_s=since) if r.msg.get_srcComponent() == 1]
     wall_s = time.monotonic() - t_start
+    _record_fallback(samples, z_hover, t_kill, t_disarm, wall_s)
 
     assert land is not None and land.msg.text.endswith(": LAND"), f"the bridge's timeout text: {ap_texts}"
     assert 9 in modes, f"ArduPilot never reported LAND mode after the hand-over: modes {sorted(set(modes))}"
@@ -401,6 +441,19 @@ def test_daemon_killed_in_hover_ardupilot_lands(ardupilot_binary, tmp_path):
     assert tilt.max() < MAX_TILT_DEG, f"tilted {tilt.max():.1f}° during the fallback"
     assert 0.0 < v_touch < MAX_TOUCHDOWN_M_S, f"touchdown at {v_touch:.2f} m/s"
     assert np.all(z[touch:] == 0.0) or z[-1] == 0.0, "stays on the ground"
+
+
+def _record_fallback(samples, z_hover: float, t_kill: float, t_disarm: float, wall_s: float) -> None:
+    m: dict[str, float | None] = {"hover z m": z_hover, "disarm s after the kill": t_disarm - t_kill, "wall s": wall_s}
+    if samples:
+        z = np.array([s[1] for s in samples])
+        vz = np.array([s[2] for s in samples])
+        ground = np.nonzero(z == 0.0)[0]
+        m["max tilt deg"] = max(s[3] for s in samples)
+        if ground.size and ground[0] > 0:
+            m["touchdown m/s"] = float(vz[int(ground[0]) - 1])
+            m["touchdown s after the kill"] = samples[int(ground[0])][0] - t_kill
+    spread.record(__file__, "fallback", m, speedup=SPEEDUP)
 
 
 # ------------------------------------------------------------------------------------------------

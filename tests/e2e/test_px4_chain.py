@@ -56,6 +56,7 @@ import numpy as np
 import pytest
 import tomli_w
 
+from e2e import spread
 from e2e.px4 import (
     CONFIG,
     Gcs,
@@ -552,6 +553,20 @@ def test_standard_mission_through_px4(chain):
         f"max {1e3 * d.max():.0f} ms"
     )
     c.results["loop_delay_ms"] = q
+    spread.record(
+        __file__,
+        "mission",
+        {
+            "odometry Hz": hz,
+            "latency p50 us": counters.get("px4_latency_us_p50"),
+            "loop delay p50 ms": q[50],
+            "loop delay p99 ms": q[99],
+            "tilted hover m": err,
+            "end z m": abs(gs.trace.pose[-1][DOF_INDEX["z"]]),
+            "landed": float("FLYING->IDLE: landed" in texts),
+            "wall s": wall_s,
+        },
+    )
     assert 90.0 <= hz <= 101.0, f"odometry at {hz:.1f} Hz of PX4 time (dds_topics.yaml: 100)"
     assert "DISARMED->IDLE: arm command" in texts, f"armed through PX4 (OFFBOARD, then arm): {texts}\n{c.tail()}"
     assert not any("FAILSAFE" in x or "autopilot disarmed" in x for x in texts), texts
@@ -581,6 +596,7 @@ def test_step_metrics_through_px4(chain):
     for name, m_ in own.items():
         print(f"  {name:11} {m_.row()}")
     failures, shortfalls = [], []
+    rec: dict[str, float | None] = {}
     for seg in demo.STEPS:
         m_, j = truth[seg.name], DOF_INDEX[seg.dof]
         sel = (est_t >= seg.t_start) & (est_t < seg.t_end)
@@ -589,6 +605,15 @@ def test_step_metrics_through_px4(chain):
         band = 0.02 + rel
         tsel = (t >= seg.t_start - 1e-9) & (t < seg.t_end)
         relaxed = step_metrics(t[tsel], pose[tsel], sp[tsel], j, seg.t_start, seg.start_value, band=band)
+        rec[f"{seg.name}: overshoot"] = m_.overshoot
+        rec[f"{seg.name}: overshoot estimator"] = rel
+        rec[f"{seg.name}: own overshoot"] = own[seg.name].overshoot
+        rec[f"{seg.name}: settling_s"] = relaxed.settling_s
+        for other, dev in m_.coupling.items():
+            k = DOF_INDEX[other]
+            rec[f"{seg.name}: coupling {other}"] = dev
+            rec[f"{seg.name}: coupling {other} estimator"] = e[k]
+            rec[f"{seg.name}: own coupling {other}"] = own[seg.name].coupling[other]
         limit_s = 4.0 if seg.name == "take-off" else SETTLE_LIMIT_S[seg.dof]
         print(
             f"  {seg.name:11} PX4 estimate off by ≤ {e[j] * (1 if j < 3 else 57.2958):.3f} {'m' if j < 3 else 'deg'}: "
@@ -618,6 +643,8 @@ def test_step_metrics_through_px4(chain):
                 out.append(f"{seg.name}: {other} moved {dev:.4f} (limit {limit:.4f} incl. estimator {e[k]:.4f})")
     sel = (est_t >= demo.TILTED_HOVER[0]) & (est_t < demo.TILTED_HOVER[1])
     e_pos = float(np.max(np.linalg.norm(est_err[sel, :3], axis=1)))
+    rec["tilted hover m"], rec["tilted hover estimator m"] = err, e_pos
+    spread.record(__file__, "steps", rec)
     if not err < 0.05 + e_pos:
         failures.append(f"tilted hover: {100 * err:.2f} cm (limit 5 cm + {100 * e_pos:.2f} cm estimator)")
     c.results["failures"], c.results["shortfalls"] = failures, shortfalls
@@ -748,6 +775,21 @@ def test_daemon_dies_in_a_hover(chain):
         "max_descent_m_s": max_descent,
         "disarm_s": t_disarm,
     }
+    left = [m for m in modes if m[1] != "OFFBOARD"]
+    spread.record(
+        __file__,
+        "death",
+        {
+            "touchdown m/s": touch_v,
+            "touchdown s": c.results["death"]["touchdown_s"],
+            "max descent m/s": max_descent,
+            "max tilt deg": max_tilt,
+            "longest cut s": longest_cut_s,
+            "left offboard s": left[0][0] if left else None,
+            "climb m": -z.min() + z_before,
+            "disarm s": t_disarm,
+        },
+    )
     assert landed_state == 2, (
         f"PX4 took the hover for landed_state {landed_state} (2 = in air): on an offboard loss "
         "its position controller would start from 'not taken off', with zero thrust"
