@@ -31,6 +31,13 @@ from hexlink.core.frames import GRAVITY_M_S2
 GROUND_BAND_M = 0.05
 #: Slower than this vertically (m/s) a vehicle on the ground counts as resting.
 REST_SPEED_M_S = 0.1
+#: Time constant (s) of the low-pass on the vertical speed that rest is judged by
+#: (:func:`rest_speed`). An autopilot's estimate rings for a while after touchdown (ArduPilot's
+#: EKF in the chain: ±0.1–0.25 m/s while the vehicle sits still); judged sample by sample, one
+#: sample over REST_SPEED_M_S restarts the land_detect_s count, and a ringing estimate never
+#: gives it a quiet second. 0.3 s passes a 3 Hz ring of 0.15 m/s as 0.026 m/s, and a steady
+#: descent reaches 95 % of its speed in 0.9 s, inside land_detect_s (default 1 s).
+REST_FILTER_S = 0.3
 
 
 class FlightState(NamedTuple):
@@ -85,20 +92,37 @@ CONTACT_BAND_M = 0.25
 PRESSING_THRUST_FRACTION = 0.5
 
 
-def landed(setpoint: Setpoint, fb: Feedback, ground_z_m: float, thrust_fraction: float | None = None) -> bool:
+def landed(
+    setpoint: Setpoint,
+    fb: Feedback,
+    ground_z_m: float,
+    thrust_fraction: float | None = None,
+    vertical_speed_m_s: float | None = None,
+) -> bool:
     """Setpoint on the ground and the vehicle resting there (one sample; the caller times it).
 
-    Resting: vertically still and either within GROUND_BAND_M of the ground reference, or —
+    Resting: vertically still — ``vertical_speed_m_s`` (the caller's :func:`rest_speed`) or, when
+    None, this sample's — and either within GROUND_BAND_M of the ground reference, or —
     when the estimate sits higher than that after touchdown — within CONTACT_BAND_M while the
     controllers ask for less than PRESSING_THRUST_FRACTION of the weight (``thrust_fraction``:
     collective thrust / (m·g), None when not known): asking to go down and not moving is ground
     contact."""
-    if setpoint.position_ned_m[2] < ground_z_m - GROUND_BAND_M or abs(fb.velocity_ned_m_s[2]) >= REST_SPEED_M_S:
+    vz = fb.velocity_ned_m_s[2] if vertical_speed_m_s is None else vertical_speed_m_s
+    if setpoint.position_ned_m[2] < ground_z_m - GROUND_BAND_M or abs(vz) >= REST_SPEED_M_S:
         return False
     height_m = ground_z_m - fb.position_ned_m[2]
     if height_m <= GROUND_BAND_M:
         return True
     return height_m <= CONTACT_BAND_M and thrust_fraction is not None and thrust_fraction < PRESSING_THRUST_FRACTION
+
+
+def rest_speed(previous_m_s: float | None, vz_m_s: float, dt_s: float) -> float:
+    """The vertical speed low-passed over REST_FILTER_S (first order; ``previous_m_s`` None
+    starts it at this sample). What :func:`landed` judges rest by."""
+    if previous_m_s is None or not math.isfinite(previous_m_s):
+        return vz_m_s
+    a = max(0.0, dt_s) / (REST_FILTER_S + max(0.0, dt_s))
+    return previous_m_s + a * (vz_m_s - previous_m_s)
 
 
 def thrust_fraction(result: TickResult, mass_kg: float) -> float:

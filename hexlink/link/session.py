@@ -234,6 +234,8 @@ class DaemonSession:
         self.last_feedback_s: float | None = None
         self.last_tick_t_s: float | None = None
         self.landed_since: float | None = None
+        self.rest_vz: float | None = None  # vertical speed low-passed for landing (flight.rest_speed)
+        self.rest_t_s: float | None = None
         self.failsafe_since: float | None = None
         self.measured_omega: np.ndarray | None = None
         self.unanswered = None  # newest feedback left unanswered in FAILSAFE (stop)
@@ -452,6 +454,7 @@ class DaemonSession:
             measured = self.measured_omega if self.settings.measured_speeds else None
             self.flight = flight.start(self.model, fb, measured)
             self.landed_since = None
+            self.rest_vz = self.rest_t_s = None
         elif action is Do.TAKE_OFF:
             self._apply(TakeoffSetpoint())
         elif action is Do.START_DESCENT:
@@ -753,7 +756,9 @@ class DaemonSession:
         thrust = (
             None if self.last_result is None else flight.thrust_fraction(self.last_result, self.control_params.mass_kg)
         )
-        if flight.landed(self.setpoint, fb, self.ground_z, thrust):
+        dt = 0.0 if self.rest_t_s is None else t_s - self.rest_t_s
+        self.rest_vz, self.rest_t_s = flight.rest_speed(self.rest_vz, fb.velocity_ned_m_s[2], dt), t_s
+        if flight.landed(self.setpoint, fb, self.ground_z, thrust, self.rest_vz):
             if self.landed_since is None:
                 self.landed_since = t_s
             elif t_s - self.landed_since >= self.settings.land_detect_s:

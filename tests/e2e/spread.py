@@ -1,8 +1,8 @@
 """Per-run record of the chain tests' asserted metrics, to set their bounds from the measured spread.
 
 Off by default. With ``HEXLINK_CHAIN_METRICS=FILE`` set, each chain test module appends one JSON
-line per flight to FILE: ``{"file", "flight", "run", "utc", "load": [1, 5, 15 min], "metrics":
-{name: value}}`` — every metric the tests assert on, recorded before any assertion, so a failed
+line per flight to FILE: ``{"file", "flight", "run", "utc", "load": [1, 5, 15 min], "condition", "metrics":
+{name: value}}`` (``condition``: ``$HEXLINK_CHAIN_LOAD``, a label the runner sets, e.g. ``hog``) — every metric the tests assert on, recorded before any assertion, so a failed
 run is in the record too. ``python -m e2e.spread FILE`` (from tests/) prints min / median / max and
 n of each metric per file and flight, with the load averages seen, as the docstrings' tables.
 """
@@ -39,6 +39,7 @@ def record(file: str, flight: str, metrics: dict[str, float | None], **extra) ->
         "run": RUN,
         "utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "load": [round(x, 2) for x in os.getloadavg()],
+        "condition": os.environ.get("HEXLINK_CHAIN_LOAD", ""),  # the runner's label: quiet / hog
         "metrics": {k: _plain(v) for k, v in metrics.items()},
         **extra,
     }

@@ -1,0 +1,109 @@
+"""Landing seen through an autopilot's estimate (issue 18 §4, issue 21): the daemon declares
+"landed" on a vehicle resting on the ground even when the estimate's vertical speed rings after
+touchdown, as ArduPilot's EKF does in the chain (tests/e2e/test_ardupilot_chain.py).
+
+Deterministic: the real DaemonSession in process (:class:`sitl.inprocess.InProcessFlight`), the
+bundled plant, the feedback degraded only after touchdown by a vertical-speed ring and a height
+offset — the estimate's error, the vehicle itself rests. Judged sample by sample (before
+flight.REST_FILTER_S), one sample over REST_SPEED_M_S in every second restarted the count and a
+0.15 m/s ring at 3 Hz was never declared landed (measured: not within 13 s of touchdown).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import pytest
+
+from hexlink.core import flight
+from hexlink.link.session import Mode
+from sitl.inprocess import from_file
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "config" / "patent-hex.toml"
+LAND_AT_S = 4.0
+END_S = 10.0
+
+
+def fly_landing(ring_m_s: float, ring_hz: float, height_offset_m: float) -> dict:
+    """Hover at 1.5 m, land at LAND_AT_S; from touchdown on (the true z reaches the ground) the
+    fed estimate reads ``height_offset_m`` high and its vertical speed rings with amplitude
+    ``ring_m_s`` at ``ring_hz``. Returns the touchdown and landed times (simulated s; None when
+    never) and the true height when the daemon declared it."""
+    f = from_file(CONFIG)
+    truth = f.plant.feedback
+    out: dict = {"touchdown_s": None, "landed_s": None, "height_at_landed_m": None}
+
+    def estimate():
+        fb = truth()
+        p, v = fb.position_ned_m, fb.velocity_ned_m_s
+        t = f.plant.t_s
+        if out["touchdown_s"] is None and t > LAND_AT_S and p[2] > -0.001:
+            out["touchdown_s"] = t
+        if out["landed_s"] is None and f.session.mode is Mode.IDLE and out["touchdown_s"] is not None:
+            out["landed_s"], out["height_at_landed_m"] = t, -p[2]
+        if out["touchdown_s"] is None:
+            return fb
+        k = t - out["touchdown_s"]
+        vz = v[2] + ring_m_s * math.sin(2 * math.pi * ring_hz * k)
+        return dataclasses.replace(
+            fb, position_ned_m=(p[0], p[1], p[2] - height_offset_m), velocity_ned_m_s=(v[0], v[1], vz)
+        )
+
+    f.plant.feedback = estimate
+    with f:
+        f.arm(0.5)
+        f.goto(1.0, 0.0, 0.0, -1.5)
+        f.goto(LAND_AT_S, 0.0, 0.0, 0.0)
+        f.run_until(END_S)
+    out["texts"] = f.statustexts()
+    return out
+
+
+@pytest.mark.parametrize(
+    "ring_m_s, ring_hz, offset_m",
+    [
+        (0.0, 3.0, 0.0),  # the exact estimate
+        (0.15, 3.0, 0.0),  # a ring 1.5× REST_SPEED_M_S
+        (0.25, 2.0, 0.0),  # ArduPilot's largest after-touchdown speed in the chain, as a ring
+        (0.15, 3.0, 0.10),  # ringing and 10 cm high (the contact band: thrust decides)
+    ],
+)
+def test_landing_is_declared_on_a_ringing_estimate(ring_m_s, ring_hz, offset_m):
+    r = fly_landing(ring_m_s, ring_hz, offset_m)
+    assert r["touchdown_s"] is not None, "the vehicle touched down"
+    assert r["landed_s"] is not None, f"never declared landed: {r['texts']}"
+    # land_detect_s (1 s) + the filter's settling after the touchdown's own speed; the offset
+    # case also waits for the controller to press (thrust < half the weight)
+    limit = 2.0 if offset_m == 0.0 else 3.5
+    assert r["landed_s"] - r["touchdown_s"] < limit, f"landed {r['landed_s'] - r['touchdown_s']:.2f} s after touchdown"
+    # the controllers answer the ringing speed (their D terms), so the vehicle itself hops a
+    # little on the ground: declared within the ground band of it
+    assert r["height_at_landed_m"] < flight.GROUND_BAND_M, f"declared {100 * r['height_at_landed_m']:.1f} cm up"
+
+
+def test_rest_speed_passes_a_ring_not_a_descent():
+    dt = 1 / 250
+    ring, steady = None, None
+    ring_max = 0.0
+    for k in range(750):  # 3 s
+        t = k * dt
+        ring = flight.rest_speed(ring, 0.15 * math.sin(2 * math.pi * 3.0 * t), dt)
+        steady = flight.rest_speed(steady, 0.15, dt)
+        if t > 1.5:  # the start's transient gone (e^-5)
+            ring_max = max(ring_max, abs(ring))
+    # first order, |H(3 Hz)| = 1/sqrt(1 + (2π·3·0.3)²) = 0.174: 0.026 m/s
+    assert ring_max == pytest.approx(0.15 / math.sqrt(1 + (2 * math.pi * 3.0 * flight.REST_FILTER_S) ** 2), rel=0.05)
+    assert ring_max < flight.REST_SPEED_M_S
+    assert steady == pytest.approx(0.15, rel=1e-6), "a steady 0.15 m/s stays 0.15 m/s: not at rest"
+    assert flight.rest_speed(None, 0.4, dt) == 0.4, "starts at the first sample"
+
+
+def test_landed_judges_the_given_speed():
+    sp = flight.Setpoint((0.0, 0.0, 0.0))
+    fb = flight.Feedback(1.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.3), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    assert not flight.landed(sp, fb, 0.0), "this sample's 0.3 m/s: moving"
+    assert flight.landed(sp, fb, 0.0, vertical_speed_m_s=0.02), "the filtered 0.02 m/s: resting"
+    assert not flight.landed(sp, fb, 0.0, vertical_speed_m_s=0.12)
