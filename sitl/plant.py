@@ -6,6 +6,21 @@ factors against ``[vehicle]``, initial state) and the seeded random sources (gus
 step, sensor noise per feedback). It opens no files or sockets; :class:`StateCsvLog` writes the
 true state for plots and tests.
 
+Degraded feedback (``[sim]``, all seeded and deterministic):
+
+- white noise per sample: ``rate_noise_rad_s``, ``attitude_noise_rad``, ``position_noise_m``,
+  ``velocity_noise_m_s``;
+- an estimator's error, correlated: ``attitude_error_rad`` (a body rotation vector),
+  ``position_error_m`` and ``velocity_error_m_s`` (NED), each an Ornstein–Uhlenbeck process of
+  that standard deviation and its ``*_time_constant_s``, advanced with the exact discretisation
+  x ← a·x + σ·√(1 − a²)·n, a = exp(−Δt/T), over the time since the last sample (so the
+  statistics do not depend on the feedback rate), started from its stationary distribution;
+- ``feedback_delay_periods``: :meth:`Plant.feedback` returns the sample taken that many
+  feedback periods ago, with its own (older) time stamp — what an autopilot's late estimate
+  looks like;
+- ``actuation_delay_periods``: a command given to :meth:`Plant.set_command` takes effect that
+  many feedback periods later (at the physics step it is due), the earlier one held until then.
+
 Timing: physics at ``sim.physics_rate_hz`` (default 1 kHz), feedback every
 ``sim.physics_rate_hz / sim.feedback_rate_hz`` steps, which must be a whole number.
 ``time_boot_ms`` of the state after N steps is round(N·1000 / physics_rate_hz).
@@ -17,6 +32,7 @@ import csv
 import dataclasses
 import math
 import random
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
@@ -140,6 +156,16 @@ class Plant:
         self.gust_ned_m_s: Vec3 = (0.0, 0.0, 0.0)
         self._gust_rng = random.Random(f"hexlink-sitl-gust-{sim.seed}")
         self._noise_rng = random.Random(f"hexlink-sitl-noise-{sim.seed}")
+        self._error_rng = random.Random(f"hexlink-sitl-error-{sim.seed}")
+        #: correlated feedback errors: attitude, position, velocity
+        self._errors = (
+            OrnsteinUhlenbeck(sim.attitude_error_rad, sim.attitude_error_time_constant_s, self._error_rng),
+            OrnsteinUhlenbeck(sim.position_error_m, sim.position_error_time_constant_s, self._error_rng),
+            OrnsteinUhlenbeck(sim.velocity_error_m_s, sim.velocity_error_time_constant_s, self._error_rng),
+        )
+        self._error_step: int | None = None  # physics step of the last error update
+        self._samples: deque[tuple[int, Feedback]] = deque()  # (step, sample), oldest first
+        self._pending: deque[tuple[int, tuple[float, ...]]] = deque()  # (due step, command)
         # The gust process is sampled on the configured feedback period's grid (every
         # _gust_every physics steps, held in between), not per physics step: a run's weather is
         # then the same whatever the physics rate, so changing the integration rate changes the
@@ -169,14 +195,22 @@ class Plant:
 
     # -- inputs -------------------------------------------------------------------------------
     def set_command(self, omega_cmd_rad_s: tuple[float, ...] | list[float]) -> None:
-        """New rotor speed command (rad/s): clamped to [0, Ω_max], non-finite → 0."""
-        self.omega_cmd = physics.clamp_command(omega_cmd_rad_s, self.params.omega_max_rad_s)
+        """New rotor speed command (rad/s): clamped to [0, Ω_max], non-finite → 0. With
+        ``sim.actuation_delay_periods`` = N > 0 it takes effect N feedback periods from now."""
+        cmd = physics.clamp_command(omega_cmd_rad_s, self.params.omega_max_rad_s)
+        n = self.sim.actuation_delay_periods
+        if n > 0:
+            self._pending.append((self.steps + n * self.steps_per_feedback, cmd))
+        else:
+            self.omega_cmd = cmd
 
     def set_state(self, state: State, omega_rad_s: tuple[float, ...] | None = None) -> None:
         """Replace the rigid-body state (and optionally the rotor speeds); for tests."""
         self.state = tuple(float(v) for v in state)
         if omega_rad_s is not None:
             self.omega = tuple(float(v) for v in omega_rad_s)
+        if self._samples and self._samples[-1][0] == self.steps:
+            self._samples.pop()  # a sample of the replaced state must not be reported
 
     # -- time ---------------------------------------------------------------------------------
     @property
@@ -201,7 +235,10 @@ class Plant:
         dt = self.dt_s
         steady = self.wind_ned_m_s
         gusty = self._gust_kick > 0.0
+        pending = self._pending
         for _ in range(n):
+            while pending and pending[0][0] <= self.steps:
+                self.omega_cmd = pending.popleft()[1]
             if self._faults:
                 self._apply_faults(self.steps * dt)
             if gusty:
@@ -226,10 +263,48 @@ class Plant:
 
     # -- outputs ------------------------------------------------------------------------------
     def feedback(self) -> Feedback:
-        """The current state as the vehicle reports it (sensor noise when configured)."""
+        """The state as the vehicle reports it: sampled now (noise and correlated errors when
+        configured; asked twice at one instant, the same sample), and with
+        ``sim.feedback_delay_periods`` = N the sample taken N feedback periods ago (before
+        that much time has passed: the first sample)."""
+        samples = self._samples
+        if not samples or samples[-1][0] != self.steps:
+            samples.append((self.steps, self._sample()))
+        n = self.sim.feedback_delay_periods
+        if n <= 0:
+            while len(samples) > 1:
+                samples.popleft()
+            return samples[-1][1]
+        due = self.steps - n * self.steps_per_feedback
+        while len(samples) > 1 and samples[1][0] <= due:
+            samples.popleft()
+        return samples[0][1]
+
+    def feedback_errors(self) -> tuple[Vec3, Vec3, Vec3]:
+        """The correlated errors of the latest sample: attitude (body rotation vector, rad),
+        position (m) and velocity (m/s) NED; zeros where not configured (tests, plots)."""
+        return tuple(e.value for e in self._errors)
+
+    def _advance_errors(self) -> None:
+        """Advance the Ornstein–Uhlenbeck errors to now."""
+        last, self._error_step = self._error_step, self.steps
+        dt = None if last is None else (self.steps - last) * self.dt_s
+        for e in self._errors:
+            e.advance(dt)
+
+    def _sample(self) -> Feedback:
         s = self.state
         pos, vel, quat, rate = s[0:3], s[3:6], s[6:10], s[10:13]
         sim = self.sim
+        if sim.attitude_error_rad > 0.0 or sim.position_error_m > 0.0 or sim.velocity_error_m_s > 0.0:
+            self._advance_errors()
+            ea, ep, ev = (e.value for e in self._errors)
+            if sim.position_error_m > 0.0:
+                pos = (pos[0] + ep[0], pos[1] + ep[1], pos[2] + ep[2])
+            if sim.velocity_error_m_s > 0.0:
+                vel = (vel[0] + ev[0], vel[1] + ev[1], vel[2] + ev[2])
+            if sim.attitude_error_rad > 0.0:
+                quat = _perturb_quat(quat, ea)
         g = self._noise_rng.gauss
         if sim.position_noise_m > 0.0:
             pos = tuple(v + g(0.0, sim.position_noise_m) for v in pos)
@@ -240,6 +315,38 @@ class Plant:
         if sim.rate_noise_rad_s > 0.0:
             rate = tuple(v + g(0.0, sim.rate_noise_rad_s) for v in rate)
         return Feedback(self.time_boot_ms, pos, vel, quat, rate, self.omega)
+
+
+class OrnsteinUhlenbeck:
+    """Three independent Ornstein–Uhlenbeck processes, dx = −x/T dt + σ·√(2/T) dW: stationary
+    standard deviation σ, autocorrelation exp(−|Δt|/T). :meth:`advance` uses the exact
+    discretisation x ← a·x + σ·√(1 − a²)·n, a = exp(−Δt/T), n ~ N(0, 1) from ``rng``, so the
+    statistics hold for any step; the first call (Δt None) draws from the stationary
+    distribution. σ = 0: always zero, no draws."""
+
+    def __init__(self, sigma: float, time_constant_s: float, rng: random.Random):
+        if not (sigma >= 0.0 and time_constant_s > 0.0):
+            raise ValueError("need sigma ≥ 0 and time_constant_s > 0")
+        self.sigma = float(sigma)
+        self.time_constant_s = float(time_constant_s)
+        self._rng = rng
+        self.value: Vec3 = (0.0, 0.0, 0.0)
+        self._started = False
+
+    def advance(self, dt_s: float | None) -> Vec3:
+        if self.sigma <= 0.0:
+            return self.value
+        g = self._rng.gauss
+        if dt_s is None or not self._started:
+            self._started = True
+            s = self.sigma
+            self.value = (s * g(0.0, 1.0), s * g(0.0, 1.0), s * g(0.0, 1.0))
+            return self.value
+        a = math.exp(-dt_s / self.time_constant_s)
+        k = self.sigma * math.sqrt(max(0.0, 1.0 - a * a))
+        x = self.value
+        self.value = (a * x[0] + k * g(0.0, 1.0), a * x[1] + k * g(0.0, 1.0), a * x[2] + k * g(0.0, 1.0))
+        return self.value
 
 
 def _perturb_quat(q: tuple[float, ...], rotvec_body: tuple[float, ...]) -> tuple[float, float, float, float]:

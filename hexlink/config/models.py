@@ -742,6 +742,28 @@ class SimConfig(Frozen):
     velocity_noise_m_s: float = F(0.0, "m/s", "feedback velocity noise, std dev", ge=0.0, le=10.0)
     attitude_noise_rad: float = F(0.0, "rad", "feedback attitude noise, std dev", ge=0.0, le=1.0)
     rate_noise_rad_s: float = F(0.0, "rad/s", "feedback body-rate noise, std dev", ge=0.0, le=10.0)
+    attitude_error_rad: float = F(
+        0.0, "rad", "feedback attitude error correlated over attitude_error_time_constant_s, std dev", ge=0.0, le=1.0
+    )
+    attitude_error_time_constant_s: float = F(0.3, "s", "attitude error correlation time", gt=0.0, le=100.0)
+    position_error_m: float = F(
+        0.0, "m", "feedback position error correlated over position_error_time_constant_s, std dev", ge=0.0, le=10.0
+    )
+    position_error_time_constant_s: float = F(1.5, "s", "position error correlation time", gt=0.0, le=100.0)
+    velocity_error_m_s: float = F(
+        0.0, "m/s", "feedback velocity error correlated over velocity_error_time_constant_s, std dev", ge=0.0, le=10.0
+    )
+    velocity_error_time_constant_s: float = F(0.3, "s", "velocity error correlation time", gt=0.0, le=100.0)
+    feedback_delay_periods: int = F(
+        0,
+        "-",
+        "feedback reported this many feedback periods after it was sampled (its time stamp: the sample's)",
+        ge=0,
+        le=100,
+    )
+    actuation_delay_periods: int = F(
+        0, "-", "a rotor command takes effect this many feedback periods after it arrives", ge=0, le=100
+    )
     seed: int = F(0, "-", "random seed for noise and gusts", ge=0, le=2**32 - 1)
     esc_telemetry: bool = F(False, "-", "also send measured rotor speeds as ESC_TELEMETRY_1_TO_4 / 5_TO_8")
     scenario: ScenarioConfig = F(ScenarioConfig(), "-", "initial state, faults, mismatch")
