@@ -1,7 +1,8 @@
 """The flight controller on the vehicle link, as the daemon sees it (pure).
 
-Tracks the autopilot's HEARTBEAT (present, armed, silent), detects a reboot (a heartbeat gap,
-or ``time_boot_ms`` going back), asks for the feedback streams with
+Tracks the autopilot's HEARTBEAT (present, armed) and all its traffic (silent: nothing at all
+from it for ``timeout_s``; a missing HEARTBEAT alone, with feedback still flowing, is only
+warned about), detects a reboot (a silence, or ``time_boot_ms`` going back), asks for the feedback streams with
 MAV_CMD_SET_MESSAGE_INTERVAL and checks each COMMAND_ACK, and measures the feedback rate that
 actually arrives. Times are the session's clock in seconds; nothing here sends: methods return
 the messages to send.
@@ -18,6 +19,11 @@ REQUEST_RETRY_S = 1.0
 REQUEST_TRIES = 5
 #: The measured feedback rate is reported after this much feedback time (s).
 RATE_WINDOW_S = 2.0
+#: While the HEARTBEAT is missing but other traffic flows, warn again at most this often (s).
+HEARTBEAT_WARN_PERIOD_S = 10.0
+#: "Its data flows": something from the autopilot within this long (s); well under the 1 s of
+#: its HEARTBEAT period, so the last frames before a silence are not taken for a flow.
+FLOWING_S = 0.5
 
 
 @dataclass
@@ -40,6 +46,11 @@ class Autopilot:
     autopilot_type: int | None = None
     armed: bool = False
     last_heartbeat_s: float | None = None
+    #: when anything from the autopilot (its component) last arrived, HEARTBEAT included
+    last_heard_s: float | None = None
+    #: the HEARTBEAT is missing while other traffic flows (since this time), else None
+    heartbeat_missing_since_s: float | None = None
+    heartbeat_warned_s: float = -1e9
     last_boot_ms: int | None = None
     requests: dict[int, StreamRequest] = field(default_factory=dict)
     # feedback-rate measurement over RATE_WINDOW_S of the autopilot's own clock
@@ -53,8 +64,11 @@ class Autopilot:
         the streams must be (re)requested, else None."""
         if msg.get_srcComponent() != self.component_id or msg.autopilot == mav.MAV_AUTOPILOT_INVALID:
             return None
-        gap = None if self.last_heartbeat_s is None else now_s - self.last_heartbeat_s
+        # a reboot is a silence of all traffic, not of the heartbeat alone: feedback that kept
+        # arriving (its time_boot_ms checked by on_boot_time) says the autopilot ran on
+        gap = None if self.last_heard_s is None else now_s - self.last_heard_s
         self.last_heartbeat_s = now_s
+        self.last_heard_s = now_s
         self.autopilot_type = msg.autopilot
         self.armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
         if not self.present:
@@ -64,9 +78,50 @@ class Autopilot:
             return "rebooted"
         return None
 
+    def heard(self, msg, now_s: float) -> None:
+        """Any message on the vehicle link: one from the autopilot (its system and component)
+        counts as alive. Call it after :meth:`on_heartbeat`, which measures the gap before it."""
+        if msg.get_srcSystem() == self.system_id and msg.get_srcComponent() == self.component_id:
+            self.last_heard_s = now_s
+
     def silent(self, now_s: float) -> bool:
-        """No HEARTBEAT for ``timeout_s`` (the autopilot is gone until it is heard again)."""
-        return self.present and self.last_heartbeat_s is not None and now_s - self.last_heartbeat_s > self.timeout_s
+        """Nothing at all from the autopilot for ``timeout_s`` (gone until it is heard again)."""
+        return self.present and self.last_heard_s is not None and now_s - self.last_heard_s > self.timeout_s
+
+    def heartbeat_check(self, now_s: float) -> str | None:
+        """Track a HEARTBEAT missing while other traffic flows. Returns ``"lost"`` when it is
+        first found missing, ``"missing"`` when a repeat warning is due (every
+        HEARTBEAT_WARN_PERIOD_S), ``"back"`` once when it returns after that, else None."""
+        if not self.present or self.last_heartbeat_s is None:
+            return None
+        if now_s - self.last_heartbeat_s <= self.timeout_s:
+            if self.heartbeat_missing_since_s is not None:
+                self.heartbeat_missing_since_s = None
+                return "back"
+            return None
+        if self.heartbeat_missing_since_s is None:
+            if self.last_heard_s is None or now_s - self.last_heard_s > FLOWING_S:
+                return None  # nothing flows either: the caller's "silent" path, not a warning
+            self.heartbeat_missing_since_s = self.last_heartbeat_s + self.timeout_s
+            self.heartbeat_warned_s = now_s
+            return "lost"
+        if now_s - self.heartbeat_warned_s >= HEARTBEAT_WARN_PERIOD_S and not self.silent(now_s):
+            self.heartbeat_warned_s = now_s
+            return "missing"
+        return None
+
+    def next_liveness_s(self, now_s: float) -> float:
+        """When :meth:`silent` or :meth:`heartbeat_check` can next change (s)."""
+        out = []
+        if self.present and self.last_heard_s is not None:
+            out.append(self.last_heard_s + self.timeout_s + 1e-3)
+        if self.present and self.last_heartbeat_s is not None:
+            due = self.last_heartbeat_s + self.timeout_s + 1e-3
+            if self.heartbeat_missing_since_s is not None:
+                out.append(self.heartbeat_warned_s + HEARTBEAT_WARN_PERIOD_S)
+            elif due > now_s:
+                out.append(due)  # once past, only new traffic (which brings a poll) can warn
+        return min(out, default=float("inf"))
 
     def on_boot_time(self, time_boot_ms: int) -> bool:
         """Feedback's time_boot_ms; True when it went back (the autopilot rebooted)."""

@@ -288,6 +288,7 @@ class DaemonSession:
             if self.observer is not None:
                 self.observer.frame_in(False, msg.get_msgbuf())
             self._on_vehicle(msg)
+            self.autopilot.heard(msg, now_s)  # after: a HEARTBEAT measures its gap first
 
     def poll(self, now_s: float) -> float:
         """Run the timers due at ``now_s``; returns when the next one is due (s)."""
@@ -308,6 +309,7 @@ class DaemonSession:
                 self._send(VEHICLE, cmd)
             if ap.silent(now_s) and self.mode.armed:
                 self._apply(AutopilotDisarmed("autopilot silent"))
+            self._heartbeat_liveness(ap.heartbeat_check(now_s))
         for cmd, (gcs_msg, deadline) in list(self.relayed.items()):
             if now_s >= deadline:
                 del self.relayed[cmd]
@@ -318,14 +320,24 @@ class DaemonSession:
         deadlines = [self.next_heartbeat_s, self._failsafe_deadline()]
         if ap.present:
             deadlines.append(ap.next_request_s())
-            if ap.last_heartbeat_s is not None and self.mode.armed:
-                deadlines.append(ap.last_heartbeat_s + ap.timeout_s + 1e-3)
+            deadlines.append(ap.next_liveness_s(now_s))
         if self.pending_arm is not None:
             deadlines.append(self.pending_arm.deadline_s)
         deadlines.extend(deadline for _, deadline in self.relayed.values())
         if self.gcs_heartbeat_s is not None and not self.gcs_lost:
             deadlines.append(self.gcs_heartbeat_s + s.gcs_timeout_s + 1e-3)
         return min(deadlines)
+
+    def _heartbeat_liveness(self, change: str | None) -> None:
+        """The autopilot's HEARTBEAT missing while its feedback flows: it is alive (its traffic
+        says so), the daemon flies on, warns (rate-limited) and counts it."""
+        if change in ("lost", "missing"):
+            if change == "lost":
+                self.counters.count("autopilot_heartbeat_lost")
+            self.counters.count("autopilot_heartbeat_warnings")
+            self.statustext(mav.MAV_SEVERITY_WARNING, "no autopilot heartbeat, its data flows: flying on")
+        elif change == "back":
+            self.statustext(mav.MAV_SEVERITY_INFO, "autopilot heartbeat back")
 
     def outgoing(self) -> list[tuple[str, bytes]]:
         """The frames to send since the last call, in order, as (side, bytes)."""
@@ -339,6 +351,7 @@ class DaemonSession:
         rejected and counted as on MAVLink."""
         self._now = now_s
         self.vehicle_heard_s = now_s
+        self.autopilot.last_heard_s = now_s  # the autopilot's own data: it is alive
         self.position = (t_ms, pos, vel)
         self._tick(t_ms, pos, vel, q, rates)
 
@@ -348,8 +361,8 @@ class DaemonSession:
         self.vehicle_heard_s = now_s
         ap = self.autopilot
         was_present, was_armed = ap.present, ap.armed
-        rebooted = ap.present and ap.last_heartbeat_s is not None and now_s - ap.last_heartbeat_s > ap.timeout_s
-        ap.present, ap.armed, ap.last_heartbeat_s = True, armed, now_s
+        rebooted = ap.present and ap.last_heard_s is not None and now_s - ap.last_heard_s > ap.timeout_s
+        ap.present, ap.armed, ap.last_heartbeat_s, ap.last_heard_s = True, armed, now_s, now_s
         if not was_present:
             log.info("autopilot appeared on the vehicle back end")
         self._after_autopilot_state(was_armed, "rebooted" if rebooted else None)
