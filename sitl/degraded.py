@@ -20,7 +20,9 @@ The velocity error of each profile is its position error over its time constant 
 0.7 mm/s, 6.7 mm/s, 2 cm/s), correlated over 0.3 s. The delays must be whole feedback
 periods at the config's feedback rate (4 ms at the default 250 Hz).
 
-``python -m sitl.degraded [--profile NAME ...] [config.toml ...]`` prints the table.
+``python -m sitl.degraded [--profile NAME ...] [--untold] [config.toml ...]`` prints the table
+(default: mocap, fc-ekf, harsh on patent-hex, tilted-hex, uneven-hex; the daemon is told the
+profile's delays unless ``--untold``).
 """
 
 from __future__ import annotations
@@ -156,10 +158,13 @@ def fly_profile(
     overrides: dict | None = None,
     scenario=None,
     seed: int = 0,
+    tell_delay: bool = True,
 ) -> ProfileResult:
     """Fly :func:`sitl.demo.script` (the standard mission) in process on ``config`` under
     ``profile`` (``overrides`` merged over it: a [control] change to judge); deterministic for
-    a given ``seed`` (the plant's noise seed)."""
+    a given ``seed`` (the plant's noise seed). ``tell_delay``: the daemon's config is given the
+    profile's delays (``control.feedback_delay_s``, ``actuation_delay_s``), as a user who knows
+    the autopilot's would; False flies it unaware (the compensation off)."""
     import tomllib
 
     from hexlink.config import ScenarioConfig
@@ -171,6 +176,11 @@ def fly_profile(
     raw = tomllib.loads(Path(config).read_text("utf-8"))
     rate = float(raw.get("sim", {}).get("feedback_rate_hz", 250.0))
     ov = {"failsafe": {"feedback_timeout_s": 2.0}, "sim": {**prof.sim_overrides(rate), "seed": seed}}
+    if tell_delay:
+        ov["control"] = {
+            "feedback_delay_s": prof.feedback_delay_ms / 1000.0,
+            "actuation_delay_s": prof.actuation_delay_ms / 1000.0,
+        }
     ov = _merge(ov, overrides or {})
     with from_file(config, overrides=ov, scenario=scenario if scenario is not None else ScenarioConfig()) as f:
         script(f)
@@ -201,10 +211,13 @@ def fly_profile(
 def main(argv: list[str]) -> int:
     names = []
     configs = []
+    tell = True
     it = iter(argv)
     for a in it:
         if a == "--profile":
             names.append(next(it))
+        elif a == "--untold":
+            tell = False
         else:
             configs.append(a)
     names = names or ["mocap", "fc-ekf", "harsh"]
@@ -213,7 +226,7 @@ def main(argv: list[str]) -> int:
     for name in names:
         print(f"profile {name}: {PROFILES[name].label()}")
         for c in configs:
-            print("  " + fly_profile(c, name).row(), flush=True)
+            print("  " + fly_profile(c, name, tell_delay=tell).row(), flush=True)
     return 0
 
 

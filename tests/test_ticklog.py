@@ -35,7 +35,7 @@ def test_header_names_carry_units():
         "hover_thrust_scale",
     ):  # noqa: E501
         assert name in COLUMNS, f"column {name} present"
-    assert len(COLUMNS) == 1 + 6 * 4 + 6 + 1 + 6 + 1, f"column count {len(COLUMNS)}"
+    assert len(COLUMNS) == 1 + 6 * 4 + 6 + 1 + 6 + 1 + 4, f"column count {len(COLUMNS)}"
     assert COLUMNS.index("sp_pitch_rad") == 4, "DOF order x, y, z, pitch, roll, yaw"
 
 

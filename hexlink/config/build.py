@@ -104,4 +104,5 @@ def control_params(cfg: Config, model: DecouplerModel | None = None) -> ControlP
         dob_motor_time_constant_s=v.motor_time_constant_s,
         dob_limit_rad_s2=c.disturbance_limit_rad_s2,
         tau_memory_s=c.motor_lag_memory_s if c.estimate_motor_lag else 0.0,
+        loop_delay_s=c.feedback_delay_s + c.actuation_delay_s,
     )

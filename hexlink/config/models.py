@@ -424,6 +424,20 @@ class ControlConfig(Frozen):
     motor_lag_memory_s: float = F(
         60.0, "s", "memory (forgetting time) of the motor time-constant fit", gt=0.0, le=3600.0
     )
+    feedback_delay_s: float = F(
+        0.0,
+        "s",
+        "age of the feedback when it arrives (the autopilot's estimate is that old): the rotation state is predicted over it plus actuation_delay_s from the commands already sent, and the disturbance observer and the motor-lag fit compare each sample with the command that drove it; 0 with 0 actuation delay = off",
+        ge=0.0,
+        le=0.2,
+    )
+    actuation_delay_s: float = F(
+        0.0,
+        "s",
+        "time from sending a motor command to the rotors acting on it (before their lag): the autopilot's mixer and output, ESC protocol; see feedback_delay_s",
+        ge=0.0,
+        le=0.2,
+    )
     disturbance_limit_rad_s2: float = F(
         50.0, "rad/s²", "bound on each axis's estimated angular-acceleration disturbance", gt=0.0, le=1000.0
     )

@@ -169,6 +169,11 @@ class ControlParams:
     #: configured τ) and the weight of its prior (the configured τ), (rad/s²)²
     tau_memory_s: float = 0.0
     tau_prior_weight: float = 20.0
+    #: the loop's delay (s): the feedback's age when it arrives plus the time a command takes to
+    #: reach the rotors (before their lag); > 0: the rotation state is predicted over it and the
+    #: observer and the motor-lag fit compare the measurement with the command that drove it
+    #: (:class:`RotationObserver`)
+    loop_delay_s: float = 0.0
     #: Derived once (also after :meth:`with_gain`, which goes through ``__init__``): per DOF
     #: the plain floats the tick needs, so the hot path does no attribute lookups and no numpy
     #: scalar arithmetic. See :class:`_Axis`.
@@ -241,6 +246,17 @@ class RotationObserver(NamedTuple):
     hold), which the fit sees as τ + dt/2; that is taken off. τ̂ bounded to [½, 4]× the
     configured τ replaces it in the feed-forward lead, the force lead, this observer's model
     and the reference jerk (the jerk the motors can follow scales with 1/τ).
+
+    **Delay** (``loop_delay_s`` = D > 0, N = round(D/dt) ticks: the feedback's age plus the
+    actuation delay). The sample of tick k shows the body as it was when the command of tick
+    k − 1 − N began to act, so the lag model, the observer and the fit are driven by that
+    command (``history[0]``), not the latest: a late measurement is then not read as a slow
+    motor (on tilted-hex with 12 ms of feedback delay the fit read τ 43 ms for 30 and the pitch
+    step overshot 29 %). And the rotation controller acts on the body as it will be when this
+    tick's command reaches the rotors: from the measured rates and attitude, the commands
+    already sent (``history[1:]``, N of them) are run through the lag model and integrated over
+    the N ticks (:func:`_predict_rotation`) — a model-based predictor (Smith). d̂ is left out of
+    the prediction (it is differentiated rate noise; the commands already carry −d̂).
     """
 
     rates: tuple[float, float, float] | None  # last sample's body rates (rad/s); None before the first
@@ -260,6 +276,9 @@ class RotationObserver(NamedTuple):
     #: after FIT_SETTLE_FILTER_CONSTANTS filter time constants, once the filters have forgotten
     #: what the ground or a saturation did to it
     usable_s: tuple[float, ...] = (0.0,) * 6
+    #: with a loop delay of N ticks: the last N + 1 commands, oldest first, each (α_cmd body,
+    #: force command NED); empty without delay (then ``command``/``force_command`` are the last)
+    history: tuple = ()
 
 
 OBSERVER_AT_REST = RotationObserver(None, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
@@ -461,6 +480,26 @@ def controller_step(
                 integral[2] = shifted if 0.0 <= shifted <= iz else (0.0 if shifted < 0.0 else iz)
     else:
         s = hover.scale
+    # --- rotation observer (its lag model is the predictor's start), then the delay predictor ---
+    w = fb.rates_frd_rad_s
+    obs = state.observer
+    n_delay = round(params.loop_delay_s / dt) if params.loop_delay_s > 0.0 and dt > 0.0 else 0
+    observing = params.dob_time_constant_s > 0.0 or params.tau_memory_s > 0.0 or n_delay > 0
+    if observing:
+        # the ground holds position and attitude whatever the motors do: before the vehicle has
+        # risen airborne_height_m above where the flight started the observer holds (it would
+        # learn the ground's push as a disturbance and cancel the controller), and the fit only
+        # ever uses samples taken that high; both use only channels the decoupler delivered
+        airborne = pos[2] < hover.z0_m - params.hover.airborne_height_m
+        on_ground = not (airborne or hover.airborne)
+        held = (on_ground or bool(freeze[4]), on_ground or bool(freeze[3]), on_ground or bool(freeze[5]))
+        lag3, est3 = _observe(obs, w, dt, params, held)
+        if n_delay > 0 and obs.rates is not None and len(obs.history) > 1:
+            # without d̂: it is the rates differentiated, and over a few ticks its noise would
+            # double the rate noise the D term sees (patent-hex, 1°/s: the roll step moved y
+            # 18 cm with it, 7 cm without); the commands already carry −d̂
+            tau_p = obs.tau_s if obs.tau_s is not None else params.dob_motor_time_constant_s
+            w, (qw, qx, qy, qz) = _predict_rotation(w, fb.q, lag3, (0.0, 0.0, 0.0), obs.history[1:], dt, tau_p)
     # F_ned = m s (a − g), gravity compensation; then into the body: F_frd = Rᵀ F_ned
     m = params.mass * s
     fn0, fn1, fn2 = m * accel[0], m * accel[1], m * (accel[2] - GRAVITY_M_S2)
@@ -468,7 +507,6 @@ def controller_step(
     f_x = r00 * fn0 + r10 * fn1 + r20 * fn2
     f_y = r01 * fn0 + r11 * fn1 + r21 * fn2
     f_z = r02 * fn0 + r12 * fn1 + r22 * fn2
-    w = fb.rates_frd_rad_s
     wx, wy, wz = w
     if lead:  # the force arrives a motor lag later, when the body has turned by ω·τ: f − τ ω × f
         f_x, f_y, f_z = (
@@ -507,22 +545,14 @@ def controller_step(
             ax[j], e, w_ref[axis] - w[axis], integral[j], a_ref[axis], dt, bool(freeze[j]) or ref_vel[j] != 0.0
         )
         error[j] = e
-    obs = state.observer
-    if params.dob_time_constant_s > 0.0 or params.tau_memory_s > 0.0:
-        # the ground holds position and attitude whatever the motors do: before the vehicle has
-        # risen airborne_height_m above where the flight started the observer holds (it would
-        # learn the ground's push as a disturbance and cancel the controller), and the fit only
-        # ever uses samples taken that high; both use only channels the decoupler delivered
-        airborne = pos[2] < hover.z0_m - params.hover.airborne_height_m
-        on_ground = not (airborne or hover.airborne)
-        held = (on_ground or bool(freeze[4]), on_ground or bool(freeze[3]), on_ground or bool(freeze[5]))
-        lag3, est3 = _observe(obs, w, dt, params, held)
+    if observing:
         filters, sums, tau_s, usable, force_cmd = obs.filters, obs.sums, obs.tau_s, obs.usable_s, obs.force_command
+        m_rates = fb.rates_frd_rad_s  # the fit compares the measurement, not the prediction
         if params.tau_memory_s > 0.0 and params.dob_motor_time_constant_s > 0.0 and dt > 0.0:
             ok = airborne and not freeze_translation
             filters, sums, tau_s, usable = _fit_motor_lag(
                 obs,
-                (vel[0], vel[1], vel[2], wx, wy, wz),
+                (vel[0], vel[1], vel[2], m_rates[0], m_rates[1], m_rates[2]),
                 (ok, ok, ok, airborne and not held[0], airborne and not held[1], airborne and not held[2]),
                 dt,
                 params,
@@ -530,9 +560,16 @@ def controller_step(
             force_cmd = (s * accel[0], s * accel[1], s * (accel[2] - GRAVITY_M_S2))
         d0, d1, d2 = est3
         alpha = [alpha[0] - d0, alpha[1] - d1, alpha[2] - d2]
-        obs = RotationObserver(
-            (wx, wy, wz), lag3, (alpha[0], alpha[1], alpha[2]), est3, force_cmd, filters, sums, tau_s, usable
-        )
+        a_cmd = (alpha[0], alpha[1], alpha[2])
+        if n_delay > 0:
+            if not obs.history:  # the first delayed tick: as if this command had always been sent
+                hist = ((a_cmd, force_cmd),) * (n_delay + 1)
+            else:
+                hist = (*obs.history, (a_cmd, force_cmd))[-(n_delay + 1) :]
+        else:
+            hist = obs.history if still else ()  # no time passed: keep it
+        m0, m1, m2 = m_rates
+        obs = RotationObserver((m0, m1, m2), lag3, a_cmd, est3, force_cmd, filters, sums, tau_s, usable, hist)
     accel[3], accel[4], accel[5] = alpha[1], alpha[0], alpha[2]
     # M = J α + ω × J ω (J diagonal)
     jx, jy, jz = params.inertia
@@ -572,8 +609,9 @@ def _observe(
     k = dt / (T + dt) if T > 0.0 else 0.0
     bound = params.dob_limit_rad_s2
     lag, est = [0.0] * 3, [0.0] * 3
+    cmd = obs.history[0][0] if obs.history else obs.command  # the command that drove this interval
     for i, (w_now, w_prev) in enumerate(((w0, obs.rates[0]), (w1, obs.rates[1]), (w2, obs.rates[2]))):
-        u, l0, d = obs.command[i], obs.lag[i], obs.estimate[i]
+        u, l0, d = cmd[i], obs.lag[i], obs.estimate[i]
         lag[i] = u + (l0 - u) * decay
         if k and not hold[i]:
             m = (w_now - w_prev) / dt
@@ -583,6 +621,46 @@ def _observe(
     return (lag[0], lag[1], lag[2]), (est[0], est[1], est[2])
 
 
+def _predict_rotation(
+    rates, q, lag3, est3, commands, dt: float, tau: float
+) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+    """The body rates and attitude ``len(commands)`` ticks after the sample (``rates``, ``q``):
+    each command (α_cmd body, rad/s², oldest first) held over one tick through the first-order
+    motor lag τ from the lag state ``lag3``, plus the disturbance estimate ``est3``, integrated
+    exactly for the rate and to second order for the angle (a body rotation vector, small over a
+    few ticks). See :class:`RotationObserver`."""
+    if tau > 0.0:
+        decay = math.exp(-dt / tau)
+        mean_w = tau / dt * (1.0 - decay)
+    else:
+        decay = mean_w = 0.0
+    w = [rates[0], rates[1], rates[2]]
+    a = [lag3[0], lag3[1], lag3[2]]
+    th = [0.0, 0.0, 0.0]
+    h2 = 0.5 * dt * dt
+    for cmd, _force in commands:
+        for i in range(3):
+            u, a0 = cmd[i], a[i]
+            acc = u + (a0 - u) * mean_w + est3[i]
+            th[i] += dt * w[i] + h2 * acc
+            w[i] += dt * acc
+            a[i] = u + (a0 - u) * decay
+    # q ⊗ exp(θ/2)
+    tx, ty, tz = th
+    ang = math.sqrt(tx * tx + ty * ty + tz * tz)
+    qw, qx, qy, qz = q
+    if ang > 1e-12:
+        k = math.sin(0.5 * ang) / ang
+        bw, bx, by, bz = math.cos(0.5 * ang), tx * k, ty * k, tz * k
+        q = (
+            qw * bw - qx * bx - qy * by - qz * bz,
+            qw * bx + qx * bw + qy * bz - qz * by,
+            qw * by - qx * bz + qy * bw + qz * bx,
+            qw * bz + qx * by - qy * bx + qz * bw,
+        )
+    return (w[0], w[1], w[2]), q
+
+
 def _fit_motor_lag(
     obs: RotationObserver, signals: Sequence[float], active: Sequence[bool], dt: float, params: ControlParams
 ) -> tuple[tuple, tuple, float | None, tuple]:
@@ -590,7 +668,8 @@ def _fit_motor_lag(
     sample's NED velocity (m/s) and body rates (rad/s), driven by the commands stored in
     ``obs`` (the last tick's); ``active`` which channels enter the sums this tick. Returns the
     new (filters, sums, τ̂, usable_s)."""
-    u_last = obs.force_command + obs.command
+    # the commands that drove the interval this sample ends (with a loop delay: N ticks older)
+    u_last = obs.history[0][1] + obs.history[0][0] if obs.history else obs.force_command + obs.command
     tau0 = params.dob_motor_time_constant_s
     T = FIT_FILTER_TIME_CONSTANTS * tau0
     if obs.filters is None:  # start at rest on this sample: nothing jumps

@@ -25,7 +25,7 @@ from typing import Protocol
 import numpy as np
 
 from hexlink.config.models import Config
-from hexlink.core import flight
+from hexlink.core import flight, noise
 from hexlink.core.control import ControlParams, Feedback, Setpoint
 from hexlink.core.decoupler import DecouplerModel
 from hexlink.core.frames import quat_to_euler
@@ -70,6 +70,9 @@ VEHICLE, GCS = "vehicle", "gcs"
 RELAYED_COMMANDS = frozenset({mav.MAV_CMD_DO_SET_MODE})
 #: NAMED_VALUE_FLOAT "HOVER_THR" (the hover-thrust estimate) at most once per this much feedback time (s)
 HOVER_REPORT_PERIOD_S = 1.0
+#: NAMED_VALUE_FLOAT names of the measured feedback noise (hexlink.core.noise), sent with HOVER_THR:
+#: per-axis σ of body rates (rad/s), attitude (rad), position (m), velocity (m/s)
+NOISE_NAMES = (b"NOISE_RATE", b"NOISE_ATT", b"NOISE_POS", b"NOISE_VEL")
 
 _REPLY = {
     Reply.ACCEPTED: mav.MAV_RESULT_ACCEPTED,
@@ -242,6 +245,8 @@ class DaemonSession:
         self.last_controls = [0.0] * 8
         self.last_status_t_s = -math.inf
         self.last_hover_report_t_s = -math.inf
+        #: the feedback's measured noise (hexlink.core.noise); ``noise.rms(session.noise)``
+        self.noise = noise.initial()
         self.gcs_heartbeat_s: float | None = None
         self.gcs_lost = False
         self.next_heartbeat_s = 0.0
@@ -668,8 +673,11 @@ class DaemonSession:
                     self._apply(AutopilotDisarmed("autopilot rebooted"))
             rate = ap.count_feedback(t_ms)
             if rate is not None:
+                delay = self.control_params.loop_delay_s
                 self.statustext(
-                    mav.MAV_SEVERITY_INFO, f"feedback {rate:.0f} Hz (asked {self.settings.feedback_rate_hz:g})"
+                    mav.MAV_SEVERITY_INFO,
+                    f"feedback {rate:.0f} Hz (asked {self.settings.feedback_rate_hz:g})"
+                    + (f", delay {1000 * delay:.0f} ms (configured)" if delay > 0 else ""),
                 )
         t_s = t_ms / 1000.0
         if self.last_tick_t_s is not None and t_s == self.last_tick_t_s:
@@ -693,6 +701,7 @@ class DaemonSession:
         n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         fb = Feedback(t_s, tuple(pos), tuple(vel), (qw / n, qx / n, qy / n, qz / n), tuple(rates))
         self.feedback = fb
+        self.noise = noise.update(self.noise, fb.rates_frd_rad_s, fb.q, fb.position_ned_m, fb.velocity_ned_m_s, dt)
 
         if self.mode is Mode.DISARMED:
             omega = np.zeros(6)
@@ -734,6 +743,10 @@ class DaemonSession:
                     t_ms & 0xFFFFFFFF, b"HOVER_THR", float(self.last_result.control.hover_thrust_scale)
                 ),
             )
+            sigma = noise.rms(self.noise)
+            if sigma is not None:
+                for name, value in zip(NOISE_NAMES, sigma):
+                    self._send(GCS, mav.MAVLink_named_value_float_message(t_ms & 0xFFFFFFFF, name, float(value)))
 
     def _command(self, t_ms: int, controls) -> None:
         self.last_controls = controls

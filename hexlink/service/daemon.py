@@ -17,6 +17,7 @@ import time
 
 from hexlink.config import Config, load_config
 from hexlink.config.build import control_params, decoupler
+from hexlink.core import noise
 from hexlink.link import signing
 from hexlink.link.codec import dialect as mav
 from hexlink.link.session import GCS, VEHICLE, DaemonSession, settings_from_config
@@ -233,7 +234,7 @@ class Recorder:
 
     def tick(self, session, fb, result) -> None:
         if self.ticklog is not None:
-            self.ticklog.write_tick(session.setpoint.as_dof(), fb, result)
+            self.ticklog.write_tick(session.setpoint.as_dof(), fb, result, noise.rms(session.noise))
 
     def loop(self, daemon: "Daemon") -> None:
         now = self.clock()

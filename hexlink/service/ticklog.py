@@ -6,7 +6,8 @@ rotors 1..6 in rad/s. The file starts with ``#`` comment lines holding metadata
 (``# omega_min_rad_s=150.0``), then one header line whose column names carry their units::
 
     t_s, sp_x_m .. sp_yaw_rad, x_m .. yaw_rad, u_x_n .. u_yaw_n_m, du_x_n .. du_yaw_n_m,
-    omega_1_rad_s .. omega_6_rad_s, sat, scale_x .. scale_yaw, hover_thrust_scale
+    omega_1_rad_s .. omega_6_rad_s, sat, scale_x .. scale_yaw, hover_thrust_scale,
+    noise_rate_rad_s, noise_att_rad, noise_pos_m, noise_vel_m_s
 
 ``sat`` is 1 when the decoupler had to saturate that tick; ``scale_<dof>`` is the factor
 (0..1) the saturation policy applied to that DOF's channel (1 = untouched).
@@ -14,6 +15,9 @@ rotors 1..6 in rad/s. The file starts with ``#`` comment lines holding metadata
 (:mod:`hexlink.core.hover_estimator`; 1 = the config's mass and k1 are right, 1.2 = the vehicle
 needs 20 % more collective than the config predicts); ``nan`` when the writer was not given it.
 Version 1 files (no ``hover_thrust_scale`` column) still read; the column is then absent.
+``noise_*`` (version 3) are the feedback's measured noise, per-axis σ of the sample-to-sample
+part (:mod:`hexlink.core.noise`; what NAMED_VALUE_FLOAT ``NOISE_RATE`` … ``NOISE_VEL`` report);
+``nan`` until measured or when the writer was not given it; absent in version 1 and 2 files.
 
 Rows are kept in memory and written and flushed every :data:`FLUSH_INTERVAL_S` of tick time
 and on close (cost per row: docs/design-notes.md "hexlink/service/ticklog.py").
@@ -45,14 +49,15 @@ COLUMNS: tuple[str, ...] = (
     + ("sat",)
     + tuple(f"scale_{d}" for d in DOF_NAMES)
     + ("hover_thrust_scale",)
+    + ("noise_rate_rad_s", "noise_att_rad", "noise_pos_m", "noise_vel_m_s")
 )
-FORMAT_VERSION = "2"
+FORMAT_VERSION = "3"
 MAGIC = "# hexlink tick log"
 FLUSH_INTERVAL_S = 1.0
 #: Rows kept before a write regardless of tick time (bounds memory if time stands still).
 MAX_BUFFERED_ROWS = 4096
 
-_ROW_FMT = "%.9g," + ",".join(["%.6g"] * 30) + ",%d," + ",".join(["%.6g"] * 6) + ",%.6g\n"
+_ROW_FMT = "%.9g," + ",".join(["%.6g"] * 30) + ",%d," + ",".join(["%.6g"] * 6) + ",%.6g,%.6g,%.6g,%.6g,%.6g\n"
 
 
 def _l(v: Any) -> Any:
@@ -105,9 +110,10 @@ class TickLogWriter:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def write_tick(self, setpoint6: Sequence[float], fb, result) -> None:
+    def write_tick(self, setpoint6: Sequence[float], fb, result, noise: Sequence[float] | None = None) -> None:
         """One row from a flight tick: ``fb`` the tick's feedback (hexlink.core.control.Feedback),
-        ``result`` its hexlink.core.flight.TickResult — what the daemon's recorder writes."""
+        ``result`` its hexlink.core.flight.TickResult, ``noise`` the measured feedback noise
+        (rate, attitude, position, velocity; hexlink.core.noise.rms) — what the daemon's recorder writes."""
         out, dout = result.control, result.decoupler
         self.write(
             fb.time_s,
@@ -119,6 +125,7 @@ class TickLogWriter:
             dout.saturated,
             dout.channel_scale,
             out.hover_thrust_scale,
+            noise,
         )
 
     def write(
@@ -132,6 +139,7 @@ class TickLogWriter:
         saturated: bool,
         channel_scale6: Sequence[float],
         hover_thrust_scale: float | None = None,
+        noise: Sequence[float] | None = None,
     ) -> None:
         """One row. Vectors may be numpy arrays or sequences of six floats (DOF order, or rotors 1..6);
         ``hover_thrust_scale`` is the collective estimate s (a plain factor; None is written ``nan``)."""
@@ -152,6 +160,7 @@ class TickLogWriter:
                 1 if saturated else 0,
                 *_l(channel_scale6),
                 math.nan if hover_thrust_scale is None else float(hover_thrust_scale),
+                *((math.nan,) * 4 if noise is None else noise),
             )
         )
         self.rows += 1
