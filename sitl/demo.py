@@ -252,10 +252,120 @@ def compare_scenarios(config: str | Path, out=sys.stdout, overrides: dict | None
     return results
 
 
+#: The experiments of TUM's comparison of geometric NDI and INDI on a fixed-tilt hexarotor
+#: (arXiv 2605.12071), on the standard mission: per name a function of the config (its
+#: [vehicle] and [sim]) giving (config overrides, ScenarioConfig kwargs).
+def _lateral_load(cfg, fraction: float = 0.15) -> tuple[dict, dict]:
+    # a steady wind whose drag on the hovering body is `fraction` of the weight (the simulator's
+    # drag is linear in the air-relative speed, so it moves by c_v·v while the vehicle moves:
+    # ~7 % at the mission's 1 m/s)
+    w = fraction * cfg.vehicle.mass_kg * 9.80665 / cfg.sim.linear_drag_n_s_m
+    return {"sim": {"wind_ned_m_s": (0.0, w, 0.0)}}, {}
+
+
+def _rate(hz: float):
+    return lambda cfg: ({"link": {"feedback_rate_hz": hz}, "sim": {"feedback_rate_hz": hz}}, {})
+
+
+def _degraded(name: str):
+    def f(cfg):
+        from sitl.degraded import PROFILES
+
+        prof = PROFILES[name]
+        ov = {
+            "sim": prof.sim_overrides(cfg.sim.feedback_rate_hz),
+            "control": {
+                "feedback_delay_s": prof.feedback_delay_ms / 1000.0,
+                "actuation_delay_s": prof.actuation_delay_ms / 1000.0,
+            },
+        }
+        return ov, {}
+
+    f.profile = name  # evaluated with the settling band that fits the profile's noise
+    return f
+
+
+TUM_SCENARIOS: dict = {
+    "rotor force coefficient +50 %": lambda cfg: ({}, {"mismatch": {"thrust_coeff_scale": 1.5}}),
+    "rotor force coefficient -50 %": lambda cfg: ({}, {"mismatch": {"thrust_coeff_scale": 0.5}}),
+    "lateral load 15 % of the weight": _lateral_load,
+    "gusts 2 m/s (T 1 s)": lambda cfg: ({"sim": {"gust_amplitude_m_s": 2.0, "gust_time_constant_s": 1.0}}, {}),
+    "control rate 100 Hz": _rate(100.0),
+    "control rate 50 Hz": _rate(50.0),
+    "degraded sensors (fc-ekf)": _degraded("fc-ekf"),
+}
+
+
+def tum_scenarios(config: str | Path, out=sys.stdout, names=None) -> dict[str, tuple]:
+    """Fly the standard mission in process under each of :data:`TUM_SCENARIOS` (and nominal)
+    and print one summary line each (2 % settling band; degraded sensors: the band of
+    :func:`sitl.degraded.band_for`, 3σ of the feedback's own error): roll/pitch settling and
+    overshoot (the attitude steps), x/y/z settling (the waypoints), yaw, the translation error
+    during the rotation steps,
+    tilted hover, and the largest position error while hovering level at the hover point
+    (22–25 s and 46–49 s: the lateral load's hold). Returns per name (metrics, tilted hover m,
+    hover hold m)."""
+    import tomllib
+
+    from hexlink.config import ScenarioConfig, config_from_dict
+    from sitl.inprocess import from_file
+    from sitl.mission import _merge
+
+    raw = tomllib.loads(Path(config).read_text("utf-8"))
+    base = config_from_dict(raw, str(config))
+    results = {}
+    todo = {"nominal": lambda cfg: ({}, {}), **TUM_SCENARIOS}
+    for name, make in todo.items():
+        if names is not None and name not in names:
+            continue
+        ov, sc = make(base)
+        ov = _merge({"failsafe": {"feedback_timeout_s": 2.0}}, ov)
+        with from_file(config, overrides=ov, scenario=ScenarioConfig(**sc)) as f:
+            script(f)
+            f.run_until(END_S)
+        t, pose, sp, _ = f.trace.arrays()
+        prof = getattr(make, "profile", None)
+        if prof is None:
+            metrics = {seg.name: m for seg, m in zip(STEPS, evaluate(t, pose, sp))}
+        else:
+            from sitl.degraded import PROFILES, band_for
+
+            metrics = {}
+            for seg in STEPS:
+                sel = (t >= seg.t_start - 1e-9) & (t < seg.t_end)
+                j = DOF_INDEX[seg.dof]
+                band = band_for(PROFILES[prof], seg.dof, sp[sel][-1, j] - seg.start_value)
+                metrics[seg.name] = step_metrics(t[sel], pose[sel], sp[sel], j, seg.t_start, seg.start_value, band)
+        tilted = tilted_hover_position_error(t, pose)
+        sel = ((t >= 22.0) & (t < 25.0)) | ((t >= 46.0) & (t < 49.0))  # hovering, level, at the hover point
+        hold = float(np.max(np.linalg.norm(pose[sel, :3] - sp[sel, :3], axis=1)))
+        coupling = max(
+            v for n in ("roll +10°", "pitch +10°", "yaw +30°") for d, v in metrics[n].coupling.items() if d in "xyz"
+        )
+        r, p = metrics["roll +10°"], metrics["pitch +10°"]
+        xyz = "/".join(f"{metrics[n].settling_s:.2f}" for n in ("x +1 m", "y +1 m", "z -1 m"))
+        print(
+            f"{Path(config).stem:11} {name:32} roll/pitch {r.settling_s:.2f}/{p.settling_s:.2f} s "
+            f"{100 * r.overshoot:.1f}/{100 * p.overshoot:.1f} %  x/y/z {xyz} s  "
+            f"yaw {metrics['yaw +30°'].settling_s:.2f} s  "
+            f"coupling {100 * coupling:.2f} cm  tilted hover {100 * tilted:.2f} cm  hover hold {100 * hold:.2f} cm",
+            file=out,
+            flush=True,
+        )
+        results[name] = (metrics, tilted, hold)
+    return results
+
+
 if __name__ == "__main__":
     if "--scenarios" in sys.argv[1:]:
-        # python -m sitl.demo --scenarios [config.toml ...]: nominal, mismatch and fault, in process
-        for path in [a for a in sys.argv[1:] if a != "--scenarios"] or [str(DEFAULT_CONFIG)]:
-            compare_scenarios(path)
+        # python -m sitl.demo --scenarios [--tum] [config.toml ...]: nominal, mismatch and fault,
+        # then (--tum, or always) the TUM experiments, in process
+        paths = [a for a in sys.argv[1:] if not a.startswith("--")] or [str(DEFAULT_CONFIG)]
+        if "--tum-only" not in sys.argv[1:]:
+            for path in paths:
+                compare_scenarios(path)
+        print("\nTUM experiments (arXiv 2605.12071) on the standard mission:")
+        for path in paths:
+            tum_scenarios(path)
         sys.exit(0)
     sys.exit(run_demo(argparse.Namespace(config=None, out="demo-out")))

@@ -44,7 +44,7 @@ def test_meter_sees_no_noise_on_smooth_motion_and_starts_empty():
     assert got[0] < 1e-4 and got[1] < 1e-5 and got[2] < 1e-5 and got[3] < 1e-5
     assert noise.rms(noise.initial()) is None
     m = noise.update(noise.initial(), (0, 0, 0), (1, 0, 0, 0), (0, 0, 0), (0, 0, 0), 0.0)
-    assert m == noise.initial()  # no time passed: ignored
+    assert m.samples == 0 and noise.rms(m) is None  # no time passed: ignored
 
 
 def test_tick_log_carries_the_noise_columns(tmp_path):

@@ -17,23 +17,31 @@ correlated over seconds) looks like motion to any single-source method and is no
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+
+import numpy as np
 
 #: Σ of the squared third-difference coefficients (1, −3, 3, −1)
 THIRD_DIFFERENCE_GAIN = 20.0
 
 
-class NoiseMeter(NamedTuple):
-    """The meter's memory; ``initial()`` to start."""
+#: samples gathered before the meter processes them (numpy, once per batch: per sample the
+#: meter then costs a list append on the control tick, ~0.2 µs instead of ~4 µs done one by one)
+BATCH = 32
 
-    #: last three samples of rates, position, velocity (9 floats each), newest last
-    history: tuple = ()
-    q: tuple[float, float, float, float] | None = None  # last attitude
-    deltas: tuple = ()  # last two body rotations between samples (3 floats each), newest last
-    #: exponential means of the squared third differences, summed over the axes: rate, att, pos, vel
-    mean_sq: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
-    samples: int = 0  # third differences averaged so far
-    seen_s: float = 0.0  # time averaged over (s)
+
+class NoiseMeter:
+    """The meter's memory (mutable, updated in place). ``initial()`` to start."""
+
+    __slots__ = ("_buf", "_dt", "_tail", "mean_sq", "samples", "seen_s")
+
+    def __init__(self) -> None:
+        self._buf: list = []  # samples not yet processed: (rates, q, position, velocity)
+        self._dt = 0.0  # their time
+        self._tail: list = []  # the last three processed samples (the differences' history)
+        #: exponential means of the squared third differences, summed over the axes: rate, att, pos, vel
+        self.mean_sq = [0.0, 0.0, 0.0, 0.0]
+        self.samples = 0  # third differences averaged so far
+        self.seen_s = 0.0  # time averaged over (s)
 
 
 def initial() -> NoiseMeter:
@@ -41,47 +49,58 @@ def initial() -> NoiseMeter:
 
 
 def update(m: NoiseMeter, rates, q, position, velocity, dt: float, memory_s: float = 1.0) -> NoiseMeter:
-    """One sample (dt s after the last; not > 0: ignored)."""
+    """One sample (dt s after the last; not > 0: ignored). Updates ``m`` and returns it; the
+    estimate moves once per :data:`BATCH` samples."""
     if not dt > 0.0:
         return m
-    x = (*rates, *position, *velocity)
-    qw, qx, qy, qz = q
-    delta = None
-    if m.q is not None:
-        # q_prev⁻¹ ⊗ q: the body rotation since the last sample, as a small rotation vector
-        pw, px, py, pz = m.q
-        ew = pw * qw + px * qx + py * qy + pz * qz
-        ex = pw * qx - px * qw - py * qz + pz * qy
-        ey = pw * qy + px * qz - py * qw - pz * qx
-        ez = pw * qz - px * qy + py * qx - pz * qw
-        if ew < 0.0:
-            ew, ex, ey, ez = -ew, -ex, -ey, -ez
-        s = math.sqrt(ex * ex + ey * ey + ez * ez)
-        k = 2.0 * math.atan2(s, ew) / s if s > 1e-12 else 2.0
-        delta = (ex * k, ey * k, ez * k)
-    hist, deltas = m.history, m.deltas
-    mean_sq, samples, seen = m.mean_sq, m.samples, m.seen_s
-    if len(hist) == 3 and len(deltas) == 2 and delta is not None:
-        a, b, c = hist
-        sq = [0.0, 0.0, 0.0, 0.0]
-        for i in range(9):
-            d = x[i] - 3.0 * c[i] + 3.0 * b[i] - a[i]
-            sq[0 if i < 3 else (2 if i < 6 else 3)] += d * d
-        d0, d1 = deltas
-        for i in range(3):
-            d = delta[i] - 2.0 * d1[i] + d0[i]
-            sq[1] += d * d
-        if samples == 0:
-            mean_sq = tuple(sq)
-        else:
-            k = dt / memory_s if dt < memory_s else 1.0
-            mean_sq = tuple(o + (n - o) * k for o, n in zip(mean_sq, sq))
-        samples += 1
-        seen += dt
-    hist = (*hist[-2:], x)
-    if delta is not None:
-        deltas = (*deltas[-1:], delta)
-    return NoiseMeter(hist, (qw, qx, qy, qz), deltas, mean_sq, samples, seen)
+    m._buf.append((rates, q, position, velocity))
+    m._dt += dt
+    if len(m._buf) >= BATCH:
+        _process(m, memory_s)
+    return m
+
+
+def _process(m: NoiseMeter, memory_s: float) -> None:
+    rows = m._tail + m._buf
+    n_new = len(m._buf)
+    batch_s = m._dt
+    m._tail = rows[-3:]
+    m._buf = []
+    m._dt = 0.0
+    if len(rows) < 4:
+        return
+    x = np.array([(*r, *p, *v) for r, _, p, v in rows], dtype=float)  # (n, 9)
+    q = np.array([qq for _, qq, _, _ in rows], dtype=float)  # (n, 4)
+    d3 = x[3:] - 3.0 * x[2:-1] + 3.0 * x[1:-2] - x[:-3]
+    # q_prev⁻¹ ⊗ q: the body rotation between samples; 2·(vector part) is its rotation vector
+    # to θ³/24 (1e-6 rad at 0.05 rad per sample), smooth, so it cancels in the differences
+    pw, px, py, pz = q[:-1].T
+    qw, qx, qy, qz = q[1:].T
+    sgn = np.where(pw * qw + px * qx + py * qy + pz * qz >= 0.0, 2.0, -2.0)
+    delta = np.stack(
+        (
+            sgn * (pw * qx - px * qw - py * qz + pz * qy),
+            sgn * (pw * qy + px * qz - py * qw - pz * qx),
+            sgn * (pw * qz - px * qy + py * qx - pz * qw),
+        ),
+        axis=1,
+    )
+    d2 = delta[2:] - 2.0 * delta[1:-1] + delta[:-2]
+    sq = (
+        float(np.mean(np.sum(d3[:, 0:3] ** 2, axis=1))),
+        float(np.mean(np.sum(d2**2, axis=1))),
+        float(np.mean(np.sum(d3[:, 3:6] ** 2, axis=1))),
+        float(np.mean(np.sum(d3[:, 6:9] ** 2, axis=1))),
+    )
+    ms = m.mean_sq
+    if m.samples == 0:
+        ms[:] = sq
+    else:
+        k = 1.0 - math.exp(-batch_s / memory_s)  # the per-sample exponential mean over a batch
+        for i in range(4):
+            ms[i] += (sq[i] - ms[i]) * k
+    m.samples += min(n_new, len(d3))
+    m.seen_s += batch_s
 
 
 def rms(m: NoiseMeter) -> tuple[float, float, float, float] | None:
@@ -90,4 +109,5 @@ def rms(m: NoiseMeter) -> tuple[float, float, float, float] | None:
     if m.samples == 0:
         return None
     k = 3.0 * THIRD_DIFFERENCE_GAIN
-    return tuple(math.sqrt(v / k) for v in m.mean_sq)
+    ms = m.mean_sq
+    return (math.sqrt(ms[0] / k), math.sqrt(ms[1] / k), math.sqrt(ms[2] / k), math.sqrt(ms[3] / k))

@@ -701,7 +701,7 @@ class DaemonSession:
         n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         fb = Feedback(t_s, tuple(pos), tuple(vel), (qw / n, qx / n, qy / n, qz / n), tuple(rates))
         self.feedback = fb
-        self.noise = noise.update(self.noise, fb.rates_frd_rad_s, fb.q, fb.position_ned_m, fb.velocity_ned_m_s, dt)
+        noise.update(self.noise, fb.rates_frd_rad_s, fb.q, fb.position_ned_m, fb.velocity_ned_m_s, dt)
 
         if self.mode is Mode.DISARMED:
             omega = np.zeros(6)
