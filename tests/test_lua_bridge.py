@@ -42,6 +42,8 @@ QUEUE_MAX = 25  # mavlink:init clamps the queue to this
 MSG_ID = 139
 PAYLOAD_LEN = 43  # the full SET_ACTUATOR_CONTROL_TARGET payload
 TIME_USEC = 1_734_000_000_000_000  # a Unix-epoch µs stamp: far outside a 32-bit Lua integer
+RELEASE_MS = 1  # an override of 1 ms: ArduPilot rounds it up to one of its loops, then its own outputs
+GUIDED, LAND, BRAKE, LOITER = 4, 9, 17, 5  # ArduCopter mode numbers
 
 #: The bindings the fake provides, with ArduPilot's parameter types (scripting-docs.lua).
 #: "name:method" is called with ':', a bare name is a global function.
@@ -65,12 +67,24 @@ SIGNATURES: dict[str, list[tuple[str, str]]] = {
     "arming:is_armed": [],
     "arming:disarm": [],
     "vehicle:set_mode": [("mode_number", "integer")],
+    "vehicle:get_mode": [],
+    "vehicle:get_likely_flying": [],
+    "ahrs:get_roll_rad": [],
+    "ahrs:get_pitch_rad": [],
+    "ahrs:get_relative_position_NED_origin": [],
+    "Vector3f_ud:x": [],
+    "Vector3f_ud:y": [],
+    "Vector3f_ud:z": [],
     "gcs:send_text": [("severity", "integer"), ("text", "string")],
     "gcs:send_named_float": [("name", "string"), ("value", "number")],
     "SRV_Channels:find_channel": [("function_num", "integer")],
     "SRV_Channels:set_output_pwm_chan_timeout": [("chan", "integer"), ("pwm", "integer"), ("timeout_ms", "integer")],
 }
-BINDING_TABLES = sorted({k.split(":")[0] for k in SIGNATURES if ":" in k} - {"uint32_t_ud"})
+#: userdata the bindings return (not globals): made by the fake, their methods checked the same way
+USERDATA = {"uint32_t_ud", "Vector3f_ud"}
+BINDING_TABLES = sorted({k.split(":")[0] for k in SIGNATURES if ":" in k} - USERDATA)
+#: local variables of the script that hold userdata, for the static scan of ``name:method(``
+RECEIVER_TYPES = {"pos": "Vector3f_ud"}
 #: Standard Lua that ArduPilot's interpreter provides and the script may use.
 LUA_STD = [
     "string",
@@ -150,7 +164,10 @@ def strip_lua(src: str) -> str:
 
 def test_every_method_call_in_the_script_is_documented(docs):
     code = strip_lua(SCRIPT.read_text())
-    calls = set(re.findall(r"\b([A-Za-z_]\w*)\s*:\s*([A-Za-z_]\w*)\s*\(", code))
+    calls = {
+        (RECEIVER_TYPES.get(obj, obj), method)
+        for obj, method in re.findall(r"\b([A-Za-z_]\w*)\s*:\s*([A-Za-z_]\w*)\s*\(", code)
+    }
     # millis():toint() -- the receiver is the uint32_t_ud millis() returns
     calls |= {("uint32_t_ud", m) for m in re.findall(r"\)\s*:\s*([A-Za-z_]\w*)\s*\(", code)}
     assert calls, "the scan found no method calls at all"
@@ -219,6 +236,15 @@ U32.__index = function(t, k)
   violation("uint32_t_ud:" .. tostring(k)); error("uint32_t_ud has no " .. tostring(k))
 end
 local function u32(v) return setmetatable({v = v}, U32) end
+-- Vector3f_ud: x(), y(), z() through the checked call path (a '.' call or an argument fails)
+local V3 = {}
+V3.__index = function(t, k)
+  if k == "x" or k == "y" or k == "z" then
+    return function(self, ...) return py_call("Vector3f_ud:" .. k, self == t, ...) and rawget(t, k .. "_") end
+  end
+  violation("Vector3f_ud:" .. tostring(k)); error("Vector3f_ud has no " .. tostring(k))
+end
+local function v3(x, y, z) return setmetatable({x_ = x, y_ = y, z_ = z}, V3) end
 
 local function binding(name)
   local t = {}
@@ -250,6 +276,19 @@ local string_proxy = setmetatable({unpack = unpack32}, {__index = string})
 
 local provided = {millis = function(...) return u32(py_call("millis", true, ...)) end, string = string_proxy}
 for _, n in ipairs({%s}) do provided[n] = binding(n) end
+-- a binding that returns a Vector3f_ud or nil: the fake returns a table {x, y, z} or nil
+local ahrs_binding = provided.ahrs
+local ahrs_proxy = {}
+setmetatable(ahrs_proxy, {__index = function(_, k)
+  local f = ahrs_binding[k]
+  return function(self, ...)
+    -- a '.' call passes something else as self: the binding sees it as such
+    local r = f(self == ahrs_proxy and ahrs_binding or self, ...)
+    if k == "get_relative_position_NED_origin" and r ~= nil then return v3(r[1], r[2], r[3]) end
+    return r
+  end
+end})
+provided.ahrs = ahrs_proxy
 local env = setmetatable({}, {__index = function(_, k)
   if provided[k] ~= nil then return provided[k] end
   if std_names[k] then return _G[k] end
@@ -276,7 +315,13 @@ class FakeArduPilot:
     functions: dict[int, int] = field(default_factory=lambda: {33 + i: i for i in range(6)})
     armed: bool = True
     set_mode_ok: bool = True
-    mode: int = 0
+    #: modes set_mode accepts (None: all, while set_mode_ok)
+    modes_ok: set | None = None
+    mode: int = 4  # GUIDED, the mode hexlink flies in
+    likely_flying: bool = True
+    roll_rad: float = 0.0
+    pitch_rad: float = 0.0
+    position_ned_m: tuple | None = (0.0, 0.0, -2.0)
     now_ms: float = 1000.0
     queue: deque = field(default_factory=deque)
     queue_max: int | None = None
@@ -286,6 +331,7 @@ class FakeArduPilot:
     registered: set = field(default_factory=set)
     param_tables: dict = field(default_factory=dict)
     u32: object = None
+    lua_table: object = None
 
     def call(self, name: str, colon: bool, *args):
         if name not in SIGNATURES:
@@ -354,9 +400,32 @@ class FakeArduPilot:
         return was
 
     def b_vehicle_set_mode(self, mode):
-        if self.set_mode_ok:
+        ok = self.set_mode_ok and (self.modes_ok is None or mode in self.modes_ok)
+        if ok:
             self.mode = mode
-        return self.set_mode_ok
+        return ok
+
+    def b_vehicle_get_mode(self):
+        return self.mode
+
+    def b_vehicle_get_likely_flying(self):
+        return self.likely_flying
+
+    def b_ahrs_get_roll_rad(self):
+        return self.roll_rad
+
+    def b_ahrs_get_pitch_rad(self):
+        return self.pitch_rad
+
+    def b_ahrs_get_relative_position_NED_origin(self):
+        if self.position_ned_m is None:
+            return None
+        return self.lua_table(*self.position_ned_m)
+
+    def b_Vector3f_ud_x(self):
+        return True
+
+    b_Vector3f_ud_y = b_Vector3f_ud_z = b_Vector3f_ud_x
 
     def b_gcs_send_text(self, severity, text):
         if len(text) > 50:
@@ -381,7 +450,18 @@ class FakeArduPilot:
         return [c.args[1] for c in self.of("gcs:send_text")]
 
     def outputs(self) -> list[Call]:
+        """Every override written, releases included."""
         return self.of("SRV_Channels:set_output_pwm_chan_timeout")
+
+    def passed(self) -> list[Call]:
+        """The overrides that pass a frame (timeout HXL_TIMEOUT_MS), not the 1 ms releases."""
+        return [c for c in self.outputs() if c.args[2] != RELEASE_MS]
+
+    def releases(self) -> list[Call]:
+        return [c for c in self.outputs() if c.args[2] == RELEASE_MS]
+
+    def named(self, name: str) -> list[Call]:
+        return [c for c in self.of("gcs:send_named_float") if c.args[0] == name]
 
 
 class Bridge:
@@ -395,6 +475,7 @@ class Bridge:
         std = self.lua.table_from({n: True for n in LUA_STD})
         bindings = self.lua.table_from({k: True for k in SIGNATURES})
         env, self.fake.u32 = self.lua.execute(prelude, self.fake.call, self.violations.append, bindings, std)
+        self.fake.lua_table = self.lua.table
         chunk = self.lua.globals().load(source or SCRIPT.read_text(), "=hexlink.lua", "t", env)
         assert chunk is not None, "the script does not compile"
         self.fn, self.delay_ms = self._checked(chunk)
@@ -424,6 +505,16 @@ class Bridge:
             return False
         self.fake.queue.append(data)
         return True
+
+    def send_target(
+        self, x: float, y: float, z: float, src=(1, 191), frame: int = 1, type_mask: int = 0b0000_1111_1111_1000
+    ):
+        """Queue the daemon's mirrored GUIDED target (SET_POSITION_TARGET_LOCAL_NED, struct layout)."""
+        codec = mav.MAVLink(None, srcSystem=src[0], srcComponent=src[1])
+        msg = mav.MAVLink_set_position_target_local_ned_message(
+            123, 1, 1, frame, type_mask, x, y, z, 0, 0, 0, 0, 0, 0, 0.0, 0
+        )
+        self.fake.queue.append(as_struct(bytes(msg.pack(codec))))
 
     def advance(self, ms: float, frames=None, frame_hz: float = 0.0, run_hz: float = RUN_HZ) -> None:
         """Let ``ms`` of fake time pass: frames from ``frames(k)`` (controls or None = none) at
@@ -466,14 +557,19 @@ HOVER = [0.5] * 6 + [0.0, 0.0]
 def test_loads_registers_and_reschedules_within_2_ms():
     b = Bridge()
     f = b.fake
-    assert f.queue_max == QUEUE_MAX and f.registered == {MSG_ID}
-    assert f.param_tables == {87: ("HXL_", 5)}
+    assert f.queue_max == QUEUE_MAX and f.registered == {MSG_ID, 84}
+    assert f.param_tables == {87: ("HXL_", 10)}
     assert {k: v for k, v in f.params.items() if k.startswith("HXL_")} == {
         "HXL_ENABLE": 1.0,
         "HXL_TIMEOUT_MS": 100.0,
         "HXL_SYSID": 1.0,
         "HXL_COMPID": 191.0,
-        "HXL_ACTION": 1.0,
+        "HXL_ACTION": 3.0,
+        "HXL_MODE": 4.0,
+        "HXL_HOLD_S": 10.0,
+        "HXL_TILT_DEG": 40.0,
+        "HXL_DIST_M": 2.0,
+        "HXL_BAD_N": 5.0,
     }
     assert 0 < b.delay_ms <= 2
     b.run()
@@ -530,12 +626,14 @@ def test_non_finite_frame_is_dropped_and_never_reaches_an_output(bad):
     for _ in range(10):
         b.send(controls)
         b.advance(5)
-    assert len(f.outputs()) == before, "a frame with a non-finite control was written (in part)"
+    assert len(f.passed()) == before, "a frame with a non-finite control was written (in part)"
     assert all(isinstance(c.args[1], int) and 1000 <= c.args[1] <= 2000 for c in f.outputs())
     assert "hexlink: ignored 1/191: control 2 not finite" in f.texts()
-    # a stream of them is a lost stream: the timeout action follows
-    b.advance(60, frames=lambda k: controls, frame_hz=250)
-    assert f.of("arming:disarm"), "a NaN stream did not trip the timeout"
+    # more than HXL_BAD_N (5) of them in a row: the envelope's take-over (hold), the overrides
+    # released with the last good PWM
+    assert [c.args[0] for c in f.of("vehicle:set_mode")] == [BRAKE], f.texts()
+    assert "hexlink: 6 bad frames: hold 10 s" in f.texts(), f.texts()
+    assert {c.args[1] for c in f.releases()} == {1500}
 
 
 @pytest.mark.parametrize(
@@ -564,7 +662,7 @@ def test_wrong_sender_target_or_group_is_ignored_with_a_rate_limited_text(kw, te
         b.advance(4)
     rejections = [t for t in f.texts() if "ignored" in t]
     assert len(rejections) == 2 and re.fullmatch(re.escape(text) + r" \+\d+", rejections[1]), rejections
-    assert f.outputs() == [] and not f.of("arming:disarm")
+    assert f.outputs() == [] and not f.of("arming:disarm") and not f.of("vehicle:set_mode")
 
 
 def test_configured_sender_and_component_0_target_accepted():
@@ -623,20 +721,23 @@ def test_disarmed_no_output_at_all_then_passing_once_armed():
     assert f.outputs() and [t for t in f.texts() if "passing" in t] == ["hexlink: passing 1/191 on SERVO1,2,3,4,5,6"]
     # disarmed by someone else in flight: outputs stop at once, no timeout action
     f.armed = False
-    n = len(f.outputs())
+    n = len(f.passed())
     b.advance(500, frames=lambda k: HOVER, frame_hz=250)
-    assert len(f.outputs()) == n and "hexlink: disarmed: stopped passing" in f.texts()
-    assert not f.of("arming:disarm")
+    assert len(f.passed()) == n and "hexlink: disarmed: stopped passing" in f.texts()
+    # the last override is cut to one loop at MOT_PWM_MIN: an override applies even disarmed
+    assert [(c.args[1], c.args[2]) for c in f.releases()] == [(1000, RELEASE_MS)] * 6
+    assert not f.of("arming:disarm") and [c.args[1] for c in f.named("HXL_PASS")] == [1, 0]
 
 
 def stream_then_stop(b: Bridge, stop_after_ms: float = 500, then_ms: float = 1000):
     b.advance(stop_after_ms, frames=lambda k: HOVER, frame_hz=250)
     b.advance(then_ms)
-    return b.fake.outputs()[-1].t_ms  # the run that took the last frame
+    return b.fake.passed()[-1].t_ms  # the run that took the last frame
 
 
 def test_timeout_disarms_once_and_says_so():
     f = FakeArduPilot()
+    f.params["HXL_ACTION"] = 1.0
     b = Bridge(f)
     last = stream_then_stop(b)
     disarms = f.of("arming:disarm")
@@ -645,10 +746,10 @@ def test_timeout_disarms_once_and_says_so():
     assert 100 <= gap <= 100 + 1000 / RUN_HZ + 1, f"disarm {gap} ms after the last frame (timeout 100 ms)"
     assert [t for t in f.texts() if "no frame" in t] == [f"hexlink: no frame for {gap} ms: disarming"]
     assert not f.armed and not f.of("vehicle:set_mode")
-    assert all(c.t_ms <= last for c in f.outputs()), "an output after the stream stopped"
+    assert all(c.t_ms <= last for c in f.passed()), "an output after the stream stopped"
 
 
-def test_timeout_land_once_latched_until_disarmed():
+def test_timeout_land_once_until_the_pilot_selects_the_hexlink_mode_again():
     f = FakeArduPilot()
     f.params["HXL_ACTION"] = 2.0
     b = Bridge(f)
@@ -656,14 +757,12 @@ def test_timeout_land_once_latched_until_disarmed():
     modes = f.of("vehicle:set_mode")
     assert [c.args for c in modes] == [(9,)] and f.mode == 9 and f.armed and not f.of("arming:disarm")
     assert next(t for t in f.texts() if "no frame" in t).endswith("ms: LAND")
-    n = len(f.outputs())
+    n = len(f.passed())
     b.advance(500, frames=lambda k: HOVER, frame_hz=250)  # frames return: LAND keeps control
-    assert len(f.outputs()) == n and len(f.of("vehicle:set_mode")) == 1
-    f.armed = False
-    b.advance(50)
-    f.armed = True
-    b.advance(100, frames=lambda k: HOVER, frame_hz=250)  # re-armed: passing again
-    assert len(f.outputs()) > n
+    assert len(f.passed()) == n and len(f.of("vehicle:set_mode")) == 1
+    f.mode = GUIDED  # the pilot hands back
+    b.advance(100, frames=lambda k: HOVER, frame_hz=250)
+    assert len(f.passed()) > n
 
 
 def test_timeout_land_refused_disarms():
@@ -672,6 +771,7 @@ def test_timeout_land_refused_disarms():
     b = Bridge(f)
     stream_then_stop(b)
     assert len(f.of("vehicle:set_mode")) == 1 and len(f.of("arming:disarm")) == 1 and not f.armed
+    assert f.releases() and {c.args[1] for c in f.releases()} == {1500}
     assert any(t.endswith("LAND failed, disarm") for t in f.texts()), f.texts()
 
 
@@ -685,6 +785,164 @@ def test_timeout_none_falls_back_and_resumes():
     n = len(f.outputs())
     b.advance(100, frames=lambda k: HOVER, frame_hz=250)
     assert len(f.outputs()) > n and len([t for t in f.texts() if "passing" in t]) == 2
+
+
+def test_timeout_in_the_air_holds_in_brake_then_lands_after_hxl_hold_s():
+    """The default (HXL_ACTION 3): ArduPilot's BRAKE holds where the vehicle is (no pilot input
+    needed, GUIDED targets ignored), LAND after HXL_HOLD_S; the motors are released within one
+    ArduPilot loop with the last PWM, and the daemon told at once."""
+    f = FakeArduPilot()
+    f.params["HXL_HOLD_S"] = 3.0
+    b = Bridge(f)
+    last = stream_then_stop(b, then_ms=500)
+    modes = f.of("vehicle:set_mode")
+    assert [c.args[0] for c in modes] == [BRAKE] and f.armed and not f.of("arming:disarm"), f.texts()
+    gap = modes[0].t_ms - last
+    assert 100 <= gap <= 100 + 1000 / RUN_HZ + 1, f"hold {gap} ms after the last frame (timeout 100 ms)"
+    assert f"hexlink: no frame for {gap} ms: hold 3 s" in f.texts(), f.texts()
+    rel = f.releases()
+    assert len(rel) == 6 and {c.t_ms for c in rel} == {modes[0].t_ms} and {c.args[1] for c in rel} == {1500}
+    assert [c.args[1] for c in f.named("HXL_PASS")] == [1, 0]
+    b.advance(2300)  # 2.7 s after the hold began: still BRAKE
+    assert f.mode == BRAKE and len(f.of("vehicle:set_mode")) == 1
+    b.advance(400, frames=lambda k: HOVER, frame_hz=250)  # frames are back: BRAKE keeps control
+    assert f.mode == LAND and [c.args[0] for c in f.of("vehicle:set_mode")] == [BRAKE, LAND]
+    land = f.of("vehicle:set_mode")[1].t_ms
+    assert 3000 <= land - modes[0].t_ms <= 3000 + 1000 / RUN_HZ + 1, land - modes[0].t_ms
+    assert "hexlink: hold over: LAND" in f.texts()
+    assert all(c.t_ms <= last for c in f.passed()), "passing again outside HXL_MODE"
+
+
+def test_hold_zero_lands_at_once_and_brake_refused_lands():
+    for params, fake_kw in [({"HXL_HOLD_S": 0.0}, {}), ({}, {"modes_ok": {LAND}})]:
+        f = FakeArduPilot(**fake_kw)
+        f.params.update(params)
+        b = Bridge(f)
+        stream_then_stop(b)
+        assert f.mode == LAND and f.armed and not f.of("arming:disarm"), (params, fake_kw, f.texts())
+        assert any(t.endswith(": LAND") for t in f.texts()), f.texts()
+
+
+def test_on_the_ground_the_take_over_disarms():
+    """ArduPilot's land detector says not flying: hold or LAND would only disarm later; disarm now."""
+    for action in (2.0, 3.0):
+        f = FakeArduPilot(likely_flying=False)
+        f.params["HXL_ACTION"] = action
+        b = Bridge(f)
+        stream_then_stop(b)
+        assert not f.armed and not f.of("vehicle:set_mode"), f.texts()
+        assert any(t.endswith("ms: disarming") for t in f.texts())
+        assert {c.args[1] for c in f.releases()} == {1000}, "released at MOT_PWM_MIN"
+
+
+def test_the_pilot_leaving_the_hexlink_mode_stops_passing_at_once_and_hands_back():
+    f = FakeArduPilot()
+    b = Bridge(f)
+    b.advance(500, frames=lambda k: HOVER, frame_hz=250)
+    switch_at = f.now_ms
+    f.mode = LOITER  # the pilot's RC switch (or a ground station)
+    b.advance(1000, frames=lambda k: [0.9] * 6 + [0, 0], frame_hz=250)  # the daemon keeps sending
+    after = [c for c in f.passed() if c.t_ms >= switch_at]
+    assert after == [], "a frame passed after the switch"
+    rel = f.releases()
+    assert len(rel) == 6 and rel[0].t_ms - switch_at <= 1000 / RUN_HZ + 1, "released at the first run after"
+    assert f"hexlink: mode {LOITER}: motors to ArduPilot" in f.texts()
+    assert not f.of("vehicle:set_mode") and not f.of("arming:disarm"), "the pilot's mode flies: no action"
+    # hand-back: the daemon is told (HXL_PASS 1) in the same run the first frame passes again
+    f.mode = GUIDED
+    back_at = f.now_ms
+    b.advance(100, frames=lambda k: HOVER, frame_hz=250)
+    resumed = [c for c in f.passed() if c.t_ms >= back_at]
+    assert resumed and pwm_of(resumed) == {i: 1500 for i in range(6)}
+    pass_calls = f.named("HXL_PASS")
+    assert [c.args[1] for c in pass_calls] == [1, 0, 1] and pass_calls[-1].t_ms == resumed[0].t_ms
+    assert f.calls.index(pass_calls[-1]) < f.calls.index(resumed[0]), "told before the first override"
+
+
+def test_the_pilot_taking_another_mode_during_the_hold_cancels_the_land():
+    f = FakeArduPilot()
+    f.params["HXL_HOLD_S"] = 2.0
+    b = Bridge(f)
+    stream_then_stop(b, then_ms=300)
+    assert f.mode == BRAKE
+    f.mode = LOITER
+    b.advance(3000)
+    assert [c.args[0] for c in f.of("vehicle:set_mode")] == [BRAKE] and f.mode == LOITER
+
+
+@pytest.mark.parametrize("roll_deg, pitch_deg, trips", [(30.0, 30.0, True), (30.0, 25.0, False), (0.0, 41.0, True)])
+def test_tilt_beyond_hxl_tilt_deg_takes_over(roll_deg, pitch_deg, trips):
+    """Tilt = angle between body z and the vertical: cos(tilt) = cos(roll)·cos(pitch). By hand:
+    30°/25° is acos(0.8660 × 0.9063) = 38.3°, under HXL_TILT_DEG 40; 30°/30° is 41.4°, over."""
+    tilt = math.degrees(math.acos(math.cos(math.radians(roll_deg)) * math.cos(math.radians(pitch_deg))))
+    f = FakeArduPilot()
+    b = Bridge(f)
+    b.advance(300, frames=lambda k: HOVER, frame_hz=250)
+    f.roll_rad, f.pitch_rad = math.radians(roll_deg), math.radians(pitch_deg)
+    b.advance(300, frames=lambda k: HOVER, frame_hz=250)
+    tripped = [t for t in f.texts() if "tilt" in t]
+    assert (tilt > 40.0) == trips, f"the case is what its parameters say: {tilt:.1f}°"
+    assert bool(tripped) == trips, (tilt, f.texts())
+    if trips:
+        assert tripped == [f"hexlink: tilt {round(tilt)} deg: hold 10 s"] and f.mode == BRAKE
+    else:
+        assert f.mode == GUIDED and not f.releases()
+
+
+def test_distance_from_the_mirrored_target_takes_over_and_a_stale_target_is_not_checked():
+    f = FakeArduPilot(position_ned_m=(0.3, 0.0, -2.0))
+    b = Bridge(f)
+    b.send_target(0.0, 0.0, -2.0)
+    b.advance(300, frames=lambda k: HOVER, frame_hz=250)
+    assert f.mode == GUIDED and f.passed(), "0.3 m off: inside"
+    f.position_ned_m = (1.5, 1.5, -1.0)  # sqrt(1.5² + 1.5² + 1²) = 2.35 m from the target
+    b.advance(100, frames=lambda k: HOVER, frame_hz=250)
+    assert "hexlink: 2.3 m off target: hold 10 s" in f.texts() and f.mode == BRAKE, f.texts()
+    # a target from another sender, or in another frame, is not the mirrored one
+    f2 = FakeArduPilot(position_ned_m=(5.0, 0.0, -2.0))
+    b2 = Bridge(f2)
+    b2.send_target(0.0, 0.0, -2.0, src=(255, 190))
+    b2.send_target(0.0, 0.0, -2.0, frame=8)
+    b2.advance(300, frames=lambda k: HOVER, frame_hz=250)
+    assert f2.mode == GUIDED and f2.passed()
+    # older than 1 s: not checked (the daemon stopped mirroring; its frames still pass)
+    f3 = FakeArduPilot(position_ned_m=(0.0, 0.0, -2.0))
+    b3 = Bridge(f3)
+    b3.send_target(0.0, 0.0, -2.0)
+    b3.advance(1200, frames=lambda k: HOVER, frame_hz=250)
+    f3.position_ned_m = (5.0, 0.0, -2.0)
+    b3.advance(300, frames=lambda k: HOVER, frame_hz=250)
+    assert f3.mode == GUIDED and not any("off target" in t for t in f3.texts())
+
+
+def test_out_of_range_commands_more_than_hxl_bad_n_in_a_row_take_over():
+    f = FakeArduPilot()
+    b = Bridge(f)
+    b.advance(200, frames=lambda k: HOVER, frame_hz=250)
+    high = [1.2] * 6 + [0, 0]
+    for _ in range(5):  # five in a row (HXL_BAD_N): clamped and passed
+        b.send(high)
+        b.advance(5)
+    assert f.mode == GUIDED and pwm_of(f.passed()[-6:]) == {i: 2000 for i in range(6)}
+    b.send(HOVER)  # a good one resets the count
+    b.advance(5)
+    for _ in range(5):
+        b.send(high)
+        b.advance(5)
+    assert f.mode == GUIDED
+    b.send(high)  # the sixth in a row
+    b.advance(5)
+    assert f.mode == BRAKE and "hexlink: 6 bad frames: hold 10 s" in f.texts(), f.texts()
+
+
+def test_no_passing_outside_the_hexlink_mode_from_the_start():
+    f = FakeArduPilot(mode=LOITER)
+    b = Bridge(f)
+    b.advance(1000, frames=lambda k: HOVER, frame_hz=250)
+    assert f.outputs() == [] and not f.named("HXL_PASS")
+    f.params["HXL_MODE"] = float(LOITER)  # a vehicle flown by hexlink in another mode
+    b.advance(1100, frames=lambda k: HOVER, frame_hz=250)
+    assert f.passed()
 
 
 def unique_controls(k: int) -> list[float]:

@@ -66,6 +66,8 @@ class Scenario:
     armed_seen_s: float | None = None
     stop_s: float = 0.0
     disarmed_seen_s: float | None = None
+    boot_mode: int | None = None
+    hxl_mode: float | None = None
     end_s: float = 0.0
 
 
@@ -165,6 +167,16 @@ def scenario(ardupilot) -> Scenario:
         if not sc.boot_ok:
             return sc
         time.sleep(1.0)
+        # the bridge passes only in HXL_MODE (GUIDED by default), which needs a position this
+        # resting physics does not give: fly in the mode ArduPilot booted in instead
+        beat = peer.wait_for(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1, 5.0)
+        sc.boot_mode = None if beat is None else beat.msg.custom_mode
+        if sc.boot_mode is not None:
+            t = time.monotonic()
+            peer.send(mav.MAVLink_param_set_message(1, 1, b"HXL_MODE", float(sc.boot_mode), mav.MAV_PARAM_TYPE_REAL32))
+            pv = peer.wait_for(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "HXL_MODE", 5.0, since_s=t)
+            sc.hxl_mode = None if pv is None else pv.msg.param_value
+            time.sleep(1.1)  # the script re-reads its parameters once a second
 
         # 1. disarmed, frames flowing
         t0 = time.monotonic()
@@ -236,6 +248,18 @@ def first_showing(packets, sent: list[Sent]) -> list[float]:
 
 def test_boots_and_loads_the_bridge(scenario, ardupilot):
     assert scenario.boot_ok, "SITL did not boot or the bridge did not load:\n" + ardupilot.sitl.log_tail()
+    assert scenario.boot_mode is not None and scenario.hxl_mode == scenario.boot_mode, (
+        f"HXL_MODE {scenario.hxl_mode} set to the boot mode {scenario.boot_mode}"
+    )
+
+
+def test_the_daemon_is_told_when_passing_starts_and_stops(scenario, ardupilot):
+    """NAMED_VALUE_FLOAT HXL_PASS: 1 when the bridge starts passing, 0 when it stops (here: the
+    frames stopped on the ground, where the default hold-then-land disarms)."""
+    nv = [(r.t_s, r.msg.value) for r in ardupilot.peer.of_type("NAMED_VALUE_FLOAT") if r.msg.name == "HXL_PASS"]
+    values = [v for _, v in nv]
+    assert values == [1.0, 0.0], f"HXL_PASS {nv}"
+    assert nv[1][0] >= scenario.stop_s, "stopped after the last frame"
 
 
 def test_disarmed_frames_do_not_reach_the_outputs(scenario, ardupilot):
