@@ -1,4 +1,4 @@
-"""``hexlink`` command line: check, inspect, run, demo, campaign, plot, config-doc, export.
+"""``hexlink`` command line: check, inspect, run, demo, campaign, plot, config-doc, init, export.
 
 Exit codes: 0 success, 1 runtime failure, 2 bad usage or bad configuration (one line on
 stderr naming the file, the field and what is wrong).
@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from hexlink import __version__
 from hexlink.errors import HexlinkError
 
 EXIT_OK = 0
@@ -72,6 +73,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     _need("matplotlib", "sim", "hexlink demo")
     _need("tomli_w", "sim", "hexlink demo")
+    if args.config is None:  # the bundled patent-hex airframe (the checkout's file in a checkout)
+        from hexlink.tools.bundled import airframe
+
+        args.config = str(airframe("patent-hex"))
     from sitl.demo import run_demo
 
     return run_demo(args)
@@ -116,6 +121,18 @@ def _cmd_export_px4_params(args: argparse.Namespace) -> int:
     return run_export(args)
 
 
+def _cmd_export_bundled(args: argparse.Namespace) -> int:
+    from hexlink.tools.bundled import run_export
+
+    return run_export(args)
+
+
+def _cmd_init(args: argparse.Namespace) -> int:
+    from hexlink.tools.bundled import run_init
+
+    return run_init(args)
+
+
 def _campaign_arguments(p: argparse.ArgumentParser) -> None:
     """``hexlink campaign`` options (kept here so ``hexlink --help`` never imports sitl)."""
     p.add_argument("spec", help="campaign spec (TOML; see docs/campaigns.md)")
@@ -131,6 +148,7 @@ def _campaign_arguments(p: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="hexlink", description=__doc__.splitlines()[0])
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("check", help="validate a config file (exit 0 good, 2 bad)")
@@ -154,7 +172,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=_cmd_run)
 
     s = sub.add_parser("demo", help="fly a scripted mission on the bundled simulator")
-    s.add_argument("--config", default=None, help="airframe (default: config/patent-hex.toml)")
+    s.add_argument("--config", default=None, help="airframe (default: the bundled patent-hex config)")
     s.add_argument("--out", default="demo-out", help="directory for plots and logs")
     s.set_defaults(func=_cmd_demo)
 
@@ -178,8 +196,23 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("config-doc", help="print the config reference (Markdown) from the models")
     s.set_defaults(func=_cmd_config_doc)
 
-    s = sub.add_parser("export", help="write files for other systems from a config")
+    s = sub.add_parser("init", help="write a starting config for a bundled airframe (validated)")
+    s.add_argument("--airframe", required=True, help="bundled airframe: patent-hex, tilted-hex, uneven-hex")
+    s.add_argument("--out", default="hexlink.toml", help="config file to write (default: ./hexlink.toml)")
+    s.add_argument("--force", action="store_true", help="overwrite --out if it exists")
+    s.set_defaults(func=_cmd_init)
+
+    s = sub.add_parser("export", help="write files for other systems: from a config, or the bundled ones")
     exp = s.add_subparsers(dest="export_kind", required=True)
+    for kind, what in (
+        ("ardupilot-bridge", "the ArduPilot Lua bridge (hexlink.lua) and its parameter file, for the SD card"),
+        ("systemd", "the systemd unit (hexlink.service) and the serial-link drop-in (hexlink-serial.conf)"),
+        ("examples", "the campaign examples (DIR/examples) and the airframes they name (DIR/config)"),
+    ):
+        e = exp.add_parser(kind, help=what)
+        e.add_argument("dir", metavar="DIR", help="directory to write into (created if missing)")
+        e.add_argument("--force", action="store_true", help="overwrite files that exist")
+        e.set_defaults(func=_cmd_export_bundled)
     e = exp.add_parser(
         "ardupilot-frame", help="ArduPilot 6DoF scripting frame (FRAME_CLASS 16) Lua script from [vehicle]"
     )
