@@ -783,9 +783,24 @@ class DaemonSession:
         return flight.descent_omega(self.model, t_s - self.failsafe_since, s.descend_time_s, s.descend_thrust_fraction)
 
     # ------------------------------------------------------------------ ground-station link
+    #: acted on when sent to every system (target_system 0): MAVLink's routing has broadcasts
+    #: processed by every system; the parameter protocol and COMMAND_LONG ("to all systems") use
+    #: it. Setpoints stay addressed: a position or attitude is meant for one vehicle.
+    _GCS_BROADCAST_OK = frozenset(
+        {
+            mav.MAVLINK_MSG_ID_COMMAND_LONG,
+            mav.MAVLINK_MSG_ID_PARAM_REQUEST_LIST,
+            mav.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
+            mav.MAVLINK_MSG_ID_PARAM_SET,
+        }
+    )
+
     def _targets_me(self, msg) -> bool:
         s = self.settings
-        ok = msg.target_system == s.system_id and msg.target_component in (s.component_id, 0)
+        system_ok = msg.target_system == s.system_id or (
+            msg.target_system == 0 and msg.get_msgId() in self._GCS_BROADCAST_OK
+        )
+        ok = system_ok and msg.target_component in (s.component_id, 0)
         if not ok:
             self.counters.wrong_target += 1
         return ok
