@@ -135,12 +135,17 @@ def test_client_backoff_schedule_with_a_fake_clock(caplog):
 def test_client_with_a_name_that_does_not_resolve_retries_and_never_raises(caplog):
     caplog.set_level(logging.WARNING, logger="hexlink.link")
     link = open_link("tcp:no-such-host.invalid:5760", name="vehicle")
+    want = "vehicle link tcp:no-such-host.invalid:5760: host 'no-such-host.invalid' does not resolve"
     with link:
         assert not link.connected and link.fileno() is None
         assert link.send(b"x") is False
         assert list(link.receive()) == []
         assert link.service(time.monotonic()) > time.monotonic()
-    assert "vehicle link tcp:no-such-host.invalid:5760: host 'no-such-host.invalid' does not resolve" in caplog.text
+        end = time.monotonic() + 30  # the lookup runs in a thread; service() collects its failure
+        while want not in caplog.text and time.monotonic() < end:
+            link.service(time.monotonic())
+            time.sleep(0.01)
+    assert want in caplog.text
 
 
 def test_client_survives_a_reset_while_sending():

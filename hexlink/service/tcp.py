@@ -6,8 +6,10 @@ Client: the connect is non-blocking; a refused, reset, closed or silent-then-fai
 is logged (one line, naming the link) and retried after an exponential backoff
 (:class:`~hexlink.service.transport.Backoff`: 0.1 s doubling to 5 s, back to 0.1 s once a
 connection has stayed up for :data:`STABLE_S`). Nothing is ever raised to the caller: while
-disconnected ``fileno()`` is None and ``send`` returns False. A name that does not resolve is
-retried the same way.
+disconnected ``fileno()`` is None and ``send`` returns False. A host *name* is resolved in a
+background thread (a DNS lookup can block for seconds; the control loop never waits for it:
+``service`` polls the lookup like a connect in progress, IP addresses skip it); a name that does
+not resolve is retried the same way.
 
 Listener: binding fails at start with :class:`~hexlink.service.transport.LinkOpenError` (port
 in use, host not local). While a client is connected, a second one is accepted and closed at
@@ -26,6 +28,7 @@ import math
 import os
 import select
 import socket
+import threading
 import time
 from collections.abc import Callable, Iterator
 
@@ -53,6 +56,40 @@ CONNECT_TIMEOUT_S = 3.0
 CONNECT_POLL_S = 0.02
 #: A connection up this long resets the backoff (s).
 STABLE_S = 2.0
+
+
+def _is_address(host: str) -> bool:
+    """An IPv4/IPv6 literal: resolves without a lookup."""
+    for fam in (socket.AF_INET, socket.AF_INET6):
+        try:
+            socket.inet_pton(fam, host)
+            return True
+        except OSError:
+            pass
+    return False
+
+
+class _Lookup:
+    """One name lookup in a daemon thread (a hung resolver never holds up the loop or exit)."""
+
+    def __init__(self, resolver: Callable[..., tuple[int, Address]], host: str, port: int):
+        self.result: tuple[int, Address] | None = None
+        self.error: OSError | None = None
+        self._done = threading.Event()
+        threading.Thread(target=self._run, args=(resolver, host, port), name=f"resolve {host}", daemon=True).start()
+
+    def _run(self, resolver, host: str, port: int) -> None:
+        try:
+            self.result = resolver(host, port, type_=socket.SOCK_STREAM)
+        except OSError as exc:
+            self.error = exc
+        except Exception as exc:  # noqa: BLE001 - a broken resolver is a failed lookup, not a dead thread
+            self.error = OSError(str(exc))
+        finally:
+            self._done.set()
+
+    def done(self) -> bool:
+        return self._done.is_set()
 
 
 def _spec(url: str, want: str) -> TcpSpec:
@@ -174,11 +211,14 @@ class TcpClientLink(_Stream):
         name: str | None = None,
         clock: Callable[[], float] = time.monotonic,
         backoff: Backoff | None = None,
+        resolver: Callable[..., tuple[int, Address]] = resolve,
     ):
         spec = _spec(url, "tcp")
         super().__init__(url, name or "tcp", clock)
         self.host, self.port = spec.host, spec.port
         self.backoff = backoff or Backoff()
+        self._resolver = resolver
+        self._lookup: _Lookup | None = None  # a name lookup in progress
         self._connecting: socket.socket | None = None
         self._connect_started = 0.0
         self._next_attempt: float | None = None  # None: closed (outside the context)
@@ -191,6 +231,7 @@ class TcpClientLink(_Stream):
 
     def __exit__(self, *exc: object) -> None:
         self._next_attempt = None
+        self._lookup = None  # its thread ends on its own; the result is dropped
         if self._connecting is not None:
             self._connecting.close()
             self._connecting = None
@@ -204,6 +245,8 @@ class TcpClientLink(_Stream):
             if self.conn is not None and self.peer
             else "connecting"
             if self._connecting is not None
+            else "resolving"
+            if self._lookup is not None
             else "disconnected"
         )
         return f"{self.name} {self.url} ({state})"
@@ -230,11 +273,30 @@ class TcpClientLink(_Stream):
         self._schedule_retry(why)
 
     def _start_connect(self, now_s: float) -> None:
-        try:
-            fam, addr = resolve(self.host, self.port, type_=socket.SOCK_STREAM)
-        except OSError as exc:
-            self._schedule_retry(f"host {self.host!r} does not resolve: {os_error_text(exc)}")
+        """An address connects now; a name starts a lookup, which :meth:`service` polls."""
+        if _is_address(self.host):
+            try:
+                fam, addr = resolve(self.host, self.port, type_=socket.SOCK_STREAM)
+            except OSError as exc:
+                self._schedule_retry(f"host {self.host!r} does not resolve: {os_error_text(exc)}")
+                return
+            self._connect(fam, addr, now_s)
+        else:
+            self._lookup = _Lookup(self._resolver, self.host, self.port)
+            self._check_lookup(now_s)
+
+    def _check_lookup(self, now_s: float) -> None:
+        lookup = self._lookup
+        if lookup is None or not lookup.done():
             return
+        self._lookup = None
+        if lookup.error is not None or lookup.result is None:
+            why = os_error_text(lookup.error) if lookup.error is not None else "no address"
+            self._schedule_retry(f"host {self.host!r} does not resolve: {why}")
+            return
+        self._connect(*lookup.result, now_s)
+
+    def _connect(self, fam: int, addr: Address, now_s: float) -> None:
         s = socket.socket(fam, socket.SOCK_STREAM)
         s.setblocking(False)
         rc = s.connect_ex(addr)
@@ -286,11 +348,13 @@ class TcpClientLink(_Stream):
                 return math.inf
         if self._connecting is not None:
             self._check_connect(now_s)
+        elif self._lookup is not None:
+            self._check_lookup(now_s)
         elif now_s >= self._next_attempt:
             self._start_connect(now_s)
         if self.conn is not None:
             return math.inf
-        if self._connecting is not None:
+        if self._connecting is not None or self._lookup is not None:
             return now_s + CONNECT_POLL_S
         return self._next_attempt
 
