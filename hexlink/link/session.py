@@ -27,6 +27,7 @@ import numpy as np
 from hexlink.config.models import Config
 from hexlink.core import flight
 from hexlink.core.control import ControlParams, Feedback, Setpoint
+from hexlink.core.control import initial_state as controller_initial_state
 from hexlink.core.decoupler import DecouplerModel
 from hexlink.core.frames import quat_to_euler
 from hexlink.core.modes import (
@@ -51,6 +52,7 @@ from hexlink.link import signing
 from hexlink.link.autopilot import Autopilot, PendingArm
 from hexlink.link.codec import Codec
 from hexlink.link.codec import dialect as mav
+from hexlink.link.mirror import PASS_NAME, Mirror
 from hexlink.link.setpoints import attitude_target, position_target
 
 log = logging.getLogger("hexlink.daemon")
@@ -247,6 +249,7 @@ class DaemonSession:
         self.next_heartbeat_s = 0.0
         self.autopilot = Autopilot(s.vehicle_system_id, s.vehicle_component_id, s.peer_timeout_s)
         self.pending_arm: PendingArm | None = None
+        self.mirror = Mirror()  # ArduPilot flies along; who has the motors (hexlink/link/mirror.py)
         #: commands relayed to the autopilot: command id → (the ground station's message, deadline s)
         self.relayed: dict[int, tuple[object, float]] = {}
         self.vehicle_heard_s: float | None = None  # when the vehicle link last gave a valid frame
@@ -642,6 +645,11 @@ class DaemonSession:
             self._esc(4, msg.rpm[:2])
         elif mid == mav.MAVLINK_MSG_ID_HEARTBEAT:
             self._on_autopilot_heartbeat(msg)
+            if self._flies_along() and msg.get_srcComponent() == self.settings.vehicle_component_id:
+                self._hand_over(self.mirror.on_mode(msg.custom_mode))
+        elif mid == mav.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
+            if msg.get_srcComponent() == self.settings.vehicle_component_id and msg.name == PASS_NAME:
+                self._hand_over(self.mirror.on_pass(msg.value))
         elif mid == mav.MAVLINK_MSG_ID_COMMAND_ACK:
             if msg.get_srcComponent() == self.settings.vehicle_component_id:
                 self._on_autopilot_ack(msg)
@@ -707,9 +715,16 @@ class DaemonSession:
             s = self.settings
             if self.mode is Mode.IDLE and self.setpoint.position_ned_m[2] < self.ground_z - s.takeoff_threshold_m:
                 self._apply(TakeoffSetpoint())
+                if self.mode is Mode.FLYING and self._flies_along():
+                    height = self.ground_z - self.setpoint.position_ned_m[2]
+                    self._send(VEHICLE, self.mirror.takeoff(s.vehicle_system_id, s.vehicle_component_id, height, t_s))
             if self.mode is Mode.FLYING:
+                if self.mirror.autopilot_flies:
+                    self._follow_autopilot(fb)
                 omega = self._fly(fb, dt)
-                self._detect_landing(fb, t_s)
+                if not self.mirror.autopilot_flies:
+                    self._detect_landing(fb, t_s)
+                    self._mirror_target(t_ms, t_s)
             else:
                 omega = np.full(6, self.omega_min)
         self.omega_cmd = omega
@@ -751,6 +766,42 @@ class DaemonSession:
             s.vehicle_component_id,
             controls,
         )
+
+    # ------------------------------------------------------------------ ArduPilot flies along
+    def _flies_along(self) -> bool:
+        """A real ArduPilot on the MAVLink vehicle link (its bridge mirrors and hands over)."""
+        ap = self.autopilot
+        return self.backend is None and ap.present and ap.autopilot_type == mav.MAV_AUTOPILOT_ARDUPILOTMEGA
+
+    def _mirror_target(self, t_ms: int, t_s: float) -> None:
+        if not self._flies_along() or self.last_result is None:
+            return
+        c, s = self.last_result.control, self.settings
+        msg = self.mirror.target(
+            s.vehicle_system_id, s.vehicle_component_id, t_ms, t_s, c.ref_pos, c.ref_vel, self._airborne()
+        )
+        if msg is not None:
+            self._send(VEHICLE, msg)
+
+    def _follow_autopilot(self, fb: Feedback) -> None:
+        """ArduPilot has the motors: keep the controllers at the current state, at rest, holding
+        the current pose (the hover-thrust estimate kept), so a hand-back starts from here."""
+        measured = self.measured_omega if self.settings.measured_speeds else None
+        scale = self.flight.ctrl.hover.scale if self.flight is not None else 1.0
+        fresh = flight.start(self.model, fb, measured)
+        self.flight = fresh._replace(ctrl=controller_initial_state(fb, scale))
+        self.setpoint = _pose_setpoint(fb)
+        self.landed_since = None
+
+    def _hand_over(self, change: str | None) -> None:
+        if change == "taken":
+            self.counters.count("autopilot_took_over")
+            if self.mode is Mode.FLYING:
+                self.statustext(mav.MAV_SEVERITY_WARNING, "autopilot has the motors: following it")
+        elif change == "handed_back":
+            self.counters.count("autopilot_handed_back")
+            if self.mode is Mode.FLYING:
+                self.statustext(mav.MAV_SEVERITY_INFO, "motors back: holding here")
 
     def _fly(self, fb: Feedback, dt: float) -> np.ndarray:
         measured = self.measured_omega if self.settings.measured_speeds else None

@@ -1,0 +1,124 @@
+"""ArduPilot flies along, and who has the motors (pure: messages in, messages out).
+
+**Flying along (issue 20 §1).** While hexlink flies, ArduPilot's own GUIDED controller flies the
+same trajectory in the shadow, so that when it takes the motors (the bridge's take-over) its land
+detector, throttle and integrators are those of a vehicle in the air, where hexlink is:
+
+- at hexlink's take-off, one MAV_CMD_NAV_TAKEOFF to the take-off height above the arming point
+  (ArduCopter's GUIDED takes off only on that command: a position target on the ground keeps
+  its "landed" state and zero throttle);
+- once hexlink is airborne (the take-off threshold above the ground) and at least
+  :data:`TARGET_AFTER_TAKEOFF_S` after that command (ArduPilot's take-off has cleared its
+  landed flag by then), hexlink's *reference* — position, velocity and yaw, what its
+  controllers track, not the raw setpoint — as SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED,
+  the same EKF-origin NED frame as the feedback) at :data:`TARGET_RATE_HZ` of feedback time.
+
+Why 20 Hz is enough: ArduCopter's GUIDED position-velocity target is advanced by its velocity in
+every loop of ArduPilot's position controller (400 Hz) between two messages, so the target it
+holds lags hexlink's reference only by the change of velocity within one period: ½·a·T², on
+patent-hex 3 mm horizontally (2.7 m/s², the largest reference acceleration in x) and 2 cm at
+the largest vertical one (15 m/s²), in 50 ms. Its controllers act on errors of centimetres, its
+land detector on throttle and climb rate over ~1 s. More would only load the link (53-byte
+payload: 1.3 kB/s at 20 Hz beside 250 frames/s); at 5 Hz the vertical lag would be 19 cm.
+
+**Who has the motors.** The bridge (fc/ardupilot/hexlink.lua) says so at once with
+NAMED_VALUE_FLOAT ``HXL_PASS`` (1 passing, 0 ArduPilot flies); ArduPilot's HEARTBEAT
+custom_mode leaving the mode passing started in says it too, at 1 Hz, should that message be
+lost. While ArduPilot flies, the daemon keeps its controllers at the current state (so a
+hand-back starts them there, without a jump) and sends no targets.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from hexlink.link.codec import dialect as mav
+
+#: mirrored targets per second of feedback time (see the module doc for why)
+TARGET_RATE_HZ = 20.0
+#: the first target this long after the take-off command at the earliest (s)
+TARGET_AFTER_TAKEOFF_S = 0.5
+#: SET_POSITION_TARGET_LOCAL_NED type_mask: position, velocity and yaw used; acceleration
+#: (64, 128, 256) and yaw rate (2048) ignored
+POS_VEL_YAW_MASK = 64 | 128 | 256 | 2048
+PASS_NAME = "HXL_PASS"
+
+
+@dataclass
+class Mirror:
+    """The fly-along state of one flight; ``autopilot_flies`` is what the daemon acts on."""
+
+    #: ArduPilot's controller has the motors (the bridge stopped passing)
+    autopilot_flies: bool = False
+    #: the bridge said HXL_PASS 1 (passing) and has not said 0 since
+    passing: bool = False
+    #: HEARTBEAT custom_mode of the first heartbeat after passing began (None: not heard yet)
+    pass_mode: int | None = None
+    takeoff_sent_s: float | None = None
+    next_target_s: float = 0.0
+    targets_sent: int = 0
+
+    # -- who has the motors ----------------------------------------------------------
+    def on_pass(self, value: float) -> str | None:
+        """NAMED_VALUE_FLOAT HXL_PASS from the autopilot: ``"handed_back"`` / ``"taken"`` on a change."""
+        passing = value >= 0.5
+        if passing and not self.passing:
+            # the mode it passes in is the next HEARTBEAT's: the one before may still show the
+            # mode the pilot just left (HEARTBEAT is 1 Hz, HXL_PASS comes at once)
+            self.pass_mode = None
+        self.passing = passing
+        if passing and self.autopilot_flies:
+            self.autopilot_flies = False
+            return "handed_back"
+        if not passing and not self.autopilot_flies:
+            self.autopilot_flies = True
+            return "taken"
+        return None
+
+    def on_mode(self, custom_mode: int) -> str | None:
+        """The autopilot's HEARTBEAT custom_mode: ``"taken"`` when it left the passing mode."""
+        if not self.passing or self.autopilot_flies:
+            return None
+        if self.pass_mode is None:
+            self.pass_mode = custom_mode
+            return None
+        if custom_mode != self.pass_mode:
+            self.autopilot_flies = True
+            return "taken"
+        return None
+
+    # -- flying along ----------------------------------------------------------------
+    def takeoff(self, system_id: int, component_id: int, height_m: float, now_s: float):
+        """The MAV_CMD_NAV_TAKEOFF for hexlink's take-off to ``height_m`` above the arming point."""
+        self.takeoff_sent_s, self.next_target_s = now_s, now_s + TARGET_AFTER_TAKEOFF_S
+        return mav.MAVLink_command_long_message(
+            system_id, component_id, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, float(height_m)
+        )
+
+    def target(self, system_id: int, component_id: int, t_ms: int, t_s: float, ref_pos, ref_vel, airborne: bool):
+        """The mirrored target due at feedback time ``t_s`` (``ref_pos``/``ref_vel``: the reference,
+        DOF order x, y, z, pitch, roll, yaw), or None when none is due."""
+        if self.autopilot_flies or not airborne or t_s < self.next_target_s - 1e-9:
+            return None
+        # on the period's grid (20 Hz on average at any feedback rate); a gap restarts the grid
+        period = 1.0 / TARGET_RATE_HZ
+        self.next_target_s = self.next_target_s + period if t_s - self.next_target_s < period else t_s + period
+        self.targets_sent += 1
+        return mav.MAVLink_set_position_target_local_ned_message(
+            t_ms & 0xFFFFFFFF,
+            system_id,
+            component_id,
+            mav.MAV_FRAME_LOCAL_NED,
+            POS_VEL_YAW_MASK,
+            float(ref_pos[0]),
+            float(ref_pos[1]),
+            float(ref_pos[2]),
+            float(ref_vel[0]),
+            float(ref_vel[1]),
+            float(ref_vel[2]),
+            0.0,
+            0.0,
+            0.0,
+            float(ref_pos[5]),
+            0.0,
+        )

@@ -1,0 +1,184 @@
+"""ArduPilot flies along and the hand-over/hand-back, through the daemon's session (issue 20 §1, §2).
+
+Bytes in, bytes out: the simulator plays the autopilot (sitl/inprocess.py) with its HEARTBEAT
+made ArduPilot's (autopilot MAV_AUTOPILOT_ARDUPILOTMEGA, custom_mode GUIDED); every frame the
+daemon sends to the vehicle is decoded from the session's output (the observer's frame_out),
+and the bridge's NAMED_VALUE_FLOAT HXL_PASS is fed as bytes from 1/1. Simulated clock.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from hexlink.core.modes import Mode
+from hexlink.link.codec import Codec
+from hexlink.link.codec import dialect as mav
+from hexlink.link.mirror import TARGET_AFTER_TAKEOFF_S, TARGET_RATE_HZ
+from hexlink.link.session import VEHICLE
+from sitl.inprocess import from_file
+
+PATENT = Path(__file__).resolve().parent.parent / "config" / "patent-hex.toml"
+GUIDED, LOITER = 4, 5
+
+
+class Outbox:
+    """The observer: every frame the daemon sends to the vehicle, decoded, with the time."""
+
+    def __init__(self):
+        self.codec = Codec(255, 190)
+        self.f = None
+        self.sent: list[tuple[float, object]] = []
+
+    def frame_in(self, from_gcs, data):
+        pass
+
+    def frame_out(self, from_gcs, data):
+        if not from_gcs:
+            self.sent += [(self.f.now_s, m) for m in self.codec.decode(data)]
+
+    def tick(self, session, fb, result):
+        pass
+
+    def of(self, name):
+        return [(t, m) for t, m in self.sent if m.get_type() == name]
+
+
+def _ardupilot_flight(mode=None):
+    """A flight whose autopilot speaks as ArduPilot: ``mode[0]`` is its custom_mode."""
+    out = Outbox()
+    f = from_file(PATENT, observer=out)
+    out.f = f
+    mode = mode if mode is not None else [GUIDED]
+    generic = f.vehicle.heartbeat
+    ap_codec = Codec(1, 1)
+
+    def heartbeat():
+        hb = ap_codec.decode(generic())[0]
+        return ap_codec.encode(
+            mav.MAVLink_heartbeat_message(
+                hb.type, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, hb.base_mode, mode[0], hb.system_status, 3
+            )
+        )
+
+    f.vehicle.heartbeat = heartbeat
+    f.__enter__()
+    return f, out, mode, ap_codec
+
+
+def _bridge_pass(f, codec, value: float):
+    data = codec.encode(mav.MAVLink_named_value_float_message(0, b"HXL_PASS", value))
+    f.session.receive_bytes(VEHICLE, data, f.now_s)
+
+
+def test_take_off_command_then_the_reference_mirrored_at_20_hz():
+    f, out, _, codec = _ardupilot_flight()
+    f.arm(0.5)
+    f.at(0.6, lambda: _bridge_pass(f, codec, 1.0))  # the bridge starts passing once armed
+    f.goto(1.0, 0.0, 0.0, -2.0)
+    f.goto(8.0, 1.0, 0.0, -2.0)
+    f.run_until(14.0)
+    s = f.session
+    assert s.mode is Mode.FLYING
+    takeoffs = [(t, m) for t, m in out.of("COMMAND_LONG") if m.command == mav.MAV_CMD_NAV_TAKEOFF]
+    assert len(takeoffs) == 1, takeoffs
+    t_to, to = takeoffs[0]
+    assert (to.target_system, to.target_component) == (1, 1) and abs(to.param7 - 2.0) < 1e-6, to
+    assert 1.0 <= t_to <= 1.0 + 0.005, f"sent at the take-off tick: {t_to}"
+    targets = out.of("SET_POSITION_TARGET_LOCAL_NED")
+    assert targets, "no mirrored target"
+    t = np.array([m.time_boot_ms for _, m in targets]) / 1000.0
+    first = targets[0][0]
+    assert first >= t_to + TARGET_AFTER_TAKEOFF_S - 1e-9, (first, t_to)
+    # airborne by hexlink's measure at the first target: above the take-off threshold
+    period = 1.0 / TARGET_RATE_HZ
+    assert np.all(np.diff(t) >= period - 0.004 - 1e-9) and np.all(np.diff(t) <= period + 0.004 + 1e-9), "20 Hz ± a tick"
+    assert abs(len(targets) - (14.0 - first) * TARGET_RATE_HZ) <= 2, len(targets)
+    m0 = targets[0][1]
+    assert (m0.target_system, m0.target_component, m0.coordinate_frame) == (1, 1, mav.MAV_FRAME_LOCAL_NED)
+    assert m0.type_mask == 64 | 128 | 256 | 2048, "position, velocity, yaw"
+    x = np.array([m.x for _, m in targets])
+    z = np.array([m.z for _, m in targets])
+    vx = np.array([m.vx for _, m in targets])
+    vz = np.array([m.vz for _, m in targets])
+    # the reference, not the raw setpoint: it moves smoothly and settles on the setpoint
+    assert z[0] > -2.0 + 0.05, f"the first target is on the way up, not the setpoint: {z[0]:.3f}"
+    assert abs(z[-1] + 2.0) < 0.01 and abs(x[-1] - 1.0) < 0.01, (x[-1], z[-1])
+    # independent check of the velocities: the positions' finite differences (trapezoid)
+    dt = np.diff(t)
+    for pos, vel, name in ((x, vx, "x"), (z, vz, "z")):
+        fd = np.diff(pos) / dt
+        mid = (vel[1:] + vel[:-1]) / 2
+        assert np.max(np.abs(fd - mid)) < 0.02, f"{name}: velocity disagrees with the positions"
+    assert max(abs(v) for v in vx) > 0.3, "the x step shows in the mirrored velocity"
+    assert all(abs(m.yaw) < 1e-6 for _, m in targets), "yaw setpoint 0"
+
+
+def test_hand_over_follows_the_autopilot_and_hand_back_holds_without_a_jump():
+    f, out, mode, codec = _ardupilot_flight()
+    f.arm(0.5)
+    f.at(0.6, lambda: _bridge_pass(f, codec, 1.0))
+    f.goto(1.0, 0.0, 0.0, -2.0)
+    f.run_until(8.0)
+    s = f.session
+    n_targets = len(out.of("SET_POSITION_TARGET_LOCAL_NED"))
+    # the bridge stops passing (the pilot switched to LOITER): told at once, then the HEARTBEAT
+    mode[0] = LOITER
+    _bridge_pass(f, codec, 0.0)
+    f.run_until(10.0)
+    assert "autopilot has the motors: following it" in f.statustexts()
+    assert len(out.of("SET_POSITION_TARGET_LOCAL_NED")) == n_targets, "no targets while ArduPilot flies"
+    fb = s.feedback
+    ref = s.last_result.control.ref_pos
+    pose = fb.as_dof()
+    assert np.allclose(ref, pose, atol=1e-9), "the controllers sit at the current state"
+    assert np.allclose(s.flight.ctrl.integral, 0.0), "no integrator winds up while ArduPilot flies"
+    assert s.mode is Mode.FLYING
+    # hand-back
+    mode[0] = GUIDED
+    _bridge_pass(f, codec, 1.0)
+    back_t = f.now_s
+    here = np.array(s.feedback.position_ned_m)
+    f.run_until(16.0)
+    assert "motors back: holding here" in f.statustexts()
+    t, pose, _, _ = f.trace.arrays()
+    after = pose[t >= back_t][:, :3]
+    drift = np.max(np.linalg.norm(after - here, axis=1))
+    assert drift < 0.05, f"hexlink flies on within 5 cm of where it got the motors: {drift:.3f} m"
+    cmd = np.array(f.trace.omega_cmd)
+    steps = np.max(np.abs(np.diff(cmd, axis=0)), axis=1)
+    i = int(np.searchsorted(t, back_t))
+    assert steps[i - 1 : i + 5].max() <= 3 * np.median(steps[t[1:] > 6.0]) + 5.0, "a jump at the hand-back"
+    assert len(out.of("SET_POSITION_TARGET_LOCAL_NED")) > n_targets, "mirroring again"
+    c = s.counter_summary()
+    assert c["autopilot_took_over"] == 1 and c["autopilot_handed_back"] == 1, c
+
+
+def test_the_heartbeat_mode_alone_says_the_autopilot_took_over():
+    """HXL_PASS 0 lost: ArduPilot's HEARTBEAT leaving the mode passing began in says it at 1 Hz."""
+    f, out, mode, codec = _ardupilot_flight()
+    f.arm(0.5)
+    f.at(0.6, lambda: _bridge_pass(f, codec, 1.0))
+    f.goto(1.0, 0.0, 0.0, -2.0)
+    f.run_until(6.0)
+    mode[0] = LOITER
+    f.run_until(7.05)
+    assert "autopilot has the motors: following it" in f.statustexts()
+    assert f.session.mirror.autopilot_flies
+
+
+def test_no_fly_along_with_another_autopilot():
+    """The bundled simulator's GENERIC autopilot (and PX4): no take-off command, no targets."""
+    out = Outbox()
+    f = from_file(PATENT, observer=out)
+    out.f = f
+    with f:
+        f.arm(0.5)
+        f.goto(1.0, 0.0, 0.0, -2.0)
+        f.run_until(5.0)
+    assert f.session.mode is Mode.FLYING
+    assert not out.of("SET_POSITION_TARGET_LOCAL_NED")
+    assert not [m for _, m in out.of("COMMAND_LONG") if m.command == mav.MAV_CMD_NAV_TAKEOFF]
+    assert math.isclose(f.trace.arrays()[1][-1][2], -2.0, abs_tol=0.02)
