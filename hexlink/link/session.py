@@ -25,8 +25,9 @@ from typing import Protocol
 import numpy as np
 
 from hexlink.config.models import Config
-from hexlink.core import flight
+from hexlink.core import flight, noise
 from hexlink.core.control import ControlParams, Feedback, Setpoint
+from hexlink.core.control import initial_state as controller_initial_state
 from hexlink.core.decoupler import DecouplerModel
 from hexlink.core.frames import quat_to_euler
 from hexlink.core.modes import (
@@ -51,6 +52,7 @@ from hexlink.link import signing
 from hexlink.link.autopilot import Autopilot, PendingArm
 from hexlink.link.codec import Codec
 from hexlink.link.codec import dialect as mav
+from hexlink.link.mirror import PASS_NAME, Mirror
 from hexlink.link.setpoints import attitude_target, position_target
 
 log = logging.getLogger("hexlink.daemon")
@@ -70,6 +72,9 @@ VEHICLE, GCS = "vehicle", "gcs"
 RELAYED_COMMANDS = frozenset({mav.MAV_CMD_DO_SET_MODE})
 #: NAMED_VALUE_FLOAT "HOVER_THR" (the hover-thrust estimate) at most once per this much feedback time (s)
 HOVER_REPORT_PERIOD_S = 1.0
+#: NAMED_VALUE_FLOAT names of the measured feedback noise (hexlink.core.noise), sent with HOVER_THR:
+#: per-axis σ of body rates (rad/s), attitude (rad), position (m), velocity (m/s)
+NOISE_NAMES = (b"NOISE_RATE", b"NOISE_ATT", b"NOISE_POS", b"NOISE_VEL")
 
 _REPLY = {
     Reply.ACCEPTED: mav.MAV_RESULT_ACCEPTED,
@@ -244,11 +249,14 @@ class DaemonSession:
         self.last_controls = [0.0] * 8
         self.last_status_t_s = -math.inf
         self.last_hover_report_t_s = -math.inf
+        #: the feedback's measured noise (hexlink.core.noise); ``noise.rms(session.noise)``
+        self.noise = noise.initial()
         self.gcs_heartbeat_s: float | None = None
         self.gcs_lost = False
         self.next_heartbeat_s = 0.0
         self.autopilot = Autopilot(s.vehicle_system_id, s.vehicle_component_id, s.peer_timeout_s)
         self.pending_arm: PendingArm | None = None
+        self.mirror = Mirror()  # ArduPilot flies along; who has the motors (hexlink/link/mirror.py)
         #: commands relayed to the autopilot: command id → (the ground station's message, deadline s)
         self.relayed: dict[int, tuple[object, float]] = {}
         self.vehicle_heard_s: float | None = None  # when the vehicle link last gave a valid frame
@@ -290,6 +298,7 @@ class DaemonSession:
             if self.observer is not None:
                 self.observer.frame_in(False, msg.get_msgbuf())
             self._on_vehicle(msg)
+            self.autopilot.heard(msg, now_s)  # after: a HEARTBEAT measures its gap first
 
     def poll(self, now_s: float) -> float:
         """Run the timers due at ``now_s``; returns when the next one is due (s)."""
@@ -310,6 +319,7 @@ class DaemonSession:
                 self._send(VEHICLE, cmd)
             if ap.silent(now_s) and self.mode.armed:
                 self._apply(AutopilotDisarmed("autopilot silent"))
+            self._heartbeat_liveness(ap.heartbeat_check(now_s))
         for cmd, (gcs_msg, deadline) in list(self.relayed.items()):
             if now_s >= deadline:
                 del self.relayed[cmd]
@@ -320,14 +330,24 @@ class DaemonSession:
         deadlines = [self.next_heartbeat_s, self._failsafe_deadline()]
         if ap.present:
             deadlines.append(ap.next_request_s())
-            if ap.last_heartbeat_s is not None and self.mode.armed:
-                deadlines.append(ap.last_heartbeat_s + ap.timeout_s + 1e-3)
+            deadlines.append(ap.next_liveness_s(now_s))
         if self.pending_arm is not None:
             deadlines.append(self.pending_arm.deadline_s)
         deadlines.extend(deadline for _, deadline in self.relayed.values())
         if self.gcs_heartbeat_s is not None and not self.gcs_lost:
             deadlines.append(self.gcs_heartbeat_s + s.gcs_timeout_s + 1e-3)
         return min(deadlines)
+
+    def _heartbeat_liveness(self, change: str | None) -> None:
+        """The autopilot's HEARTBEAT missing while its feedback flows: it is alive (its traffic
+        says so), the daemon flies on, warns (rate-limited) and counts it."""
+        if change in ("lost", "missing"):
+            if change == "lost":
+                self.counters.count("autopilot_heartbeat_lost")
+            self.counters.count("autopilot_heartbeat_warnings")
+            self.statustext(mav.MAV_SEVERITY_WARNING, "no autopilot heartbeat, its data flows: flying on")
+        elif change == "back":
+            self.statustext(mav.MAV_SEVERITY_INFO, "autopilot heartbeat back")
 
     def outgoing(self) -> list[tuple[str, bytes]]:
         """The frames to send since the last call, in order, as (side, bytes)."""
@@ -341,6 +361,7 @@ class DaemonSession:
         rejected and counted as on MAVLink."""
         self._now = now_s
         self.vehicle_heard_s = now_s
+        self.autopilot.last_heard_s = now_s  # the autopilot's own data: it is alive
         self.position = (t_ms, pos, vel)
         self._tick(t_ms, pos, vel, q, rates)
 
@@ -350,8 +371,8 @@ class DaemonSession:
         self.vehicle_heard_s = now_s
         ap = self.autopilot
         was_present, was_armed = ap.present, ap.armed
-        rebooted = ap.present and ap.last_heartbeat_s is not None and now_s - ap.last_heartbeat_s > ap.timeout_s
-        ap.present, ap.armed, ap.last_heartbeat_s = True, armed, now_s
+        rebooted = ap.present and ap.last_heard_s is not None and now_s - ap.last_heard_s > ap.timeout_s
+        ap.present, ap.armed, ap.last_heartbeat_s, ap.last_heard_s = True, armed, now_s, now_s
         if not was_present:
             log.info("autopilot appeared on the vehicle back end")
         self._after_autopilot_state(was_armed, "rebooted" if rebooted else None)
@@ -632,6 +653,11 @@ class DaemonSession:
             self._esc(4, msg.rpm[:2])
         elif mid == mav.MAVLINK_MSG_ID_HEARTBEAT:
             self._on_autopilot_heartbeat(msg)
+            if self._flies_along() and msg.get_srcComponent() == self.settings.vehicle_component_id:
+                self._hand_over(self.mirror.on_mode(msg.custom_mode))
+        elif mid == mav.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
+            if msg.get_srcComponent() == self.settings.vehicle_component_id and msg.name == PASS_NAME:
+                self._hand_over(self.mirror.on_pass(msg.value))
         elif mid == mav.MAVLINK_MSG_ID_COMMAND_ACK:
             if msg.get_srcComponent() == self.settings.vehicle_component_id:
                 self._on_autopilot_ack(msg)
@@ -658,8 +684,11 @@ class DaemonSession:
                     self._apply(AutopilotDisarmed("autopilot rebooted"))
             rate = ap.count_feedback(t_ms)
             if rate is not None:
+                delay = self.control_params.loop_delay_s
                 self.statustext(
-                    mav.MAV_SEVERITY_INFO, f"feedback {rate:.0f} Hz (asked {self.settings.feedback_rate_hz:g})"
+                    mav.MAV_SEVERITY_INFO,
+                    f"feedback {rate:.0f} Hz (asked {self.settings.feedback_rate_hz:g})"
+                    + (f", delay {1000 * delay:.0f} ms (configured)" if delay > 0 else ""),
                 )
         t_s = t_ms / 1000.0
         if self.last_tick_t_s is not None and t_s == self.last_tick_t_s:
@@ -683,6 +712,7 @@ class DaemonSession:
         n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         fb = Feedback(t_s, tuple(pos), tuple(vel), (qw / n, qx / n, qy / n, qz / n), tuple(rates))
         self.feedback = fb
+        noise.update(self.noise, fb.rates_frd_rad_s, fb.q, fb.position_ned_m, fb.velocity_ned_m_s, dt)
 
         if self.mode is Mode.DISARMED:
             omega = np.zeros(6)
@@ -697,9 +727,16 @@ class DaemonSession:
             s = self.settings
             if self.mode is Mode.IDLE and self.setpoint.position_ned_m[2] < self.ground_z - s.takeoff_threshold_m:
                 self._apply(TakeoffSetpoint())
+                if self.mode is Mode.FLYING and self._flies_along():
+                    height = self.ground_z - self.setpoint.position_ned_m[2]
+                    self._send(VEHICLE, self.mirror.takeoff(s.vehicle_system_id, s.vehicle_component_id, height, t_s))
             if self.mode is Mode.FLYING:
+                if self.mirror.autopilot_flies:
+                    self._follow_autopilot(fb)
                 omega = self._fly(fb, dt)
-                self._detect_landing(fb, t_s)
+                if not self.mirror.autopilot_flies:
+                    self._detect_landing(fb, t_s)
+                    self._mirror_target(t_ms, t_s)
             else:
                 omega = np.full(6, self.omega_min)
         self.omega_cmd = omega
@@ -724,6 +761,10 @@ class DaemonSession:
                     t_ms & 0xFFFFFFFF, b"HOVER_THR", float(self.last_result.control.hover_thrust_scale)
                 ),
             )
+            sigma = noise.rms(self.noise)
+            if sigma is not None:
+                for name, value in zip(NOISE_NAMES, sigma):
+                    self._send(GCS, mav.MAVLink_named_value_float_message(t_ms & 0xFFFFFFFF, name, float(value)))
 
     def _command(self, t_ms: int, controls) -> None:
         self.last_controls = controls
@@ -741,6 +782,42 @@ class DaemonSession:
             s.vehicle_component_id,
             controls,
         )
+
+    # ------------------------------------------------------------------ ArduPilot flies along
+    def _flies_along(self) -> bool:
+        """A real ArduPilot on the MAVLink vehicle link (its bridge mirrors and hands over)."""
+        ap = self.autopilot
+        return self.backend is None and ap.present and ap.autopilot_type == mav.MAV_AUTOPILOT_ARDUPILOTMEGA
+
+    def _mirror_target(self, t_ms: int, t_s: float) -> None:
+        if not self._flies_along() or self.last_result is None:
+            return
+        c, s = self.last_result.control, self.settings
+        msg = self.mirror.target(
+            s.vehicle_system_id, s.vehicle_component_id, t_ms, t_s, c.ref_pos, c.ref_vel, self._airborne()
+        )
+        if msg is not None:
+            self._send(VEHICLE, msg)
+
+    def _follow_autopilot(self, fb: Feedback) -> None:
+        """ArduPilot has the motors: keep the controllers at the current state, at rest, holding
+        the current pose (the hover-thrust estimate kept), so a hand-back starts from here."""
+        measured = self.measured_omega if self.settings.measured_speeds else None
+        scale = self.flight.ctrl.hover.scale if self.flight is not None else 1.0
+        fresh = flight.start(self.model, fb, measured)
+        self.flight = fresh._replace(ctrl=controller_initial_state(fb, scale))
+        self.setpoint = _pose_setpoint(fb)
+        self.landed_since = None
+
+    def _hand_over(self, change: str | None) -> None:
+        if change == "taken":
+            self.counters.count("autopilot_took_over")
+            if self.mode is Mode.FLYING:
+                self.statustext(mav.MAV_SEVERITY_WARNING, "autopilot has the motors: following it")
+        elif change == "handed_back":
+            self.counters.count("autopilot_handed_back")
+            if self.mode is Mode.FLYING:
+                self.statustext(mav.MAV_SEVERITY_INFO, "motors back: holding here")
 
     def _fly(self, fb: Feedback, dt: float) -> np.ndarray:
         measured = self.measured_omega if self.settings.measured_speeds else None
@@ -775,9 +852,24 @@ class DaemonSession:
         return flight.descent_omega(self.model, t_s - self.failsafe_since, s.descend_time_s, s.descend_thrust_fraction)
 
     # ------------------------------------------------------------------ ground-station link
+    #: acted on when sent to every system (target_system 0): MAVLink's routing has broadcasts
+    #: processed by every system; the parameter protocol and COMMAND_LONG ("to all systems") use
+    #: it. Setpoints stay addressed: a position or attitude is meant for one vehicle.
+    _GCS_BROADCAST_OK = frozenset(
+        {
+            mav.MAVLINK_MSG_ID_COMMAND_LONG,
+            mav.MAVLINK_MSG_ID_PARAM_REQUEST_LIST,
+            mav.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
+            mav.MAVLINK_MSG_ID_PARAM_SET,
+        }
+    )
+
     def _targets_me(self, msg) -> bool:
         s = self.settings
-        ok = msg.target_system == s.system_id and msg.target_component in (s.component_id, 0)
+        system_ok = msg.target_system == s.system_id or (
+            msg.target_system == 0 and msg.get_msgId() in self._GCS_BROADCAST_OK
+        )
+        ok = system_ok and msg.target_component in (s.component_id, 0)
         if not ok:
             self.counters.wrong_target += 1
         return ok
