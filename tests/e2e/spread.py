@@ -1,10 +1,11 @@
 """Per-run record of the chain tests' asserted metrics, to set their bounds from the measured spread.
 
 Off by default. With ``HEXLINK_CHAIN_METRICS=FILE`` set, each chain test module appends one JSON
-line per flight to FILE: ``{"file", "flight", "run", "utc", "load": [1, 5, 15 min], "condition", "metrics":
-{name: value}}`` (``condition``: ``$HEXLINK_CHAIN_LOAD``, a label the runner sets, e.g. ``hog``) — every metric the tests assert on, recorded before any assertion, so a failed
-run is in the record too. ``python -m e2e.spread FILE`` (from tests/) prints min / median / max and
-n of each metric per file and flight, with the load averages seen, as the docstrings' tables.
+line per flight to FILE: ``{"file", "flight", "run", "utc", "load": [1, 5, 15 min], "condition",
+"metrics": {name: value}}`` — every metric the tests assert on, recorded before any assertion, so
+a failed run is in the record too (``condition``: ``$HEXLINK_CHAIN_LOAD``, the runner's label, e.g.
+``hog``). ``python -m e2e.spread FILE`` (from tests/) prints min / median / max and n of each
+metric per file and flight, with the load averages seen, as the docstrings' tables.
 """
 
 from __future__ import annotations
