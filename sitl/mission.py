@@ -44,6 +44,10 @@ def _merge(base: dict, over: dict) -> dict:
     return out
 
 
+#: the scripted ground station's wall-clock HEARTBEAT period (s), beside its simulated-time one
+WALL_HEARTBEAT_S = 1.0
+
+
 class Mission(GroundStationScript):
     """Context manager: ``with Mission("config/patent-hex.toml") as m: m.arm(); m.goto(...); m.run_until(10)``.
 
@@ -75,6 +79,7 @@ class Mission(GroundStationScript):
         self.daemon_args = daemon_args
         self.sim_log = sim_log
         self.wall_timeout_s = wall_timeout_s
+        self._last_wall_heartbeat = time.monotonic()
         self.daemon_address: tuple[str, int] | None = None
         #: the simulator's UDP port (None: a free one); a relay in front of it needs to know it
         self.sim_port = sim_port
@@ -186,6 +191,19 @@ class Mission(GroundStationScript):
     def _heartbeat_ready(self) -> bool:
         return self.daemon_address is not None
 
+    def _wall_heartbeat(self) -> None:
+        """One more HEARTBEAT whenever WALL_HEARTBEAT_S of wall time passed without one. The
+        script's are on simulated time, the daemon's failsafe.gcs_timeout_s is wall time: a loaded
+        machine slows the lockstep flight below a third of real time and the 1 Hz of simulated
+        time became > 3 s of wall ("ground station lost" in test_ground_station_stays_connected
+        under load). A real ground station sends on the wall clock; so does this one, as well."""
+        if self.gcs_heartbeat_period_s is None or not self._heartbeat_ready():
+            return
+        now = time.monotonic()
+        if now - self._last_wall_heartbeat >= WALL_HEARTBEAT_S:
+            self._last_wall_heartbeat = now
+            self.send(self.gcs_heartbeat())
+
     def run_until(self, t_s: float) -> None:
         """Advance the lockstep flight until simulated time ``t_s`` (raises if it stalls)."""
         deadline = time.monotonic() + self.wall_timeout_s
@@ -193,6 +211,7 @@ class Mission(GroundStationScript):
         while self.server.plant.t_s < t_s - 1e-9:
             self.server.poll_once(0.05)
             self.drain_gcs()
+            self._wall_heartbeat()
             now = time.monotonic()
             if self.server.plant.steps != last_steps:
                 last_progress, last_steps = now, self.server.plant.steps
@@ -210,6 +229,7 @@ class Mission(GroundStationScript):
         while time.monotonic() < end:
             self.server.poll_once(0.02)
             self.drain_gcs()
+            self._wall_heartbeat()
 
     def settle(self, wall_s: float = 0.1) -> None:
         """Let the daemon finish what is in flight without advancing the simulator: wait, then

@@ -495,10 +495,18 @@ class ChainFlight:
 
     # -- the physics/GCS thread ------------------------------------------------------------------
     def _loop(self) -> None:
+        last_beat = time.monotonic()
         try:
             while not self._stop.is_set():
                 self.server.poll_once(0.005)
                 self._drain_gcs()
+                # the script's HEARTBEAT is on physics time, the daemon's failsafe.gcs_timeout_s
+                # on the wall: when a loaded machine slows SITL below a third of real time, one
+                # more per wall second keeps the link (a real ground station beats on the wall)
+                now = time.monotonic()
+                if now - last_beat >= 1.0 and self.daemon_address is not None:
+                    last_beat = now
+                    self._gcs_send(self.script.gcs_heartbeat())
         except BaseException as e:  # surfaced by check()
             self.loop_error = e
 

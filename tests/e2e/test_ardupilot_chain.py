@@ -54,6 +54,11 @@ EKF_TIMEOUT_WALL_S = 120.0
 #: cores with ArduPilot, the physics and other jobs, and a scheduling stall there is not a link
 #: loss. 250 ms still ends the fallback flight's hover 0.25 s after the kill.
 HXL_TIMEOUT_MS = 250
+#: The daemon's autopilot-heartbeat timeout here (link.peer_timeout_s, default 3 s, wall time):
+#: SITL beats at 1 Hz of its own clock, which a loaded 2-core machine slowed below a third of
+#: real time ("FLYING->DISARMED: autopilot silent" mid-mission at load 7–10); a flight
+#: controller runs in real time. The PX4 chain uses 10 s for the same reason.
+PEER_TIMEOUT_S = 10.0
 #: sitl/demo.py's mission: the land setpoint at 56 s
 LAND_AT_S = 56.0
 # --- the integration test's thresholds (tests/integration/test_flight.py) -----------------------
@@ -152,7 +157,10 @@ def chain(ardupilot_binary, tmp_path_factory) -> ChainResult:
         binary=ardupilot_binary,
         speedup=SPEEDUP,
         wall_timeout_s=WALL_BUDGET_S,
-        overrides={"logging": {"tick_log_path": str(workdir / "ticks.csv")}},
+        overrides={
+            "logging": {"tick_log_path": str(workdir / "ticks.csv")},
+            "link": {"peer_timeout_s": PEER_TIMEOUT_S},
+        },
     ) as c:
         boot_and_arm(c)
         t_mission = time.monotonic()
@@ -215,6 +223,8 @@ def _record(chain: ChainResult) -> None:
     m["feedback rate min Hz"] = min(chain.feedback_rates_hz) if chain.feedback_rates_hz else None
     m["landed: s after the land command"] = None if chain.landed_s is None else chain.landed_s - LAND_AT_S
     m["end z m"] = chain.pose[-1][2]
+    # 1 marks a void flight (the daemon lost ArduPilot mid-mission: a rig failure, not a metric)
+    m["daemon disarmed in flight"] = float(any(t.startswith("FLYING->DISARMED") for t in chain.texts))
     try:
         _, err = estimator_error(chain)
         for d, (rms, mx) in err.items():
@@ -378,6 +388,7 @@ def test_daemon_killed_in_hover_ardupilot_lands(ardupilot_binary, tmp_path):
         speedup=SPEEDUP,
         scripts=(BRIDGE, frame),
         extra_params={"FRAME_CLASS": 16},
+        overrides={"link": {"peer_timeout_s": PEER_TIMEOUT_S}},
         wall_timeout_s=FALLBACK_WALL_BUDGET_S,
     ) as c:
         c.wait_ap_text("EKF3 IMU0 origin set", EKF_TIMEOUT_WALL_S)

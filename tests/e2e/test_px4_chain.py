@@ -178,6 +178,7 @@ class GroundStation(GroundStationScript):
         self.arrivals: list[tuple[float, object]] = []  # (simulated time, message)
         self.plant = None
         self.errors: list[str] = []
+        self._last_wall_beat = time.monotonic()
 
     # the face's period hook (Px4Face.period_hooks): after each period, before its sensors go out
     def on_period(self, plant) -> None:
@@ -187,6 +188,14 @@ class GroundStation(GroundStationScript):
                 self._drain()
                 if self.t0 is not None and self.daemon_address is not None:
                     self._on_period(_Shifted(plant, self.t0))
+                # The script's HEARTBEAT is on simulated time, the daemon's failsafe.gcs_timeout_s
+                # on the wall: a loaded machine slowed the chain below a third of real time
+                # ("ground station lost; action: hold" at load 9–10). One more per wall second,
+                # as a real ground station beats.
+                now = time.monotonic()
+                if self.daemon_address is not None and now - self._last_wall_beat >= 1.0:
+                    self._last_wall_beat = now
+                    self.send(self.gcs_heartbeat())
             except Exception as exc:  # never kill the face's thread; the test reports it
                 self.errors.append(repr(exc))
 
