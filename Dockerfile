@@ -80,6 +80,8 @@ WORKDIR /var/lib/hexlink
 # client `hexlink campaign SPEC --scheduler tcp://HOST:8786` (docs/campaigns.md, "In containers")
 FROM runtime AS campaign
 COPY --from=build-campaign /opt/hexlink /opt/hexlink
+# matplotlib's cache (the campaign's plots) in the tmpfs: the home directory is read-only
+ENV MPLCONFIGDIR=/tmp/matplotlib
 USER hexlink
 EXPOSE 8786/tcp
 CMD ["dask", "worker", "--help"]
