@@ -104,7 +104,9 @@ def test_take_off_command_then_the_reference_mirrored_at_20_hz():
     vx = np.array([m.vx for _, m in targets])
     vz = np.array([m.vz for _, m in targets])
     # the reference, not the raw setpoint: it moves smoothly and settles on the setpoint
-    assert z[0] > -2.0 + 0.05, f"the first target is on the way up, not the setpoint: {z[0]:.3f}"
+    between = np.count_nonzero((x > 0.05) & (x < 0.95))
+    assert between >= 10, f"the x step's reference passes through, not the setpoint's jump: {between} targets"
+    assert np.max(np.abs(np.diff(x))) < 0.1, "no jump between targets 50 ms apart"
     assert abs(z[-1] + 2.0) < 0.01 and abs(x[-1] - 1.0) < 0.01, (x[-1], z[-1])
     # independent check of the velocities: the positions' finite differences (trapezoid)
     dt = np.diff(t)

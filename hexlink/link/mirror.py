@@ -8,8 +8,8 @@ detector, throttle and integrators are those of a vehicle in the air, where hexl
   (ArduCopter's GUIDED takes off only on that command: a position target on the ground keeps
   its "landed" state and zero throttle);
 - once hexlink is airborne (the take-off threshold above the ground) and at least
-  :data:`TARGET_AFTER_TAKEOFF_S` after that command (ArduPilot's take-off has cleared its
-  landed flag by then), hexlink's *reference* — position, velocity and yaw, what its
+  :data:`TARGET_AFTER_TAKEOFF_S` (3 s) after that command (ArduPilot's own take-off to the same
+  height flies until then and has cleared its landed flag), hexlink's *reference* — position, velocity and yaw, what its
   controllers track, not the raw setpoint — as SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED,
   the same EKF-origin NED frame as the feedback) at :data:`TARGET_RATE_HZ` of feedback time.
 
@@ -36,8 +36,12 @@ from hexlink.link.codec import dialect as mav
 
 #: mirrored targets per second of feedback time (see the module doc for why)
 TARGET_RATE_HZ = 20.0
-#: the first target this long after the take-off command at the earliest (s)
-TARGET_AFTER_TAKEOFF_S = 0.5
+#: the first target this long after the take-off command at the earliest (s): ArduPilot's
+#: take-off must have cleared its "landed" flag (its motors spool up over MOT_SPOOL_TIME, 0.5 s,
+#: first); a target before that takes GUIDED out of its take-off while it still thinks it is
+#: landed, and it stays "landed" all flight (measured in ArduCopter SITL with 0.5 s:
+#: EXTENDED_SYS_STATE ON_GROUND in the 2 m hover, and BRAKE then cut the throttle)
+TARGET_AFTER_TAKEOFF_S = 3.0
 #: SET_POSITION_TARGET_LOCAL_NED type_mask: position, velocity and yaw used; acceleration
 #: (64, 128, 256) and yaw rate (2048) ignored
 POS_VEL_YAW_MASK = 64 | 128 | 256 | 2048

@@ -250,6 +250,9 @@ class DaemonSession:
         self.autopilot = Autopilot(s.vehicle_system_id, s.vehicle_component_id, s.peer_timeout_s)
         self.pending_arm: PendingArm | None = None
         self.mirror = Mirror()  # ArduPilot flies along; who has the motors (hexlink/link/mirror.py)
+        #: test-only fault on the motor commands (tests/e2e/test_handover_*: the bridge's envelope);
+        #: set only by the service's SIGUSR1 handler when $HEXLINK_TEST_FAULT is set, else None
+        self.test_fault: str | None = None
         #: commands relayed to the autopilot: command id → (the ground station's message, deadline s)
         self.relayed: dict[int, tuple[object, float]] = {}
         self.vehicle_heard_s: float | None = None  # when the vehicle link last gave a valid frame
@@ -751,6 +754,8 @@ class DaemonSession:
             )
 
     def _command(self, t_ms: int, controls) -> None:
+        if self.test_fault == "rotor1-over-range" and self.mode.armed:
+            controls = [1.5] + list(controls[1:])  # outside [0, 1]: what the bridge must catch
         self.last_controls = controls
         self.counters.commands_sent += 1
         if self.backend is not None:

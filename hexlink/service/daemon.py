@@ -265,6 +265,14 @@ def run_from_args(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
+    fault = os.environ.get("HEXLINK_TEST_FAULT")
+    if fault:  # test-only (tests/e2e/test_handover_*): SIGUSR1 injects the named fault into the commands
+
+        def _fault(_signum, _frame):
+            log.warning("test fault %s injected (SIGUSR1, $HEXLINK_TEST_FAULT)", fault)
+            daemon.session.test_fault = fault
+
+        signal.signal(signal.SIGUSR1, _fault)
 
     with contextlib.ExitStack() as stack:
         notifier = stack.enter_context(Notifier.from_env())

@@ -400,6 +400,7 @@ class ChainFlight:
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self.samples: list[tuple[float, float, float, float]] = []
+        self.positions: list[tuple[float, float, float, float]] = []  # (t, x, y, z) while recording
         self._record = False
         self.daemon: subprocess.Popen | None = None
         self.ap: MavlinkPeer | None = None
@@ -492,6 +493,15 @@ class ChainFlight:
             self.daemon.kill()
             self.daemon.wait(timeout=5.0)
 
+    def stop_daemon(self) -> None:
+        """SIGSTOP the daemon (a stall: the process lives, sends nothing)."""
+        if self.daemon is not None and self.daemon.poll() is None:
+            os.killpg(self.daemon.pid, signal.SIGSTOP)
+
+    def continue_daemon(self) -> None:
+        if self.daemon is not None and self.daemon.poll() is None:
+            os.killpg(self.daemon.pid, signal.SIGCONT)
+
     # -- the physics/GCS thread ------------------------------------------------------------------
     def _loop(self) -> None:
         try:
@@ -520,6 +530,7 @@ class ChainFlight:
             s = sim.plant.state
             c = max(-1.0, min(1.0, 1.0 - 2.0 * (s[7] * s[7] + s[8] * s[8])))
             self.samples.append((t, s[2], s[5], math.degrees(math.acos(c))))
+            self.positions.append((t, s[0], s[1], s[2]))
         if self.t0_s is None:
             # before the mission: keep the daemon's GCS link alive (1 Hz of physics time)
             if t >= self._next_trace_s and self.daemon_address is not None:

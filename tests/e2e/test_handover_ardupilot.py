@@ -1,0 +1,263 @@
+"""Hand-over to ArduPilot and back, in the real chain (issue 20 §5): ArduCopter SITL with the bridge,
+the exported 6DoF frame (FRAME_CLASS 16) and its parameter file, the real daemon on TCP, hexlink's
+physics in this process (truth from the plant, not ArduPilot's estimate).
+
+One flight (:func:`test_mode_switch_hand_back_then_stall`), in phases, on the default take-over
+(HXL_ACTION 3, hold in BRAKE then LAND; HXL_HOLD_S shortened to 3 s):
+
+1. take-off to 2 m by hexlink; ArduPilot flies along (the daemon's NAV_TAKEOFF and mirrored
+   targets) — its land detector says flying (EXTENDED_SYS_STATE landed_state IN_AIR);
+2. a ground station switches ArduPilot to BRAKE (a pilot's mode switch): the bridge stops
+   passing at once, ArduPilot's controller holds;
+3. back to GUIDED: the motors return to hexlink, which flies on from where it is;
+4. the daemon stalls (SIGSTOP): after HXL_TIMEOUT_MS the bridge holds in BRAKE, then LAND,
+   touchdown, disarm.
+
+Measured (printed with ``-s``) and asserted per hand-over: altitude change in the 3 s after it
+(≤ 0.15 m), peak tilt (≤ 10° past the ~level hover commanded), touchdown speed (≤ 1 m/s),
+disarmed on the ground; the hand-back: position within 5 cm of where hexlink got the motors.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import numpy as np
+
+from e2e.ardupilot import BRIDGE, COPTER_GUIDED, ROOT, ChainFlight, mav
+
+CONFIG = ROOT / "config" / "patent-hex.toml"
+SPEEDUP = 1.0
+HOVER_M = 2.0
+COPTER_BRAKE, COPTER_LAND = 17, 9
+HXL_TIMEOUT_MS = 250  # as the chain test: a loaded 2-core machine stalls the daemon for tens of ms
+HOLD_S = 3.0
+MAX_DZ_M = 0.15
+MAX_TILT_DEG = 10.0
+MAX_TOUCHDOWN_M_S = 1.0
+HAND_BACK_M = 0.05
+WALL_BUDGET_S = 420.0
+EKF_TIMEOUT_WALL_S = 120.0
+MAV_LANDED_STATE_IN_AIR = 2
+
+
+def _window(positions, t0: float, t1: float) -> np.ndarray:
+    p = np.array(positions)
+    return p[(p[:, 0] >= t0) & (p[:, 0] <= t1)]
+
+
+def _handover_metrics(samples, t0: float, span_s: float = 3.0):
+    """(altitude change max |Δz| m, peak tilt °) over ``span_s`` after physics time ``t0``."""
+    s = np.array(samples)
+    z0 = s[s[:, 0] <= t0][-1, 1]
+    w = s[(s[:, 0] >= t0) & (s[:, 0] <= t0 + span_s)]
+    return float(np.max(np.abs(w[:, 1] - z0))), float(w[:, 3].max()), float(z0)
+
+
+def test_mode_switch_hand_back_then_stall(ardupilot_binary, tmp_path):
+    import tomllib
+
+    from hexlink.config import config_from_dict
+    from hexlink.tools.ardupilot_frame import export_frame
+
+    frame = tmp_path / "hexlink-frame.lua"  # what `hexlink export ardupilot-frame` writes
+    frame.write_text(export_frame(config_from_dict(tomllib.loads(CONFIG.read_text())), source=str(CONFIG)))
+    report = {}
+    with ChainFlight(
+        tmp_path,
+        CONFIG,
+        binary=ardupilot_binary,
+        speedup=SPEEDUP,
+        scripts=(BRIDGE, frame),
+        extra_params={"FRAME_CLASS": 16},
+        wall_timeout_s=WALL_BUDGET_S,
+    ) as c:
+        c.wait_ap_text("EKF3 IMU0 origin set", EKF_TIMEOUT_WALL_S)
+        c.wait_ap_text("is using GPS", EKF_TIMEOUT_WALL_S)
+        assert c.set_param("HXL_TIMEOUT_MS", HXL_TIMEOUT_MS) == HXL_TIMEOUT_MS
+        assert c.set_param("HXL_HOLD_S", HOLD_S) == HOLD_S
+        assert c.set_param("HXL_ACTION", 3) == 3, "the default"
+        c.ap_command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 200_000)
+        c.set_mode(COPTER_GUIDED)
+        c.arm_through_daemon()
+        c.start_mission()
+        c.record_samples()
+        c.script.goto(0.5, 0.0, 0.0, -HOVER_M)  # no NAV_TAKEOFF by hand: the daemon sends it
+        c.run_until(9.0)
+        since = time.monotonic()
+        c.run_until(10.0)
+        landed = [r.msg.landed_state for r in c.ap.of_type("EXTENDED_SYS_STATE", since_s=since)]
+        report["landed_state_in_hover"] = landed
+
+        # 2. the pilot's mode switch (here from a ground station on ArduPilot's SERIAL1)
+        t_switch = c.sim.t_s
+        c.set_mode(COPTER_BRAKE)
+        c.run_until(14.0)
+        # 3. hand-back
+        t_back = c.sim.t_s
+        c.set_mode(COPTER_GUIDED)
+        c.run_until(18.0)
+        # 4. stall
+        t_stop = c.sim.t_s
+        since = time.monotonic()
+        c.stop_daemon()
+        took = c.ap.wait_for(
+            lambda m: m.get_type() == "STATUSTEXT" and m.text.startswith("hexlink: no frame"), 10.0, since_s=since
+        )
+        disarmed = c.ap.wait_for(
+            lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1 and not m.base_mode & 128,
+            HOLD_S + 40.0,
+            since_s=since,
+        )
+        time.sleep(0.5)
+        c.record_samples(False)
+        ap_texts = c.ap.texts()
+        gcs_texts = c.gcs_texts()
+        samples, positions = list(c.samples), list(c.positions)
+        modes = [r.msg.custom_mode for r in c.ap.of_type("HEARTBEAT", since_s=since) if r.msg.get_srcComponent() == 1]
+        c.continue_daemon()
+
+    dz_switch, tilt_switch, z_switch = _handover_metrics(samples, t_switch)
+    p_back = _window(positions, t_back - 0.02, t_back)[-1, 1:]
+    after = _window(positions, t_back, t_back + 3.5)[:, 1:]
+    back_dev = float(np.max(np.linalg.norm(after - p_back, axis=1)))
+    dz_stop, tilt_stop, z_stop = _handover_metrics(samples, t_stop)
+    s = np.array(samples)
+    ground = np.nonzero((s[:, 0] > t_stop) & (s[:, 1] == 0.0))[0]
+    touch = int(ground[0]) if ground.size else None
+    v_touch = float(s[touch - 1, 2]) if touch else float("nan")
+    t_touch = float(s[touch, 0] - t_stop) if touch else float("nan")
+    print(
+        f"\nhand-over table (speedup {SPEEDUP:g}, FRAME_CLASS 16, HXL_ACTION 3, HXL_HOLD_S {HOLD_S:g}):"
+        f"\n  ArduPilot landed_state in the hexlink hover: {sorted(set(landed))} (2 = IN_AIR)"
+        f"\n  mode switch to BRAKE at {z_switch:.2f} m: max |dz| {dz_switch:.3f} m, tilt <= {tilt_switch:.2f} deg (3 s)"
+        f"\n  hand-back to GUIDED: max deviation {back_dev * 100:.1f} cm over 3.5 s"
+        f"\n  SIGSTOP at {z_stop:.2f} m: bridge {took.msg.text if took else None!r}; max |dz| {dz_stop:.3f} m, "
+        f"tilt <= {tilt_stop:.2f} deg (3 s); touchdown {t_touch:.2f} s after at {v_touch:.2f} m/s;"
+        f" disarmed: {disarmed is not None}; modes after: {sorted(set(modes))}"
+        f"\n  ArduPilot said: {[t for t in ap_texts if 'hexlink' in t or 'Land' in t or 'Disarm' in t]}"
+        f"\n  daemon said: {[t for t in gcs_texts if 'autopilot' in t or 'motors' in t]}"
+    )
+    assert landed and set(landed) == {MAV_LANDED_STATE_IN_AIR}, f"ArduPilot's land detector in the hover: {landed}"
+    assert any("mode 17: motors to ArduPilot" in t for t in ap_texts), ap_texts
+    assert dz_switch <= MAX_DZ_M and tilt_switch <= MAX_TILT_DEG, (dz_switch, tilt_switch)
+    assert back_dev <= HAND_BACK_M, f"hand-back: {back_dev:.3f} m"
+    assert took is not None and took.msg.text.endswith(f"hold {HOLD_S:g} s"), took
+    assert COPTER_LAND in modes, f"no LAND after the hold: {sorted(set(modes))}"
+    assert dz_stop <= MAX_DZ_M and tilt_stop <= MAX_TILT_DEG, (dz_stop, tilt_stop)
+    assert touch is not None and 0.0 < v_touch <= MAX_TOUCHDOWN_M_S, f"touchdown {v_touch}"
+    assert disarmed is not None, "disarmed on the ground"
+
+
+def _hover_flight(ardupilot_binary, tmp_path, env: dict | None = None):
+    """A ChainFlight (not entered) on the exported 6DoF frame, the daemon with ``env`` added."""
+    import tomllib
+
+    from hexlink.config import config_from_dict
+    from hexlink.tools.ardupilot_frame import export_frame
+
+    frame = tmp_path / "hexlink-frame.lua"
+    frame.write_text(export_frame(config_from_dict(tomllib.loads(CONFIG.read_text())), source=str(CONFIG)))
+    old = {k: os.environ.get(k) for k in (env or {})}
+    os.environ.update(env or {})  # the daemon inherits the test's environment when it starts
+    try:
+        c = ChainFlight(
+            tmp_path,
+            CONFIG,
+            binary=ardupilot_binary,
+            speedup=SPEEDUP,
+            scripts=(BRIDGE, frame),
+            extra_params={"FRAME_CLASS": 16},
+            wall_timeout_s=WALL_BUDGET_S,
+        ).__enter__()
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    try:
+        c.wait_ap_text("EKF3 IMU0 origin set", EKF_TIMEOUT_WALL_S)
+        c.wait_ap_text("is using GPS", EKF_TIMEOUT_WALL_S)
+        assert c.set_param("HXL_TIMEOUT_MS", HXL_TIMEOUT_MS) == HXL_TIMEOUT_MS
+        assert c.set_param("HXL_HOLD_S", HOLD_S) == HOLD_S
+        c.ap_command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 200_000)
+        c.set_mode(COPTER_GUIDED)
+        c.arm_through_daemon()
+        c.start_mission()
+        c.record_samples()
+        c.script.goto(0.5, 0.0, 0.0, -HOVER_M)
+        c.run_until(9.0)
+    except BaseException:
+        c.__exit__(None, None, None)
+        raise
+    return c
+
+
+def _take_over_and_land(c, trigger, what: str):
+    """Run ``trigger()``; wait for the bridge's take-over text and the disarm; the measurements."""
+    t0 = c.sim.t_s
+    since = time.monotonic()
+    landed = [r.msg.landed_state for r in c.ap.of_type("EXTENDED_SYS_STATE", since_s=since - 3.0)]
+    trigger()
+    took = c.ap.wait_for(
+        lambda m: m.get_type() == "STATUSTEXT" and m.text.endswith(f": hold {HOLD_S:g} s"),
+        10.0,
+        since_s=since,
+    )
+    t_took = c.sim.t_s
+    disarmed = c.ap.wait_for(
+        lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1 and not m.base_mode & 128,
+        HOLD_S + 40.0,
+        since_s=since,
+    )
+    time.sleep(0.5)
+    c.record_samples(False)
+    modes = [r.msg.custom_mode for r in c.ap.of_type("HEARTBEAT", since_s=since) if r.msg.get_srcComponent() == 1]
+    samples = list(c.samples)
+    dz, tilt, z0 = _handover_metrics(samples, t0)
+    s = np.array(samples)
+    ground = np.nonzero((s[:, 0] > t0) & (s[:, 1] == 0.0))[0]
+    touch = int(ground[0]) if ground.size else None
+    v_touch = float(s[touch - 1, 2]) if touch else float("nan")
+    t_touch = float(s[touch, 0] - t0) if touch else float("nan")
+    texts = [t for t in c.ap.texts(since_s=since) if "hexlink" in t or "Land" in t or "Disarm" in t]
+    print(
+        f"\n{what} at {z0:.2f} m (speedup {SPEEDUP:g}, HXL_ACTION 3, HXL_HOLD_S {HOLD_S:g}): landed_state before "
+        f"{sorted(set(landed))}; take-over {took.msg.text if took else None!r} ~{t_took - t0:.2f} s of physics after "
+        f"(wall-polled); max |dz| {dz:.3f} m, tilt <= {tilt:.2f} deg (3 s); touchdown {t_touch:.2f} s after at "
+        f"{v_touch:.2f} m/s; disarmed {disarmed is not None}; modes {sorted(set(modes))}; ArduPilot: {texts}"
+    )
+    return landed, took, dz, tilt, touch, v_touch, disarmed, modes
+
+
+def _assert_handover(landed, took, dz, tilt, touch, v_touch, disarmed, modes):
+    assert landed and set(landed) == {MAV_LANDED_STATE_IN_AIR}, f"ArduPilot's land detector in the hover: {landed}"
+    assert took is not None, "no take-over text"
+    assert COPTER_BRAKE in modes and COPTER_LAND in modes, f"hold then land: {sorted(set(modes))}"
+    assert dz <= MAX_DZ_M and tilt <= MAX_TILT_DEG, (dz, tilt)
+    assert touch is not None and 0.0 < v_touch <= MAX_TOUCHDOWN_M_S, f"touchdown {v_touch}"
+    assert disarmed is not None, "disarmed on the ground"
+
+
+def test_daemon_killed_in_hover_hold_then_land(ardupilot_binary, tmp_path):
+    c = _hover_flight(ardupilot_binary, tmp_path)
+    try:
+        r = _take_over_and_land(c, c.kill_daemon, "SIGKILL")
+    finally:
+        c.__exit__(None, None, None)
+    _assert_handover(*r)
+
+
+def test_envelope_breach_by_a_daemon_fault_hold_then_land(ardupilot_binary, tmp_path):
+    """The daemon's test-only fault ($HEXLINK_TEST_FAULT, SIGUSR1): rotor 1 commanded 1.5, outside
+    [0, 1]; the bridge's envelope (more than HXL_BAD_N such frames in a row) takes over."""
+    c = _hover_flight(ardupilot_binary, tmp_path, env={"HEXLINK_TEST_FAULT": "rotor1-over-range"})
+    try:
+        r = _take_over_and_land(c, lambda: os.kill(c.daemon.pid, signal.SIGUSR1), "fault (rotor 1 at 1.5)")
+    finally:
+        c.__exit__(None, None, None)
+    _assert_handover(*r)
+    assert "bad frames" in r[1].msg.text, r[1].msg.text
