@@ -25,8 +25,9 @@ from typing import Protocol
 import numpy as np
 
 from hexlink.config.models import Config
-from hexlink.core import flight
+from hexlink.core import flight, noise
 from hexlink.core.control import ControlParams, Feedback, Setpoint
+from hexlink.core.control import initial_state as controller_initial_state
 from hexlink.core.decoupler import DecouplerModel
 from hexlink.core.frames import quat_to_euler
 from hexlink.core.modes import (
@@ -51,6 +52,7 @@ from hexlink.link import signing
 from hexlink.link.autopilot import Autopilot, PendingArm
 from hexlink.link.codec import Codec
 from hexlink.link.codec import dialect as mav
+from hexlink.link.mirror import PASS_NAME, Mirror
 from hexlink.link.setpoints import attitude_target, position_target
 
 log = logging.getLogger("hexlink.daemon")
@@ -70,6 +72,9 @@ VEHICLE, GCS = "vehicle", "gcs"
 RELAYED_COMMANDS = frozenset({mav.MAV_CMD_DO_SET_MODE})
 #: NAMED_VALUE_FLOAT "HOVER_THR" (the hover-thrust estimate) at most once per this much feedback time (s)
 HOVER_REPORT_PERIOD_S = 1.0
+#: NAMED_VALUE_FLOAT names of the measured feedback noise (hexlink.core.noise), sent with HOVER_THR:
+#: per-axis σ of body rates (rad/s), attitude (rad), position (m), velocity (m/s)
+NOISE_NAMES = (b"NOISE_RATE", b"NOISE_ATT", b"NOISE_POS", b"NOISE_VEL")
 
 _REPLY = {
     Reply.ACCEPTED: mav.MAV_RESULT_ACCEPTED,
@@ -234,6 +239,8 @@ class DaemonSession:
         self.last_feedback_s: float | None = None
         self.last_tick_t_s: float | None = None
         self.landed_since: float | None = None
+        self.rest_vz: float | None = None  # vertical speed low-passed for landing (flight.rest_speed)
+        self.rest_t_s: float | None = None
         self.failsafe_since: float | None = None
         self.measured_omega: np.ndarray | None = None
         self.unanswered = None  # newest feedback left unanswered in FAILSAFE (stop)
@@ -242,11 +249,17 @@ class DaemonSession:
         self.last_controls = [0.0] * 8
         self.last_status_t_s = -math.inf
         self.last_hover_report_t_s = -math.inf
+        #: the feedback's measured noise (hexlink.core.noise); ``noise.rms(session.noise)``
+        self.noise = noise.initial()
         self.gcs_heartbeat_s: float | None = None
         self.gcs_lost = False
         self.next_heartbeat_s = 0.0
         self.autopilot = Autopilot(s.vehicle_system_id, s.vehicle_component_id, s.peer_timeout_s)
         self.pending_arm: PendingArm | None = None
+        self.mirror = Mirror()  # ArduPilot flies along; who has the motors (hexlink/link/mirror.py)
+        #: test-only fault on the motor commands (tests/e2e/test_handover_*: the bridge's envelope);
+        #: set only by the service's SIGUSR1 handler when $HEXLINK_TEST_FAULT is set, else None
+        self.test_fault: str | None = None
         #: commands relayed to the autopilot: command id → (the ground station's message, deadline s)
         self.relayed: dict[int, tuple[object, float]] = {}
         self.vehicle_heard_s: float | None = None  # when the vehicle link last gave a valid frame
@@ -465,6 +478,7 @@ class DaemonSession:
             measured = self.measured_omega if self.settings.measured_speeds else None
             self.flight = flight.start(self.model, fb, measured)
             self.landed_since = None
+            self.rest_vz = self.rest_t_s = None
         elif action is Do.TAKE_OFF:
             self._apply(TakeoffSetpoint())
         elif action is Do.START_DESCENT:
@@ -642,6 +656,11 @@ class DaemonSession:
             self._esc(4, msg.rpm[:2])
         elif mid == mav.MAVLINK_MSG_ID_HEARTBEAT:
             self._on_autopilot_heartbeat(msg)
+            if self._flies_along() and msg.get_srcComponent() == self.settings.vehicle_component_id:
+                self._hand_over(self.mirror.on_mode(msg.custom_mode))
+        elif mid == mav.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
+            if msg.get_srcComponent() == self.settings.vehicle_component_id and msg.name == PASS_NAME:
+                self._hand_over(self.mirror.on_pass(msg.value))
         elif mid == mav.MAVLINK_MSG_ID_COMMAND_ACK:
             if msg.get_srcComponent() == self.settings.vehicle_component_id:
                 self._on_autopilot_ack(msg)
@@ -668,8 +687,11 @@ class DaemonSession:
                     self._apply(AutopilotDisarmed("autopilot rebooted"))
             rate = ap.count_feedback(t_ms)
             if rate is not None:
+                delay = self.control_params.loop_delay_s
                 self.statustext(
-                    mav.MAV_SEVERITY_INFO, f"feedback {rate:.0f} Hz (asked {self.settings.feedback_rate_hz:g})"
+                    mav.MAV_SEVERITY_INFO,
+                    f"feedback {rate:.0f} Hz (asked {self.settings.feedback_rate_hz:g})"
+                    + (f", delay {1000 * delay:.0f} ms (configured)" if delay > 0 else ""),
                 )
         t_s = t_ms / 1000.0
         if self.last_tick_t_s is not None and t_s == self.last_tick_t_s:
@@ -693,6 +715,7 @@ class DaemonSession:
         n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         fb = Feedback(t_s, tuple(pos), tuple(vel), (qw / n, qx / n, qy / n, qz / n), tuple(rates))
         self.feedback = fb
+        noise.update(self.noise, fb.rates_frd_rad_s, fb.q, fb.position_ned_m, fb.velocity_ned_m_s, dt)
 
         if self.mode is Mode.DISARMED:
             omega = np.zeros(6)
@@ -707,9 +730,16 @@ class DaemonSession:
             s = self.settings
             if self.mode is Mode.IDLE and self.setpoint.position_ned_m[2] < self.ground_z - s.takeoff_threshold_m:
                 self._apply(TakeoffSetpoint())
+                if self.mode is Mode.FLYING and self._flies_along():
+                    height = self.ground_z - self.setpoint.position_ned_m[2]
+                    self._send(VEHICLE, self.mirror.takeoff(s.vehicle_system_id, s.vehicle_component_id, height, t_s))
             if self.mode is Mode.FLYING:
+                if self.mirror.autopilot_flies:
+                    self._follow_autopilot(fb)
                 omega = self._fly(fb, dt)
-                self._detect_landing(fb, t_s)
+                if not self.mirror.autopilot_flies:
+                    self._detect_landing(fb, t_s)
+                    self._mirror_target(t_ms, t_s)
             else:
                 omega = np.full(6, self.omega_min)
         self.omega_cmd = omega
@@ -734,8 +764,14 @@ class DaemonSession:
                     t_ms & 0xFFFFFFFF, b"HOVER_THR", float(self.last_result.control.hover_thrust_scale)
                 ),
             )
+            sigma = noise.rms(self.noise)
+            if sigma is not None:
+                for name, value in zip(NOISE_NAMES, sigma):
+                    self._send(GCS, mav.MAVLink_named_value_float_message(t_ms & 0xFFFFFFFF, name, float(value)))
 
     def _command(self, t_ms: int, controls) -> None:
+        if self.test_fault == "rotor1-over-range" and self.mode.armed:
+            controls = [1.5] + list(controls[1:])  # outside [0, 1]: what the bridge must catch
         self.last_controls = controls
         self.counters.commands_sent += 1
         if self.backend is not None:
@@ -752,6 +788,42 @@ class DaemonSession:
             controls,
         )
 
+    # ------------------------------------------------------------------ ArduPilot flies along
+    def _flies_along(self) -> bool:
+        """A real ArduPilot on the MAVLink vehicle link (its bridge mirrors and hands over)."""
+        ap = self.autopilot
+        return self.backend is None and ap.present and ap.autopilot_type == mav.MAV_AUTOPILOT_ARDUPILOTMEGA
+
+    def _mirror_target(self, t_ms: int, t_s: float) -> None:
+        if not self._flies_along() or self.last_result is None:
+            return
+        c, s = self.last_result.control, self.settings
+        msg = self.mirror.target(
+            s.vehicle_system_id, s.vehicle_component_id, t_ms, t_s, c.ref_pos, c.ref_vel, self._airborne()
+        )
+        if msg is not None:
+            self._send(VEHICLE, msg)
+
+    def _follow_autopilot(self, fb: Feedback) -> None:
+        """ArduPilot has the motors: keep the controllers at the current state, at rest, holding
+        the current pose (the hover-thrust estimate kept), so a hand-back starts from here."""
+        measured = self.measured_omega if self.settings.measured_speeds else None
+        scale = self.flight.ctrl.hover.scale if self.flight is not None else 1.0
+        fresh = flight.start(self.model, fb, measured)
+        self.flight = fresh._replace(ctrl=controller_initial_state(fb, scale))
+        self.setpoint = _pose_setpoint(fb)
+        self.landed_since = None
+
+    def _hand_over(self, change: str | None) -> None:
+        if change == "taken":
+            self.counters.count("autopilot_took_over")
+            if self.mode is Mode.FLYING:
+                self.statustext(mav.MAV_SEVERITY_WARNING, "autopilot has the motors: following it")
+        elif change == "handed_back":
+            self.counters.count("autopilot_handed_back")
+            if self.mode is Mode.FLYING:
+                self.statustext(mav.MAV_SEVERITY_INFO, "motors back: holding here")
+
     def _fly(self, fb: Feedback, dt: float) -> np.ndarray:
         measured = self.measured_omega if self.settings.measured_speeds else None
         self.flight, result = flight.fly(self.flight, self.model, self.control_params, self.setpoint, fb, dt, measured)
@@ -766,7 +838,9 @@ class DaemonSession:
         thrust = (
             None if self.last_result is None else flight.thrust_fraction(self.last_result, self.control_params.mass_kg)
         )
-        if flight.landed(self.setpoint, fb, self.ground_z, thrust):
+        dt = 0.0 if self.rest_t_s is None else t_s - self.rest_t_s
+        self.rest_vz, self.rest_t_s = flight.rest_speed(self.rest_vz, fb.velocity_ned_m_s[2], dt), t_s
+        if flight.landed(self.setpoint, fb, self.ground_z, thrust, self.rest_vz):
             if self.landed_since is None:
                 self.landed_since = t_s
             elif t_s - self.landed_since >= self.settings.land_detect_s:

@@ -17,6 +17,7 @@ import time
 
 from hexlink.config import Config, load_config
 from hexlink.config.build import control_params, decoupler
+from hexlink.core import noise
 from hexlink.link import signing
 from hexlink.link.codec import dialect as mav
 from hexlink.link.session import GCS, VEHICLE, DaemonSession, settings_from_config
@@ -233,7 +234,7 @@ class Recorder:
 
     def tick(self, session, fb, result) -> None:
         if self.ticklog is not None:
-            self.ticklog.write_tick(session.setpoint.as_dof(), fb, result)
+            self.ticklog.write_tick(session.setpoint.as_dof(), fb, result, noise.rms(session.noise))
 
     def loop(self, daemon: "Daemon") -> None:
         now = self.clock()
@@ -265,6 +266,14 @@ def run_from_args(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
+    fault = os.environ.get("HEXLINK_TEST_FAULT")
+    if fault:  # test-only (tests/e2e/test_handover_*): SIGUSR1 injects the named fault into the commands
+
+        def _fault(_signum, _frame):
+            log.warning("test fault %s injected (SIGUSR1, $HEXLINK_TEST_FAULT)", fault)
+            daemon.session.test_fault = fault
+
+        signal.signal(signal.SIGUSR1, _fault)
 
     with contextlib.ExitStack() as stack:
         notifier = stack.enter_context(Notifier.from_env())

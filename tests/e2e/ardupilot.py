@@ -159,6 +159,7 @@ class RestingPhysics:
 class Received:
     t_s: float  # arrival, time.monotonic()
     msg: object
+    mission_s: float | None = None  # ChainFlight's ground-station link: mission time at arrival
 
 
 class MavlinkPeer:
@@ -400,6 +401,7 @@ class ChainFlight:
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self.samples: list[tuple[float, float, float, float]] = []
+        self.positions: list[tuple[float, float, float, float]] = []  # (t, x, y, z) while recording
         self._record = False
         self.daemon: subprocess.Popen | None = None
         self.ap: MavlinkPeer | None = None
@@ -492,6 +494,15 @@ class ChainFlight:
             self.daemon.kill()
             self.daemon.wait(timeout=5.0)
 
+    def stop_daemon(self) -> None:
+        """SIGSTOP the daemon (a stall: the process lives, sends nothing)."""
+        if self.daemon is not None and self.daemon.poll() is None:
+            os.killpg(self.daemon.pid, signal.SIGSTOP)
+
+    def continue_daemon(self) -> None:
+        if self.daemon is not None and self.daemon.poll() is None:
+            os.killpg(self.daemon.pid, signal.SIGCONT)
+
     # -- the physics/GCS thread ------------------------------------------------------------------
     def _loop(self) -> None:
         try:
@@ -507,7 +518,7 @@ class ChainFlight:
             for m in self.codec.decode(data):
                 if m.get_srcComponent() == self.cfg.link.component_id:
                     self.daemon_address = addr
-                self.gcs_messages.append(Received(t, m))
+                self.gcs_messages.append(Received(t, m, self.mission_t_s()))
                 self.script.on_gcs_message(m)
 
     def _gcs_send(self, msg) -> None:
@@ -520,6 +531,7 @@ class ChainFlight:
             s = sim.plant.state
             c = max(-1.0, min(1.0, 1.0 - 2.0 * (s[7] * s[7] + s[8] * s[8])))
             self.samples.append((t, s[2], s[5], math.degrees(math.acos(c))))
+            self.positions.append((t, s[0], s[1], s[2]))
         if self.t0_s is None:
             # before the mission: keep the daemon's GCS link alive (1 Hz of physics time)
             if t >= self._next_trace_s and self.daemon_address is not None:
