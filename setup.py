@@ -45,8 +45,10 @@ class BuildPyWithData(build_py):
         files = bundled_files()
         if not files:
             raise SystemExit("setup.py: no bundled files found (fc/, config/, examples/ missing from the source?)")
+        data = Path(self.build_lib) / "hexlink" / "_data"
+        shutil.rmtree(data, ignore_errors=True)  # a file removed from the checkout leaves no stale copy in build/
         for src, rel in files:
-            dst = Path(self.build_lib) / "hexlink" / "_data" / rel
+            dst = data / rel
             dst.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(src, dst)
 

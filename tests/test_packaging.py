@@ -62,6 +62,8 @@ def test_wheel_contents(tmp_path):
             arc = f"hexlink/_data/{rel}"
             assert arc in names, f"{rel} not in the wheel"
             assert z.read(arc) == (ROOT / rel).read_bytes(), f"{arc} differs from the checkout's {rel}"
+        shipped = {n.removeprefix("hexlink/_data/") for n in names if n.startswith("hexlink/_data/")}
+        assert shipped == _checkout_files(), f"only the checkout's files: extra {shipped - _checkout_files()}"
         (meta,) = [n for n in names if n.endswith(".dist-info/METADATA")]
         (eps,) = [n for n in names if n.endswith(".dist-info/entry_points.txt")]
         version = email.parser.Parser().parsestr(z.read(meta).decode())["Version"]
