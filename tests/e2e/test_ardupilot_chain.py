@@ -61,6 +61,10 @@ HXL_TIMEOUT_MS = 250
 PEER_TIMEOUT_S = 10.0
 #: sitl/demo.py's mission: the land setpoint at 56 s
 LAND_AT_S = 56.0
+#: The daemon declares the landing at most this long after the land setpoint: the mission's
+#: disarm comes at 63 s (7 s). Measured: 3.0 s before flight.REST_FILTER_S (one run, tick log),
+#: 3.65 s after (docs/autopilots.md "Chain test spread"); the land from 3 m takes ~1.8 s.
+LANDED_LIMIT_S = 7.0
 # --- the integration test's thresholds (tests/integration/test_flight.py) -----------------------
 SETTLE_LIMIT_S = {"x": 4.0, "y": 4.0, "z": 4.0, "pitch": 1.5, "roll": 1.5, "yaw": 2.5}
 COUPLING_M, COUPLING_RAD = 0.02, math.radians(0.5)
@@ -229,6 +233,10 @@ def _record(chain: ChainResult) -> None:
         _, err = estimator_error(chain)
         for d, (rms, mx) in err.items():
             m[f"estimate error rms {d}"], m[f"estimate error max {d}"] = rms, mx
+        for name, sm in own_metrics(chain).items():
+            m[f"{name}: own overshoot"] = sm.overshoot
+            for other, dev in sm.coupling.items():
+                m[f"{name}: own coupling {other}"] = dev
     except Exception:  # a missing tick log must not lose the flight's numbers
         pass
     m["wall s"], m["boot wall s"], m["mission wall s"] = chain.wall_s, chain.boot_wall_s, chain.mission_wall_s
@@ -262,6 +270,22 @@ def estimator_error(chain: ChainResult) -> tuple[float, dict[str, tuple[float, f
             e = (e + math.pi) % (2 * math.pi) - math.pi
         out[d] = (float(np.sqrt(np.mean(e * e))), float(np.max(np.abs(e))))
     return shift, out
+
+
+def own_metrics(chain: ChainResult) -> dict[str, StepMetrics]:
+    """The daemon's own view of each step: ArduPilot's estimate against the daemon's setpoint,
+    both from its tick log, on the mission clock (aligned as in :func:`estimator_error`) —
+    what the daemon controls, apart from how far the estimate is from the truth."""
+    from hexlink.core.frames import DOF_NAMES
+    from hexlink.service.ticklog import read_tick_log
+
+    shift, _ = estimator_error(chain)
+    cols = read_tick_log(chain.workdir / "ticks.csv").columns
+    ts = cols["t_s"] - chain.t0_s - shift
+    units = ["m" if j < 3 else "rad" for j in range(6)]
+    est = np.column_stack([cols[f"{d}_{u}"] for d, u in zip(DOF_NAMES, units)])
+    sp = np.column_stack([cols[f"sp_{d}_{u}"] for d, u in zip(DOF_NAMES, units)])
+    return {s.name: m for s, m in zip(demo.STEPS, demo.evaluate(ts, est, sp))}
 
 
 def test_report(chain):
@@ -336,7 +360,12 @@ def test_take_off_to_two_metres(chain):
 def test_step_is_fast_and_decoupled(chain, step):
     m = chain.metrics[step]
     limit = ROTATION_OVERSHOOT if m.dof in ("roll", "pitch") else OVERSHOOT
-    assert m.overshoot < limit, f"{step}: overshoot {m.overshoot:.1%} (limit {limit:.0%})"
+    if not m.overshoot < limit:  # say whose it is: the daemon's own view (estimate vs setpoint) beside the truth
+        try:
+            own = f"{own_metrics(chain)[step].overshoot:.1%}"
+        except Exception as e:
+            own = f"not computed: {e!r}"
+        pytest.fail(f"{step}: overshoot {m.overshoot:.1%} (limit {limit:.0%}); in the daemon's own view {own}")
     settle = chain.wide[step].settling_s if step in chain.wide else m.settling_s
     assert settle <= SETTLE_LIMIT_S[m.dof], f"{step}: settled in {settle:.2f} s"
     for other, dev in m.coupling.items():
@@ -355,7 +384,13 @@ def test_tilted_hover_holds_position(chain):
 
 def test_lands_and_disarms_ardupilot_too(chain):
     assert chain.pose[-1][2] == pytest.approx(0.0, abs=1e-6), "should end resting on the ground"
-    assert "FLYING->IDLE: landed" in chain.texts, chain.texts
+    # the daemon's part: it declares the landing on ArduPilot's estimate, which rings after
+    # touchdown (flight.REST_FILTER_S); the truth above says the vehicle is down
+    assert "FLYING->IDLE: landed" in chain.texts, f"the vehicle is down, the daemon never said so: {chain.texts}"
+    assert chain.landed_s is not None and chain.landed_s - LAND_AT_S <= LANDED_LIMIT_S, (
+        f"landing declared {chain.landed_s and chain.landed_s - LAND_AT_S} s after the land setpoint "
+        f"(limit {LANDED_LIMIT_S} s)"
+    )
     assert "IDLE->DISARMED: disarm command" in chain.texts, chain.texts
     assert "Disarming motors" in chain.ap_texts, f"ArduPilot did not disarm with the daemon: {chain.ap_texts[-8:]}"
     assert not any(t.startswith("hexlink: no frame") for t in chain.ap_texts), (
