@@ -190,3 +190,26 @@ def test_cli_bad_config_is_exit_2_with_one_line(tmp_path, capsys, content, field
     lines = cap.err.strip().splitlines()
     assert len(lines) == 1 and field in lines[0] and str(path) in lines[0], cap.err
     assert cap.out == "", "nothing written on error"
+
+
+def test_motor_params_make_ardupilots_thrust_model_hexlinks():
+    """By hand for patent-hex (six rotors tilted 20° radially, all throttle factors 1): upward
+    force per rotor at Ω_max = k1·Ω_max²·cos 20° = 8.5e-6 · 1100² · 0.93969 = 9.665 N, so hover
+    needs the thrust fraction F = m·g / (6 · 9.665 N) = 19.613 / 57.99 = 0.3382 = u²; ArduPilot's
+    u = s + (1 − s)·√t with s = 150/1100 gives √t = (√F − s)/(1 − s), t = 0.2657."""
+    from hexlink.tools.ardupilot_frame import motor_params
+
+    cfg = load_config(str(ROOT / "config" / "patent-hex.toml"))
+    B = effectiveness_matrix(cfg.vehicle)
+    assert np.allclose(mixer_factors(B)[:, 3], 1.0), "the symmetric frame's throttle factors are all 1"
+    s = 150.0 / 1100.0
+    F = 2.0 * 9.80665 / (6 * 8.5e-6 * 1100.0**2 * math.cos(math.radians(20.0)))
+    t = ((math.sqrt(F) - s) / (1.0 - s)) ** 2
+    p = motor_params(cfg)
+    assert abs(t - 0.2657) < 5e-4, f"the hand value: {t:.4f}"
+    assert abs(p["MOT_THST_HOVER"] - t) < 1e-4, (p, t)
+    assert p["MOT_THST_EXPO"] == 1.0 and p["MOT_SPIN_MAX"] == 1.0 and p["MOT_BAT_VOLT_MAX"] == 0.0
+    assert abs(p["MOT_SPIN_MIN"] - s) < 1e-4
+    text = export_frame(cfg, source="config/patent-hex.toml")
+    assert f"--   MOT_THST_HOVER {p['MOT_THST_HOVER']:g}" in text, "the script's header lists them"
+    run_script(text)  # still a valid script

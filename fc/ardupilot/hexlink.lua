@@ -158,7 +158,7 @@ local last_pwm = {}         -- the PWM last written per motor (released with it)
 local bad_run = 0           -- frames in a row with a non-finite or out-of-range control
 local target = nil          -- the newest mirrored target {n, e, d} (m, EKF origin NED)
 local target_at = nil
-local hold_until = nil      -- millis at which the BRAKE hold becomes LAND (we set BRAKE)
+local hold_since = nil      -- millis at which our BRAKE hold began (LAND after HXL_HOLD_S)
 local reject_text_at = {}   -- reason -> millis of its last text
 local rejects_since_text = {}
 local problem_said = nil
@@ -304,7 +304,7 @@ local function take_over(now, why)
     arming:disarm()
   elseif cfg.action == ACTION_HOLD and cfg.hold_ms > 0 then
     if vehicle:set_mode(MODE_BRAKE) then
-      hold_until = (now + cfg.hold_ms) & 0xFFFFFFFF
+      hold_since = now
       text(MAV_SEVERITY_CRITICAL, string.format("%s: hold %d s", why, cfg.hold_ms // 1000))
     else
       land_or_disarm(why .. ", BRAKE failed")
@@ -350,7 +350,7 @@ local function update()
     if passing then
       stop_passing(not arming:is_armed())
     end
-    last_frame_at, hold_until, bad_run = nil, nil, 0
+    last_frame_at, hold_since, bad_run = nil, nil, 0
     return update, IDLE_RUN_MS
   end
 
@@ -376,15 +376,17 @@ local function update()
       text(MAV_SEVERITY_INFO, "disarmed: stopped passing")
       stop_passing(true)
     end
-    hold_until = nil
+    hold_since = nil
   end
 
   -- our BRAKE hold: LAND when it is over; the pilot choosing another mode ends it
-  if hold_until ~= nil then
+  -- (an elapsed time, never a deadline: ArduPilot's Lua integers are 32-bit, so 0x80000000
+  -- and a masked difference are negative there, and a deadline compare never comes true)
+  if hold_since ~= nil then
     if mode ~= MODE_BRAKE then
-      hold_until = nil
-    elseif elapsed_ms(now, hold_until) < 0x80000000 then
-      hold_until = nil
+      hold_since = nil
+    elseif elapsed_ms(now, hold_since) >= cfg.hold_ms then
+      hold_since = nil
       land_or_disarm("hold over")
     end
   end
@@ -413,7 +415,7 @@ local function update()
     elseif envelope(now) == nil then
       passing = true
       problem_said = nil
-      hold_until = nil
+      hold_since = nil
       local where = {}
       for i = 1, N_MOTORS do
         where[i] = tostring(cfg.chans[i] + 1)

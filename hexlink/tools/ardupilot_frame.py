@@ -144,6 +144,49 @@ def render_lua(motors: list[MotorFactors], *, source: str, frame_name: str, late
     return "\n".join(lines)
 
 
+def motor_params(cfg: Config, B: np.ndarray | None = None) -> dict[str, float]:
+    """ArduPilot's motor parameters that make its thrust model hexlink's, for the 6DoF frame.
+
+    hexlink's rotor: thrust = k1·Ω², Ω = u·Ω_max with u the PWM fraction (MOT_PWM_MIN..MAX),
+    so thrust fraction = u². ArduPilot (AP_Motors_Thrust_Linearization): u = MOT_SPIN_MIN +
+    (MOT_SPIN_MAX − MOT_SPIN_MIN)·c(t) with c the thrust curve of MOT_THST_EXPO and the
+    battery scaling (off with MOT_BAT_VOLT_MAX 0): with expo 1, c(t) = √t, and with SPIN_MAX 1
+    u = s + (1 − s)·√t, s = MOT_SPIN_MIN = Ω_min/Ω_max (ArduPilot never commands below hexlink's
+    idle). MOT_THST_HOVER is then the throttle t at which the mixer's throttle factors f_i give
+    Σ k1·Ω_max²·(s + (1 − s)·√(t·f_i))²·(−n_z,i) = m·g — the feed-forward ArduPilot's controller
+    starts from when it takes over (with copter.parm's 0.39 and expo 0.65 the first take-over in
+    a 2 m hover dropped 0.93 m before ArduPilot's integrator caught up; measured in SITL).
+    """
+    from hexlink.core.frames import GRAVITY_M_S2
+    from hexlink.core.geometry import effectiveness_matrix
+
+    v = cfg.vehicle
+    if B is None:
+        B = effectiveness_matrix(v)
+    f = mixer_factors(B)[:, 3]  # throttle factors, largest 1
+    s = float(v.omega_min_rad_s / v.omega_max_rad_s)
+    up = -np.asarray(B)[2] * v.omega_max_rad_s**2  # N of upward force per rotor at Ω_max (B is per Ω²)
+
+    def lift(t: float) -> float:
+        u = s + (1.0 - s) * np.sqrt(np.clip(t * f, 0.0, 1.0))
+        return float(np.sum(up * u * u))
+
+    weight = v.mass_kg * GRAVITY_M_S2
+    if lift(1.0) <= weight:
+        raise GeometryError("vehicle", "full throttle does not lift the vehicle: no MOT_THST_HOVER")
+    lo, hi = 0.0, 1.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if lift(mid) < weight else (lo, mid)
+    return {
+        "MOT_THST_EXPO": 1.0,
+        "MOT_SPIN_MIN": round(s, 4),
+        "MOT_SPIN_MAX": 1.0,
+        "MOT_BAT_VOLT_MAX": 0.0,
+        "MOT_THST_HOVER": round(0.5 * (lo + hi), 4),
+    }
+
+
 def _lua_string(s: str) -> str:
     return "".join(c if c.isalnum() or c in " ._-+" else "_" for c in s)[:40]
 
@@ -154,7 +197,14 @@ def export_frame(cfg: Config, *, source: str, frame_name: str | None = None, lat
 
     B = effectiveness_matrix(cfg.vehicle)
     name = frame_name if frame_name is not None else Path(source).stem
-    return render_lua(frame_motors(B), source=source, frame_name=name, lateral_thrust=lateral_thrust)
+    text = render_lua(frame_motors(B), source=source, frame_name=name, lateral_thrust=lateral_thrust)
+    params = motor_params(cfg, B)
+    head = [
+        "-- ArduPilot parameters for this frame (its thrust model = hexlink's; see docs/autopilots.md):",
+        *(f"--   {k} {v:g}" for k, v in params.items()),
+    ]
+    first, rest = text.split("\n", 1)
+    return "\n".join([first, *head, rest])
 
 
 def run_export(args: argparse.Namespace) -> int:

@@ -60,10 +60,11 @@ def test_mode_switch_hand_back_then_stall(ardupilot_binary, tmp_path):
     import tomllib
 
     from hexlink.config import config_from_dict
-    from hexlink.tools.ardupilot_frame import export_frame
+    from hexlink.tools.ardupilot_frame import export_frame, motor_params
 
     frame = tmp_path / "hexlink-frame.lua"  # what `hexlink export ardupilot-frame` writes
-    frame.write_text(export_frame(config_from_dict(tomllib.loads(CONFIG.read_text())), source=str(CONFIG)))
+    cfg = config_from_dict(tomllib.loads(CONFIG.read_text()))
+    frame.write_text(export_frame(cfg, source=str(CONFIG)))
     report = {}
     with ChainFlight(
         tmp_path,
@@ -71,7 +72,7 @@ def test_mode_switch_hand_back_then_stall(ardupilot_binary, tmp_path):
         binary=ardupilot_binary,
         speedup=SPEEDUP,
         scripts=(BRIDGE, frame),
-        extra_params={"FRAME_CLASS": 16},
+        extra_params={"FRAME_CLASS": 16, **motor_params(cfg)},
         wall_timeout_s=WALL_BUDGET_S,
     ) as c:
         c.wait_ap_text("EKF3 IMU0 origin set", EKF_TIMEOUT_WALL_S)
@@ -156,10 +157,11 @@ def _hover_flight(ardupilot_binary, tmp_path, env: dict | None = None):
     import tomllib
 
     from hexlink.config import config_from_dict
-    from hexlink.tools.ardupilot_frame import export_frame
+    from hexlink.tools.ardupilot_frame import export_frame, motor_params
 
     frame = tmp_path / "hexlink-frame.lua"
-    frame.write_text(export_frame(config_from_dict(tomllib.loads(CONFIG.read_text())), source=str(CONFIG)))
+    cfg = config_from_dict(tomllib.loads(CONFIG.read_text()))
+    frame.write_text(export_frame(cfg, source=str(CONFIG)))
     old = {k: os.environ.get(k) for k in (env or {})}
     os.environ.update(env or {})  # the daemon inherits the test's environment when it starts
     try:
@@ -169,7 +171,7 @@ def _hover_flight(ardupilot_binary, tmp_path, env: dict | None = None):
             binary=ardupilot_binary,
             speedup=SPEEDUP,
             scripts=(BRIDGE, frame),
-            extra_params={"FRAME_CLASS": 16},
+            extra_params={"FRAME_CLASS": 16, **motor_params(cfg)},
             wall_timeout_s=WALL_BUDGET_S,
         ).__enter__()
     finally:
