@@ -1075,3 +1075,18 @@ def test_sitl_parameter_file_sets_what_the_chain_needs_and_says_why():
     b = Bridge()
     listed = dict(re.findall(r"^#(HXL_\w+) (\S+)$", path.read_text(), flags=re.MULTILINE))
     assert {k: float(v) for k, v in listed.items()} == {k: v for k, v in b.fake.params.items() if k.startswith("HXL_")}
+
+
+def test_no_integer_constant_beyond_32_bits_but_the_elapsed_mask():
+    """ArduPilot's Lua integers are 32-bit: a literal ≥ 0x80000000 is negative there (lupa's Lua
+    5.4 here is 64-bit and would not show it). The one allowed is ``& 0xFFFFFFFF`` in elapsed_ms,
+    which is the identity there and the wrap here; any compare against such a constant would
+    never come true on the vehicle (found in SITL: the hold's LAND never came)."""
+    code = strip_lua(SCRIPT.read_text())
+    big = [
+        (m.group(0), code[max(0, m.start() - 30) : m.end()])
+        for m in re.finditer(r"\b0[xX][0-9A-Fa-f]+\b|\b\d{10,}\b", code)
+        if int(m.group(0), 0) > 0x7FFFFFFF
+    ]
+    assert [b for b, ctx in big if "(now - since) &" not in ctx] == [], big
+    assert len(big) == 1, f"the elapsed mask is there: {big}"
