@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import random
 
+import numpy as np
 import pytest
 
 from hexlink.core import noise
@@ -81,3 +82,29 @@ def test_daemon_reports_the_measured_rate_noise_to_the_ground_station():
     assert values["NOISE_RATE"][-1] == pytest.approx(math.radians(1.0), rel=0.15)
     assert values["NOISE_POS"][-1] == pytest.approx(0.01, rel=0.15)
     assert values["NOISE_ATT"][-1] < math.radians(0.01)  # none configured
+
+
+def test_observer_gain_bounds_the_differentiated_noise_as_derived():
+    # simulate the observer's filter on the difference of white rate noise: its σ matches the
+    # closed form σ_w/dt·√(2k²/(2 − k)), and the lowered gain keeps it at the bound
+    from hexlink.core.control import DOB_NOISE_FRACTION, _observer_gain
+
+    dt, sigma_w, authority = 0.004, math.radians(2.0), 3.76  # patent-hex yaw, harsh rate noise
+    k0 = dt / (0.02 + dt)
+    k = _observer_gain(k0, sigma_w, dt, authority)
+    assert k < 0.5 * k0  # this axis's observer is slowed
+    rng = random.Random(3)
+    for kk in (k0, k):
+        d, prev, acc = 0.0, 0.0, []
+        for i in range(200_000):
+            w = rng.gauss(0.0, sigma_w)
+            d += ((w - prev) / dt - d) * kk
+            prev = w
+            if i > 1000:
+                acc.append(d)
+        sd = float(np.std(acc))
+        assert sd == pytest.approx(sigma_w / dt * math.sqrt(2 * kk * kk / (2 - kk)), rel=0.03)
+    assert sd == pytest.approx(DOB_NOISE_FRACTION * authority, rel=0.03)
+    # a strong axis (roll, 72 rad/s²) or no noise: the configured gain
+    assert _observer_gain(k0, sigma_w, dt, 72.6) == k0
+    assert _observer_gain(k0, 0.0, dt, authority) == k0

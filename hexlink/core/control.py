@@ -118,6 +118,10 @@ class Feedback(NamedTuple):
     velocity_ned_m_s: Sequence[float]
     q: Sequence[float]  # (w, x, y, z) body → NED, unit
     rates_frd_rad_s: Sequence[float]
+    #: the rates' measured noise, per-axis σ (rad/s; hexlink.core.noise), 0 = unknown: the
+    #: disturbance observer's filter is slowed per axis so the noise it differentiates stays a
+    #: small part of that axis's authority (:func:`_observer_gain`)
+    rate_noise_rad_s: float = 0.0
 
     def as_dof(self) -> np.ndarray:
         """Measured pose as a DOF 6-vector (Euler angles in rad)."""
@@ -493,7 +497,7 @@ def controller_step(
         airborne = pos[2] < hover.z0_m - params.hover.airborne_height_m
         on_ground = not (airborne or hover.airborne)
         held = (on_ground or bool(freeze[4]), on_ground or bool(freeze[3]), on_ground or bool(freeze[5]))
-        lag3, est3 = _observe(obs, w, dt, params, held)
+        lag3, est3 = _observe(obs, w, dt, params, held, fb.rate_noise_rad_s)
         if n_delay > 0 and obs.rates is not None and len(obs.history) > 1:
             # without d̂: it is the rates differentiated, and over a few ticks its noise would
             # double the rate noise the D term sees (patent-hex, 1°/s: the roll step moved y
@@ -587,8 +591,35 @@ def controller_step(
     )
 
 
+#: the disturbance observer's estimate may carry differentiated rate noise of at most this
+#: fraction of an axis's reference acceleration limit (σ of d̂): see :func:`_observer_gain`
+DOB_NOISE_FRACTION = 0.1
+
+
+def _observer_gain(k: float, sigma_w: float, dt: float, authority: float) -> float:
+    """The observer's filter gain k (d̂ += k·(m − model − d̂), m = Δω/dt), lowered if need be so
+    that white rate noise σ_w leaves σ(d̂) ≤ DOB_NOISE_FRACTION × ``authority`` (rad/s²).
+
+    The filtered difference of white noise has variance σ_w²/dt² · Σ(Δh)², with h the filter's
+    impulse response k(1 − k)ⁿ: Σ(Δh)² = k² + k⁴/(1 − (1 − k)²) = 2k²/(2 − k). So the bound is
+    2k²/(2 − k) ≤ r², r = fraction·authority·dt/σ_w, i.e. k ≤ (√(r⁴ + 16r²) − r²)/4. Patent-hex's
+    yaw (3.8 rad/s²) at 2°/s and 250 Hz: k 0.17 → 0.043 (T 20 → 90 ms); roll and pitch
+    (64-73 rad/s²) are left alone."""
+    if not (sigma_w > 0.0 and authority > 0.0):
+        return k
+    r = DOB_NOISE_FRACTION * authority * dt / sigma_w
+    r2 = r * r
+    k_max = (math.sqrt(r2 * r2 + 16.0 * r2) - r2) * 0.25
+    return k if k <= k_max else k_max
+
+
 def _observe(
-    obs: RotationObserver, rates, dt: float, params: ControlParams, hold: tuple[bool, bool, bool]
+    obs: RotationObserver,
+    rates,
+    dt: float,
+    params: ControlParams,
+    hold: tuple[bool, bool, bool],
+    rate_noise: float = 0.0,
 ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
     """One update of the rotation disturbance observer from this sample's body rates (rad/s);
     ``hold`` per body axis (x, y, z). Returns the new (lag model, estimate); see
@@ -607,6 +638,10 @@ def _observe(
         decay = mean_w = 0.0
     T = params.dob_time_constant_s
     k = dt / (T + dt) if T > 0.0 else 0.0
+    ks = (k, k, k)
+    if k and rate_noise > 0.0:  # body x, y, z = roll, pitch, yaw limits (DOF 4, 3, 5)
+        lims = params.limits
+        ks = tuple(_observer_gain(k, rate_noise, dt, min(lims[j].accel_pos, lims[j].accel_neg)) for j in (4, 3, 5))
     bound = params.dob_limit_rad_s2
     lag, est = [0.0] * 3, [0.0] * 3
     cmd = obs.history[0][0] if obs.history else obs.command  # the command that drove this interval
@@ -615,7 +650,7 @@ def _observe(
         lag[i] = u + (l0 - u) * decay
         if k and not hold[i]:
             m = (w_now - w_prev) / dt
-            d += (m - (u + (l0 - u) * mean_w) - d) * k
+            d += (m - (u + (l0 - u) * mean_w) - d) * ks[i]
             d = d if -bound <= d <= bound else (bound if d > bound else -bound)
         est[i] = d
     return (lag[0], lag[1], lag[2]), (est[0], est[1], est[2])

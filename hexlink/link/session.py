@@ -249,6 +249,8 @@ class DaemonSession:
         self.last_hover_report_t_s = -math.inf
         #: the feedback's measured noise (hexlink.core.noise); ``noise.rms(session.noise)``
         self.noise = noise.initial()
+        self.rate_noise = 0.0  # its rate σ, fed to the controllers (the observer's filter)
+        self._noise_samples = 0
         self.gcs_heartbeat_s: float | None = None
         self.gcs_lost = False
         self.next_heartbeat_s = 0.0
@@ -707,9 +709,12 @@ class DaemonSession:
         # controllers run on plain floats, where 3- and 4-vectors in numpy cost µs per call.
         qw, qx, qy, qz = q
         n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-        fb = Feedback(t_s, tuple(pos), tuple(vel), (qw / n, qx / n, qy / n, qz / n), tuple(rates))
+        fb = Feedback(t_s, tuple(pos), tuple(vel), (qw / n, qx / n, qy / n, qz / n), tuple(rates), self.rate_noise)
         self.feedback = fb
         noise.update(self.noise, fb.rates_frd_rad_s, fb.q, fb.position_ned_m, fb.velocity_ned_m_s, dt)
+        if self.noise.samples != self._noise_samples:  # a new estimate (once per batch)
+            self._noise_samples = self.noise.samples
+            self.rate_noise = noise.rms(self.noise)[0]
 
         if self.mode is Mode.DISARMED:
             omega = np.zeros(6)
