@@ -108,3 +108,6 @@ def test_observer_gain_bounds_the_differentiated_noise_as_derived():
     # a strong axis (roll, 72 rad/s²) or no noise: the configured gain
     assert _observer_gain(k0, sigma_w, dt, 72.6) == k0
     assert _observer_gain(k0, 0.0, dt, authority) == k0
+    # no noise to speak of (a nominal flight's meter reads ~1e-5 rad/s, even 1e-12): unchanged
+    for tiny in (1e-5, 1e-9, 1e-12, 1e-300):
+        assert _observer_gain(k0, tiny, dt, authority) == k0, tiny

@@ -609,7 +609,9 @@ def _observer_gain(k: float, sigma_w: float, dt: float, authority: float) -> flo
         return k
     r = DOB_NOISE_FRACTION * authority * dt / sigma_w
     r2 = r * r
-    k_max = (math.sqrt(r2 * r2 + 16.0 * r2) - r2) * 0.25
+    # (√(r⁴ + 16r²) − r²)/4 written without the cancellation that makes it 0 for a large r
+    # (no noise): 4r²/(√(r⁴ + 16r²) + r²)
+    k_max = 4.0 * r2 / (math.sqrt(r2 * r2 + 16.0 * r2) + r2) if r2 < 1e100 else 2.0
     return k if k <= k_max else k_max
 
 

@@ -5,10 +5,11 @@ against the local quadratic through its neighbours: the third difference
 d_k = x_k − 3x_{k−1} + 3x_{k−2} − x_{k−3} of a smooth signal is its jerk × dt³ (negligible at
 feedback rates: a 1,700 rad/s³ rate jerk at 250 Hz is 1e-4 rad/s), while independent noise of
 standard deviation σ per sample gives E[d²] = (1 + 9 + 9 + 1)·σ² = 20σ². So
-σ̂ = √(mean d² / 20), the mean an exponential average over ``memory_s`` (1 s), per axis rms over
-the three axes. The attitude's differences are taken on the body rotation between successive
-samples (δ_k = rotation vector of q_{k−1}⁻¹ q_k, no wrap-around at ±180°); its second
-difference is the angle's third.
+σ̂ = σ_d / √20, with σ_d from the median |d| of each batch of samples (all three axes; robust to
+a transient such as a rotor failing), its square averaged exponentially over ``memory_s`` (1 s).
+The attitude's differences are taken on the body rotation between successive samples
+(δ_k = rotation vector of q_{k−1}⁻¹ q_k, no wrap-around at ±180°); its second difference is
+the angle's third.
 
 This is the sample-to-sample (white) part of the noise: an estimator's slow drift (an error
 correlated over seconds) looks like motion to any single-source method and is not in it.
@@ -22,6 +23,8 @@ import numpy as np
 
 #: Σ of the squared third-difference coefficients (1, −3, 3, −1)
 THIRD_DIFFERENCE_GAIN = 20.0
+#: median of |x| for x ~ N(0, 1)
+MEDIAN_ABS_GAUSS = 0.6744897501960817
 
 
 #: samples gathered before the meter processes them (numpy, once per batch: per sample the
@@ -38,7 +41,7 @@ class NoiseMeter:
         self._buf: list = []  # samples not yet processed: (rates, q, position, velocity)
         self._dt = 0.0  # their time
         self._tail: list = []  # the last three processed samples (the differences' history)
-        #: exponential means of the squared third differences, summed over the axes: rate, att, pos, vel
+        #: exponential means of the per-axis variance of the third differences: rate, att, pos, vel
         self.mean_sq = [0.0, 0.0, 0.0, 0.0]
         self.samples = 0  # third differences averaged so far
         self.seen_s = 0.0  # time averaged over (s)
@@ -86,12 +89,10 @@ def _process(m: NoiseMeter, memory_s: float) -> None:
         axis=1,
     )
     d2 = delta[2:] - 2.0 * delta[1:-1] + delta[:-2]
-    sq = (
-        float(np.mean(np.sum(d3[:, 0:3] ** 2, axis=1))),
-        float(np.mean(np.sum(d2**2, axis=1))),
-        float(np.mean(np.sum(d3[:, 3:6] ** 2, axis=1))),
-        float(np.mean(np.sum(d3[:, 6:9] ** 2, axis=1))),
-    )
+    # robust: the variance from the median |d| (Gaussian: median |d| = 0.6745 σ_d), so a real
+    # transient — a rotor failing, a step's jerk, touching the ground — is a few large samples
+    # the median ignores, not noise (the observer's filter must not slow down at a fault)
+    sq = tuple((float(np.median(np.abs(d))) / MEDIAN_ABS_GAUSS) ** 2 for d in (d3[:, 0:3], d2, d3[:, 3:6], d3[:, 6:9]))
     ms = m.mean_sq
     if m.samples == 0:
         ms[:] = sq
@@ -108,6 +109,6 @@ def rms(m: NoiseMeter) -> tuple[float, float, float, float] | None:
     None before any third difference."""
     if m.samples == 0:
         return None
-    k = 3.0 * THIRD_DIFFERENCE_GAIN
+    k = THIRD_DIFFERENCE_GAIN
     ms = m.mean_sq
     return (math.sqrt(ms[0] / k), math.sqrt(ms[1] / k), math.sqrt(ms[2] / k), math.sqrt(ms[3] / k))
