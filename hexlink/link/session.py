@@ -239,6 +239,8 @@ class DaemonSession:
         self.last_feedback_s: float | None = None
         self.last_tick_t_s: float | None = None
         self.landed_since: float | None = None
+        self.rest_vz: float | None = None  # vertical speed low-passed for landing (flight.rest_speed)
+        self.rest_t_s: float | None = None
         self.failsafe_since: float | None = None
         self.measured_omega: np.ndarray | None = None
         self.unanswered = None  # newest feedback left unanswered in FAILSAFE (stop)
@@ -257,6 +259,9 @@ class DaemonSession:
         self.autopilot = Autopilot(s.vehicle_system_id, s.vehicle_component_id, s.peer_timeout_s)
         self.pending_arm: PendingArm | None = None
         self.mirror = Mirror()  # ArduPilot flies along; who has the motors (hexlink/link/mirror.py)
+        #: test-only fault on the motor commands (tests/e2e/test_handover_*: the bridge's envelope);
+        #: set only by the service's SIGUSR1 handler when $HEXLINK_TEST_FAULT is set, else None
+        self.test_fault: str | None = None
         #: commands relayed to the autopilot: command id → (the ground station's message, deadline s)
         self.relayed: dict[int, tuple[object, float]] = {}
         self.vehicle_heard_s: float | None = None  # when the vehicle link last gave a valid frame
@@ -475,6 +480,7 @@ class DaemonSession:
             measured = self.measured_omega if self.settings.measured_speeds else None
             self.flight = flight.start(self.model, fb, measured)
             self.landed_since = None
+            self.rest_vz = self.rest_t_s = None
         elif action is Do.TAKE_OFF:
             self._apply(TakeoffSetpoint())
         elif action is Do.START_DESCENT:
@@ -769,6 +775,8 @@ class DaemonSession:
                     self._send(GCS, mav.MAVLink_named_value_float_message(t_ms & 0xFFFFFFFF, name, float(value)))
 
     def _command(self, t_ms: int, controls) -> None:
+        if self.test_fault == "rotor1-over-range" and self.mode.armed:
+            controls = [1.5] + list(controls[1:])  # outside [0, 1]: what the bridge must catch
         self.last_controls = controls
         self.counters.commands_sent += 1
         if self.backend is not None:
@@ -835,7 +843,9 @@ class DaemonSession:
         thrust = (
             None if self.last_result is None else flight.thrust_fraction(self.last_result, self.control_params.mass_kg)
         )
-        if flight.landed(self.setpoint, fb, self.ground_z, thrust):
+        dt = 0.0 if self.rest_t_s is None else t_s - self.rest_t_s
+        self.rest_vz, self.rest_t_s = flight.rest_speed(self.rest_vz, fb.velocity_ned_m_s[2], dt), t_s
+        if flight.landed(self.setpoint, fb, self.ground_z, thrust, self.rest_vz):
             if self.landed_since is None:
                 self.landed_since = t_s
             elif t_s - self.landed_since >= self.settings.land_detect_s:
