@@ -690,10 +690,12 @@ class DaemonSession:
             rate = ap.count_feedback(t_ms)
             if rate is not None:
                 delay = self.control_params.loop_delay_s
+                age = getattr(self.backend, "sample_age_s", None)  # PX4: odometry timestamp − timestamp_sample
                 self.statustext(
                     mav.MAV_SEVERITY_INFO,
                     f"feedback {rate:.0f} Hz (asked {self.settings.feedback_rate_hz:g})"
-                    + (f", delay {1000 * delay:.0f} ms (configured)" if delay > 0 else ""),
+                    + (f", sample age {1000 * age:.0f} ms (measured)" if age is not None else "")
+                    + (f", loop delay {1000 * delay:.0f} ms (configured)" if delay > 0 else ""),
                 )
         t_s = t_ms / 1000.0
         if self.last_tick_t_s is not None and t_s == self.last_tick_t_s:

@@ -192,6 +192,7 @@ class Px4Backend:
         self.last_controls = [NAN] * 12
         self.latency = LatencyStats()
         self.age = LatencyStats()  #: odometry timestamp − timestamp_sample, µs of PX4's time
+        self.sample_age_s: float | None = None
         self._t_taken: float | None = None
         self.sent = {MOTORS: 0, OFFBOARD: 0, COMMAND: 0, THRUST: 0}
         self.withheld_not_offboard = 0  #: ticks answered without ActuatorMotors: PX4 not in OFFBOARD
@@ -252,6 +253,7 @@ class Px4Backend:
             return
         self.last_sample_us = int(o.timestamp_sample)
         self.age.add(float(o.timestamp - o.timestamp_sample))
+        self.sample_age_s = (o.timestamp - o.timestamp_sample) / 1e6  #: the latest, for the session's report
         if self.origin_us is None:
             self.origin_us = self.last_sample_us - 1000  # the first tick at t = 1 ms
         q = tuple(float(c) for c in o.q)
