@@ -251,6 +251,8 @@ class DaemonSession:
         self.last_hover_report_t_s = -math.inf
         #: the feedback's measured noise (hexlink.core.noise); ``noise.rms(session.noise)``
         self.noise = noise.initial()
+        self.rate_noise = 0.0  # its rate σ, fed to the controllers (the observer's filter)
+        self._noise_samples = 0
         self.gcs_heartbeat_s: float | None = None
         self.gcs_lost = False
         self.next_heartbeat_s = 0.0
@@ -688,10 +690,12 @@ class DaemonSession:
             rate = ap.count_feedback(t_ms)
             if rate is not None:
                 delay = self.control_params.loop_delay_s
+                age = getattr(self.backend, "sample_age_s", None)  # PX4: odometry timestamp − timestamp_sample
                 self.statustext(
                     mav.MAV_SEVERITY_INFO,
                     f"feedback {rate:.0f} Hz (asked {self.settings.feedback_rate_hz:g})"
-                    + (f", delay {1000 * delay:.0f} ms (configured)" if delay > 0 else ""),
+                    + (f", sample age {1000 * age:.0f} ms (measured)" if age is not None else "")
+                    + (f", loop delay {1000 * delay:.0f} ms (configured)" if delay > 0 else ""),
                 )
         t_s = t_ms / 1000.0
         if self.last_tick_t_s is not None and t_s == self.last_tick_t_s:
@@ -713,9 +717,12 @@ class DaemonSession:
         # controllers run on plain floats, where 3- and 4-vectors in numpy cost µs per call.
         qw, qx, qy, qz = q
         n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-        fb = Feedback(t_s, tuple(pos), tuple(vel), (qw / n, qx / n, qy / n, qz / n), tuple(rates))
+        fb = Feedback(t_s, tuple(pos), tuple(vel), (qw / n, qx / n, qy / n, qz / n), tuple(rates), self.rate_noise)
         self.feedback = fb
         noise.update(self.noise, fb.rates_frd_rad_s, fb.q, fb.position_ned_m, fb.velocity_ned_m_s, dt)
+        if self.noise.samples != self._noise_samples:  # a new estimate (once per batch)
+            self._noise_samples = self.noise.samples
+            self.rate_noise = noise.rms(self.noise)[0]
 
         if self.mode is Mode.DISARMED:
             omega = np.zeros(6)
