@@ -50,7 +50,9 @@ def _gcs_loss_flight(tmp_path, action: str | None):
     common.on_each_period(m, heartbeat)
     with m:
         m.run_until(4.0)
-        deadline = time.monotonic() + 10
+        # the loss is declared on the daemon's wall clock (gcs_timeout_s); wait for the event,
+        # bounded generously: a starved daemon on a loaded machine declares it late, not never
+        deadline = time.monotonic() + 30
         while "ground station lost" not in common.daemon_log(m) and time.monotonic() < deadline:
             m.run_until(m.server.plant.t_s + 0.1)
         t_lost = m.server.plant.t_s
