@@ -583,6 +583,10 @@ def test_standard_mission_through_px4(chain):
             "tilted hover m": err,
             "end z m": abs(gs.trace.pose[-1][DOF_INDEX["z"]]),
             "landed": float("FLYING->IDLE: landed" in texts),
+            # periods the face advanced on its wall-clock stall timeout (PX4 had not answered):
+            # the rig's one wall-clock dependency, so the load's mark on the flight
+            "stalled periods": st.stalled_periods,
+            "actuator messages": st.actuator_messages,
             "wall s": wall_s,
         },
     )
