@@ -209,6 +209,7 @@ def test_motor_params_make_ardupilots_thrust_model_hexlinks():
     assert abs(t - 0.2657) < 5e-4, f"the hand value: {t:.4f}"
     assert abs(p["MOT_THST_HOVER"] - t) < 1e-4, (p, t)
     assert p["MOT_THST_EXPO"] == 1.0 and p["MOT_SPIN_MAX"] == 1.0 and p["MOT_BAT_VOLT_MAX"] == 0.0
+    assert p["MOT_HOVER_LEARN"] == 0.0, "ArduPilot cannot learn its hover throttle while hexlink flies"
     assert abs(p["MOT_SPIN_MIN"] - s) < 1e-4
     text = export_frame(cfg, source="config/patent-hex.toml")
     assert f"--   MOT_THST_HOVER {p['MOT_THST_HOVER']:g}" in text, "the script's header lists them"

@@ -16,7 +16,7 @@ import numpy as np
 from hexlink.core.modes import Mode
 from hexlink.link.codec import Codec
 from hexlink.link.codec import dialect as mav
-from hexlink.link.mirror import TARGET_AFTER_TAKEOFF_S, TARGET_RATE_HZ
+from hexlink.link.mirror import ACTIVE_AFTER_TAKEOFF_S, TARGET_AFTER_TAKEOFF_S, TARGET_RATE_HZ
 from hexlink.link.session import VEHICLE
 from sitl.inprocess import from_file
 
@@ -46,8 +46,10 @@ class Outbox:
         return [(t, m) for t, m in self.sent if m.get_type() == name]
 
 
-def _ardupilot_flight(mode=None):
-    """A flight whose autopilot speaks as ArduPilot: ``mode[0]`` is its custom_mode."""
+def _ardupilot_flight(mode=None, status=None):
+    """A flight whose autopilot speaks as ArduPilot: ``mode[0]`` is its custom_mode,
+    ``status[0]`` its system_status (None: the simulator's, ACTIVE)."""
+    status = status if status is not None else [None]
     out = Outbox()
     f = from_file(PATENT, observer=out)
     out.f = f
@@ -59,7 +61,12 @@ def _ardupilot_flight(mode=None):
         hb = ap_codec.decode(generic())[0]
         return ap_codec.encode(
             mav.MAVLink_heartbeat_message(
-                hb.type, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, hb.base_mode, mode[0], hb.system_status, 3
+                hb.type,
+                mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                hb.base_mode,
+                mode[0],
+                hb.system_status if status[0] is None else status[0],
+                3,
             )
         )
 
@@ -91,7 +98,10 @@ def test_take_off_command_then_the_reference_mirrored_at_20_hz():
     assert targets, "no mirrored target"
     t = np.array([m.time_boot_ms for _, m in targets]) / 1000.0
     first = targets[0][0]
-    assert first >= t_to + TARGET_AFTER_TAKEOFF_S - 1e-9, (first, t_to)
+    # the first ACTIVE heartbeat (1 Hz, at whole seconds) at least ACTIVE_AFTER_TAKEOFF_S after
+    hb_times = np.arange(0.0, 14.0, 1.0)
+    expect = hb_times[hb_times >= t_to + ACTIVE_AFTER_TAKEOFF_S - 1e-9][0]
+    assert expect <= first <= expect + 0.005, (first, expect, t_to)
     # airborne by hexlink's measure at the first target: above the take-off threshold
     period = 1.0 / TARGET_RATE_HZ
     assert np.all(np.diff(t) >= period - 0.004 - 1e-9) and np.all(np.diff(t) <= period + 0.004 + 1e-9), "20 Hz ± a tick"
@@ -116,6 +126,18 @@ def test_take_off_command_then_the_reference_mirrored_at_20_hz():
         assert np.max(np.abs(fd - mid)) < 0.02, f"{name}: velocity disagrees with the positions"
     assert max(abs(v) for v in vx) > 0.3, "the x step shows in the mirrored velocity"
     assert all(abs(m.yaw) < 1e-6 for _, m in targets), "yaw setpoint 0"
+
+
+def test_while_ardupilot_says_landed_the_targets_wait_the_full_time():
+    """ArduCopter's HEARTBEAT says STANDBY while its land detector says landed: no early start."""
+    f, out, _, codec = _ardupilot_flight(status=[mav.MAV_STATE_STANDBY])
+    f.arm(0.5)
+    f.at(0.6, lambda: _bridge_pass(f, codec, 1.0))
+    f.goto(1.0, 0.0, 0.0, -2.0)
+    f.run_until(6.0)
+    t_to = next(t for t, m in out.of("COMMAND_LONG") if m.command == mav.MAV_CMD_NAV_TAKEOFF)
+    first = out.of("SET_POSITION_TARGET_LOCAL_NED")[0][0]
+    assert t_to + TARGET_AFTER_TAKEOFF_S - 1e-9 <= first <= t_to + TARGET_AFTER_TAKEOFF_S + 0.005, (first, t_to)
 
 
 def test_hand_over_follows_the_autopilot_and_hand_back_holds_without_a_jump():

@@ -42,6 +42,12 @@ TARGET_RATE_HZ = 20.0
 #: landed, and it stays "landed" all flight (measured in ArduCopter SITL with 0.5 s:
 #: EXTENDED_SYS_STATE ON_GROUND in the 2 m hover, and BRAKE then cut the throttle)
 TARGET_AFTER_TAKEOFF_S = 3.0
+#: ... or from ArduPilot's first HEARTBEAT with system_status ACTIVE (not landed) after the
+#: command, but not before this (s): an ACTIVE sent before its take-off began is not the answer.
+#: Waiting the whole 3 s lets ArduPilot's own take-off target run away from where hexlink flies
+#: (measured: its target 2.87 m while hexlink held 2.00 m, its throttle integrator wound to its
+#: limit, and the first take-over then climbed 1.25 m)
+ACTIVE_AFTER_TAKEOFF_S = 0.8
 #: SET_POSITION_TARGET_LOCAL_NED type_mask: position, velocity and yaw used; acceleration
 #: (64, 128, 256) and yaw rate (2048) ignored
 POS_VEL_YAW_MASK = 64 | 128 | 256 | 2048
@@ -90,6 +96,19 @@ class Mirror:
             self.autopilot_flies = True
             return "taken"
         return None
+
+    def on_status(self, system_status: int, now_s: float) -> None:
+        """ArduPilot's HEARTBEAT system_status: ArduCopter reports STANDBY while its land
+        detector says landed and ACTIVE once its take-off cleared that; the first ACTIVE after
+        the take-off command (at least :data:`ACTIVE_AFTER_TAKEOFF_S` after it) starts the
+        targets at once instead of after :data:`TARGET_AFTER_TAKEOFF_S`."""
+        if (
+            self.takeoff_sent_s is not None
+            and self.targets_sent == 0
+            and system_status == mav.MAV_STATE_ACTIVE
+            and now_s - self.takeoff_sent_s >= ACTIVE_AFTER_TAKEOFF_S
+        ):
+            self.next_target_s = min(self.next_target_s, now_s)
 
     # -- flying along ----------------------------------------------------------------
     def takeoff(self, system_id: int, component_id: int, height_m: float, now_s: float):

@@ -660,6 +660,7 @@ class DaemonSession:
             self._on_autopilot_heartbeat(msg)
             if self._flies_along() and msg.get_srcComponent() == self.settings.vehicle_component_id:
                 self._hand_over(self.mirror.on_mode(msg.custom_mode))
+                self.mirror.on_status(msg.system_status, self._now)
         elif mid == mav.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
             if msg.get_srcComponent() == self.settings.vehicle_component_id and msg.name == PASS_NAME:
                 self._hand_over(self.mirror.on_pass(msg.value))

@@ -184,6 +184,9 @@ def motor_params(cfg: Config, B: np.ndarray | None = None) -> dict[str, float]:
         "MOT_SPIN_MAX": 1.0,
         "MOT_BAT_VOLT_MAX": 0.0,
         "MOT_THST_HOVER": round(0.5 * (lo + hi), 4),
+        # no hover learning: while hexlink flies ArduPilot's throttle does not act, and it
+        # would learn its own output (measured: 0.27 → 0.60 in 6 s with its integrator at its limit)
+        "MOT_HOVER_LEARN": 0.0,
     }
 
 
