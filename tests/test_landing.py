@@ -6,7 +6,9 @@ Deterministic: the real DaemonSession in process (:class:`sitl.inprocess.InProce
 bundled plant, the feedback degraded only after touchdown by a vertical-speed ring and a height
 offset — the estimate's error, the vehicle itself rests. Judged sample by sample (before
 flight.REST_FILTER_S), one sample over REST_SPEED_M_S in every second restarted the count and a
-0.15 m/s ring at 3 Hz was never declared landed (measured: not within 13 s of touchdown).
+0.15 m/s ring at 3 Hz was never declared landed (measured: not within 13 s of touchdown); and
+with the estimate more than 25 cm high (the old contact band; ArduPilot's EKF was 25–37 cm off
+after touchdown in the chain) neither, however hard the controllers pressed down.
 """
 
 from __future__ import annotations
@@ -68,7 +70,8 @@ def fly_landing(ring_m_s: float, ring_hz: float, height_offset_m: float) -> dict
         (0.0, 3.0, 0.0),  # the exact estimate
         (0.15, 3.0, 0.0),  # a ring 1.5× REST_SPEED_M_S
         (0.25, 2.0, 0.0),  # ArduPilot's largest after-touchdown speed in the chain, as a ring
-        (0.15, 3.0, 0.10),  # ringing and 10 cm high (the contact band: thrust decides)
+        (0.15, 3.0, 0.10),  # ringing and 10 cm high (thrust decides)
+        (0.0, 3.0, 0.30),  # 30 cm high: ArduPilot's EKF after touchdown (25–37 cm off in the chain)
     ],
 )
 def test_landing_is_declared_on_a_ringing_estimate(ring_m_s, ring_hz, offset_m):

@@ -85,10 +85,9 @@ def fly(
     return FlightState(ctrl, dec, freeze), TickResult(omega, out, dout)
 
 
-#: Ground contact seen through an estimator (a real autopilot's height can sit a few cm off
-#: after touchdown): within this of the ground reference (m) and ...
-CONTACT_BAND_M = 0.25
-#: ... pressing down with less than this fraction of the weight as collective thrust.
+#: Ground contact seen through an estimator (a real autopilot's height can sit off the truth
+#: after touchdown, ArduPilot's by 25–37 cm in the chain): setpoint on the ground, not moving,
+#: and pressing down with less than this fraction of the weight as collective thrust.
 PRESSING_THRUST_FRACTION = 0.5
 
 
@@ -103,7 +102,7 @@ def landed(
 
     Resting: vertically still — ``vertical_speed_m_s`` (the caller's :func:`rest_speed`) or, when
     None, this sample's — and either within GROUND_BAND_M of the ground reference, or —
-    when the estimate sits higher than that after touchdown — within CONTACT_BAND_M while the
+    when the estimate sits higher than that after touchdown, by however much — while the
     controllers ask for less than PRESSING_THRUST_FRACTION of the weight (``thrust_fraction``:
     collective thrust / (m·g), None when not known): asking to go down and not moving is ground
     contact."""
@@ -113,7 +112,10 @@ def landed(
     height_m = ground_z_m - fb.position_ned_m[2]
     if height_m <= GROUND_BAND_M:
         return True
-    return height_m <= CONTACT_BAND_M and thrust_fraction is not None and thrust_fraction < PRESSING_THRUST_FRACTION
+    # Pressing down at under half the weight and not moving is ground contact wherever the
+    # estimate puts the vehicle: in the air it would fall at half a g. No height band here:
+    # ArduPilot's EKF height was 25–37 cm off the truth after touchdown in the chain.
+    return thrust_fraction is not None and thrust_fraction < PRESSING_THRUST_FRACTION
 
 
 def rest_speed(previous_m_s: float | None, vz_m_s: float, dt_s: float) -> float:
