@@ -65,3 +65,13 @@ def test_a_known_feedback_delay_is_not_read_as_motor_lag_and_the_steps_stay_nomi
     for dof in ("roll", "pitch"):
         assert steps[dof].overshoot < 0.03, dof
         assert steps[dof].settling_s < 0.3, dof  # nominal (no delay): 0.21-0.22 s
+
+
+def test_the_configured_delay_is_reported_beside_the_feedback_rate():
+    ov = {"control": {"feedback_delay_s": 0.008, "actuation_delay_s": 0.004}}
+    with from_file("config/tilted-hex.toml", overrides=ov, scenario=ScenarioConfig()) as f:
+        f.arm(0.5)
+        f.run_until(3.0)
+    texts = f.statustexts()
+    assert "feedback 250 Hz (asked 250)" in texts and "feedback loop delay 12 ms (configured)" in texts, texts
+    assert all(len(t) <= 50 for t in texts)  # STATUSTEXT's 50 characters: nothing cut

@@ -689,14 +689,17 @@ class DaemonSession:
                     self._apply(AutopilotDisarmed("autopilot rebooted"))
             rate = ap.count_feedback(t_ms)
             if rate is not None:
-                delay = self.control_params.loop_delay_s
-                age = getattr(self.backend, "sample_age_s", None)  # PX4: odometry timestamp − timestamp_sample
                 self.statustext(
-                    mav.MAV_SEVERITY_INFO,
-                    f"feedback {rate:.0f} Hz (asked {self.settings.feedback_rate_hz:g})"
-                    + (f", sample age {1000 * age:.0f} ms (measured)" if age is not None else "")
-                    + (f", loop delay {1000 * delay:.0f} ms (configured)" if delay > 0 else ""),
+                    mav.MAV_SEVERITY_INFO, f"feedback {rate:.0f} Hz (asked {self.settings.feedback_rate_hz:g})"
                 )
+                # beside it (STATUSTEXT holds 50 characters): the sample age where the autopilot
+                # gives it (PX4: odometry timestamp − timestamp_sample) and the configured delay
+                age = getattr(self.backend, "sample_age_s", None)
+                if age is not None:
+                    self.statustext(mav.MAV_SEVERITY_INFO, f"feedback sample age {1000 * age:.0f} ms (measured)")
+                delay = self.control_params.loop_delay_s
+                if delay > 0:
+                    self.statustext(mav.MAV_SEVERITY_INFO, f"feedback loop delay {1000 * delay:.0f} ms (configured)")
         t_s = t_ms / 1000.0
         if self.last_tick_t_s is not None and t_s == self.last_tick_t_s:
             # the same sample again (a lockstep plant resending after a lost answer, a link
