@@ -206,3 +206,22 @@ def test_no_fly_along_with_another_autopilot():
     assert not out.of("SET_POSITION_TARGET_LOCAL_NED")
     assert not [m for _, m in out.of("COMMAND_LONG") if m.command == mav.MAV_CMD_NAV_TAKEOFF]
     assert math.isclose(f.trace.arrays()[1][-1][2], -2.0, abs_tol=0.02)
+
+
+def test_the_active_heartbeat_is_timed_on_the_sessions_clock_not_feedback_time():
+    """In `hexlink run` the session's clock is the wall clock and feedback time is the
+    autopilot's boot time: the early start must compare like with like."""
+    from hexlink.link.mirror import Mirror
+
+    m = Mirror()
+    m.takeoff(1, 1, 2.0, now_s=42.6, clock_s=1000.0)  # feedback 42.6 s, wall 1000 s
+    ref = (0.0, 0.0, -1.0, 0.0, 0.0, 0.0)
+    assert m.target(1, 1, 43000, 43.0, ref, ref, True) is None, "not before ArduPilot is airborne"
+    m.on_status(mav.MAV_STATE_ACTIVE, 1000.5)  # too soon after the command: not its answer
+    assert m.target(1, 1, 43100, 43.1, ref, ref, True) is None
+    m.on_status(mav.MAV_STATE_ACTIVE, 1001.0)
+    assert m.target(1, 1, 43600, 43.6, ref, ref, True) is not None, "starts at the next tick"
+    m2 = Mirror()
+    m2.takeoff(1, 1, 2.0, now_s=42.6, clock_s=1000.0)
+    m2.on_status(mav.MAV_STATE_STANDBY, 1002.0)
+    assert m2.target(1, 1, 45000, 45.0, ref, ref, True) is None and m2.target(1, 1, 45600, 45.6, ref, ref, True)

@@ -64,7 +64,9 @@ class Mirror:
     passing: bool = False
     #: HEARTBEAT custom_mode of the first heartbeat after passing began (None: not heard yet)
     pass_mode: int | None = None
-    takeoff_sent_s: float | None = None
+    takeoff_sent_s: float | None = None  # feedback time of the take-off command
+    takeoff_clock_s: float | None = None  # the session's clock then (HEARTBEATs are timed on it)
+    autopilot_airborne: bool = False  # ArduPilot's first ACTIVE HEARTBEAT since the command
     next_target_s: float = 0.0
     targets_sent: int = 0
 
@@ -102,18 +104,23 @@ class Mirror:
         detector says landed and ACTIVE once its take-off cleared that; the first ACTIVE after
         the take-off command (at least :data:`ACTIVE_AFTER_TAKEOFF_S` after it) starts the
         targets at once instead of after :data:`TARGET_AFTER_TAKEOFF_S`."""
+        # ``now_s`` is the session's clock (the wall clock in `hexlink run`), not feedback time:
+        # compared with the clock at the command only (measured: comparing it with feedback
+        # time never came true on the vehicle, and the targets waited the full 3 s)
         if (
-            self.takeoff_sent_s is not None
-            and self.targets_sent == 0
+            self.takeoff_clock_s is not None
             and system_status == mav.MAV_STATE_ACTIVE
-            and now_s - self.takeoff_sent_s >= ACTIVE_AFTER_TAKEOFF_S
+            and now_s - self.takeoff_clock_s >= ACTIVE_AFTER_TAKEOFF_S
         ):
-            self.next_target_s = min(self.next_target_s, now_s)
+            self.autopilot_airborne = True
 
     # -- flying along ----------------------------------------------------------------
-    def takeoff(self, system_id: int, component_id: int, height_m: float, now_s: float):
-        """The MAV_CMD_NAV_TAKEOFF for hexlink's take-off to ``height_m`` above the arming point."""
+    def takeoff(self, system_id: int, component_id: int, height_m: float, now_s: float, clock_s: float | None = None):
+        """The MAV_CMD_NAV_TAKEOFF for hexlink's take-off to ``height_m`` above the arming point;
+        ``now_s`` feedback time, ``clock_s`` the session's clock (default: the same)."""
         self.takeoff_sent_s, self.next_target_s = now_s, now_s + TARGET_AFTER_TAKEOFF_S
+        self.takeoff_clock_s = now_s if clock_s is None else clock_s
+        self.autopilot_airborne = False
         return mav.MAVLink_command_long_message(
             system_id, component_id, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, float(height_m)
         )
@@ -121,7 +128,11 @@ class Mirror:
     def target(self, system_id: int, component_id: int, t_ms: int, t_s: float, ref_pos, ref_vel, airborne: bool):
         """The mirrored target due at feedback time ``t_s`` (``ref_pos``/``ref_vel``: the reference,
         DOF order x, y, z, pitch, roll, yaw), or None when none is due."""
-        if self.autopilot_flies or not airborne or t_s < self.next_target_s - 1e-9:
+        if self.autopilot_flies or not airborne:
+            return None
+        if self.autopilot_airborne and self.targets_sent == 0:
+            self.next_target_s = min(self.next_target_s, t_s)  # ArduPilot left "landed": now
+        if t_s < self.next_target_s - 1e-9:
             return None
         # on the period's grid (20 Hz on average at any feedback rate); a gap restarts the grid
         period = 1.0 / TARGET_RATE_HZ

@@ -740,7 +740,8 @@ class DaemonSession:
                 self._apply(TakeoffSetpoint())
                 if self.mode is Mode.FLYING and self._flies_along():
                     height = self.ground_z - self.setpoint.position_ned_m[2]
-                    self._send(VEHICLE, self.mirror.takeoff(s.vehicle_system_id, s.vehicle_component_id, height, t_s))
+                    cmd = self.mirror.takeoff(s.vehicle_system_id, s.vehicle_component_id, height, t_s, self._now)
+                    self._send(VEHICLE, cmd)
             if self.mode is Mode.FLYING:
                 if self.mirror.autopilot_flies:
                     self._follow_autopilot(fb)
