@@ -12,6 +12,7 @@ import pytest
 
 from hexlink.config import config_from_dict, load_config
 from hexlink.config.build import control_limits, control_params
+from hexlink.core.limits import DESCENT_ACCEL_SHARE
 from hexlink.tools.report import frame_report, run_inspect
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -34,7 +35,10 @@ def test_derived_limits_are_inspects_numbers_times_the_margins(name) -> None:
         "yaw": v.inertia_kg_m2[2],
     }
     for j, dof in enumerate(("x", "y", "z", "pitch", "roll", "yaw")):
-        assert lim.accel_pos[j] == pytest.approx(auth[dof]["plus"] / per_dof[dof] * c.accel_margin, rel=1e-12), dof
+        # z +: less collective; only DESCENT_ACCEL_SHARE of the room toward Ω_min (issue 18)
+        share = DESCENT_ACCEL_SHARE if dof == "z" else 1.0
+        expect = auth[dof]["plus"] / per_dof[dof] * c.accel_margin * share
+        assert lim.accel_pos[j] == pytest.approx(expect, rel=1e-12), dof
         assert lim.accel_neg[j] == pytest.approx(auth[dof]["minus"] / per_dof[dof] * c.accel_margin, rel=1e-12), dof
         jerk = max(lim.accel_pos[j], lim.accel_neg[j]) / (c.jerk_time_constants * v.motor_time_constant_s)
         assert lim.jerk[j] == pytest.approx(jerk, rel=1e-12), f"{dof}: jerk reaches the acceleration in n·τ"

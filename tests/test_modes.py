@@ -12,6 +12,7 @@ from hexlink.core.modes import (
     AutopilotDisarmed,
     DisarmRequest,
     Do,
+    EnvelopeExceeded,
     FeedbackTimeout,
     GcsLost,
     Landed,
@@ -96,6 +97,19 @@ def test_ground_station_loss_holds_or_lands():
     assert transition(I, GcsLost("land")).actions == (), "on the ground there is nothing to land"
 
 
+def test_losing_control_says_so_and_holds_or_lands_never_disarms():
+    hold = transition(F, EnvelopeExceeded("4.2 m off", "hold"))
+    assert hold.mode is F and hold.actions == (Do.HOLD_HERE,)
+    assert hold.text == "losing control: 4.2 m off; action: hold" and hold.severity is Severity.CRITICAL
+    land = transition(F, EnvelopeExceeded("tilt 50 deg", "land"))
+    assert land.mode is F and land.actions == (Do.HOLD_HERE, Do.LAND_SETPOINT), "land where it is now"
+    report = transition(F, EnvelopeExceeded("tilt 50 deg", "report"))
+    assert report.mode is F and report.actions == () and report.severity is Severity.CRITICAL
+    for mode in (D, I, FS):  # only a flight can lose control; on the ground nothing happens
+        out = transition(mode, EnvelopeExceeded("tilt 50 deg", "land"))
+        assert out.mode is mode and out.actions == () and out.text is None
+
+
 def test_landing_detection_goes_idle():
     out = transition(F, Landed())
     assert out.mode is I and out.text == "landed"
@@ -134,6 +148,7 @@ def test_every_transition_says_why(key):
         Landed: Landed(),
         FeedbackTimeout: FeedbackTimeout(),
         GcsLost: GcsLost("hold"),
+        EnvelopeExceeded: EnvelopeExceeded("tilt 50 deg", "hold"),
     }
     out = transition(mode, samples[event_type])
     if out.mode is not mode:

@@ -33,9 +33,10 @@ def test_header_names_carry_units():
         "scale_x",
         "scale_yaw",
         "hover_thrust_scale",
+        "reference_scale",
     ):  # noqa: E501
         assert name in COLUMNS, f"column {name} present"
-    assert len(COLUMNS) == 1 + 6 * 4 + 6 + 1 + 6 + 1, f"column count {len(COLUMNS)}"
+    assert len(COLUMNS) == 1 + 6 * 4 + 6 + 1 + 6 + 2, f"column count {len(COLUMNS)}"
     assert COLUMNS.index("sp_pitch_rad") == 4, "DOF order x, y, z, pitch, roll, yaw"
 
 
@@ -103,7 +104,12 @@ def test_hover_thrust_scale_unknown_is_nan_and_version_1_files_still_read(tmp_pa
         w.write(*_row(0)[:8])  # a writer that does not know the estimate
     assert np.isnan(read_tick_log(path).columns["hover_thrust_scale"][0]), "not given → nan, not a made-up 1"
     old = tmp_path / "v1.csv"
-    v1_columns = [c for c in COLUMNS if c != "hover_thrust_scale"]
+    v1_columns = [c for c in COLUMNS if c not in ("hover_thrust_scale", "reference_scale")]
     old.write_text("# hexlink tick log v1\n" + ",".join(v1_columns) + "\n" + ",".join(["0.5"] * len(v1_columns)) + "\n")
     log = read_tick_log(old)
     assert len(log) == 1 and "hover_thrust_scale" not in log.columns, "a v1 log reads without the new column"
+    with TickLogWriter(tmp_path / "g.csv") as w:
+        w.write(*_row(0)[:8], 1.0, 0.42)
+    log = read_tick_log(tmp_path / "g.csv")
+    assert log.columns["reference_scale"][0] == pytest.approx(0.42), "the governor's factor per row"
+    assert np.isnan(read_tick_log(path).columns["reference_scale"][0]), "not given → nan"

@@ -104,4 +104,8 @@ def control_params(cfg: Config, model: DecouplerModel | None = None) -> ControlP
         dob_motor_time_constant_s=v.motor_time_constant_s,
         dob_limit_rad_s2=c.disturbance_limit_rad_s2,
         tau_memory_s=c.motor_lag_memory_s if c.estimate_motor_lag else 0.0,
+        governor_time_s=c.reference_governor_s,
+        governor_threshold=c.governor_threshold,
+        governor_floor=c.governor_floor,
+        governor_tilt_floor=c.governor_tilt_floor,
     )

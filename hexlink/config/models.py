@@ -247,9 +247,9 @@ class DecouplerConfig(Frozen):
         "clip: clamp Ω² into [Ω_min², Ω_max²] (patent-literal); prioritized: scale lower-priority channels first; airmode: prioritized, but groups above z may move the collective (altitude traded for attitude)",
     )
     priority: tuple[tuple[DofName, ...], ...] = F(
-        (("pitch", "roll"), ("z",), ("yaw",), ("x", "y")),
+        (("pitch", "roll"), ("z",), ("x", "y", "yaw")),
         "-",
-        "channel groups, highest priority first; a group is scaled by one common factor",
+        "channel groups, highest priority first; a group is scaled by one common factor (the default: attitude, then z, then x, y and yaw yielding together in proportion, so neither position nor heading is given up for good)",
     )
     speed_source: Literal["command", "measured"] = F(
         "command", "-", "Ω²(t) in module 110: the last command, or the measured rotor speed (ESC_TELEMETRY)"
@@ -427,6 +427,30 @@ class ControlConfig(Frozen):
     disturbance_limit_rad_s2: float = F(
         50.0, "rad/s²", "bound on each axis's estimated angular-acceleration disturbance", gt=0.0, le=1000.0
     )
+    reference_governor_s: float = F(
+        1.0,
+        "s",
+        "memory of the reference governor's leaky saturation history (the fraction of recent ticks the decoupler had to scale a channel); while it is above governor_threshold the reference accelerations, jerks and tilt limits back off, and they recover when the saturation stops; 0 = off",
+        ge=0.0,
+        le=60.0,
+    )
+    governor_threshold: float = F(
+        0.2, "1", "saturation history (fraction of ticks) above which the references back off", ge=0.0, lt=1.0
+    )
+    governor_floor: float = F(
+        0.3,
+        "1",
+        "the lowest factor the governor applies to the reference accelerations and jerks (reached at a history of 1)",
+        gt=0.0,
+        le=1.0,
+    )
+    governor_tilt_floor: float = F(
+        0.7,
+        "1",
+        "the lowest factor the governor applies to the tilt limits (1 = the governor never lowers a tilt asked for)",
+        gt=0.0,
+        le=1.0,
+    )
     hover_estimator: HoverEstimatorConfig = F(HoverEstimatorConfig(), "-", "hover-thrust scale estimation")
 
     @model_validator(mode="before")
@@ -568,6 +592,28 @@ class FailsafeConfig(Frozen):
     gcs_timeout_s: float = F(3.0, "s", "ground station lost after this long without HEARTBEAT", gt=0.0, le=60.0)
     gcs_loss_action: Literal["hold", "land"] = F(
         "hold", "-", "on ground-station loss: hold the current setpoint, or land"
+    )
+    envelope_tilt_deg: float = F(
+        45.0,
+        "deg",
+        "in flight, a tilt (angle of the body z axis from the vertical) beyond this counts as losing control",
+        gt=0.0,
+        le=90.0,
+    )
+    envelope_position_error_m: float = F(
+        3.0,
+        "m",
+        "in flight, a distance from the position reference beyond this counts as losing control",
+        gt=0.0,
+        le=1000.0,
+    )
+    envelope_time_s: float = F(
+        0.2, "s", "how long the vehicle must stay outside the envelope before the action", gt=0.0, le=10.0
+    )
+    envelope_action: Literal["land", "hold", "report"] = F(
+        "hold",
+        "-",
+        "losing control (outside the envelope): say so (STATUSTEXT CRITICAL) and land where it is, hold where it is (the setpoint moves to the current position, level, current yaw), or only report; a disarm is never the answer in the air",
     )
 
 

@@ -169,6 +169,13 @@ class ControlParams:
     #: configured τ) and the weight of its prior (the configured τ), (rad/s²)²
     tau_memory_s: float = 0.0
     tau_prior_weight: float = 20.0
+    #: reference governor (:func:`governor_scale`): memory of the leaky saturation history (s,
+    #: 0 = off), the history above which the references back off, and the lowest factor
+    governor_time_s: float = 0.0
+    governor_threshold: float = 0.2
+    governor_floor: float = 0.3
+    #: the lowest factor the governor applies to the tilt limits (the tilt a user asked for)
+    governor_tilt_floor: float = 0.7
     #: Derived once (also after :meth:`with_gain`, which goes through ``__init__``): per DOF
     #: the plain floats the tick needs, so the hot path does no attribute lookups and no numpy
     #: scalar arithmetic. See :class:`_Axis`.
@@ -275,6 +282,8 @@ class ControllerState(NamedTuple):
     ref_acc: Sequence[float] = (0.0,) * 6  # its acceleration
     hover: HoverEstimate = hover_estimator.initial(0.0, 0.0)  # noqa: RUF009 (immutable)
     observer: RotationObserver = OBSERVER_AT_REST
+    #: the reference governor's leaky saturation history h ∈ [0, 1] (:func:`governor_scale`)
+    saturation_history: float = 0.0
 
 
 class ControlOutput(NamedTuple):
@@ -291,6 +300,9 @@ class ControlOutput(NamedTuple):
     hover_thrust_scale: float = 1.0
     #: the rotation disturbance observer's estimate d̂, body (x, y, z) = (roll, pitch, yaw) axes, rad/s²
     disturbance_rad_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    #: the reference governor's factor g on the reference accelerations, jerks and tilt limits
+    #: (1 = the configured limits; lower while the decoupler keeps saturating)
+    reference_scale: float = 1.0
 
 
 def initial_state(feedback: Feedback, hover_thrust_scale: float = 1.0) -> ControllerState:
@@ -305,6 +317,24 @@ def initial_state(feedback: Feedback, hover_thrust_scale: float = 1.0) -> Contro
             float(feedback.position_ned_m[2]), float(feedback.velocity_ned_m_s[2]), hover_thrust_scale
         ),
     )
+
+
+def governor_scale(history: float, params: ControlParams) -> float:
+    """The reference governor's factor g ∈ [``governor_floor``, 1] from the saturation history h.
+
+    h is the fraction of recent ticks (leaky, memory ``governor_time_s``) on which the decoupler
+    had to scale some channel. Up to ``governor_threshold`` the references keep their limits
+    (a saturated tick now and then is what accel_margin is for); above it g falls linearly to
+    the floor at h = 1: g = 1 − (1 − floor)·(h − h₀)/(1 − h₀). It multiplies every DOF's
+    reference acceleration and jerk and the four tilt limits, so steps ask less, a tilted hover
+    asks for less tilt (the tilt the noise leaves room for) and the lateral channels get back
+    the rotors' room. When the saturation stops, h decays and the limits come back."""
+    h0 = params.governor_threshold
+    if params.governor_time_s <= 0.0 or history <= h0:
+        return 1.0
+    floor = params.governor_floor
+    g = 1.0 - (1.0 - floor) * (history - h0) / (1.0 - h0)
+    return g if g > floor else floor
 
 
 def reference_step(
@@ -382,6 +412,15 @@ def controller_step(
     rp, rv, ra, ig = state.ref_pos, state.ref_vel, state.ref_acc, state.integral
     sp_x, sp_y, sp_z = setpoint.position_ned_m
     nose_up, nose_down, roll_right, roll_left = params.tilt_limits_rad
+    # reference governor: the leaky history of saturated ticks backs the references off
+    history = state.saturation_history
+    if params.governor_time_s > 0.0 and not still:
+        sat = 1.0 if (freeze[0] or freeze[1] or freeze[2] or freeze[3] or freeze[4] or freeze[5]) else 0.0
+        history += (sat - history) * dt / (params.governor_time_s + dt)
+    g = governor_scale(history, params)
+    if g != 1.0:
+        gt = g if g > params.governor_tilt_floor else params.governor_tilt_floor
+        nose_up, nose_down, roll_right, roll_left = nose_up * gt, nose_down * gt, roll_right * gt, roll_left * gt
     pitch_t, roll_t = setpoint.pitch_rad, setpoint.roll_rad
     pitch_t = pitch_t if -nose_down <= pitch_t <= nose_up else (nose_up if pitch_t > nose_up else -nose_down)
     roll_t = roll_t if -roll_left <= roll_t <= roll_right else (roll_right if roll_t > roll_right else -roll_left)
@@ -412,12 +451,11 @@ def controller_step(
             ff[j] = ra[j]
             continue
         lim = lims[j]
-        if j < 3 and s != 1.0:
-            # a vehicle needing s times the configured collective has about 1/s of the
-            # configured acceleration to spare
-            lim = AxisLimits(lim.accel_pos / s, lim.accel_neg / s, lim.jerk * jerk_k / s, lim.velocity)
-        elif jerk_k != 1.0:
-            lim = AxisLimits(lim.accel_pos, lim.accel_neg, lim.jerk * jerk_k, lim.velocity)
+        # a vehicle needing s times the configured collective has about 1/s of the configured
+        # acceleration to spare; the governor's g scales every DOF's acceleration and jerk
+        ka = g / s if j < 3 else g
+        if ka != 1.0 or jerk_k != 1.0:
+            lim = AxisLimits(lim.accel_pos * ka, lim.accel_neg * ka, lim.jerk * ka * jerk_k, lim.velocity)
         ref_pos[j], ref_vel[j], ref_acc[j], jerk = reference_axis_step(rp[j], rv[j], ra[j], targets[j], dt, lim, j == 5)
         ff[j] = ref_acc[j] + lead * jerk
 
@@ -544,9 +582,9 @@ def controller_step(
     ref_pos_t = tuple(ref_pos)
     ref_vel_t = tuple(ref_vel)
     ref_acc_t = tuple(ref_acc)
-    new_state = ControllerState(ref_pos_t, ref_vel_t, tuple(integral), ref_acc_t, hover, obs)
+    new_state = ControllerState(ref_pos_t, ref_vel_t, tuple(integral), ref_acc_t, hover, obs, history)
     return new_state, ControlOutput(
-        (f_x, f_y, f_z, m_y, m_x, m_z), tuple(accel), tuple(error), ref_pos_t, ref_acc_t, ref_vel_t, s, obs.estimate
+        (f_x, f_y, f_z, m_y, m_x, m_z), tuple(accel), tuple(error), ref_pos_t, ref_acc_t, ref_vel_t, s, obs.estimate, g
     )
 
 

@@ -6,7 +6,9 @@ What the geometry allows at hover, per direction (:mod:`hexlink.core.geometry`, 
 - **Reference accelerations** per DOF and direction: the largest wrench change along ±e_j at
   level hover with the rest of the hover wrench held (:func:`~hexlink.core.geometry.hover_authority`),
   divided by the mass (x, y, z; m/s²) or the axis inertia (pitch, roll, yaw; rad/s²), times
-  ``accel_margin``. The authority is in the body frame; the translation references act in NED,
+  ``accel_margin``; toward z + (less collective, rotors toward Ω_min) only
+  :data:`DESCENT_ACCEL_SHARE` of that, so a take-off's deceleration leaves the attitude and
+  lateral channels rotors to work with. The authority is in the body frame; the translation references act in NED,
   so the x/y numbers are exact at yaw 0 (the mission's lateral steps) and the decoupler's
   saturation policy absorbs the rest. z: + is down (less thrust), − is up.
 - **Jerk** per DOF: the larger of its two accelerations reached in ``jerk_time_constants``
@@ -32,6 +34,8 @@ from hexlink.core.frames import DOF_NAMES
 #: Motors no faster than this are assumed for the jerk limit (s): an ideal (τ = 0) motor
 #: would otherwise allow an infinite jerk.
 MIN_MOTOR_TIME_CONSTANT_S = 0.005
+#: The share of the room toward Ω_min (z +, less collective) the derived z reference uses.
+DESCENT_ACCEL_SHARE = 0.6
 TILT_DIRECTIONS = ("nose_up", "nose_down", "roll_right", "roll_left")
 
 
@@ -81,6 +85,12 @@ def derive(
     jx, jy, jz = (float(c) for c in inertia_kg_m2)
     per_dof = (mass_kg, mass_kg, mass_kg, jy, jx, jz)  # pitch about body y, roll about x
     pos = tuple(float(auth.plus[j]) / per_dof[j] * accel_margin for j in range(6))
+    # z +: less collective, toward Ω_min. Only DESCENT_ACCEL_SHARE of that room is the
+    # reference's: the rest stays for the attitude and lateral channels, which need rotors
+    # above Ω_min to act at all (a take-off's deceleration at the full margin drove rotors
+    # into Ω_min with the feedback's corrections on top)
+    z = DOF_NAMES.index("z")
+    pos = pos[:z] + (pos[z] * DESCENT_ACCEL_SHARE,) + pos[z + 1 :]
     neg = tuple(float(auth.minus[j]) / per_dof[j] * accel_margin for j in range(6))
     tau = max(float(motor_time_constant_s), MIN_MOTOR_TIME_CONSTANT_S)
     jerk = tuple(max(p, n) / (jerk_time_constants * tau) for p, n in zip(pos, neg))

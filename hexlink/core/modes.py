@@ -109,6 +109,16 @@ class FeedbackTimeout:
 
 
 @dataclass(frozen=True)
+class EnvelopeExceeded:
+    """In flight, tilt or position error outside the configured envelope for ``envelope_time_s``
+    (losing control); ``what`` says which and by how much, ``action`` is ``land``, ``hold`` or
+    ``report``."""
+
+    what: str
+    action: str
+
+
+@dataclass(frozen=True)
 class GcsLost:
     """No ground-station HEARTBEAT for ``gcs_timeout_s``; ``action`` is ``hold`` or ``land``."""
 
@@ -125,6 +135,7 @@ Event = (
     | Landed
     | FeedbackTimeout
     | GcsLost
+    | EnvelopeExceeded
 )
 
 
@@ -141,6 +152,7 @@ class Do(enum.Enum):
     FORWARD_ARM = "forward arm"  # ask the autopilot to arm (target 1/1)
     FORWARD_DISARM = "forward disarm"  # ask the autopilot to disarm
     LAND_SETPOINT = "land setpoint"  # the setpoint moves to the ground below it
+    HOLD_HERE = "hold here"  # the setpoint moves to the current position, level, current yaw
 
 
 @dataclass(frozen=True)
@@ -237,6 +249,13 @@ def _gcs_lost(mode: Mode, ev: GcsLost) -> Outcome:
     return _stay(mode, None, f"ground station lost; action: {ev.action}", Severity.WARNING, land)
 
 
+def _envelope(mode: Mode, ev: EnvelopeExceeded) -> Outcome:
+    # the failsafes' own actions: land (GcsLost's), or hold where the vehicle is now; never a
+    # disarm in the air (only the ground-station's forced disarm does that)
+    actions = {"land": (Do.HOLD_HERE, Do.LAND_SETPOINT), "hold": (Do.HOLD_HERE,)}.get(ev.action, ())
+    return _stay(mode, None, f"losing control: {ev.what}; action: {ev.action}", Severity.CRITICAL, actions)
+
+
 #: (mode, event type) → rule. A pair that is not here changes nothing and says nothing.
 TABLE: dict[tuple[Mode, type], Rule] = {
     (Mode.DISARMED, ArmRequest): _arm_from_disarmed,
@@ -259,6 +278,7 @@ TABLE: dict[tuple[Mode, type], Rule] = {
     (Mode.FLYING, FeedbackTimeout): _feedback_lost,
     (Mode.IDLE, GcsLost): _gcs_lost,
     (Mode.FLYING, GcsLost): _gcs_lost,
+    (Mode.FLYING, EnvelopeExceeded): _envelope,
 }
 
 

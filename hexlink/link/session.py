@@ -39,6 +39,7 @@ from hexlink.core.modes import (
     Event,
     FeedbackTimeout,
     GcsLost,
+    EnvelopeExceeded,
     Landed,
     Mode,
     Reply,
@@ -68,7 +69,8 @@ VEHICLE, GCS = "vehicle", "gcs"
 #: Ground-station commands passed to the autopilot (target 1/1) with its COMMAND_ACK relayed back:
 #: the flight mode is the autopilot's (ArduPilot arms in GUIDED), so one ground-station link suffices
 RELAYED_COMMANDS = frozenset({mav.MAV_CMD_DO_SET_MODE})
-#: NAMED_VALUE_FLOAT "HOVER_THR" (the hover-thrust estimate) at most once per this much feedback time (s)
+#: NAMED_VALUE_FLOAT "HOVER_THR" (the hover-thrust estimate) and "REF_SCALE" (the reference
+#: governor's factor) at most once per this much feedback time (s)
 HOVER_REPORT_PERIOD_S = 1.0
 
 _REPLY = {
@@ -160,6 +162,12 @@ class SessionSettings:
     geofence: object  # duck-typed: north_m, east_m, down_m (min, max) as setpoints.py reads them
     signing_required: bool = False
     allow_unsigned_heartbeat: bool = True
+    #: losing control (issue 18): tilt (rad) and distance from the position reference (m)
+    #: beyond which, for envelope_time_s, the session says so and takes envelope_action
+    envelope_tilt_rad: float = math.radians(45.0)
+    envelope_position_error_m: float = 3.0
+    envelope_time_s: float = 0.2
+    envelope_action: str = "hold"
 
 
 def settings_from_config(cfg: Config) -> SessionSettings:
@@ -189,6 +197,10 @@ def settings_from_config(cfg: Config) -> SessionSettings:
         geofence=cfg.geofence,
         signing_required=cfg.signing.required,
         allow_unsigned_heartbeat=cfg.signing.allow_unsigned_heartbeat,
+        envelope_tilt_rad=math.radians(fs.envelope_tilt_deg),
+        envelope_position_error_m=fs.envelope_position_error_m,
+        envelope_time_s=fs.envelope_time_s,
+        envelope_action=fs.envelope_action,
     )
 
 
@@ -244,6 +256,10 @@ class DaemonSession:
         self.last_hover_report_t_s = -math.inf
         self.gcs_heartbeat_s: float | None = None
         self.gcs_lost = False
+        #: since when the vehicle is outside the envelope (None: inside), and whether the
+        #: action was taken for this excursion (once; re-armed when it is back inside)
+        self.envelope_since: float | None = None
+        self.envelope_tripped = False
         self.next_heartbeat_s = 0.0
         self.autopilot = Autopilot(s.vehicle_system_id, s.vehicle_component_id, s.peer_timeout_s)
         self.pending_arm: PendingArm | None = None
@@ -466,6 +482,10 @@ class DaemonSession:
         elif action is Do.FORWARD_DISARM:
             if self.autopilot.present:
                 self._ask_autopilot_to_arm(False)
+        elif action is Do.HOLD_HERE:
+            if fb is not None:
+                _, _, yaw = quat_to_euler(fb.q)
+                self.setpoint = Setpoint(tuple(float(c) for c in fb.position_ned_m), 0.0, 0.0, float(yaw))
         elif action is Do.LAND_SETPOINT:
             if self.setpoint is not None:
                 x, y, _ = self.setpoint.position_ned_m
@@ -696,6 +716,7 @@ class DaemonSession:
                 self._apply(TakeoffSetpoint())
             if self.mode is Mode.FLYING:
                 omega = self._fly(fb, dt)
+                self._check_envelope(fb, t_s)
                 self._detect_landing(fb, t_s)
             else:
                 omega = np.full(6, self.omega_min)
@@ -719,6 +740,12 @@ class DaemonSession:
                 GCS,
                 mav.MAVLink_named_value_float_message(
                     t_ms & 0xFFFFFFFF, b"HOVER_THR", float(self.last_result.control.hover_thrust_scale)
+                ),
+            )
+            self._send(
+                GCS,
+                mav.MAVLink_named_value_float_message(
+                    t_ms & 0xFFFFFFFF, b"REF_SCALE", float(self.last_result.control.reference_scale)
                 ),
             )
 
@@ -748,6 +775,28 @@ class DaemonSession:
         if self.observer is not None:
             self.observer.tick(self, fb, result)
         return result.omega_rad_s
+
+    def _check_envelope(self, fb: Feedback, t_s: float) -> None:
+        """Losing control: tilt or the distance from the position reference beyond the envelope
+        for envelope_time_s → EnvelopeExceeded (once per excursion)."""
+        s = self.settings
+        qx, qy = fb.q[1], fb.q[2]
+        cos_tilt = 1.0 - 2.0 * (qx * qx + qy * qy)  # body z against NED down
+        e = self.last_result.control.error
+        dist = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+        tilt_out = cos_tilt < math.cos(s.envelope_tilt_rad)
+        if not (tilt_out or dist > s.envelope_position_error_m):
+            if self.envelope_since is not None and dist < 0.5 * s.envelope_position_error_m:
+                self.envelope_since, self.envelope_tripped = None, False
+            return
+        if self.envelope_since is None:
+            self.envelope_since = t_s
+        if self.envelope_tripped or t_s - self.envelope_since < s.envelope_time_s - 1e-9:
+            return
+        self.envelope_tripped = True
+        tilt_deg = math.degrees(math.acos(max(-1.0, min(1.0, cos_tilt))))
+        what = f"tilt {tilt_deg:.0f} deg" if tilt_out else f"{dist:.1f} m off"
+        self._apply(EnvelopeExceeded(what, s.envelope_action))
 
     def _detect_landing(self, fb: Feedback, t_s: float) -> None:
         thrust = (

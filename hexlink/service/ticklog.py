@@ -6,14 +6,18 @@ rotors 1..6 in rad/s. The file starts with ``#`` comment lines holding metadata
 (``# omega_min_rad_s=150.0``), then one header line whose column names carry their units::
 
     t_s, sp_x_m .. sp_yaw_rad, x_m .. yaw_rad, u_x_n .. u_yaw_n_m, du_x_n .. du_yaw_n_m,
-    omega_1_rad_s .. omega_6_rad_s, sat, scale_x .. scale_yaw, hover_thrust_scale
+    omega_1_rad_s .. omega_6_rad_s, sat, scale_x .. scale_yaw, hover_thrust_scale, reference_scale
 
 ``sat`` is 1 when the decoupler had to saturate that tick; ``scale_<dof>`` is the factor
 (0..1) the saturation policy applied to that DOF's channel (1 = untouched).
 ``hover_thrust_scale`` is the controllers' hover-thrust (collective) estimate s that tick
 (:mod:`hexlink.core.hover_estimator`; 1 = the config's mass and k1 are right, 1.2 = the vehicle
 needs 20 % more collective than the config predicts); ``nan`` when the writer was not given it.
-Version 1 files (no ``hover_thrust_scale`` column) still read; the column is then absent.
+``reference_scale`` is the reference governor's factor g on the reference accelerations, jerks
+and tilt limits (:func:`hexlink.core.control.governor_scale`; 1 = the configured limits, lower
+while the decoupler keeps saturating); ``nan`` when not given.
+Version 1 files (no ``hover_thrust_scale`` column) and version 2 files (no ``reference_scale``)
+still read; the columns are then absent.
 
 Rows are kept in memory and written and flushed every :data:`FLUSH_INTERVAL_S` of tick time
 and on close (cost per row: docs/design-notes.md "hexlink/service/ticklog.py").
@@ -44,15 +48,15 @@ COLUMNS: tuple[str, ...] = (
     + tuple(f"omega_{i}_rad_s" for i in range(1, 7))
     + ("sat",)
     + tuple(f"scale_{d}" for d in DOF_NAMES)
-    + ("hover_thrust_scale",)
+    + ("hover_thrust_scale", "reference_scale")
 )
-FORMAT_VERSION = "2"
+FORMAT_VERSION = "3"
 MAGIC = "# hexlink tick log"
 FLUSH_INTERVAL_S = 1.0
 #: Rows kept before a write regardless of tick time (bounds memory if time stands still).
 MAX_BUFFERED_ROWS = 4096
 
-_ROW_FMT = "%.9g," + ",".join(["%.6g"] * 30) + ",%d," + ",".join(["%.6g"] * 6) + ",%.6g\n"
+_ROW_FMT = "%.9g," + ",".join(["%.6g"] * 30) + ",%d," + ",".join(["%.6g"] * 6) + ",%.6g,%.6g\n"
 
 
 def _l(v: Any) -> Any:
@@ -119,6 +123,7 @@ class TickLogWriter:
             dout.saturated,
             dout.channel_scale,
             out.hover_thrust_scale,
+            out.reference_scale,
         )
 
     def write(
@@ -132,9 +137,11 @@ class TickLogWriter:
         saturated: bool,
         channel_scale6: Sequence[float],
         hover_thrust_scale: float | None = None,
+        reference_scale: float | None = None,
     ) -> None:
         """One row. Vectors may be numpy arrays or sequences of six floats (DOF order, or rotors 1..6);
-        ``hover_thrust_scale`` is the collective estimate s (a plain factor; None is written ``nan``)."""
+        ``hover_thrust_scale`` is the collective estimate s and ``reference_scale`` the reference
+        governor's factor g (plain factors; None is written ``nan``)."""
         if self._f is None:
             raise ValueError("TickLogWriter is not open (use it as a context manager)")
         if not (len(setpoint6) == len(state6) == len(u6) == len(du6) == len(omega6) == len(channel_scale6) == 6):
@@ -152,6 +159,7 @@ class TickLogWriter:
                 1 if saturated else 0,
                 *_l(channel_scale6),
                 math.nan if hover_thrust_scale is None else float(hover_thrust_scale),
+                math.nan if reference_scale is None else float(reference_scale),
             )
         )
         self.rows += 1
