@@ -81,7 +81,8 @@ def test_governor_backs_off_while_saturating_and_recovers():
     # (17° nose up on patent-hex × 0.7 = 11.9°), and the pitch reference follows it there
     assert st.ref_pos[3] == pytest.approx(params.governor_tilt_floor * nose_up, abs=math.radians(0.2))
     x_free = controller_step(initial_state(_fb(0.0)), Setpoint((1.0, 0.0, -2.0)), _fb(0.0), dt, params)[1]
-    x_held = controller_step(st._replace(ref_pos=(0.0, *st.ref_pos[1:])), Setpoint((1.0, 0.0, -2.0)), _fb(3.0), dt, params, sat)[1]
+    held = st._replace(ref_pos=(0.0, *st.ref_pos[1:]))
+    x_held = controller_step(held, Setpoint((1.0, 0.0, -2.0)), _fb(3.0), dt, params, sat)[1]
     assert 0.0 < x_held.ref_acc[0] < 0.5 * x_free.ref_acc[0], "an x step starts with a lower jerk"
     free = (False,) * 6
     for k in range(int(3.0 / dt), int(8.0 / dt)):  # 5 s unsaturated: back to 1
