@@ -435,7 +435,7 @@ class ControlConfig(Frozen):
         le=60.0,
     )
     governor_threshold: float = F(
-        0.2, "1", "saturation history (fraction of ticks) above which the references back off", ge=0.0, lt=1.0
+        0.5, "1", "saturation history (fraction of ticks) above which the references back off", ge=0.0, lt=1.0
     )
     governor_floor: float = F(
         0.3,

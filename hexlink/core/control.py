@@ -172,7 +172,7 @@ class ControlParams:
     #: reference governor (:func:`governor_scale`): memory of the leaky saturation history (s,
     #: 0 = off), the history above which the references back off, and the lowest factor
     governor_time_s: float = 0.0
-    governor_threshold: float = 0.2
+    governor_threshold: float = 0.5
     governor_floor: float = 0.3
     #: the lowest factor the governor applies to the tilt limits (the tilt a user asked for)
     governor_tilt_floor: float = 0.7
