@@ -482,3 +482,54 @@ def test_example_specs_load():
         loaded = load_spec(ROOT / "examples" / name)
         assert loaded.spec.runs == 1000 and loaded.mission.end_s == 20.0
         assert len(loaded.spec.sampled()) == 22
+
+
+def test_could_not_fly_is_decided_by_the_true_plant():
+    """A run is "could not fly" only when a mission pose is outside the perturbed plant's
+    attainable set. Checked by an identity, not by the implementation: six rotors fix the hover
+    Ω² uniquely, so a rotor at efficiency e must turn at Ω_nominal/√e while the others stay."""
+    import dataclasses
+
+    from hexlink.config.models import RotorFault
+    from hexlink.core.frames import euler_to_quat
+    from sitl import physics
+    from sitl.campaign.attainable import could_not_fly, mission_poses
+    from sitl.plant import plant_params
+
+    loaded = load_spec(Path(__file__).resolve().parents[1] / "examples" / "campaign-patent-hex.toml")
+    run = make_run(loaded, 0)
+    nominal = dataclasses.replace(
+        run,
+        scenario=run.scenario.model_copy(
+            update={
+                "faults": (),
+                "mismatch": run.scenario.mismatch.model_copy(
+                    update={"mass_scale": 1.0, "thrust_coeff_scale": 1.0, "drag_coeff_scale": 1.0}
+                ),
+            }
+        ),
+        sim_overrides={},
+    )
+    assert could_not_fly(nominal) == "", "the nominal patent-hex holds every pose of the mission"
+    assert (0.0, 10.0, 0.0) in [tuple(p) for p in mission_poses(run.mission)], "the 10° tilted hover is a pose"
+    cfg = config_from_dict(run.config_dict, "base")
+    q = tuple(float(c) for c in euler_to_quat(0.0, math.radians(10.0), 0.0))
+    w2, _ = physics.hover_omega_squared(plant_params(cfg.vehicle, cfg.sim, nominal.scenario), q)
+    k = int(np.argmax(w2))
+    wmax2 = cfg.vehicle.omega_max_rad_s**2
+    for margin, flyable in ((1.05, False), (0.95, True)):
+        e = w2[k] / (margin * wmax2)  # the rotor then needs Ω_max·√margin
+        if e > 1.0:
+            continue
+        weak = dataclasses.replace(
+            nominal,
+            scenario=nominal.scenario.model_copy(
+                update={"faults": (RotorFault(time_s=5.0, rotor=k + 1, efficiency=e),)}
+            ),
+        )
+        why = could_not_fly(weak)
+        if flyable:
+            assert "pitch 10°" not in why, why
+        else:
+            need = math.sqrt(w2[k] / e)
+            assert why == f"roll 0°, pitch 10°, yaw 0°: rotor {k + 1} needs {need:.0f} rad/s > Ω_max", why

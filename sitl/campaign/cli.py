@@ -106,7 +106,7 @@ def replay(loaded, seed: int, out_dir: Path, runner: str | None = None) -> int:
         print(f"  {k:22} {v:.6g}")
     res = fly(run, record_dir=rec, runner=runner)
     if res.error:
-        print(f"run could not fly: {res.error}")
+        print(f"run errored: {res.error}")
         return 1
     print(
         f"flew {res.metrics['flown_s']:.2f} s in {res.wall_s:.1f} s of wall time"

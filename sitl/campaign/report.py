@@ -103,6 +103,18 @@ def summarize(table: dict[str, list], loaded) -> dict:
         nfail = sum(1 for c in checks if not table[c][i])
         return (bool(table["error"][i]) or table["crash"][i] != "", nfail, worst)
 
+    # failed runs the airframe could not fly (the mission's poses outside the true plant's
+    # attainable set: sitl.campaign.attainable) against those the controller lost
+    from sitl.campaign.attainable import could_not_fly
+    from sitl.campaign.sampling import make_run
+
+    unflyable = []
+    for i in range(n):
+        if failed[i] and not table["error"][i]:
+            why = could_not_fly(make_run(loaded, int(table["run"][i])))
+            if why:
+                unflyable.append((table["run"][i], table["seed"][i], why))
+
     order = sorted(range(n), key=lambda i: badness(i), reverse=True)
     worst = []
     for i in order[:5]:
@@ -130,6 +142,8 @@ def summarize(table: dict[str, list], loaded) -> dict:
         "association": assoc,
         "worst": worst,
         "params": params,
+        "unflyable": unflyable,
+        "controller_lost": int(failed.sum()) - len(unflyable) - len(errors),
     }
 
 
@@ -147,7 +161,14 @@ def render_markdown(s: dict, loaded, engine: str = "", wall_s: float | None = No
         + (f", wall time {wall_s:.1f} s" if wall_s is not None else ""),
         f"- **passed: {s['passed']} / {s['runs']} ({_pct(s['passed'], s['runs'])})**",
         f"- crashes / fly-aways: {', '.join(f'{k} {v}' for k, v in s['crashes'].items()) or 'none'}"
-        + (f"; runs that could not fly: {len(s['errors'])}" if s["errors"] else ""),
+        + (f"; runs that errored: {len(s['errors'])}" if s["errors"] else ""),
+        f"- failed runs the airframe could not fly (a mission pose outside the plant's attainable set): "
+        f"{len(s.get('unflyable', ()))}; lost by the controller: {s.get('controller_lost', '-')}"
+        + (
+            f"; pass rate of the flyable runs: {_pct(s['passed'], s['runs'] - len(s['unflyable']))}"
+            if "unflyable" in s
+            else ""
+        ),
         "",
         "| threshold | limit | pass rate |",
         "|---|---|---|",
@@ -179,7 +200,11 @@ def render_markdown(s: dict, loaded, engine: str = "", wall_s: float | None = No
                 f"{w['max_tilt_deg']:.2f} | {w['min_altitude_margin_m']:.3f} | {ps} |"
             )
     if s["errors"]:
-        lines += ["", "Runs that could not fly:", ""] + [f"- run {r} (seed {sd}): {e}" for r, sd, e in s["errors"][:10]]
+        lines += ["", "Runs that errored:", ""] + [f"- run {r} (seed {sd}): {e}" for r, sd, e in s["errors"][:10]]
+    if s.get("unflyable"):
+        lines += ["", "Runs the airframe could not fly (first 10):", ""] + [
+            f"- run {r} (seed {sd}): {why}" for r, sd, why in s["unflyable"][:10]
+        ]
     return "\n".join(lines) + "\n"
 
 
