@@ -36,7 +36,7 @@ def test_header_names_carry_units():
         "reference_scale",
     ):  # noqa: E501
         assert name in COLUMNS, f"column {name} present"
-    assert len(COLUMNS) == 1 + 6 * 4 + 6 + 1 + 6 + 2, f"column count {len(COLUMNS)}"
+    assert len(COLUMNS) == 1 + 6 * 4 + 6 + 1 + 6 + 1 + 4 + 1, f"column count {len(COLUMNS)}"
     assert COLUMNS.index("sp_pitch_rad") == 4, "DOF order x, y, z, pitch, roll, yaw"
 
 
@@ -109,7 +109,7 @@ def test_hover_thrust_scale_unknown_is_nan_and_version_1_files_still_read(tmp_pa
     log = read_tick_log(old)
     assert len(log) == 1 and "hover_thrust_scale" not in log.columns, "a v1 log reads without the new column"
     with TickLogWriter(tmp_path / "g.csv") as w:
-        w.write(*_row(0)[:8], 1.0, 0.42)
+        w.write(*_row(0)[:8], 1.0, reference_scale=0.42)
     log = read_tick_log(tmp_path / "g.csv")
     assert log.columns["reference_scale"][0] == pytest.approx(0.42), "the governor's factor per row"
     assert np.isnan(read_tick_log(path).columns["reference_scale"][0]), "not given → nan"

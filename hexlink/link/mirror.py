@@ -8,8 +8,8 @@ detector, throttle and integrators are those of a vehicle in the air, where hexl
   (ArduCopter's GUIDED takes off only on that command: a position target on the ground keeps
   its "landed" state and zero throttle);
 - once hexlink is airborne (the take-off threshold above the ground) and at least
-  :data:`TARGET_AFTER_TAKEOFF_S` after that command (ArduPilot's take-off has cleared its
-  landed flag by then), hexlink's *reference* — position, velocity and yaw, what its
+  :data:`TARGET_AFTER_TAKEOFF_S` (3 s) after that command (ArduPilot's own take-off to the same
+  height flies until then and has cleared its landed flag), hexlink's *reference* — position, velocity and yaw, what its
   controllers track, not the raw setpoint — as SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED,
   the same EKF-origin NED frame as the feedback) at :data:`TARGET_RATE_HZ` of feedback time.
 
@@ -36,8 +36,18 @@ from hexlink.link.codec import dialect as mav
 
 #: mirrored targets per second of feedback time (see the module doc for why)
 TARGET_RATE_HZ = 20.0
-#: the first target this long after the take-off command at the earliest (s)
-TARGET_AFTER_TAKEOFF_S = 0.5
+#: the first target this long after the take-off command at the earliest (s): ArduPilot's
+#: take-off must have cleared its "landed" flag (its motors spool up over MOT_SPOOL_TIME, 0.5 s,
+#: first); a target before that takes GUIDED out of its take-off while it still thinks it is
+#: landed, and it stays "landed" all flight (measured in ArduCopter SITL with 0.5 s:
+#: EXTENDED_SYS_STATE ON_GROUND in the 2 m hover, and BRAKE then cut the throttle)
+TARGET_AFTER_TAKEOFF_S = 3.0
+#: ... or from ArduPilot's first HEARTBEAT with system_status ACTIVE (not landed) after the
+#: command, but not before this (s): an ACTIVE sent before its take-off began is not the answer.
+#: Waiting the whole 3 s lets ArduPilot's own take-off target run away from where hexlink flies
+#: (measured: its target 2.87 m while hexlink held 2.00 m, its throttle integrator wound to its
+#: limit, and the first take-over then climbed 1.25 m)
+ACTIVE_AFTER_TAKEOFF_S = 0.8
 #: SET_POSITION_TARGET_LOCAL_NED type_mask: position, velocity and yaw used; acceleration
 #: (64, 128, 256) and yaw rate (2048) ignored
 POS_VEL_YAW_MASK = 64 | 128 | 256 | 2048
@@ -86,6 +96,19 @@ class Mirror:
             self.autopilot_flies = True
             return "taken"
         return None
+
+    def on_status(self, system_status: int, now_s: float) -> None:
+        """ArduPilot's HEARTBEAT system_status: ArduCopter reports STANDBY while its land
+        detector says landed and ACTIVE once its take-off cleared that; the first ACTIVE after
+        the take-off command (at least :data:`ACTIVE_AFTER_TAKEOFF_S` after it) starts the
+        targets at once instead of after :data:`TARGET_AFTER_TAKEOFF_S`."""
+        if (
+            self.takeoff_sent_s is not None
+            and self.targets_sent == 0
+            and system_status == mav.MAV_STATE_ACTIVE
+            and now_s - self.takeoff_sent_s >= ACTIVE_AFTER_TAKEOFF_S
+        ):
+            self.next_target_s = min(self.next_target_s, now_s)
 
     # -- flying along ----------------------------------------------------------------
     def takeoff(self, system_id: int, component_id: int, height_m: float, now_s: float):

@@ -25,7 +25,7 @@ from typing import Protocol
 import numpy as np
 
 from hexlink.config.models import Config
-from hexlink.core import flight
+from hexlink.core import flight, noise
 from hexlink.core.control import ControlParams, Feedback, Setpoint
 from hexlink.core.control import initial_state as controller_initial_state
 from hexlink.core.decoupler import DecouplerModel
@@ -74,6 +74,9 @@ RELAYED_COMMANDS = frozenset({mav.MAV_CMD_DO_SET_MODE})
 #: NAMED_VALUE_FLOAT "HOVER_THR" (the hover-thrust estimate) and "REF_SCALE" (the reference
 #: governor's factor) at most once per this much feedback time (s)
 HOVER_REPORT_PERIOD_S = 1.0
+#: NAMED_VALUE_FLOAT names of the measured feedback noise (hexlink.core.noise), sent with HOVER_THR:
+#: per-axis σ of body rates (rad/s), attitude (rad), position (m), velocity (m/s)
+NOISE_NAMES = (b"NOISE_RATE", b"NOISE_ATT", b"NOISE_POS", b"NOISE_VEL")
 
 _REPLY = {
     Reply.ACCEPTED: mav.MAV_RESULT_ACCEPTED,
@@ -248,6 +251,8 @@ class DaemonSession:
         self.last_feedback_s: float | None = None
         self.last_tick_t_s: float | None = None
         self.landed_since: float | None = None
+        self.rest_vz: float | None = None  # vertical speed low-passed for landing (flight.rest_speed)
+        self.rest_t_s: float | None = None
         self.failsafe_since: float | None = None
         self.measured_omega: np.ndarray | None = None
         self.unanswered = None  # newest feedback left unanswered in FAILSAFE (stop)
@@ -256,6 +261,10 @@ class DaemonSession:
         self.last_controls = [0.0] * 8
         self.last_status_t_s = -math.inf
         self.last_hover_report_t_s = -math.inf
+        #: the feedback's measured noise (hexlink.core.noise); ``noise.rms(session.noise)``
+        self.noise = noise.initial()
+        self.rate_noise = 0.0  # its rate σ, fed to the controllers (the observer's filter)
+        self._noise_samples = 0
         self.gcs_heartbeat_s: float | None = None
         self.gcs_lost = False
         #: since when the vehicle is outside the envelope (None: inside), and whether the
@@ -266,6 +275,9 @@ class DaemonSession:
         self.autopilot = Autopilot(s.vehicle_system_id, s.vehicle_component_id, s.peer_timeout_s)
         self.pending_arm: PendingArm | None = None
         self.mirror = Mirror()  # ArduPilot flies along; who has the motors (hexlink/link/mirror.py)
+        #: test-only fault on the motor commands (tests/e2e/test_handover_*: the bridge's envelope);
+        #: set only by the service's SIGUSR1 handler when $HEXLINK_TEST_FAULT is set, else None
+        self.test_fault: str | None = None
         #: commands relayed to the autopilot: command id → (the ground station's message, deadline s)
         self.relayed: dict[int, tuple[object, float]] = {}
         self.vehicle_heard_s: float | None = None  # when the vehicle link last gave a valid frame
@@ -484,6 +496,7 @@ class DaemonSession:
             measured = self.measured_omega if self.settings.measured_speeds else None
             self.flight = flight.start(self.model, fb, measured)
             self.landed_since = None
+            self.rest_vz = self.rest_t_s = None
         elif action is Do.TAKE_OFF:
             self._apply(TakeoffSetpoint())
         elif action is Do.START_DESCENT:
@@ -667,6 +680,7 @@ class DaemonSession:
             self._on_autopilot_heartbeat(msg)
             if self._flies_along() and msg.get_srcComponent() == self.settings.vehicle_component_id:
                 self._hand_over(self.mirror.on_mode(msg.custom_mode))
+                self.mirror.on_status(msg.system_status, self._now)
         elif mid == mav.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
             if msg.get_srcComponent() == self.settings.vehicle_component_id and msg.name == PASS_NAME:
                 self._hand_over(self.mirror.on_pass(msg.value))
@@ -699,6 +713,14 @@ class DaemonSession:
                 self.statustext(
                     mav.MAV_SEVERITY_INFO, f"feedback {rate:.0f} Hz (asked {self.settings.feedback_rate_hz:g})"
                 )
+                # beside it (STATUSTEXT holds 50 characters): the sample age where the autopilot
+                # gives it (PX4: odometry timestamp − timestamp_sample) and the configured delay
+                age = getattr(self.backend, "sample_age_s", None)
+                if age is not None:
+                    self.statustext(mav.MAV_SEVERITY_INFO, f"feedback sample age {1000 * age:.0f} ms (measured)")
+                delay = self.control_params.loop_delay_s
+                if delay > 0:
+                    self.statustext(mav.MAV_SEVERITY_INFO, f"feedback loop delay {1000 * delay:.0f} ms (configured)")
         t_s = t_ms / 1000.0
         if self.last_tick_t_s is not None and t_s == self.last_tick_t_s:
             # the same sample again (a lockstep plant resending after a lost answer, a link
@@ -719,8 +741,12 @@ class DaemonSession:
         # controllers run on plain floats, where 3- and 4-vectors in numpy cost µs per call.
         qw, qx, qy, qz = q
         n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-        fb = Feedback(t_s, tuple(pos), tuple(vel), (qw / n, qx / n, qy / n, qz / n), tuple(rates))
+        fb = Feedback(t_s, tuple(pos), tuple(vel), (qw / n, qx / n, qy / n, qz / n), tuple(rates), self.rate_noise)
         self.feedback = fb
+        noise.update(self.noise, fb.rates_frd_rad_s, fb.q, fb.position_ned_m, fb.velocity_ned_m_s, dt)
+        if self.noise.samples != self._noise_samples:  # a new estimate (once per batch)
+            self._noise_samples = self.noise.samples
+            self.rate_noise = noise.rms(self.noise)[0]
 
         if self.mode is Mode.DISARMED:
             omega = np.zeros(6)
@@ -776,8 +802,14 @@ class DaemonSession:
                     t_ms & 0xFFFFFFFF, b"REF_SCALE", float(self.last_result.control.reference_scale)
                 ),
             )
+            sigma = noise.rms(self.noise)
+            if sigma is not None:
+                for name, value in zip(NOISE_NAMES, sigma):
+                    self._send(GCS, mav.MAVLink_named_value_float_message(t_ms & 0xFFFFFFFF, name, float(value)))
 
     def _command(self, t_ms: int, controls) -> None:
+        if self.test_fault == "rotor1-over-range" and self.mode.armed:
+            controls = [1.5] + list(controls[1:])  # outside [0, 1]: what the bridge must catch
         self.last_controls = controls
         self.counters.commands_sent += 1
         if self.backend is not None:
@@ -866,7 +898,9 @@ class DaemonSession:
         thrust = (
             None if self.last_result is None else flight.thrust_fraction(self.last_result, self.control_params.mass_kg)
         )
-        if flight.landed(self.setpoint, fb, self.ground_z, thrust):
+        dt = 0.0 if self.rest_t_s is None else t_s - self.rest_t_s
+        self.rest_vz, self.rest_t_s = flight.rest_speed(self.rest_vz, fb.velocity_ned_m_s[2], dt), t_s
+        if flight.landed(self.setpoint, fb, self.ground_z, thrust, self.rest_vz):
             if self.landed_since is None:
                 self.landed_since = t_s
             elif t_s - self.landed_since >= self.settings.land_detect_s:

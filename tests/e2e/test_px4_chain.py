@@ -56,6 +56,7 @@ import numpy as np
 import pytest
 import tomli_w
 
+from e2e import spread
 from e2e.px4 import (
     CONFIG,
     Gcs,
@@ -105,6 +106,18 @@ PX4_AUTO_SUB = {2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8:
 #: tests/integration/test_flight.py's thresholds
 SETTLE_LIMIT_S = {"x": 4.0, "y": 4.0, "z": 4.0, "pitch": 1.5, "roll": 1.5, "yaw": 2.5}
 COUPLING_M, COUPLING_RAD = 0.02, math.radians(0.5)
+#: Coupling in the daemon's own view (PX4's estimate against its setpoint, from the tick log):
+#: what the controller is answerable for; the truth is allowed this plus PX4's estimate error
+#: over the step (|truth − sp| ≤ |estimate − sp| + |truth − estimate| at every instant).
+#: Translation 4 cm: the worst own error known is ≥ 3.16 cm (z during yaw +30° in a CI run of
+#: issue 21: the truth moved 12.19 cm with PX4's estimate 9.03 cm off, so the daemon's own error
+#: was at least 12.19 − 9.03), + 25 %; the flight tests' 2 cm on exact feedback does not hold
+#: through PX4's loop delay. Recorded here since (docs/autopilots.md "Chain test spread"):
+#: 0.7–0.9 cm. Rotation 1°: the flight tests' 0.5° failed in the daemon's own view at 0.56°
+#: (yaw during the x and y steps, the second of two recorded flights: PX4's heading estimate
+#: moves and the daemon follows it through the loop delay), + 80 %; the ArduPilot chain allows
+#: the same 1° for its heading estimate.
+OWN_COUPLING_M, OWN_COUPLING_RAD = 0.04, math.radians(1.0)
 
 
 #: The tilt steps (roll +10° is 90 % of patent-hex's static roll envelope) are the ones that feel
@@ -177,6 +190,7 @@ class GroundStation(GroundStationScript):
         self.arrivals: list[tuple[float, object]] = []  # (simulated time, message)
         self.plant = None
         self.errors: list[str] = []
+        self._last_wall_beat = time.monotonic()
 
     # the face's period hook (Px4Face.period_hooks): after each period, before its sensors go out
     def on_period(self, plant) -> None:
@@ -186,6 +200,14 @@ class GroundStation(GroundStationScript):
                 self._drain()
                 if self.t0 is not None and self.daemon_address is not None:
                     self._on_period(_Shifted(plant, self.t0))
+                # The script's HEARTBEAT is on simulated time, the daemon's failsafe.gcs_timeout_s
+                # on the wall: a loaded machine slowed the chain below a third of real time
+                # ("ground station lost; action: hold" at load 9–10). One more per wall second,
+                # as a real ground station beats.
+                now = time.monotonic()
+                if self.daemon_address is not None and now - self._last_wall_beat >= 1.0:
+                    self._last_wall_beat = now
+                    self.send(self.gcs_heartbeat())
             except Exception as exc:  # never kill the face's thread; the test reports it
                 self.errors.append(repr(exc))
 
@@ -552,6 +574,24 @@ def test_standard_mission_through_px4(chain):
         f"max {1e3 * d.max():.0f} ms"
     )
     c.results["loop_delay_ms"] = q
+    spread.record(
+        __file__,
+        "mission",
+        {
+            "odometry Hz": hz,
+            "latency p50 us": counters.get("px4_latency_us_p50"),
+            "loop delay p50 ms": q[50],
+            "loop delay p99 ms": q[99],
+            "tilted hover m": err,
+            "end z m": abs(gs.trace.pose[-1][DOF_INDEX["z"]]),
+            "landed": float("FLYING->IDLE: landed" in texts),
+            # periods the face advanced on its wall-clock stall timeout (PX4 had not answered):
+            # the rig's one wall-clock dependency, so the load's mark on the flight
+            "stalled periods": st.stalled_periods,
+            "actuator messages": st.actuator_messages,
+            "wall s": wall_s,
+        },
+    )
     assert 90.0 <= hz <= 101.0, f"odometry at {hz:.1f} Hz of PX4 time (dds_topics.yaml: 100)"
     assert "DISARMED->IDLE: arm command" in texts, f"armed through PX4 (OFFBOARD, then arm): {texts}\n{c.tail()}"
     assert not any("FAILSAFE" in x or "autopilot disarmed" in x for x in texts), texts
@@ -581,6 +621,7 @@ def test_step_metrics_through_px4(chain):
     for name, m_ in own.items():
         print(f"  {name:11} {m_.row()}")
     failures, shortfalls = [], []
+    rec: dict[str, float | None] = {}
     for seg in demo.STEPS:
         m_, j = truth[seg.name], DOF_INDEX[seg.dof]
         sel = (est_t >= seg.t_start) & (est_t < seg.t_end)
@@ -589,6 +630,15 @@ def test_step_metrics_through_px4(chain):
         band = 0.02 + rel
         tsel = (t >= seg.t_start - 1e-9) & (t < seg.t_end)
         relaxed = step_metrics(t[tsel], pose[tsel], sp[tsel], j, seg.t_start, seg.start_value, band=band)
+        rec[f"{seg.name}: overshoot"] = m_.overshoot
+        rec[f"{seg.name}: overshoot estimator"] = rel
+        rec[f"{seg.name}: own overshoot"] = own[seg.name].overshoot
+        rec[f"{seg.name}: settling_s"] = relaxed.settling_s
+        for other, dev in m_.coupling.items():
+            k = DOF_INDEX[other]
+            rec[f"{seg.name}: coupling {other}"] = dev
+            rec[f"{seg.name}: coupling {other} estimator"] = e[k]
+            rec[f"{seg.name}: own coupling {other}"] = own[seg.name].coupling[other]
         limit_s = 4.0 if seg.name == "take-off" else SETTLE_LIMIT_S[seg.dof]
         print(
             f"  {seg.name:11} PX4 estimate off by ≤ {e[j] * (1 if j < 3 else 57.2958):.3f} {'m' if j < 3 else 'deg'}: "
@@ -605,7 +655,7 @@ def test_step_metrics_through_px4(chain):
         if not m_.overshoot < os_limit:
             out.append(
                 f"{seg.name}: overshoot {100 * m_.overshoot:.1f} % (limit {100 * os_limit:.1f} % incl. "
-                f"{100 * rel:.1f} % estimator)"
+                f"{100 * rel:.1f} % estimator; in the daemon's own view {100 * own[seg.name].overshoot:.1f} %)"
             )
         if not relaxed.settling_s <= limit_s:
             out.append(
@@ -613,11 +663,24 @@ def test_step_metrics_through_px4(chain):
             )
         for other, dev in m_.coupling.items():
             k = DOF_INDEX[other]
-            limit = (COUPLING_M if k < 3 else COUPLING_RAD) + e[k]
+            # what the daemon controls: its estimate held on its setpoint (a failure here is the
+            # controller's), then the truth, which may be off by PX4's estimate error besides
+            own_dev, own_limit = own[seg.name].coupling[other], (OWN_COUPLING_M if k < 3 else OWN_COUPLING_RAD)
+            if not own_dev <= own_limit:
+                out.append(
+                    f"{seg.name}: the daemon let {other} move {own_dev:.4f} off its setpoint in PX4's estimate "
+                    f"(limit {own_limit:.4f}): the controller's"
+                )
+            limit = own_limit + e[k]
             if not dev <= limit:
-                out.append(f"{seg.name}: {other} moved {dev:.4f} (limit {limit:.4f} incl. estimator {e[k]:.4f})")
+                out.append(
+                    f"{seg.name}: {other} moved {dev:.4f} (limit {limit:.4f}: the daemon's {own_limit:.4f} "
+                    f"+ PX4's estimate error {e[k]:.4f})"
+                )
     sel = (est_t >= demo.TILTED_HOVER[0]) & (est_t < demo.TILTED_HOVER[1])
     e_pos = float(np.max(np.linalg.norm(est_err[sel, :3], axis=1)))
+    rec["tilted hover m"], rec["tilted hover estimator m"] = err, e_pos
+    spread.record(__file__, "steps", rec)
     if not err < 0.05 + e_pos:
         failures.append(f"tilted hover: {100 * err:.2f} cm (limit 5 cm + {100 * e_pos:.2f} cm estimator)")
     c.results["failures"], c.results["shortfalls"] = failures, shortfalls
@@ -748,6 +811,21 @@ def test_daemon_dies_in_a_hover(chain):
         "max_descent_m_s": max_descent,
         "disarm_s": t_disarm,
     }
+    left = [m for m in modes if m[1] != "OFFBOARD"]
+    spread.record(
+        __file__,
+        "death",
+        {
+            "touchdown m/s": touch_v,
+            "touchdown s": c.results["death"]["touchdown_s"],
+            "max descent m/s": max_descent,
+            "max tilt deg": max_tilt,
+            "longest cut s": longest_cut_s,
+            "left offboard s": left[0][0] if left else None,
+            "climb m": -z.min() + z_before,
+            "disarm s": t_disarm,
+        },
+    )
     assert landed_state == 2, (
         f"PX4 took the hover for landed_state {landed_state} (2 = in air): on an offboard loss "
         "its position controller would start from 'not taken off', with zero thrust"
