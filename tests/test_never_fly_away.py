@@ -52,7 +52,9 @@ def test_campaign_fly_away_now_holds_position():
     # and growing) and every position step returns to its target
     assert m["max_hold_error_m"] < 1.5, m["max_hold_error_m"]
     assert m["max_final_position_error_m"] < 0.3, m["max_final_position_error_m"]
-    assert m["saturated_ticks"] > 0.5 * m["ticks"], "the fixture still saturates (else it tests nothing)"
+    # the fixture still saturates (else it tests nothing): 95 % of the ticks before, 43 % with the
+    # noise filters of issue 18 §2 on main
+    assert m["saturated_ticks"] > 0.3 * m["ticks"], m["saturated_ticks"]
 
 
 def _fb(t: float) -> Feedback:
