@@ -7,7 +7,7 @@ rotors 1..6 in rad/s. The file starts with ``#`` comment lines holding metadata
 
     t_s, sp_x_m .. sp_yaw_rad, x_m .. yaw_rad, u_x_n .. u_yaw_n_m, du_x_n .. du_yaw_n_m,
     omega_1_rad_s .. omega_6_rad_s, sat, scale_x .. scale_yaw, hover_thrust_scale,
-    noise_rate_rad_s, noise_att_rad, noise_pos_m, noise_vel_m_s
+    noise_rate_rad_s, noise_att_rad, noise_pos_m, noise_vel_m_s, reference_scale
 
 ``sat`` is 1 when the decoupler had to saturate that tick; ``scale_<dof>`` is the factor
 (0..1) the saturation policy applied to that DOF's channel (1 = untouched).
@@ -18,6 +18,10 @@ Version 1 files (no ``hover_thrust_scale`` column) still read; the column is the
 ``noise_*`` (version 3) are the feedback's measured noise, per-axis σ of the sample-to-sample
 part (:mod:`hexlink.core.noise`; what NAMED_VALUE_FLOAT ``NOISE_RATE`` … ``NOISE_VEL`` report);
 ``nan`` until measured or when the writer was not given it; absent in version 1 and 2 files.
+``reference_scale`` (version 4) is the reference governor's factor g on the reference
+accelerations, jerks and tilt limits (:func:`hexlink.core.control.governor_scale`; 1 = the
+configured limits, lower while the decoupler keeps saturating; NAMED_VALUE_FLOAT ``REF_SCALE``);
+``nan`` when the writer was not given it; absent in version 1–3 files.
 
 Rows are kept in memory and written and flushed every :data:`FLUSH_INTERVAL_S` of tick time
 and on close (cost per row: docs/design-notes.md "hexlink/service/ticklog.py").
@@ -50,14 +54,15 @@ COLUMNS: tuple[str, ...] = (
     + tuple(f"scale_{d}" for d in DOF_NAMES)
     + ("hover_thrust_scale",)
     + ("noise_rate_rad_s", "noise_att_rad", "noise_pos_m", "noise_vel_m_s")
+    + ("reference_scale",)
 )
-FORMAT_VERSION = "3"
+FORMAT_VERSION = "4"
 MAGIC = "# hexlink tick log"
 FLUSH_INTERVAL_S = 1.0
 #: Rows kept before a write regardless of tick time (bounds memory if time stands still).
 MAX_BUFFERED_ROWS = 4096
 
-_ROW_FMT = "%.9g," + ",".join(["%.6g"] * 30) + ",%d," + ",".join(["%.6g"] * 6) + ",%.6g,%.6g,%.6g,%.6g,%.6g\n"
+_ROW_FMT = "%.9g," + ",".join(["%.6g"] * 30) + ",%d," + ",".join(["%.6g"] * 6) + ",%.6g,%.6g,%.6g,%.6g,%.6g,%.6g\n"
 
 
 def _l(v: Any) -> Any:
@@ -126,6 +131,7 @@ class TickLogWriter:
             dout.channel_scale,
             out.hover_thrust_scale,
             noise,
+            out.reference_scale,
         )
 
     def write(
@@ -140,9 +146,11 @@ class TickLogWriter:
         channel_scale6: Sequence[float],
         hover_thrust_scale: float | None = None,
         noise: Sequence[float] | None = None,
+        reference_scale: float | None = None,
     ) -> None:
         """One row. Vectors may be numpy arrays or sequences of six floats (DOF order, or rotors 1..6);
-        ``hover_thrust_scale`` is the collective estimate s (a plain factor; None is written ``nan``)."""
+        ``hover_thrust_scale`` is the collective estimate s and ``reference_scale`` the reference
+        governor's factor g (plain factors; None is written ``nan``)."""
         if self._f is None:
             raise ValueError("TickLogWriter is not open (use it as a context manager)")
         if not (len(setpoint6) == len(state6) == len(u6) == len(du6) == len(omega6) == len(channel_scale6) == 6):
@@ -161,6 +169,7 @@ class TickLogWriter:
                 *_l(channel_scale6),
                 math.nan if hover_thrust_scale is None else float(hover_thrust_scale),
                 *((math.nan,) * 4 if noise is None else noise),
+                math.nan if reference_scale is None else float(reference_scale),
             )
         )
         self.rows += 1
