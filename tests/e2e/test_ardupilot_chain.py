@@ -383,7 +383,17 @@ def test_tilted_hover_holds_position(chain):
 
 
 def test_lands_and_disarms_ardupilot_too(chain):
-    assert chain.pose[-1][2] == pytest.approx(0.0, abs=1e-6), "should end resting on the ground"
+    if chain.pose[-1][2] != pytest.approx(0.0, abs=1e-6):
+        try:  # whose: where ArduPilot's estimate (the daemon's tick log) put the vehicle then
+            from hexlink.service.ticklog import read_tick_log
+
+            est = f"{-read_tick_log(chain.workdir / 'ticks.csv').columns['z_m'][-1]:+.3f} m"
+        except Exception as e:
+            est = f"not read: {e!r}"
+        pytest.fail(
+            f"should end resting on the ground: truly {-chain.pose[-1][2]:+.3f} m up; ArduPilot's estimate, "
+            f"which the daemon holds on the ground, said {est} at the daemon's last tick in flight"
+        )
     # the daemon's part: it declares the landing on ArduPilot's estimate, which rings after
     # touchdown (flight.REST_FILTER_S); the truth above says the vehicle is down
     assert "FLYING->IDLE: landed" in chain.texts, f"the vehicle is down, the daemon never said so: {chain.texts}"
