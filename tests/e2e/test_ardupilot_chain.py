@@ -22,27 +22,27 @@ tilt, climb, touchdown speed and time to disarm.
 Spread of the asserted metrics so far (``HEXLINK_CHAIN_METRICS=FILE``, ``python -m e2e.spread FILE``;
 docs/autopilots.md "Chain test spread": conditions, void runs, bounds); n, min / median / max:
 
-    mission  take-off: overshoot (%)                    n  2     1.38 /    1.47 /    1.56  load 3.5–5.7
-    mission  x +1 m: settling_s (s)                     n  2      1.3 /    1.68 /    2.05  load 3.5–5.7
-    mission  roll +10°: overshoot (%)                   n  2        4 /    5.03 /    6.06  load 3.5–5.7
-    mission  roll +10°: own overshoot (%)               n  2        0 /    2.64 /    5.27  load 3.5–5.7
-    mission  pitch +10°: overshoot (%)                  n  2    0.823 /    1.09 /    1.36  load 3.5–5.7
-    mission  pitch +10°: own overshoot (%)              n  2        0 /       0 /       0  load 3.5–5.7
-    mission  yaw +30°: settling_s (s)                   n  2     1.58 /    1.58 /    1.58  load 3.5–5.7
-    mission  x +1 m: coupling m (cm)                    n  2     2.83 /    2.83 /    2.84  load 3.5–5.7
-    mission  roll +10°: coupling m (cm)                 n  2      1.9 /    1.95 /       2  load 3.5–5.7
-    mission  pitch +10°: coupling deg (°)               n  2    0.733 /   0.734 /   0.734  load 3.5–5.7
-    mission  yaw +30°: coupling m (cm)                  n  2     2.48 /    2.51 /    2.55  load 3.5–5.7
-    mission  tilted hover: position error m (cm)        n  2     2.72 /    2.81 /     2.9  load 3.5–5.7
-    mission  landed: s after the land command (s)       n  1     3.65 /    3.65 /    3.65  load 3.5–5.7
-    mission  estimate error max z (cm)                  n  2     6.83 /    6.86 /    6.89  load 3.5–5.7
-    mission  estimate error max x (cm)                  n  2     5.09 /    5.11 /    5.13  load 3.5–5.7
-    mission  feedback rate min Hz (Hz)                  n  2      250 /     250 /     250  load 3.5–5.7
-    mission  wall s (s)                                 n  2      115 /     124 /     133  load 3.5–5.7
-    fallback touchdown m/s (m/s)                        n  3    0.507 /   0.513 /   0.516  load 4.2–9.9
-    fallback max tilt deg (°)                           n  3      0.6 /   0.723 /    2.13  load 4.2–9.9
-    fallback hover z m (m)                              n  3     2.01 /    2.01 /    2.01  load 4.2–9.9
-    fallback wall s (s)                                 n  3     63.1 /    70.5 /     118  load 4.2–9.9
+    mission  take-off: overshoot (%)                    n  3     1.38 /    1.56 /    2.03  load 1.0–5.7
+    mission  x +1 m: settling_s (s)                     n  3      1.3 /    2.05 /    2.17  load 1.0–5.7
+    mission  roll +10°: overshoot (%)                   n  3        4 /       6 /    6.06  load 1.0–5.7
+    mission  roll +10°: own overshoot (%)               n  3        0 /    5.27 /    7.26  load 1.0–5.7
+    mission  pitch +10°: overshoot (%)                  n  3    0.823 /    1.36 /    2.68  load 1.0–5.7
+    mission  pitch +10°: own overshoot (%)              n  3        0 /       0 /       0  load 1.0–5.7
+    mission  yaw +30°: settling_s (s)                   n  3     1.58 /    1.58 /    1.69  load 1.0–5.7
+    mission  x +1 m: coupling m (cm)                    n  3     2.83 /    2.84 /    2.85  load 1.0–5.7
+    mission  roll +10°: coupling m (cm)                 n  3      1.9 /     1.9 /       2  load 1.0–5.7
+    mission  pitch +10°: coupling deg (°)               n  3    0.733 /   0.734 /   0.738  load 1.0–5.7
+    mission  yaw +30°: coupling m (cm)                  n  3     2.47 /    2.48 /    2.55  load 1.0–5.7
+    mission  tilted hover: position error m (cm)        n  3     2.72 /     2.9 /    3.18  load 1.0–5.7
+    mission  landed: s after the land command (s)       n  2     3.65 /    6.83 /      10  load 1.0–5.7
+    mission  estimate error max z (cm)                  n  3      6.3 /    6.83 /    6.89  load 1.0–5.7
+    mission  estimate error max x (cm)                  n  3     5.09 /    5.13 /    5.24  load 1.0–5.7
+    mission  feedback rate min Hz (Hz)                  n  3      250 /     250 /     250  load 1.0–5.7
+    mission  wall s (s)                                 n  3      114 /     115 /     133  load 1.0–5.7
+    fallback touchdown m/s (m/s)                        n  4    0.499 /    0.51 /   0.516  load 0.4–9.9
+    fallback max tilt deg (°)                           n  4      0.6 /    1.43 /    2.32  load 0.4–9.9
+    fallback hover z m (m)                              n  4        2 /    2.01 /    2.01  load 0.4–9.9
+    fallback wall s (s)                                 n  4     63.1 /    67.2 /     118  load 0.4–9.9
 """
 
 from __future__ import annotations
