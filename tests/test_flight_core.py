@@ -32,7 +32,9 @@ def _fb(height_m: float, vz_m_s: float = 0.0) -> Feedback:
         (0.08, 0.0, None, 0.0, False, "8 cm up, thrust unknown: not landed"),
         (0.30, 0.0, 0.31, 0.0, True, "30 cm up (an estimate 30 cm off) pressing at 31 %, still: ground contact"),
         (0.30, 0.0, 0.95, 0.0, False, "30 cm up holding its weight: hovering"),
-        (0.00, 0.3, 0.31, 0.0, False, "moving vertically"),
+        (0.00, 0.3, 0.95, 0.0, False, "moving vertically at 0.3 m/s, holding its weight"),
+        (0.00, 0.3, 0.31, 0.0, True, "pressing at 31 %: 0.3 m/s is an estimate creeping (in the air: 0.5 g down)"),
+        (0.00, 0.6, 0.31, 0.0, False, "pressing and moving vertically at 0.6 m/s: falling"),
         (0.00, 0.0, 0.31, -1.0, False, "the setpoint is in the air"),
     ],
 )

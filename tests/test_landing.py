@@ -29,11 +29,13 @@ LAND_AT_S = 4.0
 END_S = 10.0
 
 
-def fly_landing(ring_m_s: float, ring_hz: float, height_offset_m: float) -> dict:
+def fly_landing(ring_m_s: float, ring_hz: float, height_offset_m: float, error=None) -> dict:
     """Hover at 1.5 m, land at LAND_AT_S; from touchdown on (the true z reaches the ground) the
     fed estimate reads ``height_offset_m`` high and its vertical speed rings with amplitude
-    ``ring_m_s`` at ``ring_hz``. Returns the touchdown and landed times (simulated s; None when
-    never) and the true height when the daemon declared it."""
+    ``ring_m_s`` at ``ring_hz``. ``error(t_s, touchdown_s) -> (dz_m, dvz_m_s)``, when given,
+    replaces that with any error of the estimate's z and vertical speed (NED: + reads lower),
+    from the start. Returns the touchdown and landed times (simulated s; None when never), the
+    true height when the daemon declared it and at the end."""
     f = from_file(CONFIG)
     truth = f.plant.feedback
     out: dict = {"touchdown_s": None, "landed_s": None, "height_at_landed_m": None}
@@ -44,14 +46,17 @@ def fly_landing(ring_m_s: float, ring_hz: float, height_offset_m: float) -> dict
         t = f.plant.t_s
         if out["touchdown_s"] is None and t > LAND_AT_S and p[2] > -0.001:
             out["touchdown_s"] = t
-        if out["landed_s"] is None and f.session.mode is Mode.IDLE and out["touchdown_s"] is not None:
+        if out["landed_s"] is None and f.session.mode is Mode.IDLE and t > LAND_AT_S:
             out["landed_s"], out["height_at_landed_m"] = t, -p[2]
-        if out["touchdown_s"] is None:
+        if error is not None:
+            dz, dvz = error(t, out["touchdown_s"])
+        elif out["touchdown_s"] is None:
             return fb
-        k = t - out["touchdown_s"]
-        vz = v[2] + ring_m_s * math.sin(2 * math.pi * ring_hz * k)
+        else:
+            k = t - out["touchdown_s"]
+            dz, dvz = -height_offset_m, ring_m_s * math.sin(2 * math.pi * ring_hz * k)
         return dataclasses.replace(
-            fb, position_ned_m=(p[0], p[1], p[2] - height_offset_m), velocity_ned_m_s=(v[0], v[1], vz)
+            fb, position_ned_m=(p[0], p[1], p[2] + dz), velocity_ned_m_s=(v[0], v[1], v[2] + dvz)
         )
 
     f.plant.feedback = estimate
@@ -61,6 +66,7 @@ def fly_landing(ring_m_s: float, ring_hz: float, height_offset_m: float) -> dict
         f.goto(LAND_AT_S, 0.0, 0.0, 0.0)
         f.run_until(END_S)
     out["texts"] = f.statustexts()
+    out["height_at_end_m"] = -truth().position_ned_m[2]
     return out
 
 
@@ -110,3 +116,64 @@ def test_landed_judges_the_given_speed():
     assert not flight.landed(sp, fb, 0.0), "this sample's 0.3 m/s: moving"
     assert flight.landed(sp, fb, 0.0, vertical_speed_m_s=0.02), "the filtered 0.02 m/s: resting"
     assert not flight.landed(sp, fb, 0.0, vertical_speed_m_s=0.12)
+
+
+def _low_near_the_ground(t_s: float, touchdown_s: float | None) -> tuple[float, float]:
+    """The estimate 33 cm low (reads the vehicle lower than it is) from 0.3 s after the land
+    setpoint, as ArduPilot's EKF in the chain: it put a vehicle truly hovering 33 cm up at the ground."""
+    return (0.33, 0.0) if LAND_AT_S + 0.3 < t_s else (0.0, 0.0)
+
+
+def _creeping_back(t_s: float, touchdown_s: float | None) -> tuple[float, float]:
+    """From touchdown, the estimate reads 12 cm high and creeps back onto the ground over 4 s,
+    its vertical speed 0.12 m/s meanwhile, as ArduPilot's after a touchdown in the chain
+    (ticks.csv: −0.12 m back to +0.03 m in 4.4 s, at up to 0.14 m/s, no ring)."""
+    if touchdown_s is None:
+        return 0.0, 0.0
+    k = t_s - touchdown_s
+    return (-0.12 * (1.0 - k / 4.0), 0.12) if k < 4.0 else (0.0, 0.0)
+
+
+def test_landing_goes_on_to_contact_when_the_estimate_reads_low():
+    """Landing descends until contact, not until the estimate says "ground": with the estimate
+    33 cm low the daemon before flight.landing_setpoint held the vehicle hovering truly 33 cm up
+    (its estimate on the ground setpoint, thrust = weight: no contact, never declared)."""
+    r = fly_landing(0.0, 0.0, 0.0, error=_low_near_the_ground)
+    assert r["landed_s"] is not None, f"never declared landed: {r['texts']}"
+    assert r["height_at_landed_m"] < flight.GROUND_BAND_M, f"declared {100 * r['height_at_landed_m']:.1f} cm up"
+    assert r["height_at_end_m"] < 0.01, f"ends {100 * r['height_at_end_m']:.1f} cm up"
+    # the reference arrives (1.5 m: ~1 s), then 0.33 m at LAND_PUSH_SPEED_M_S, the press and
+    # land_detect_s: 1 + 1.1 + ~1 + 1 s
+    assert r["landed_s"] - LAND_AT_S < 5.5, f"landed {r['landed_s'] - LAND_AT_S:.2f} s after the land setpoint"
+
+
+def test_landing_is_declared_while_the_estimate_creeps_back_to_the_ground():
+    """A vehicle on the ground pressing down at under half its weight is resting even while the
+    estimate still creeps back at over REST_SPEED_M_S (PRESSED_REST_SPEED_M_S)."""
+    r = fly_landing(0.0, 0.0, 0.0, error=_creeping_back)
+    assert r["landed_s"] is not None, f"never declared landed: {r['texts']}"
+    assert r["landed_s"] - r["touchdown_s"] < 3.0, f"landed {r['landed_s'] - r['touchdown_s']:.2f} s after touchdown"
+    assert r["height_at_landed_m"] < flight.GROUND_BAND_M
+
+
+def test_landing_setpoint_sinks_only_after_the_reference_arrives():
+    sp = flight.Setpoint((1.0, 2.0, 0.0))
+    dt = 0.004
+    same, push = flight.landing_setpoint(sp, 0.0, -0.5, 0.8, 0.0, dt)
+    assert same is sp and push == 0.0, "the reference still descending: the setpoint as given"
+    low, push = flight.landing_setpoint(sp, 0.0, 0.0, 0.0, 0.0, dt)
+    assert push == pytest.approx(flight.LAND_PUSH_SPEED_M_S * dt)
+    assert low.position_ned_m == pytest.approx((1.0, 2.0, push)), "x, y kept; z below the ground (NED +)"
+    for _ in range(2000):  # 8 s: sinks on, whatever the reference does, to the bound
+        low, push = flight.landing_setpoint(sp, 0.0, 0.3, 0.3, push, dt)
+    assert push == flight.LAND_PUSH_MAX_M and low.position_ned_m[2] == pytest.approx(flight.LAND_PUSH_MAX_M)
+    air = flight.Setpoint((0.0, 0.0, -1.0))
+    assert flight.landing_setpoint(air, 0.0, 0.0, 0.0, push, dt) == (air, 0.0), "a setpoint in the air ends it"
+
+
+def test_pressing_down_judges_rest_with_the_pressed_bound():
+    sp = flight.Setpoint((0.0, 0.0, 0.0))
+    high = flight.Feedback(1.0, (0.0, 0.0, -0.2), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    assert not flight.landed(sp, high, 0.0, 1.0, 0.0), "20 cm up at hover thrust: not on the ground"
+    assert flight.landed(sp, high, 0.0, 0.3, 0.3), "pressing, 0.3 m/s of estimate creep: contact"
+    assert not flight.landed(sp, high, 0.0, 0.3, flight.PRESSED_REST_SPEED_M_S), "pressing and moving: falling"

@@ -10,6 +10,7 @@ Units: rad/s for rotor speeds, s for times, NED metres for positions.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import NamedTuple
 
 import numpy as np
@@ -107,15 +108,52 @@ def landed(
     collective thrust / (m·g), None when not known): asking to go down and not moving is ground
     contact."""
     vz = fb.velocity_ned_m_s[2] if vertical_speed_m_s is None else vertical_speed_m_s
-    if setpoint.position_ned_m[2] < ground_z_m - GROUND_BAND_M or abs(vz) >= REST_SPEED_M_S:
+    if setpoint.position_ned_m[2] < ground_z_m - GROUND_BAND_M:
         return False
-    height_m = ground_z_m - fb.position_ned_m[2]
-    if height_m <= GROUND_BAND_M:
-        return True
     # Pressing down at under half the weight and not moving is ground contact wherever the
     # estimate puts the vehicle: in the air it would fall at half a g. No height band here:
     # ArduPilot's EKF height was 25–37 cm off the truth after touchdown in the chain.
-    return thrust_fraction is not None and thrust_fraction < PRESSING_THRUST_FRACTION
+    pressing = thrust_fraction is not None and thrust_fraction < PRESSING_THRUST_FRACTION
+    if pressing:
+        return abs(vz) < PRESSED_REST_SPEED_M_S
+    return abs(vz) < REST_SPEED_M_S and ground_z_m - fb.position_ned_m[2] <= GROUND_BAND_M
+
+
+#: Landing goes on until contact (the patent is silent; PX4 and ArduPilot land the same way, at a
+#: set descent speed until their land detector fires): once a ground setpoint's reference has
+#: arrived, the z target sinks below the ground reference at this speed (m/s; ArduPilot's
+#: LAND_SPEED default is 0.5, PX4's MPC_LAND_SPEED 0.7) ...
+LAND_PUSH_SPEED_M_S = 0.3
+#: ... by at most this much (m). An estimate that sits off the truth near the ground (ArduPilot's
+#: EKF put a vehicle hovering 33 cm up at the ground in the chain) otherwise holds the vehicle
+#: hovering above, or resting on the ground at full hover thrust, where no thrust drop says
+#: "contact". On the ground the growing error lowers the thrust, which is what :func:`landed`
+#: takes for contact; a vehicle truly higher than this above its estimate is left hovering.
+LAND_PUSH_MAX_M = 1.0
+#: While pressing down at under PRESSING_THRUST_FRACTION of the weight, rest is judged with this
+#: bound on the filtered vertical speed (m/s) instead of REST_SPEED_M_S: in the air at half a g
+#: short, a vehicle would pass it within 0.1 s, so only ground contact stays under it for
+#: land_detect_s, while an estimate that creeps back onto the ground after touchdown (0.1–0.15
+#: m/s for seconds in the ArduPilot chain) no longer hides the landing.
+PRESSED_REST_SPEED_M_S = 0.5
+
+
+def landing_setpoint(
+    setpoint: Setpoint, ground_z_m: float, ref_z_m: float, ref_vz_m_s: float, push_m: float, dt_s: float
+) -> tuple[Setpoint, float]:
+    """The setpoint the controllers fly and the new push depth (m below the ground reference).
+
+    Not a ground setpoint (higher than GROUND_BAND_M above the ground reference): unchanged, push
+    0. A ground setpoint: unchanged until its z reference has arrived (within 1 cm, slower than
+    5 cm/s: the descent itself is the reference's), then its z sinks at LAND_PUSH_SPEED_M_S, to
+    LAND_PUSH_MAX_M below the ground at most."""
+    x, y, z = setpoint.position_ned_m
+    if z < ground_z_m - GROUND_BAND_M:
+        return setpoint, 0.0
+    if push_m <= 0.0 and not (abs(ref_z_m - z) < 0.01 and abs(ref_vz_m_s) < 0.05):
+        return setpoint, 0.0
+    push_m = min(LAND_PUSH_MAX_M, push_m + LAND_PUSH_SPEED_M_S * max(0.0, dt_s))
+    return replace(setpoint, position_ned_m=(x, y, max(z, ground_z_m) + push_m)), push_m
 
 
 def rest_speed(previous_m_s: float | None, vz_m_s: float, dt_s: float) -> float:

@@ -252,6 +252,7 @@ class DaemonSession:
         self.last_tick_t_s: float | None = None
         self.landed_since: float | None = None
         self.rest_vz: float | None = None  # vertical speed low-passed for landing (flight.rest_speed)
+        self.land_push_m = 0.0  # how far below the ground the landing z target has sunk (flight.landing_setpoint)
         self.rest_t_s: float | None = None
         self.failsafe_since: float | None = None
         self.measured_omega: np.ndarray | None = None
@@ -497,6 +498,7 @@ class DaemonSession:
             self.flight = flight.start(self.model, fb, measured)
             self.landed_since = None
             self.rest_vz = self.rest_t_s = None
+            self.land_push_m = 0.0
         elif action is Do.TAKE_OFF:
             self._apply(TakeoffSetpoint())
         elif action is Do.START_DESCENT:
@@ -865,7 +867,11 @@ class DaemonSession:
 
     def _fly(self, fb: Feedback, dt: float) -> np.ndarray:
         measured = self.measured_omega if self.settings.measured_speeds else None
-        self.flight, result = flight.fly(self.flight, self.model, self.control_params, self.setpoint, fb, dt, measured)
+        ref = self.flight.ctrl
+        sp, self.land_push_m = flight.landing_setpoint(
+            self.setpoint, self.ground_z, ref.ref_pos[2], ref.ref_vel[2], self.land_push_m, dt
+        )
+        self.flight, result = flight.fly(self.flight, self.model, self.control_params, sp, fb, dt, measured)
         if result.decoupler.saturated:
             self.counters.saturated_ticks += 1
         self.last_result = result
