@@ -49,7 +49,8 @@ def test_meter_sees_no_noise_on_smooth_motion_and_starts_empty():
 
 
 def test_tick_log_carries_the_noise_columns(tmp_path):
-    assert COLUMNS[-4:] == ("noise_rate_rad_s", "noise_att_rad", "noise_pos_m", "noise_vel_m_s")
+    i = COLUMNS.index("noise_rate_rad_s")  # the governor's reference_scale follows them (v4)
+    assert COLUMNS[i : i + 4] == ("noise_rate_rad_s", "noise_att_rad", "noise_pos_m", "noise_vel_m_s")
     with TickLogWriter(tmp_path / "t.csv") as w:
         w.write(0.0, [0] * 6, [0] * 6, [0] * 6, [0] * 6, [0] * 6, False, [1] * 6, 1.0, (0.01, 0.002, 0.03, 0.04))
         w.write(0.004, [0] * 6, [0] * 6, [0] * 6, [0] * 6, [0] * 6, False, [1] * 6, 1.0)
