@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
+from e2e import spread
 from e2e.ardupilot import mav
 
 RATE_HZ = 250.0
@@ -304,6 +305,15 @@ def test_armed_outputs_carry_exactly_the_commanded_pwm(scenario, ardupilot):
         f"{next(p for p in packets if p.pwm_us[:6] not in commanded)}"
     )
     lags = first_showing(packets, scenario.armed_sent)
+    spread.record(
+        __file__,
+        "bridge scenario",
+        {
+            "packets showing a frame": len(on) / len(packets),
+            "frames showing": len(lags) / len(scenario.armed_sent),
+            "lag p50 ms": float(np.percentile(np.array(lags) * 1000, 50)) if lags else None,
+        },
+    )
     assert len(lags) > 0.5 * len(scenario.armed_sent), f"only {len(lags)} of {len(scenario.armed_sent)} frames showed"
     lag_ms = np.array(lags) * 1000
     print(
@@ -318,6 +328,7 @@ def test_bridge_reports_its_rates(scenario, ardupilot):
     nv = [r.msg for r in ardupilot.peer.of_type("NAMED_VALUE_FLOAT", since_s=t0 + 1.5) if r.t_s <= t1]
     runs = [m.value for m in nv if m.name == "HXL_RUNS"]
     fps = [m.value for m in nv if m.name == "HXL_FPS"]
+    spread.record(__file__, "bridge scenario", {"min frames/s": min(fps) if fps else None})
     assert runs and fps, f"no HXL_RUNS/HXL_FPS in the armed window: {nv}"
     print(
         f"\nbridge runs/s {np.median(runs):.0f} (min {min(runs):.0f}), accepted frames/s {np.median(fps):.0f} "
@@ -330,6 +341,7 @@ def test_bridge_reports_its_rates(scenario, ardupilot):
 def test_frames_stop_disarm_fallback_and_text(scenario, ardupilot):
     assert scenario.disarmed_seen_s is not None, "still armed 3 s after the frames stopped"
     gap_s = scenario.disarmed_seen_s - scenario.stop_s
+    spread.record(__file__, "bridge scenario", {"disarm seen s": gap_s})
     assert gap_s < 1.5, f"disarm seen {gap_s:.2f} s after the last frame"  # heartbeat at 1 Hz
     texts = ardupilot.peer.texts(since_s=scenario.stop_s)
     assert "hexlink: no frame for 100 ms: disarming" in texts or any(

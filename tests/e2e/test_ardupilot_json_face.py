@@ -31,6 +31,7 @@ import time
 
 import pytest
 
+from e2e import spread
 from e2e.ardupilot import ArduPilotSitl, MavlinkPeer, mav
 from hexlink.config import config_from_dict
 from hexlink.tools.ardupilot_frame import export_frame
@@ -125,6 +126,7 @@ def test_arducopter_flies_on_the_json_face(ardupilot_binary, tmp_path):
     a = att.msg
     assert abs(math.degrees(a.roll)) < 2.0 and abs(math.degrees(a.pitch)) < 2.0, f"level at rest: {a}"
     yaw_err = (math.degrees(a.yaw) - YAW_DEG + 180.0) % 360.0 - 180.0
+    spread.record(__file__, "at rest", {"yaw error deg": yaw_err})
     assert abs(yaw_err) < 5.0, f"ArduPilot's yaw {math.degrees(a.yaw):.1f}° vs the plant's {YAW_DEG}°"
 
     st = sim.stats

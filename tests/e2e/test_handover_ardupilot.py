@@ -27,6 +27,7 @@ import time
 import numpy as np
 import pytest
 
+from e2e import spread
 from e2e.ardupilot import BRIDGE, COPTER_GUIDED, ROOT, ChainFlight, mav
 
 CONFIG = ROOT / "config" / "patent-hex.toml"
@@ -142,6 +143,19 @@ def test_mode_switch_hand_back_then_stall(ardupilot_binary, tmp_path):
         f"\n  ArduPilot said: {[t for t in ap_texts if 'hexlink' in t or 'Land' in t or 'Disarm' in t]}"
         f"\n  daemon said: {[t for t in gcs_texts if 'autopilot' in t or 'motors' in t]}"
     )
+    spread.record(
+        __file__,
+        "mode switch, hand-back, SIGSTOP",
+        {
+            "switch dz m": dz_switch,
+            "switch tilt deg": tilt_switch,
+            "hand-back m": back_dev,
+            "stop dz m": dz_stop,
+            "stop tilt deg": tilt_stop,
+            "touchdown m/s": v_touch,
+            "touchdown s": t_touch,
+        },
+    )
     assert landed and set(landed) == {MAV_LANDED_STATE_IN_AIR}, f"ArduPilot's land detector in the hover: {landed}"
     assert any("mode 17: motors to ArduPilot" in t for t in ap_texts), ap_texts
     assert back_dev <= HAND_BACK_M, f"hand-back: {back_dev:.3f} m"
@@ -236,6 +250,11 @@ def _take_over_and_land(c, trigger, what: str):
         f"{sorted(set(landed))}; take-over {took.msg.text if took else None!r} ~{t_took - t0:.2f} s of physics after "
         f"(wall-polled); max |dz| {dz:.3f} m, tilt <= {tilt:.2f} deg (3 s); touchdown {t_touch:.2f} s after at "
         f"{v_touch:.2f} m/s; disarmed {disarmed is not None}; modes {sorted(set(modes))}; ArduPilot: {texts}"
+    )
+    spread.record(
+        __file__,
+        what,
+        {"dz m": dz, "tilt deg": tilt, "touchdown m/s": v_touch, "touchdown s": t_touch, "take-over s": t_took - t0},
     )
     return landed, took, dz, tilt, touch, v_touch, disarmed, modes
 

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import pytest
 
+from e2e import spread
 from e2e.px4 import (
     CONFIG,
     Px4Sitl,
@@ -126,6 +127,7 @@ def test_vehicle_odometry_reaches_python_with_the_generated_types(dds_chain):
     assert math.hypot(*odo.position[:2]) < 0.5 and abs(odo.position[2]) < 0.5, f"at the origin: {odo.position}"
     w, x, y, z = odo.q
     yaw = math.degrees(math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    spread.record(__file__, "at rest", {"odometry yaw error deg": yaw - YAW_DEG})
     assert abs(yaw - YAW_DEG) < 3.0, f"odometry yaw {yaw:.1f}° vs the plant's {YAW_DEG}°"
     assert max(abs(v) for v in odo.velocity) < 0.2 and max(abs(v) for v in odo.angular_velocity) < 0.05, odo
     status = _collect(chain, "/fmu/out/vehicle_status", lambda got: got or time.monotonic() > deadline)
@@ -150,5 +152,6 @@ def test_vehicle_odometry_rate_per_simulated_second(dds_chain):
           f"{sim_s / wall_s:.1f}x real time): {rate:.1f} Hz of simulated time, {len(got) / wall_s:.0f} /s wall; "
           f"dds_topics.yaml rate_limit {chain.rate_limits[key]} Hz")  # fmt: skip
     limit = chain.rate_limits[key]
+    spread.record(__file__, "at rest", {"odometry Hz": rate, "rate limit Hz": limit})
     assert sim_s >= 5.0, f"the simulation advanced only {sim_s:.2f} s"
     assert 0.5 * limit < rate <= 1.05 * limit, f"{rate:.1f} Hz vs the {limit} Hz rate limit"

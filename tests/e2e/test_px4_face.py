@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import pytest
 
+from e2e import spread
 from e2e.px4 import (
     CONFIG,
     Gcs,
@@ -94,6 +95,7 @@ def test_px4_estimator_converges_on_the_face_sensors(chain):
     assert att and lpos and gpos, "attitude and position streams"
     assert abs(math.degrees(att.roll)) < 1.0 and abs(math.degrees(att.pitch)) < 1.0, f"level on the ground: {att}"
     yaw_err = (math.degrees(att.yaw) - YAW_DEG + 180.0) % 360.0 - 180.0
+    spread.record(__file__, "at rest", {"heading error deg": yaw_err})
     assert abs(yaw_err) < 3.0, (
         f"PX4's heading {math.degrees(att.yaw):.1f}° vs the plant's {YAW_DEG}° (magnetometer + declination)"
     )

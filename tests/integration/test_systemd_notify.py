@@ -2,7 +2,15 @@
 
 What systemd relies on (config/hexlink.service: Type=notify, WatchdogSec): READY=1 only once
 the links are open, WATCHDOG=1 from the control loop itself (a stalled process stops the
-pings), STOPPING=1 on SIGTERM and a clean exit 0 within one second; SIGINT exits 0 too.
+pings), STOPPING=1 on SIGTERM and a clean exit 0 within the unit's TimeoutStopSec; SIGINT exits
+0 too.
+
+These run a real process on a machine that may be loaded (issue 21), so no assertion depends on
+how promptly the scheduler runs it: an event ("the heartbeat arrives", "the daemon exits") is
+waited for with the bound systemd itself applies or a generous one, and a rate is checked as a
+count with a wide band (the throttle's upper bound cannot be broken by load, which only delays
+pings; the lower one needs the daemon to run a quarter of the time). What must not happen at all
+(a ping from a stopped process) is checked exactly.
 
 "Links open at READY" is checked two ways: when READY arrives, the daemon process already owns
 both UDP sockets (its /proc fds against /proc/net/udp) and each link's HEARTBEAT follows right
@@ -28,6 +36,11 @@ from hexlink.link.codec import Codec
 ROOT = Path(__file__).resolve().parents[2]
 CONFIG = ROOT / "config" / "patent-hex.toml"
 WATCHDOG_USEC = 200_000  # pings expected every 0.1 s (half of it)
+#: the unit's stop timeout: systemd kills the daemon if SIGTERM has not stopped it by then
+TIMEOUT_STOP_S = float(
+    re.search(r"(?m)^TimeoutStopSec=(\d+)$", (ROOT / "config" / "hexlink.service").read_text()).group(1)
+)
+EVENT_WAIT_S = 5.0  # for things that must happen soon, however loaded the machine
 
 pytestmark = pytest.mark.skipif(
     not sys.platform.startswith("linux"), reason="AF_UNIX notify socket, /proc and SIGSTOP: Linux only"
@@ -195,39 +208,36 @@ def test_ready_watchdog_stall_and_sigterm(start):
     assert any(line.startswith("STATUS=links open") for line in ready.splitlines()), (
         f"READY carries a status line: {ready!r}"
     )
-    t_ready = time.monotonic()
     for name, peer in zip(("vehicle", "gcs"), d.peers):
-        assert _heartbeat_within(peer, 1.5), f"the {name} link is open at READY: its HEARTBEAT arrives within 1.5 s"
-    assert time.monotonic() - t_ready < 1.5, "both HEARTBEATs came promptly after READY"
+        assert _heartbeat_within(peer, EVENT_WAIT_S), f"the {name} link is open at READY: its HEARTBEAT arrives"
 
-    # pings while the loop runs: every 0.1 s (WATCHDOG_USEC / 2), so ≥ 5 in 1 s
-    n = d.count("WATCHDOG=1", 1.0)
-    assert n >= 5, f"WATCHDOG=1 keeps arriving while the loop runs (every {WATCHDOG_USEC / 2e6} s): {n} in 1 s"
-    assert n <= 25, f"WATCHDOG=1 is throttled to half of WATCHDOG_USEC, not sent every loop: {n} in 1 s"
+    # pings while the loop runs: every 0.1 s (WATCHDOG_USEC / 2), so nominally 20 in 2 s
+    d.drain()
+    n = d.count("WATCHDOG=1", 2.0)
+    assert n >= 5, f"WATCHDOG=1 keeps arriving while the loop runs (every {WATCHDOG_USEC / 2e6} s): {n} in 2 s"
+    assert n <= 30, f"WATCHDOG=1 is throttled to half of WATCHDOG_USEC, not sent every loop: {n} in 2 s"
 
     # a stalled loop stops the pings: the watchdog lives in the loop, not in a thread
     os.kill(d.proc.pid, signal.SIGSTOP)
-    assert _wait_state(d.proc.pid, "T"), "the daemon is stopped"
-    d.drain()  # whatever was sent before the stop
+    assert _wait_state(d.proc.pid, "T", EVENT_WAIT_S), "the daemon is stopped"
+    d.drain()  # whatever was sent before the stop (a sent datagram is already queued)
     n = d.count("WATCHDOG=1", 0.6)
     assert n == 0, f"no WATCHDOG=1 while the process is stalled (SIGSTOP): {n} in 0.6 s"
     os.kill(d.proc.pid, signal.SIGCONT)
-    assert d.wait_for("WATCHDOG=1", 1.0) is not None, "WATCHDOG=1 resumes within 1 s of SIGCONT"
-    assert d.count("WATCHDOG=1", 0.5) >= 2, "and keeps coming after the resume"
+    assert d.wait_for("WATCHDOG=1", EVENT_WAIT_S) is not None, "WATCHDOG=1 resumes after SIGCONT"
+    assert d.count("WATCHDOG=1", 1.0) >= 2, "and keeps coming after the resume"
 
-    # SIGTERM: STOPPING=1, exit 0 within one second
+    # SIGTERM: STOPPING=1, exit 0 before systemd would kill it (TimeoutStopSec)
     t0 = time.monotonic()
     d.proc.send_signal(signal.SIGTERM)
-    stopping = d.wait_for("STOPPING=1", 1.0)
+    stopping = d.wait_for("STOPPING=1", TIMEOUT_STOP_S)
     assert stopping is not None, f"STOPPING=1 arrives on SIGTERM; got {d.messages[-3:]}:\n{d.output()}"
     assert "SIGTERM" in stopping, f"STOPPING carries the reason: {stopping!r}"
     try:
-        rc = d.proc.wait(max(0.0, 1.0 - (time.monotonic() - t0)))
+        rc = d.proc.wait(max(0.0, TIMEOUT_STOP_S - (time.monotonic() - t0)))
     except subprocess.TimeoutExpired:
-        pytest.fail(f"the daemon did not exit within 1 s of SIGTERM:\n{d.output()}")
-    elapsed = time.monotonic() - t0
+        pytest.fail(f"the daemon did not exit within TimeoutStopSec={TIMEOUT_STOP_S:g} s of SIGTERM:\n{d.output()}")
     assert rc == 0, f"exit code 0 on SIGTERM, got {rc}:\n{d.output()}"
-    assert elapsed < 1.0, f"exited within 1 s of SIGTERM ({elapsed:.2f} s)"
     assert "stopping: SIGTERM" in d.output(), f"the daemon reports why it stops:\n{d.output()}"
 
 
@@ -238,11 +248,11 @@ def test_sigint_exits_0_with_stopping(start):
     assert n == 0, f"WATCHDOG_PID names another process: no pings from this one ({n})"
     t0 = time.monotonic()
     d.proc.send_signal(signal.SIGINT)
-    assert d.wait_for("STOPPING=1", 1.0) is not None, f"STOPPING=1 arrives on SIGINT:\n{d.output()}"
+    assert d.wait_for("STOPPING=1", TIMEOUT_STOP_S) is not None, f"STOPPING=1 arrives on SIGINT:\n{d.output()}"
     try:
-        rc = d.proc.wait(max(0.0, 1.0 - (time.monotonic() - t0)))
+        rc = d.proc.wait(max(0.0, TIMEOUT_STOP_S - (time.monotonic() - t0)))
     except subprocess.TimeoutExpired:
-        pytest.fail(f"the daemon did not exit within 1 s of SIGINT:\n{d.output()}")
+        pytest.fail(f"the daemon did not exit within TimeoutStopSec={TIMEOUT_STOP_S:g} s of SIGINT:\n{d.output()}")
     assert rc == 0, f"exit code 0 on SIGINT, got {rc}:\n{d.output()}"
     assert "Traceback" not in d.output(), f"SIGINT is a clean stop, not a KeyboardInterrupt:\n{d.output()}"
 
