@@ -64,10 +64,11 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
 def _cmd_run(args: argparse.Namespace) -> int:
     from hexlink.config.link_url import check_link_urls
     from hexlink.service.daemon import run_from_args
+    from hexlink.tools.px4_readback import preflight
 
     check_link_urls({"--vehicle": args.vehicle, "--gcs": args.gcs})  # exit 2, one line, before the config
 
-    return run_from_args(args)
+    return run_from_args(args, preflight=preflight)  # [px4] param_check_url: PX4's parameters read back
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -119,6 +120,12 @@ def _cmd_export_px4_params(args: argparse.Namespace) -> int:
     from hexlink.tools.px4_params import run_export
 
     return run_export(args)
+
+
+def _cmd_px4_check(args: argparse.Namespace) -> int:
+    from hexlink.tools.px4_readback import run_check
+
+    return run_check(args)
 
 
 def _cmd_export_bundled(args: argparse.Namespace) -> int:
@@ -236,6 +243,21 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--system-id", type=int, default=1, help="vehicle id in the params file (PX4's MAV_SYS_ID)")
     e.add_argument("--no-failsafe", action="store_true", help="only the airframe, not COM_OF_LOSS_T / COM_OBL_RC_ACT")
     e.set_defaults(func=_cmd_export_px4_params)
+    s = sub.add_parser(
+        "px4-check",
+        help="read PX4's parameters back over MAVLink and compare them with `export px4-params` (exit 0 equal, 1 not)",
+    )
+    s.add_argument("--config", required=True, help="deployment TOML ([vehicle], [px4] target_system_id)")
+    s.add_argument(
+        "--url", required=True, help="MAVLink UDP link to PX4, e.g. udpin:127.0.0.1:14540 (its offboard link)"
+    )
+    s.add_argument("--target-system", type=int, help="PX4's MAV_SYS_ID (default: [px4] target_system_id)")
+    s.add_argument("--timeout", type=float, default=20.0, help="seconds to wait for the answers (default 20)")
+    s.add_argument("--no-failsafe", action="store_true", help="only the airframe, as `export px4-params --no-failsafe`")
+    s.add_argument(
+        "--encoding", choices=["bytewise", "cast"], default="bytewise", help="integer encoding (PX4: bytewise)"
+    )
+    s.set_defaults(func=_cmd_px4_check)
     return p
 
 

@@ -582,6 +582,25 @@ class Px4Config(Frozen):
         "join DDS on 127.0.0.1 only, unicast, no multicast (the agent runs on the same computer); false: cyclonedds defaults / CYCLONEDDS_URI",
     )
 
+    param_check_url: str = F(
+        "",
+        "-",
+        "read PX4's parameters back over this MAVLink UDP link before flying (e.g. udpin:127.0.0.1:14540, where PX4's offboard link sends, as MAVSDK listens) and refuse to start on any difference from `hexlink export px4-params`; '' = no check",
+    )
+    param_check_failsafe: bool = F(
+        True, "-", "the check includes the failsafe parameters (COM_OF_LOSS_T, COM_OBL_RC_ACT)"
+    )
+    param_check_timeout_s: float = F(
+        30.0, "s", "how long the check waits for PX4's answers before it refuses", gt=0.0, le=600.0
+    )
+
+    @field_validator("param_check_url")
+    @classmethod
+    def _param_check_url(cls, v: str) -> str:
+        if v:
+            parse_udp_url(v)
+        return v
+
     @field_validator("namespace")
     @classmethod
     def _namespace(cls, v: str) -> str:

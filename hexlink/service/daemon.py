@@ -245,8 +245,12 @@ class Recorder:
             self._next_watchdog = now + self.watchdog_period_s
 
 
-def run_from_args(args: argparse.Namespace) -> int:
-    """``hexlink run``: load and validate everything, open the links, then fly until a signal."""
+def run_from_args(args: argparse.Namespace, preflight=None) -> int:
+    """``hexlink run``: load and validate everything, open the links, then fly until a signal.
+
+    ``preflight(cfg)`` (from the CLI layer: :func:`hexlink.tools.px4_readback.preflight`) runs
+    before any link opens; a non-empty list of problems is logged, one line each, and the daemon
+    refuses to start (exit 2, no READY)."""
     import contextlib
     import os
 
@@ -259,6 +263,11 @@ def run_from_args(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     lc = cfg.logging
     setup_logging(getattr(args, "log_format", None) or lc.format, lc.level, lc.repeat_interval_s)
+    problems = preflight(cfg) if preflight is not None else []
+    for problem in problems:  # each its own template: the repeat filter keys on it, and these differ
+        log.error(problem.replace("%", "%%"))
+    if problems:
+        return 2
     daemon = Daemon(cfg, vehicle_url=args.vehicle, gcs_url=args.gcs, config_path=args.config)
 
     def _stop(signum, _frame):

@@ -440,7 +440,15 @@ def chain() -> Iterator[Chain]:
     )
     # the default staleness bound (0.05 s): PX4 publishes samples up to ~28 ms late here
     # (px4_odometry_age_us_*); a later one is rejected, counted and still answered
-    raw["px4"] = {"domain_id": domain, "namespace": namespace, "target_system_id": 1 + instance}
+    raw["px4"] = {
+        "domain_id": domain,
+        "namespace": namespace,
+        "target_system_id": 1 + instance,
+    }
+    if os.environ.get("HEXLINK_PX4_CHAIN_AIRFRAME", "exported") == "exported":
+        # the daemon reads PX4's parameters back before it flies, and refuses on a difference
+        # (issue 20 §3): here over PX4's offboard MAVLink link, which sends to 14540 + instance
+        raw["px4"]["param_check_url"] = f"udpin:127.0.0.1:{14540 + instance}"
     raw.setdefault("logging", {}).update(level="INFO")
     # Relaxed for this machine: five processes (PX4, agent, face, daemon, pytest) on two shared
     # cores; a 0.2 s gap in odometry (wall) happens under load without any fault
