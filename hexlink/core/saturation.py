@@ -249,8 +249,9 @@ def _groups(priority: tuple[tuple[int, ...], ...]) -> np.ndarray:
     return _ro(g)
 
 
-def _prioritized(Map, xi_hat, a_dot_xi, M_co, lo, hi, omega2_hover, u_hover, priority) -> PrioritizedSaturation:
-    return PrioritizedSaturation(
+def _grouped(Map, xi_hat, a_dot_xi, lo, hi, omega2_hover, u_hover, priority) -> dict:
+    """The arguments both grouped policies (prioritized, airmode) are built from."""
+    return dict(
         Map=Map,
         xi_hat=xi_hat,
         lo=lo,
@@ -262,17 +263,14 @@ def _prioritized(Map, xi_hat, a_dot_xi, M_co, lo, hi, omega2_hover, u_hover, pri
     )
 
 
+def _prioritized(Map, xi_hat, a_dot_xi, M_co, lo, hi, omega2_hover, u_hover, priority) -> PrioritizedSaturation:
+    return PrioritizedSaturation(**_grouped(Map, xi_hat, a_dot_xi, lo, hi, omega2_hover, u_hover, priority))
+
+
 def _airmode(Map, xi_hat, a_dot_xi, M_co, lo, hi, omega2_hover, u_hover, priority) -> AirmodeSaturation:
     z = DOF_INDEX["z"]
     return AirmodeSaturation(
-        Map=Map,
-        xi_hat=xi_hat,
-        lo=lo,
-        hi=hi,
-        u_hover=u_hover,
-        inv_a=_ro(1.0 / a_dot_xi),
-        group_matrix=_groups(priority),
-        hover=tuple(float(x) for x in omega2_hover),
+        **_grouped(Map, xi_hat, a_dot_xi, lo, hi, omega2_hover, u_hover, priority),
         xi_z=tuple(float(x) for x in xi_hat[z]),
         z_group=next(i for i, g in enumerate(priority) if z in g),
     )
