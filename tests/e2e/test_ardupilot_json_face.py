@@ -246,12 +246,23 @@ def test_arducopter_flies_and_lands_the_exported_frame(ardupilot_binary, tmp_pat
 
     z_hover = [r[1] for r in hover]
     tilt_hover = max(r[3] for r in hover)
+    landing = rec.rows[n_before_land:]
+    touch = next((i for i, r in enumerate(landing) if r[1] == 0.0 and i > 0), None)
+    spread.record(
+        __file__,
+        f"ArduPilot flies {airframe}",
+        {
+            "hover height error m": -sum(z_hover) / len(z_hover) - TAKEOFF_M,
+            "hover tilt deg": tilt_hover,
+            "max tilt deg": max(r[3] for r in rec.rows),
+            "touchdown m/s": landing[touch - 1][2] if touch else None,
+        },
+    )
     assert abs(sum(z_hover) / len(z_hover) + TAKEOFF_M) < 0.3, (
         f"hovers at {TAKEOFF_M} m: mean z {sum(z_hover) / len(z_hover):.2f}"
     )
     assert tilt_hover < 2.0, f"hovers level: tilt up to {tilt_hover:.2f}°"
-    landing = rec.rows[n_before_land:]
-    touch = next(i for i, r in enumerate(landing) if r[1] == 0.0 and i > 0)
+    assert touch is not None, "touched down"
     v_touch = landing[touch - 1][2]
     tilt_max = max(r[3] for r in rec.rows)
     assert tilt_max < 30.0, f"never flips: largest tilt {tilt_max:.1f}°"
