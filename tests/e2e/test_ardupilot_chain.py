@@ -90,6 +90,17 @@ LAND_AT_S = 56.0
 #: disarm comes at 63 s (7 s). Measured: 3.0 s before flight.REST_FILTER_S (one run, tick log),
 #: 3.65 s after (docs/autopilots.md "Chain test spread"); the land from 3 m takes ~1.8 s.
 LANDED_LIMIT_S = 7.0
+#: The loop delay through ArduPilot, told to the daemon as a user of this chain sets it
+#: (control.feedback_delay_s / actuation_delay_s; docs/autopilots.md "The loop delay"): the
+#: daemon is not in lockstep with ArduPilot, whose attitude estimate arrives a few ms old and
+#: whose bridge puts a frame on the outputs 5 ms later at the median, 12 ms at p99
+#: (test_ardupilot_bridge). Untold, the roll +10° step overshot 24.5 % in one of eight runs here
+#: (the others 4–9 %; issue 21 saw 41.9 %): its tick log shows the moment acting ~20 ms later
+#: than in the other steps (u → angular acceleration correlates best at 48 ms, not 28 ms). In
+#: process, patent-hex with 24 ms of untold delay overshoots 23.9 %; told 12 ms, 6.0 %; told
+#: 12–16 ms with none there, 2.0–2.6 % (told too much costs little, too little a lot): so 12 ms,
+#: about the p99 of what was measured.
+CHAIN_DELAY = {"feedback_delay_s": 0.004, "actuation_delay_s": 0.008}
 # --- the integration test's thresholds (tests/integration/test_flight.py) -----------------------
 SETTLE_LIMIT_S = {"x": 4.0, "y": 4.0, "z": 4.0, "pitch": 1.5, "roll": 1.5, "yaw": 2.5}
 COUPLING_M, COUPLING_RAD = 0.02, math.radians(0.5)
@@ -189,6 +200,7 @@ def chain(ardupilot_binary, tmp_path_factory) -> ChainResult:
         overrides={
             "logging": {"tick_log_path": str(workdir / "ticks.csv")},
             "link": {"peer_timeout_s": PEER_TIMEOUT_S},
+            "control": CHAIN_DELAY,
         },
     ) as c:
         boot_and_arm(c)
