@@ -5,7 +5,8 @@ line per flight to FILE: ``{"file", "flight", "run", "utc", "load": [1, 5, 15 mi
 "metrics": {name: value}}`` — every metric the tests assert on, recorded before any assertion, so
 a failed run is in the record too (``condition``: ``$HEXLINK_CHAIN_LOAD``, the runner's label, e.g.
 ``hog``). ``python -m e2e.spread FILE`` (from tests/) prints min / median / max and n of each
-metric per file and flight, with the load averages seen, as the docstrings' tables.
+metric per file and flight, the largest quiet and loaded value, and the load averages seen
+(docs/chain-metrics.jsonl holds the flights behind docs/autopilots.md "Chain test spread").
 """
 
 from __future__ import annotations
@@ -64,6 +65,19 @@ def summary(lines: list[dict]) -> list[tuple[str, str, str, int, float, float, f
     return out
 
 
+def _max_by_condition(lines: list[dict]) -> dict[tuple[str, str, str, str], float]:
+    """(file, flight, metric, "quiet" | "loaded") → the largest value; every condition but
+    ``quiet`` (``hog``, ``shared``: something else ran beside the flight) counts as loaded."""
+    out: dict[tuple[str, str, str, str], float] = {}
+    for ln in lines:
+        cond = "quiet" if ln.get("condition") == "quiet" else "loaded"
+        for k, v in ln["metrics"].items():
+            if v is not None:
+                key = (ln["file"], ln["flight"], k, cond)
+                out[key] = max(out.get(key, v), v)
+    return out
+
+
 def main(argv: list[str]) -> int:
     lines = [json.loads(s) for p in argv for s in open(p, encoding="utf-8") if s.strip()]
     loads = defaultdict(list)
@@ -71,9 +85,13 @@ def main(argv: list[str]) -> int:
         loads[(ln["file"], ln["flight"])].append(ln["load"][0])
     for (f, fl), ls in sorted(loads.items()):
         print(f"{f} {fl}: {len(ls)} flights, load (1 min) {min(ls):.1f}–{max(ls):.1f}")
-    print("| file | flight | metric | n | min | median | max |\n|---|---|---|---|---|---|---|")
+    by_cond = _max_by_condition(lines)
+    print("| file | flight | metric | n | min | median | max | quiet max | loaded max |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for f, fl, k, n, lo, med, hi in summary(lines):
-        print(f"| {f} | {fl} | {k} | {n} | {lo:.4g} | {med:.4g} | {hi:.4g} |")
+        q, ld = (by_cond.get((f, fl, k, c)) for c in ("quiet", "loaded"))
+        qs, ls_ = ("—" if v is None else f"{v:.4g}" for v in (q, ld))
+        print(f"| {f} | {fl} | {k} | {n} | {lo:.4g} | {med:.4g} | {hi:.4g} | {qs} | {ls_} |")
     return 0
 
 
