@@ -27,7 +27,8 @@ COM_OF_LOSS_T / COM_OBL_RC_ACT).
 
 Experiments (docs/autopilots.md "When the daemon dies"): ``HEXLINK_PX4_CHAIN_AIRFRAME=iris``
 gives PX4 none_iris's own geometry (six outputs) instead of the exported one;
-``HEXLINK_PX4_CHAIN_SET="NAME=value,…"`` sets more PX4 parameters; ``HEXLINK_PX4_CHAIN_CONFIG``
+``HEXLINK_PX4_CHAIN_SET="NAME=value,…"`` sets more PX4 parameters; ``HEXLINK_PX4_CHAIN_CONTROL``
+(JSON) replaces CHAIN_CONTROL; ``HEXLINK_PX4_CHAIN_CONFIG``
 flies another airframe (CHAIN_CONTROL and the bounds are patent-hex's); ``HEXLINK_PX4_CHAIN_SIM_HZ``
 and ``HEXLINK_PX4_CHAIN_STALL_S`` the face's sensor rate and stall timeout.
 
@@ -62,6 +63,7 @@ from __future__ import annotations
 
 import ast
 import importlib.util
+import json
 import math
 import os
 import re
@@ -434,7 +436,9 @@ def chain() -> Iterator[Chain]:
     config = Path(os.environ.get("HEXLINK_PX4_CHAIN_CONFIG", str(CONFIG)))  # the airframe (experiments)
     raw = tomllib.loads(config.read_text("utf-8"))
     raw.setdefault("sim", {})["feedback_rate_hz"] = SIM_RATE_HZ
-    raw["control"] = dict(raw.get("control", {}), **CHAIN_CONTROL)
+    # experiments: HEXLINK_PX4_CHAIN_CONTROL='{"actuation_delay_s": 0.02}' flies that [control] instead
+    chain_control = json.loads(os.environ.get("HEXLINK_PX4_CHAIN_CONTROL", "null"))
+    raw["control"] = dict(raw.get("control", {}), **(CHAIN_CONTROL if chain_control is None else chain_control))
     raw.setdefault("link", {}).update(
         vehicle="px4-dds", feedback_rate_hz=ODOMETRY_HZ, peer_timeout_s=10.0, autopilot_arm_timeout_s=10.0
     )
