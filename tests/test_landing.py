@@ -156,6 +156,38 @@ def test_landing_is_declared_while_the_estimate_creeps_back_to_the_ground():
     assert r["height_at_landed_m"] < flight.GROUND_BAND_M
 
 
+def _sinking_through_the_ground(t_s: float, touchdown_s: float | None) -> tuple[float, float]:
+    """From touchdown, the estimate sinks under the ground at 0.3 m/s for 4 s (to 1.2 m), as
+    ArduPilot's in the 19:09 chain run (ticks.csv: +0.03 → +0.94 m under the ground in 4 s, at
+    the landing push's speed, while the collective stayed at the weight)."""
+    if touchdown_s is None:
+        return 0.0, 0.0
+    k = min(t_s - touchdown_s, 4.0)
+    return 0.3 * k, (0.3 if t_s - touchdown_s < 4.0 else 0.0)
+
+
+def test_landing_is_declared_when_the_estimate_sinks_under_the_ground():
+    """Without flight.BELOW_GROUND_M the daemon declared this landing only after the estimate
+    stopped sinking (4 s) and the thrust dropped: 4.8 s after touchdown (the chain: 8.9 s after
+    the land setpoint, over the mission's 7 s)."""
+    r = fly_landing(0.0, 0.0, 0.0, error=_sinking_through_the_ground)
+    assert r["landed_s"] is not None, f"never declared landed: {r['texts']}"
+    # under the ground by BELOW_GROUND_M after 0.33 s, then land_detect_s (1 s)
+    assert r["landed_s"] - r["touchdown_s"] < 2.0, f"landed {r['landed_s'] - r['touchdown_s']:.2f} s after touchdown"
+    assert r["height_at_landed_m"] < flight.GROUND_BAND_M
+
+
+def test_below_the_ground_is_contact_but_not_while_falling():
+    sp = flight.Setpoint((0.0, 0.0, 0.0))
+    under = flight.Feedback(1.0, (0.0, 0.0, 0.3), (0.0, 0.0, 0.3), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    assert flight.landed(sp, under, 0.0, 1.0, 0.3), "30 cm under the ground, sinking 0.3 m/s, full thrust: contact"
+    assert not flight.landed(sp, under, 0.0, 1.0, 0.6), "sinking faster than the pressed bound: falling"
+    just = flight.Feedback(1.0, (0.0, 0.0, 0.08), (0.0, 0.0, 0.3), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    assert not flight.landed(sp, just, 0.0, 1.0, 0.3), "8 cm under (an estimate's error) and moving: not yet"
+    air = flight.Setpoint((0.0, 0.0, -1.0))
+    assert not flight.landed(air, under, 0.0, 1.0, 0.0), "a setpoint in the air is never a landing"
+
+
 def test_landing_setpoint_sinks_only_after_the_reference_arrives():
     sp = flight.Setpoint((1.0, 2.0, 0.0))
     dt = 0.004

@@ -90,6 +90,16 @@ def fly(
 #: after touchdown, ArduPilot's by 25–37 cm in the chain): setpoint on the ground, not moving,
 #: and pressing down with less than this fraction of the weight as collective thrust.
 PRESSING_THRUST_FRACTION = 0.5
+#: An estimate more than this (m) under the ground reference, while the setpoint is on the
+#: ground, is an estimate drifting on a vehicle that has stopped: nothing flies below the
+#: ground. Seen in the ArduPilot chain (19:09 run, one core loaded): after touchdown ArduPilot's
+#: height estimate sank 0.94 m under the ground in 4 s, at the landing push's own 0.3 m/s, with
+#: the collective at the weight the whole time, so neither "still" nor "pressing" held and the
+#: landing was declared only 8.9 s after the land setpoint, once the push stopped at
+#: LAND_PUSH_MAX_M. 0.1 m: twice the largest in-flight height error of ArduPilot's estimate
+#: measured in the chain (6.4 cm over 12 missions), so a vehicle in the air is not taken for
+#: landed unless its estimate is that far wrong, and then only a few cm above the ground.
+BELOW_GROUND_M = 0.1
 
 
 def landed(
@@ -106,7 +116,8 @@ def landed(
     when the estimate sits higher than that after touchdown, by however much — while the
     controllers ask for less than PRESSING_THRUST_FRACTION of the weight (``thrust_fraction``:
     collective thrust / (m·g), None when not known): asking to go down and not moving is ground
-    contact."""
+    contact. An estimate more than BELOW_GROUND_M under the ground is contact too (judged with
+    the pressing bound on the speed): it drifts on a vehicle that has stopped."""
     vz = fb.velocity_ned_m_s[2] if vertical_speed_m_s is None else vertical_speed_m_s
     if setpoint.position_ned_m[2] < ground_z_m - GROUND_BAND_M:
         return False
@@ -114,7 +125,8 @@ def landed(
     # estimate puts the vehicle: in the air it would fall at half a g. No height band here:
     # ArduPilot's EKF height was 25–37 cm off the truth after touchdown in the chain.
     pressing = thrust_fraction is not None and thrust_fraction < PRESSING_THRUST_FRACTION
-    if pressing:
+    below = fb.position_ned_m[2] - ground_z_m > BELOW_GROUND_M  # NED: + is under the ground
+    if pressing or below:
         return abs(vz) < PRESSED_REST_SPEED_M_S
     return abs(vz) < REST_SPEED_M_S and ground_z_m - fb.position_ned_m[2] <= GROUND_BAND_M
 
