@@ -19,30 +19,11 @@ Measured and printed (``-s``): per step settling/overshoot/coupling, the tilted 
 feedback rate the daemon reports ("feedback N Hz (asked M)"), the wall time; for the fallback
 tilt, climb, touchdown speed and time to disarm.
 
-Spread of the asserted metrics so far (``HEXLINK_CHAIN_METRICS=FILE``, ``python -m e2e.spread FILE``;
-docs/autopilots.md "Chain test spread": conditions, void runs, bounds); n, min / median / max:
-
-    mission  take-off: overshoot (%)                    n  3     1.38 /    1.56 /    2.03  load 1.0–5.7
-    mission  x +1 m: settling_s (s)                     n  3      1.3 /    2.05 /    2.17  load 1.0–5.7
-    mission  roll +10°: overshoot (%)                   n  3        4 /       6 /    6.06  load 1.0–5.7
-    mission  roll +10°: own overshoot (%)               n  3        0 /    5.27 /    7.26  load 1.0–5.7
-    mission  pitch +10°: overshoot (%)                  n  3    0.823 /    1.36 /    2.68  load 1.0–5.7
-    mission  pitch +10°: own overshoot (%)              n  3        0 /       0 /       0  load 1.0–5.7
-    mission  yaw +30°: settling_s (s)                   n  3     1.58 /    1.58 /    1.69  load 1.0–5.7
-    mission  x +1 m: coupling m (cm)                    n  3     2.83 /    2.84 /    2.85  load 1.0–5.7
-    mission  roll +10°: coupling m (cm)                 n  3      1.9 /     1.9 /       2  load 1.0–5.7
-    mission  pitch +10°: coupling deg (°)               n  3    0.733 /   0.734 /   0.738  load 1.0–5.7
-    mission  yaw +30°: coupling m (cm)                  n  3     2.47 /    2.48 /    2.55  load 1.0–5.7
-    mission  tilted hover: position error m (cm)        n  3     2.72 /     2.9 /    3.18  load 1.0–5.7
-    mission  landed: s after the land command (s)       n  2     3.65 /    6.83 /      10  load 1.0–5.7
-    mission  estimate error max z (cm)                  n  3      6.3 /    6.83 /    6.89  load 1.0–5.7
-    mission  estimate error max x (cm)                  n  3     5.09 /    5.13 /    5.24  load 1.0–5.7
-    mission  feedback rate min Hz (Hz)                  n  3      250 /     250 /     250  load 1.0–5.7
-    mission  wall s (s)                                 n  3      114 /     115 /     133  load 1.0–5.7
-    fallback touchdown m/s (m/s)                        n  4    0.499 /    0.51 /   0.516  load 0.4–9.9
-    fallback max tilt deg (°)                           n  4      0.6 /    1.43 /    2.32  load 0.4–9.9
-    fallback hover z m (m)                              n  4        2 /    2.01 /    2.01  load 0.4–9.9
-    fallback wall s (s)                                 n  4     63.1 /    67.2 /     118  load 0.4–9.9
+Every metric asserted here is recorded per flight with ``HEXLINK_CHAIN_METRICS=FILE``
+(tests/e2e/spread.py); ``python -m e2e.spread FILE`` (from tests/) summarises it. The spread over
+the flights of the final code (n ≥ 10, quiet and with one core loaded) is in docs/autopilots.md
+"Chain test spread", the flights themselves in docs/chain-metrics.jsonl; each bound below says
+where it comes from.
 """
 
 from __future__ import annotations
@@ -106,11 +87,11 @@ SETTLE_LIMIT_S = {"x": 4.0, "y": 4.0, "z": 4.0, "pitch": 1.5, "roll": 1.5, "yaw"
 COUPLING_M, COUPLING_RAD = 0.02, math.radians(0.5)
 OVERSHOOT = 0.10
 TILTED_HOVER_M = 0.05
-#: Roll and pitch steps: the daemon is not in lockstep with ArduPilot, whose 80 Hz gyro filter and
-#: 400 Hz loop already delay the attitude feedback by 2–6 ms; on a loaded 2-core machine the
-#: daemon's answer comes later still. Measured: 4–14 % overshoot on a quiet machine, 15 % with
-#: the machine loaded (the bundled simulator, lockstep: 1.2–1.4 %).
-ROTATION_OVERSHOOT = 0.20
+#: Roll and pitch steps are held to the flight tests' 10 % too (issue 18 §4), since the daemon is
+#: told the chain's loop delay (CHAIN_DELAY): measured 0.5–2.0 % roll, 0–0.3 % pitch over the first
+#: four flights (docs/autopilots.md "Chain test spread" has every flight); untold they overshot
+#: 4–9 % and once 24.5 %, under a 20 % bound. In process, a delay twice the one told still stays
+#: at 6 %.
 
 # --- relaxed, each with its reason -------------------------------------------------------------
 # The feedback itself is not the cause: it arrives at the 250 Hz asked (test_feedback_rate...).
@@ -396,7 +377,7 @@ def test_take_off_to_two_metres(chain):
 @pytest.mark.parametrize("step", [s.name for s in demo.STEPS[1:]])
 def test_step_is_fast_and_decoupled(chain, step):
     m = chain.metrics[step]
-    limit = ROTATION_OVERSHOOT if m.dof in ("roll", "pitch") else OVERSHOOT
+    limit = OVERSHOOT
     if not m.overshoot < limit:  # say whose it is: the daemon's own view (estimate vs setpoint) beside the truth
         try:
             own = f"{own_metrics(chain)[step].overshoot:.1%}"

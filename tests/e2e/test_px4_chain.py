@@ -35,28 +35,11 @@ and ``HEXLINK_PX4_CHAIN_STALL_S`` the face's sensor rate and stall timeout.
 Skips with the reason when ``HEXLINK_PX4_SITL`` / ``HEXLINK_XRCE_AGENT`` are unset or unusable.
 Wall time bounded (WALL_BUDGET_S); PX4 is SIGKILLed, everything else stopped in ``finally``.
 
-Spread of the asserted metrics so far (``HEXLINK_CHAIN_METRICS=FILE``, ``python -m e2e.spread FILE``;
-docs/autopilots.md "Chain test spread": conditions, void runs, bounds); n, min / median / max:
-
-    steps    roll +10°: overshoot (%)                   n  3     12.1 /    16.6 /    20.2  load 4.3–7.7
-    steps    roll +10°: own overshoot (%)               n  3     11.8 /    16.2 /    19.9  load 4.3–7.7
-    steps    pitch +10°: overshoot (%)                  n  3     2.97 /    4.81 /    5.28  load 4.3–7.7
-    steps    yaw +30°: coupling m (cm)                  n  3     3.54 /    3.81 /    4.37  load 4.3–7.7
-    steps    yaw +30°: own coupling m (cm)              n  3    0.736 /   0.759 /   0.994  load 4.3–7.7
-    steps    yaw +30°: coupling estimator m (cm)        n  3     3.18 /    3.35 /    4.03  load 4.3–7.7
-    steps    roll +10°: own coupling m (cm)             n  3    0.902 /   0.903 /   0.913  load 4.3–7.7
-    steps    roll +10°: own coupling deg (°)            n  3    0.393 /    0.42 /   0.431  load 4.3–7.7
-    steps    x +1 m: own coupling m (cm)                n  3    0.731 /   0.756 /   0.819  load 4.3–7.7
-    steps    tilted hover m (cm)                        n  3     5.12 /    5.18 /    5.22  load 4.3–7.7
-    steps    tilted hover estimator m (cm)              n  3      4.7 /     4.8 /    4.95  load 4.3–7.7
-    mission  odometry Hz (Hz)                           n  3      100 /     100 /     100  load 4.3–7.7
-    mission  loop delay p50 ms (ms)                     n  3        7 /      11 /      13  load 4.3–7.7
-    mission  loop delay p99 ms (ms)                     n  3       15 /      17 /      19  load 4.3–7.7
-    mission  wall s (s)                                 n  3     84.9 /    97.9 /     150  load 4.3–7.7
-    death    touchdown m/s (m/s)                        n  3     0.69 /   0.697 /    1.24  load 4.3–10.6
-    death    max descent m/s (m/s)                      n  3    0.749 /   0.829 /    2.07  load 4.3–10.6
-    death    max tilt deg (°)                           n  3    0.306 /    0.32 /   0.331  load 4.3–10.6
-    death    longest cut s (s)                          n  3    0.008 /    0.01 /   0.016  load 4.3–10.6
+Every metric asserted here is recorded per flight with ``HEXLINK_CHAIN_METRICS=FILE``
+(tests/e2e/spread.py); ``python -m e2e.spread FILE`` (from tests/) summarises it. The spread over
+the flights of the final code (n ≥ 10, quiet and with one core loaded) is in docs/autopilots.md
+"Chain test spread", the flights themselves in docs/chain-metrics.jsonl; each bound below says
+where it comes from.
 """
 
 from __future__ import annotations
