@@ -141,7 +141,12 @@ LAND_PUSH_SPEED_M_S = 0.3
 #: hovering above, or resting on the ground at full hover thrust, where no thrust drop says
 #: "contact". On the ground the growing error lowers the thrust, which is what :func:`landed`
 #: takes for contact; a vehicle truly higher than this above its estimate is left hovering.
-LAND_PUSH_MAX_M = 1.0
+#: 0.5 m: the 33 cm seen, + 50 %; and it bounds the landing's worst case — whatever the estimate
+#: does, the push ends 1.7 s after the reference arrived and the thrust then drops. (With 1.0 m
+#: the slowest chain landing after the BELOW_GROUND_M cue was declared 6.7 s after the land
+#: setpoint, against the mission's 7 s: what a push run to its full 1.0 m, 3.3 s, would give; its
+#: tick log was not kept.)
+LAND_PUSH_MAX_M = 0.5
 #: While pressing down at under PRESSING_THRUST_FRACTION of the weight, rest is judged with this
 #: bound on the filtered vertical speed (m/s) instead of REST_SPEED_M_S: in the air at half a g
 #: short, a vehicle would pass it within 0.1 s, so only ground contact stays under it for
