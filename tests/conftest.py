@@ -7,14 +7,26 @@ files of a flight still running. Unless ``--basetemp`` is given, each run gets i
 folder from :func:`tempfile.mkdtemp` (unique, made atomically), so no run can pick, clear or
 prune another's. The folder is removed when the run passes and kept, and named, when it fails,
 so a failure's logs stay to read. The test command stays ``python -m pytest -q``.
+
+Hypothesis runs derandomized (profile ``ci``, the default): the property tests draw the same
+examples on every run, so whether they pass does not depend on the run (issue 21: a fresh-clone
+CI run failed once on an example no earlier run had drawn — a real decoder bug, fixed and kept as
+a plain test in tests/test_stream_decoder.py). ``HEXLINK_HYPOTHESIS=explore`` draws new random
+examples each run, for looking for more.
 """
 
 from __future__ import annotations
 
+import os
 import shutil
 import tempfile
 
 import pytest
+from hypothesis import settings
+
+settings.register_profile("ci", derandomize=True, database=None)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile(os.environ.get("HEXLINK_HYPOTHESIS", "ci"))
 
 #: Prefix of the per-run base folders in the system temp directory.
 BASETEMP_PREFIX = "hexlink-pytest-"

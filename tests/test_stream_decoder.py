@@ -229,6 +229,26 @@ def test_a_fake_header_in_junk_cannot_swallow_the_next_frame():
     assert d.stats.unknown == 0 and d.stats.bad_frames >= 1
 
 
+def test_a_fake_header_whose_crc_matches_by_chance_swallows_nothing():
+    """Hypothesis's find (a fresh-clone CI run, issue 21): junk ``FE 6A`` before a frame reads as
+    a MAVLink 1 HEARTBEAT of 106 payload bytes spanning the next frames, and its CRC matched by
+    chance (1 in 65 536), so the frames inside it were lost. A HEARTBEAT's payload is 9 bytes:
+    the decoder now rejects a frame longer than its message (stream.payload_fits)."""
+    junk = [b"", b"", b"\xfej", b"\x96\xcb=\xeb", b"", b"\x94\xd2\xeeK\x86\x96", b"\xb6\xbaz"] + [b""] * 19
+    frames = [FRAMES[0]] * 18
+    parts = []
+    for k, f in enumerate(frames):
+        parts += [junk[k], f]
+    parts.append(junk[-1])
+    data = b"".join(parts) + b"".join(FRAMES[:8])
+    got, _ = feed_all([data])
+    assert got == frames + FRAMES[:8]
+    # the fake frame and the six frames it covered, as one datagram: Codec (the UDP path) holds
+    # frames to their size too
+    datagram = b"".join(parts[4:16])
+    assert decoded(Codec(0, 0).decode(datagram)) == [FRAMES[0]] * 6
+
+
 @settings(max_examples=500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     picks=st.lists(st.integers(0, len(FRAMES) - 1), min_size=1, max_size=25),

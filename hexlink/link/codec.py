@@ -41,6 +41,18 @@ def _next_magic(data: bytes, start: int) -> int:
     return -1 if m is None else m.start()
 
 
+def payload_fits(m: mavlink2.MAVLink_message, payload_len: int) -> bool:
+    """A decoded frame's payload is no longer than its message's wire size (MAVLink 2 may trim
+    trailing zeros, MAVLink 1 drops the extensions; neither ever sends more). A 16-bit CRC lets
+    one fake frame in 65 536 through; a fake header in junk announcing a length its message
+    cannot have is caught here however its CRC came out (hypothesis found one: junk ``FE 6A``
+    read as a 106-byte HEARTBEAT spanning the next four frames, CRC matching by chance)."""
+    if isinstance(m, (mavlink2.MAVLink_unknown, mavlink2.MAVLink_bad_data)):
+        return True  # no size to hold it to (they inherit the base class's unpacker)
+    unpacker = getattr(type(m), "unpacker", None)
+    return unpacker is None or payload_len <= unpacker.size
+
+
 @dataclass
 class DecodeStats:
     """Counters of what :meth:`Codec.decode` saw (never reset by the codec)."""
@@ -124,7 +136,7 @@ class Codec:
                 m = p.parse_char(chunk)
             except Exception:  # pymavlink raises assorted errors on hostile input
                 m = None
-            if m is None or isinstance(m, mavlink2.MAVLink_bad_data):
+            if m is None or isinstance(m, mavlink2.MAVLink_bad_data) or not payload_fits(m, datagram[idx + 1]):
                 bad += 1
                 pos = idx + 1
                 continue

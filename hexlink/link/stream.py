@@ -24,7 +24,7 @@ Import this module (or :mod:`hexlink.link.codec`) before pymavlink so MAVLink 2 
 
 from __future__ import annotations
 
-from hexlink.link.codec import MAX_FRAME_BYTES, DecodeStats, mavlink2
+from hexlink.link.codec import MAX_FRAME_BYTES, DecodeStats, mavlink2, payload_fits
 
 MAGIC_V1 = 0xFE
 MAGIC_V2 = 0xFD
@@ -99,7 +99,7 @@ class StreamDecoder:
             m = self._mav.decode(buf[j : j + length])
         except Exception:  # noqa: BLE001 - pymavlink's assorted errors on hostile input
             return False
-        return not isinstance(m, (mavlink2.MAVLink_bad_data, mavlink2.MAVLink_unknown))
+        return not isinstance(m, (mavlink2.MAVLink_bad_data, mavlink2.MAVLink_unknown)) and payload_fits(m, buf[j + 1])
 
     def _judge_unknown(self, buf: bytearray, pos: int, end: int) -> bool | None:
         """Accept a frame with an unknown id (no CRC to check) spanning ``buf[pos:end]``?
@@ -156,7 +156,7 @@ class StreamDecoder:
                 m = self._mav.decode(buf[pos:end])
             except Exception:  # MAVError, and pymavlink's assorted errors on hostile input
                 m = None
-            if m is None or isinstance(m, mavlink2.MAVLink_bad_data):
+            if m is None or isinstance(m, mavlink2.MAVLink_bad_data) or not payload_fits(m, buf[pos + 1]):
                 bad += 1
                 pos += 1
                 self._in_junk = True

@@ -195,6 +195,8 @@ def unpack_frame(data: bytes, start: int) -> tuple[mavlink2.MAVLink_message, int
     if _mcrf4xx(data[start + 1 : crc_at] + lay.crc_extra_byte, 0xFFFF) != crc:
         return None
     size = lay.payload.size
+    if mlen > size:  # longer than its message: a fake header whose CRC matched by chance (codec.payload_fits)
+        return None
     if mlen < size:  # MAVLink 2 truncation: the dropped bytes were zeros
         t = lay.payload.unpack(data[start + _HEADER_LEN : crc_at] + bytes(size - mlen))
     else:
