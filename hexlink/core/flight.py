@@ -95,10 +95,12 @@ PRESSING_THRUST_FRACTION = 0.5
 #: ground. Seen in the ArduPilot chain (19:09 run, one core loaded): after touchdown ArduPilot's
 #: height estimate sank 0.94 m under the ground in 4 s, at the landing push's own 0.3 m/s, with
 #: the collective at the weight the whole time, so neither "still" nor "pressing" held and the
-#: landing was declared only 8.9 s after the land setpoint, once the push stopped at
-#: LAND_PUSH_MAX_M. 0.1 m: twice the largest in-flight height error of ArduPilot's estimate
-#: measured in the chain (6.4 cm over 12 missions), so a vehicle in the air is not taken for
-#: landed unless its estimate is that far wrong, and then only a few cm above the ground.
+#: landing was declared only 8.9 s after the land setpoint. From the daemon's side that looks
+#: like a vehicle truly descending under an estimate that reads it low (seen once, 33 cm low:
+#: the case the landing push is for); land_detect_s (1 s) at the push's 0.3 m/s covers 0.3 m
+#: more, so such a vehicle is on the ground when it is declared (tests/test_landing.py: 33 cm
+#: low, declared < 5 cm up). A larger bound is worse: at 0.25 m the sinking estimate, now under
+#: the pushed target, made the controllers lift the vehicle 8.6 cm before the declaration.
 BELOW_GROUND_M = 0.1
 
 
