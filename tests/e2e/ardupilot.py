@@ -14,6 +14,7 @@ Ports: instance ``-I n`` serves MAVLink on TCP 5760 + 10 n and sends physics to 
 
 from __future__ import annotations
 
+import bisect
 import json
 import math
 import os
@@ -82,6 +83,7 @@ class ServoPacket:
     frame_rate_hz: int
     frame_count: int
     pwm_us: tuple[int, ...]
+    sim_s: float = 0.0  # ArduPilot's clock at arrival: the physics time it last answered
 
 
 class RestingPhysics:
@@ -138,12 +140,35 @@ class RestingPhysics:
             if magic != SERVO_MAGIC or rate == 0:
                 self.bad_packets += 1
                 continue
-            self.packets.append(ServoPacket(t, rate, count, tuple(pwm)))
+            self.packets.append(ServoPacket(t, rate, count, tuple(pwm), self._t_s))
             self._t_s += 1.0 / rate
             try:
                 self._sock.sendto(self._state(), addr)
             except OSError:
                 return
+
+    @property
+    def t_s(self) -> float:
+        """ArduPilot's clock: the physics time of the newest answer (s)."""
+        return self._t_s
+
+    def sim_at(self, wall_s: float) -> float:
+        """ArduPilot's clock at wall time ``wall_s`` (that of the first servo packet after it)."""
+        packets = list(self.packets)
+        i = bisect.bisect_left([p.t_s for p in packets], wall_s)
+        return packets[min(i, len(packets) - 1)].sim_s if packets else 0.0
+
+    def sleep(self, span_s: float, timeout_s: float | None = None) -> None:
+        """Wait until ArduPilot's clock has advanced ``span_s`` (a loaded machine slows SITL
+        below real time; its timeouts and rates are on this clock). SitlUnavailable if it has
+        not after ``timeout_s`` of wall time (default 10 × ``span_s`` + 5 s)."""
+        end = self._t_s + span_s
+        wall_s = 10.0 * span_s + 5.0 if timeout_s is None else timeout_s
+        deadline = time.monotonic() + wall_s
+        while self._t_s < end:
+            if time.monotonic() > deadline:
+                raise SitlUnavailable(f"ArduPilot's clock advanced less than {span_s:g} s in {wall_s:g} s of wall time")
+            time.sleep(0.002)
 
     def wait_packets(self, n: int, timeout_s: float) -> bool:
         """True once ``n`` servo packets have arrived, False after ``timeout_s``."""
@@ -339,6 +364,22 @@ COPTER_GUIDED, COPTER_LAND = 4, 9
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 
 
+#: What every chain flight tells the daemon beyond the config under test. Its feedback timeout
+#: is on the wall (a flight controller runs in real time), but SITL does not: a loaded machine
+#: slows and pauses it, and a 0.2 s gap in ArduPilot's stream is then no fault (issue 21: a CI
+#: machine that ran the suite 1.8× slower than this one failed the chain on "FLYING->FAILSAFE:
+#: feedback lost" mid-mission). The PX4 chain uses 0.5 s for the same reason. Its autopilot
+#: timeout (link.peer_timeout_s, default 3 s) likewise: SITL beats at 1 Hz of its own clock, which
+#: a loaded 2-core machine slowed below a third of real time ("FLYING->DISARMED: autopilot
+#: silent" mid-mission at load 7–10); the PX4 chain uses 10 s too. And the arm's (3 s): the
+#: armed HEARTBEAT comes at 1 Hz of SITL's clock, which ran at 0.3 of real time with the chain on
+#: one core beside three busy loops ("rejected: autopilot did not arm in time").
+CHAIN_DAEMON = {
+    "failsafe": {"feedback_timeout_s": 0.5},
+    "link": {"peer_timeout_s": 10.0, "autopilot_arm_timeout_s": 10.0},
+}
+
+
 class _PlantAtMissionTime:
     """What :meth:`GroundStationScript._on_period` reads of a plant, on the mission's clock
     (physics time minus the moment the mission started)."""
@@ -389,7 +430,7 @@ class ChainFlight:
         self.workdir = Path(workdir)
         self.workdir.mkdir(parents=True, exist_ok=True)
         raw = tomllib.loads(Path(config_path).read_text("utf-8"))
-        self.config_dict = _merge(raw, overrides or {})
+        self.config_dict = _merge(_merge(raw, CHAIN_DAEMON), overrides or {})
         self.cfg = config_from_dict(self.config_dict, str(config_path))
         self.sitl = ArduPilotSitl(
             self.workdir, binary=binary, speedup=speedup, scripts=scripts, defaults=defaults, extra_params=extra_params

@@ -4,10 +4,19 @@
 executable. ``ardupilot`` starts SITL in the test's temporary directory with the bridge in
 ``scripts/``, the resting physics on its UDP port and a MAVLink peer (system 1, component 191,
 the daemon's ids) on its TCP port, and stops all three afterwards, whatever happened.
+
+``no_gc_pauses`` (every module here): the cyclic garbage collector is off while a module's
+autopilots fly, and run once after. These tests keep every message and sample in Python objects
+(hundreds of thousands by the end of a flight), and a full collection of them holds the GIL —
+the physics thread's with it — for tens of ms on a free core and for over 0.5 s on a starved one:
+SITL stops, and the daemon sees its feedback stop (issue 21: "FLYING->FAILSAFE: feedback lost"
+in a CI run 1.8× slower than here, and here with the chain on one core beside three busy loops).
+Reference counting still frees everything that is not a cycle.
 """
 
 from __future__ import annotations
 
+import gc
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +30,18 @@ from e2e.ardupilot import (
     SitlUnavailable,
     find_binary,
 )
+
+
+@pytest.fixture(scope="module", autouse=True)
+def no_gc_pauses() -> Iterator[None]:
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
+        gc.collect()
 
 
 @dataclass

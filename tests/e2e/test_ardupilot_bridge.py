@@ -2,7 +2,8 @@
 
 This test plays both neighbours of the autopilot: the physics (a vehicle at rest, answering
 every servo packet) and the daemon (MAVLink 2 from system 1, component 191 over TCP, sending
-SET_ACTUATOR_CONTROL_TARGET at 250 Hz). One scenario runs once per module, in phases:
+SET_ACTUATOR_CONTROL_TARGET at 250 Hz of ArduPilot's clock). One scenario runs once per module,
+in phases:
 
 1. disarmed, frames flowing: the servo packets must not carry the commanded PWM;
 2. armed (MAV_CMD_COMPONENT_ARM_DISARM), frames from a stranger (system 7) and frames from
@@ -73,10 +74,15 @@ class Scenario:
 
 
 class FrameSender:
-    """Sends SET_ACTUATOR_CONTROL_TARGET at RATE_HZ from a thread; frame k commands pwm_pattern(k)."""
+    """Sends SET_ACTUATOR_CONTROL_TARGET at RATE_HZ of ArduPilot's clock (``clock``: the
+    physics time, s) from a thread; frame k commands pwm_pattern(k). Paced as the daemon is,
+    which answers each feedback sample: on a loaded machine SITL runs below real time, and
+    frames paced on the wall would then arrive faster than 250 per second of ArduPilot's time
+    (issue 21: a CI machine ran SITL slowly enough for the bridge to see 210 frames/s of its
+    own time accepted out of more sent, and half the frames never showed)."""
 
-    def __init__(self, peer, codec=None, target=(1, 1)):
-        self.peer, self.codec, self.target = peer, codec, target
+    def __init__(self, peer, clock, codec=None, target=(1, 1)):
+        self.peer, self.clock, self.codec, self.target = peer, clock, codec, target
         self.sent: list[Sent] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -84,9 +90,12 @@ class FrameSender:
 
     def _run(self) -> None:
         period = 1.0 / RATE_HZ
-        next_t = time.monotonic()
+        next_t = self.clock()
         k = self.k0
         while not self._stop.is_set():
+            if self.clock() < next_t:
+                time.sleep(0.0005)
+                continue
             pwm = pwm_pattern(k)
             msg = mav.MAVLink_set_actuator_control_target_message(
                 k * 4000, 0, self.target[0], self.target[1], controls_for(pwm)
@@ -98,12 +107,7 @@ class FrameSender:
                 self.peer._sock.sendall(msg.pack(self.codec))
             self.sent.append(Sent(t, pwm))
             k += 1
-            next_t += period
-            delay = next_t - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            else:
-                next_t = time.monotonic()
+            next_t = max(next_t + period, self.clock() - period)  # a stall is not caught up in a burst
 
     def __enter__(self):
         self._thread.start()
@@ -157,6 +161,7 @@ def arm(peer, force: bool) -> int | None:
 @pytest.fixture(scope="module")
 def scenario(ardupilot) -> Scenario:
     peer, physics = ardupilot.peer, ardupilot.physics
+    clock = lambda: physics.t_s  # noqa: E731 -- ArduPilot's clock, for the senders' pacing
     sc = Scenario()
     stop_hb = threading.Event()
     hb = threading.Thread(target=heartbeat_loop, args=(peer, stop_hb), daemon=True)
@@ -167,7 +172,7 @@ def scenario(ardupilot) -> Scenario:
         sc.boot_ok = loaded is not None and physics.wait_packets(1000, 20.0)
         if not sc.boot_ok:
             return sc
-        time.sleep(1.0)
+        physics.sleep(1.0)
         # the bridge passes only in HXL_MODE (GUIDED by default), which needs a position this
         # resting physics does not give: fly in the mode ArduPilot booted in instead
         beat = peer.wait_for(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1, 5.0)
@@ -177,14 +182,14 @@ def scenario(ardupilot) -> Scenario:
             peer.send(mav.MAVLink_param_set_message(1, 1, b"HXL_MODE", float(sc.boot_mode), mav.MAV_PARAM_TYPE_REAL32))
             pv = peer.wait_for(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "HXL_MODE", 5.0, since_s=t)
             sc.hxl_mode = None if pv is None else pv.msg.param_value
-            time.sleep(1.1)  # the script re-reads its parameters once a second
+            physics.sleep(1.1)  # the script re-reads its parameters once a second
 
         # 1. disarmed, frames flowing
         t0 = time.monotonic()
-        with FrameSender(peer) as s:
-            time.sleep(2.0)
+        with FrameSender(peer, clock) as s:
+            physics.sleep(2.0)
         sc.disarmed_sent, sc.disarmed_window = s.sent, (t0, time.monotonic() + 0.1)
-        time.sleep(0.2)
+        physics.sleep(0.2)
 
         # 2. arm. ARMING_CHECK 0 in hexlink-sitl.parm skips the prearm checks (no GPS/RC in the
         #    resting physics), so a normal arm is accepted; force (param2 21196) only if not.
@@ -194,32 +199,32 @@ def scenario(ardupilot) -> Scenario:
             sc.arm_result = arm(peer, force=True)
         seen = peer.wait_for(armed, 3.0)
         sc.armed_seen_s = None if seen is None else seen.t_s
-        time.sleep(0.3)
+        physics.sleep(0.3)
         #    armed: a stranger (system 7, component 191), then the daemon's ids to vehicle 5/1
         #    (ArduPilot's router drops these before the script: observed, no text) and to
         #    component 1/5 (reaches the script, which rejects it)
         t0 = time.monotonic()
         stranger = mav.MAVLink(None, srcSystem=7, srcComponent=191)
-        with FrameSender(peer, codec=stranger) as s1:
-            time.sleep(0.5)
-        with FrameSender(peer, target=(5, 1)) as s2:
-            time.sleep(0.5)
-        with FrameSender(peer, target=(1, 5)) as s3:
-            time.sleep(0.5)
+        with FrameSender(peer, clock, codec=stranger) as s1:
+            physics.sleep(0.5)
+        with FrameSender(peer, clock, target=(5, 1)) as s2:
+            physics.sleep(0.5)
+        with FrameSender(peer, clock, target=(1, 5)) as s3:
+            physics.sleep(0.5)
         sc.ignored_window, sc.ignored_sent = (t0, time.monotonic() + 0.1), s1.sent + s2.sent + s3.sent
-        time.sleep(0.2)
+        physics.sleep(0.2)
 
         # 3. armed, the daemon's frames
         t0 = time.monotonic()
-        with FrameSender(peer) as s:
-            time.sleep(4.0)
+        with FrameSender(peer, clock) as s:
+            physics.sleep(4.0)
         sc.armed_sent, sc.armed_window = s.sent, (t0, time.monotonic())
 
         # 4. frames stopped
         sc.stop_s = s.sent[-1].t_s
         seen = peer.wait_for(disarmed, 3.0, since_s=sc.stop_s)
         sc.disarmed_seen_s = None if seen is None else seen.t_s
-        time.sleep(1.5)  # NAMED_VALUE_FLOAT/STATUSTEXT stragglers, fallback PWM
+        physics.sleep(1.5)  # NAMED_VALUE_FLOAT/STATUSTEXT stragglers, fallback PWM
         sc.end_s = time.monotonic()
     finally:
         stop_hb.set()
@@ -340,7 +345,11 @@ def test_bridge_reports_its_rates(scenario, ardupilot):
 
 def test_frames_stop_disarm_fallback_and_text(scenario, ardupilot):
     assert scenario.disarmed_seen_s is not None, "still armed 3 s after the frames stopped"
-    gap_s = scenario.disarmed_seen_s - scenario.stop_s
+    # on ArduPilot's clock: its timeout and its 1 Hz HEARTBEAT run on it, and a loaded machine
+    # slows SITL below real time
+    physics = ardupilot.physics
+    stop_sim_s = physics.sim_at(scenario.stop_s)
+    gap_s = physics.sim_at(scenario.disarmed_seen_s) - stop_sim_s
     spread.record(__file__, "bridge scenario", {"disarm seen s": gap_s})
     assert gap_s < 1.5, f"disarm seen {gap_s:.2f} s after the last frame"  # heartbeat at 1 Hz
     texts = ardupilot.peer.texts(since_s=scenario.stop_s)
@@ -351,16 +360,17 @@ def test_frames_stop_disarm_fallback_and_text(scenario, ardupilot):
         r.t_s for r in ardupilot.peer.of_type("STATUSTEXT", since_s=scenario.stop_s) if "Disarming motors" in r.msg.text
     ]
     assert said, f"no 'Disarming motors' from ArduPilot; texts: {texts}"
-    packets = packets_between(ardupilot.physics, scenario.stop_s, scenario.end_s)
+    packets = packets_between(physics, scenario.stop_s, scenario.end_s)
     last = scenario.armed_sent[-1].pwm
     still = [p for p in packets if p.pwm_us[:6] == last]
-    held_s = (still[-1].t_s - scenario.stop_s) if still else 0.0
+    held_s = (still[-1].sim_s - stop_sim_s) if still else 0.0
     print(
         f"\nlast commanded PWM held {held_s * 1000:.0f} ms after the last frame; 'Disarming motors' after "
-        f"{(said[0] - scenario.stop_s) * 1000:.0f} ms, disarm in HEARTBEAT (1 Hz) after {gap_s * 1000:.0f} ms"
+        f"{(physics.sim_at(said[0]) - stop_sim_s) * 1000:.0f} ms, disarm in HEARTBEAT (1 Hz) after "
+        f"{gap_s * 1000:.0f} ms (ArduPilot's clock)"
     )
     assert held_s < 0.5, f"commanded PWM still on the outputs {held_s:.2f} s after the last frame"
-    tail = packets_between(ardupilot.physics, scenario.stop_s + 0.5, scenario.end_s)
+    tail = [p for p in packets if p.sim_s >= stop_sim_s + 0.5]
     assert tail and all(max(p.pwm_us[:6]) <= PWM_MIN for p in tail), (
         f"outputs after fallback: {tail[-1].pwm_us[:6] if tail else None}"
     )

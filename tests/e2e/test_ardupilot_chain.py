@@ -50,21 +50,17 @@ CONFIG = ROOT / "config" / "patent-hex.toml"
 #: stall of the daemon on a loaded 2-core machine then already trips the bridge's 100 ms timeout
 #: (seen once). HEXLINK_CHAIN_SPEEDUP overrides it.
 SPEEDUP = float(os.environ.get("HEXLINK_CHAIN_SPEEDUP", "1"))
-#: wall budgets, boot included, so the file ends in < 6 min even on a loaded machine (measured at
-#: speedup 1: 116 s and 63 s); over budget, the flight fails with TimeoutError and all is killed
-WALL_BUDGET_S = 230.0
-FALLBACK_WALL_BUDGET_S = 120.0
+#: wall budgets, boot included (measured at speedup 1: 116 s and 63 s here; 151 s and 73 s with
+#: the whole file on one core beside a busy loop); over budget, the flight fails with TimeoutError
+#: and all is killed. A CI machine ran the suite 1.8× slower than this one: 230 s was too close.
+WALL_BUDGET_S = 420.0
+FALLBACK_WALL_BUDGET_S = 240.0
 #: wall time to wait for ArduPilot's EKF origin and GPS use (measured 20 s and 41 s at speedup 1)
 EKF_TIMEOUT_WALL_S = 120.0
 #: The bridge's HXL_TIMEOUT_MS in these tests (its default is 100): the daemon shares two loaded
 #: cores with ArduPilot, the physics and other jobs, and a scheduling stall there is not a link
 #: loss. 250 ms still ends the fallback flight's hover 0.25 s after the kill.
 HXL_TIMEOUT_MS = 250
-#: The daemon's autopilot-heartbeat timeout here (link.peer_timeout_s, default 3 s, wall time):
-#: SITL beats at 1 Hz of its own clock, which a loaded 2-core machine slowed below a third of
-#: real time ("FLYING->DISARMED: autopilot silent" mid-mission at load 7–10); a flight
-#: controller runs in real time. The PX4 chain uses 10 s for the same reason.
-PEER_TIMEOUT_S = 10.0
 #: sitl/demo.py's mission: the land setpoint at 56 s
 LAND_AT_S = 56.0
 #: The daemon declares the landing at most this long after the land setpoint: the mission's
@@ -180,7 +176,6 @@ def chain(ardupilot_binary, tmp_path_factory) -> ChainResult:
         wall_timeout_s=WALL_BUDGET_S,
         overrides={
             "logging": {"tick_log_path": str(workdir / "ticks.csv")},
-            "link": {"peer_timeout_s": PEER_TIMEOUT_S},
             "control": CHAIN_DELAY,
         },
     ) as c:
@@ -451,7 +446,6 @@ def test_daemon_killed_in_hover_ardupilot_lands(ardupilot_binary, tmp_path):
         speedup=SPEEDUP,
         scripts=(BRIDGE, frame),
         extra_params={"FRAME_CLASS": 16},
-        overrides={"link": {"peer_timeout_s": PEER_TIMEOUT_S}},
         wall_timeout_s=FALLBACK_WALL_BUDGET_S,
     ) as c:
         c.wait_ap_text("EKF3 IMU0 origin set", EKF_TIMEOUT_WALL_S)
