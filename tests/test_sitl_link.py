@@ -333,11 +333,20 @@ def test_cli_lockstep_duration_log_and_sigterm(tmp_path):
     assert float(rows[-1]["omega_cmd_1_rad_s"]) == pytest.approx(220.0), "logged command is controls × Ω_max"
     assert float(rows[0]["omega_1_rad_s"]) > 600.0, "hover start: rotors spinning at t = 0"
 
-    # real time, stopped by SIGTERM → exit 0
-    p = _sitl("--config", str(CONFIG), "--listen", f"udpin:127.0.0.1:{free_port()}")
+    # real time, stopped by SIGTERM → exit 0. Sent once the simulator answers (its handlers are
+    # installed before it listens), not after a fixed sleep: on a starved core 1.5 s was not
+    # always enough to get there, and the default SIGTERM ended it with -15 (issue 21)
+    port = free_port()
+    p = _sitl("--config", str(CONFIG), "--listen", f"udpin:127.0.0.1:{port}")
     try:
-        time.sleep(1.5)
-        assert p.poll() is None, f"sitl exited early: {p.stderr.read()}"
+        with UdpLink(f"udpout:127.0.0.1:{port}") as link:
+            client = Client(link)
+            deadline = time.monotonic() + 20
+            while not (client.sel.select(0.2) and list(link.receive())):  # one datagram is enough
+                assert time.monotonic() < deadline and p.poll() is None, (
+                    f"sitl did not answer: {p.stderr.read() if p.poll() is not None else ''}"
+                )
+                client.heartbeat()
         p.send_signal(signal.SIGTERM)
         assert p.wait(10) == 0, f"SIGTERM should give exit 0, got {p.returncode}"
     finally:
