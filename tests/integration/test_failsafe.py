@@ -14,7 +14,11 @@ from sitl.mission import Mission
 from .conftest import AIRFRAMES
 
 pytestmark = pytest.mark.integration
-TIMEOUT_S = 0.2
+#: 0.5 s, not the default 0.2: the hover before the cut is lockstep, and beside the real-autopilot
+#: tests (the other pytest worker) one lockstep period can take longer than 0.2 s of wall time —
+#: a failsafe before the cut (issue 21). CUT_S stays well above it.
+TIMEOUT_S = 0.5
+CUT_S = 1.2
 TICK_S = 1.0 / 250.0
 
 
@@ -26,10 +30,10 @@ def _hover_then_cut(tmp_path, failsafe: dict) -> tuple[Mission, float, int, floa
     m.arm(0.5)
     m.goto(1.0, 0.0, 0.0, -1.5)
     m.run_until(5.0)
-    # cut the feedback: the simulator stops answering (nothing is polled) for 0.6 s of wall time
+    # cut the feedback: the simulator stops answering (nothing is polled) for CUT_S of wall time
     cut_wall = m.server.last_feedback_wall_s
     commands_at_cut = m.server.stats.commands
-    time.sleep(0.6)
+    time.sleep(CUT_S)
     return m, cut_wall, commands_at_cut, m.server.plant.t_s
 
 
@@ -52,7 +56,7 @@ def test_feedback_loss_stops_commanding_and_reports_critical(tmp_path):
         crit = _critical(m)
         assert crit and "feedback lost" in crit[0].text, f"no CRITICAL STATUSTEXT: {m.statustexts()}"
         assert arrival is not None
-        # detected after the timeout; sleep(0.6) bounds the latest time we could have seen it
+        # detected after the timeout; sleep(CUT_S) bounds the latest time we could have seen it
         assert arrival - cut_wall >= TIMEOUT_S - 0.01, "failsafe declared before the timeout"
         hb = [x for x in m.gcs_messages if x.get_type() == "HEARTBEAT"]
         assert hb[-1].system_status == mav.MAV_STATE_CRITICAL, "HEARTBEAT must report CRITICAL"

@@ -13,6 +13,7 @@ from __future__ import annotations
 import selectors
 import socket
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -27,11 +28,15 @@ CONFIG = Path(__file__).resolve().parents[2] / "config" / "patent-hex.toml"
 
 
 class TcpRelay(threading.Thread):
-    """TCP server (one client) ↔ UDP to the simulator. ``drop()`` closes the client."""
+    """TCP server (one client) ↔ UDP to the simulator. ``drop()`` closes the client; for
+    ``hold_s`` of wall time after it, a reconnect is accepted and closed at once (the server is
+    away), so the gap the daemon sees is at least ``hold_s``, whatever its backoff."""
 
-    def __init__(self, sim_address: tuple[str, int]):
+    def __init__(self, sim_address: tuple[str, int], hold_s: float = 0.0):
         super().__init__(daemon=True)
         self.sim_address = sim_address
+        self.hold_s = hold_s
+        self._held_until = 0.0
         self.listener = socket.create_server(("127.0.0.1", 0))
         self.port = self.listener.getsockname()[1]
         self.udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -63,10 +68,11 @@ class TcpRelay(threading.Thread):
                 self.client.close()
                 self.client = None
                 self.decoder.reset()
+                self._held_until = time.monotonic() + self.hold_s
             for key, _ in sel.select(0.01):
                 if key.data == "accept":
                     conn, _ = self.listener.accept()
-                    if self.client is not None:
+                    if self.client is not None or time.monotonic() < self._held_until:
                         conn.close()
                         continue
                     conn.setblocking(False)
@@ -94,9 +100,9 @@ class TcpRelay(threading.Thread):
                         self.udp.sendto(msg.get_msgbuf(), self.sim_address)
 
 
-def _fly_with_a_drop(tmp_path: Path, feedback_timeout_s: float, end_s: float = 13.0):
+def _fly_with_a_drop(tmp_path: Path, feedback_timeout_s: float, end_s: float = 13.0, hold_s: float = 0.0):
     sim_port = _free_port()
-    relay = TcpRelay(("127.0.0.1", sim_port))
+    relay = TcpRelay(("127.0.0.1", sim_port), hold_s=hold_s)
     # the daemon's vehicle link goes to the relay (the last --vehicle on its command line wins)
     m = Mission(
         CONFIG,
@@ -143,6 +149,9 @@ def test_flight_goes_on_after_a_tcp_reconnect(tmp_path):
 
 
 def test_a_gap_longer_than_the_timeout_is_a_failsafe(tmp_path):
-    m, relay = _fly_with_a_drop(tmp_path, feedback_timeout_s=0.05, end_s=5.0)
+    # The server stays away 1.5 s, three times the 0.5 s timeout. (It was a 0.05 s timeout against
+    # the ~0.1 s of the daemon's first retry: beside the real-autopilot tests a lockstep step
+    # took longer than 0.05 s of wall time, and the failsafe came at 2.1 s, before the drop.)
+    m, relay = _fly_with_a_drop(tmp_path, feedback_timeout_s=0.5, end_s=5.0, hold_s=1.5)
     assert relay.accepted >= 2
     assert any(t.startswith("FLYING->FAILSAFE: feedback lost") for t in m.statustexts()), m.statustexts()
