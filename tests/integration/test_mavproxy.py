@@ -136,6 +136,20 @@ def _tlog_messages(path: Path):
     return out
 
 
+def _wait_for_tlog_disarm(home: Path, m: Mission, timeout_s: float = 30.0) -> None:
+    """Serve the simulator until MAVProxy's telemetry log holds a disarmed HEARTBEAT from the
+    daemon after an armed one."""
+    end = time.monotonic() + timeout_s
+    while True:
+        tlogs = list(home.rglob("*.tlog"))
+        hb = [x for x in _tlog_messages(tlogs[0]) if x.get_type() == "HEARTBEAT"] if tlogs else []
+        armed_at = [i for i, x in enumerate(hb) if x.base_mode & 128]
+        if armed_at and any(not x.base_mode & 128 for x in hb[armed_at[0] :]):
+            return
+        assert time.monotonic() < end, f"MAVProxy's telemetry log never showed the disarm ({len(hb)} HEARTBEATs)"
+        m.idle(0.5)
+
+
 def test_mavproxy_sees_lists_sets_and_arms(tmp_path):
     port = free_udp_port()
     with _MissionForGcs(
@@ -191,6 +205,10 @@ def test_mavproxy_sees_lists_sets_and_arms(tmp_path):
             assert all(w == 0.0 for w in m.trace.omega_cmd[-1]), (
                 f"disarmed: motors must stop, got {m.trace.omega_cmd[-1]}"
             )
+            # MAVProxy writes its telemetry log from a thread of its own, which lags under load
+            # and is not drained when MAVProxy exits (issue 21: a loaded CI run read a log that
+            # ended 2.5 s before the exit, before the disarm): wait for the disarm to be in it
+            _wait_for_tlog_disarm(tmp_path / "mavproxy", m)
         finally:
             gcs.close()
 
