@@ -63,10 +63,12 @@ EKF_TIMEOUT_WALL_S = 120.0
 HXL_TIMEOUT_MS = 250
 #: sitl/demo.py's mission: the land setpoint at 56 s
 LAND_AT_S = 56.0
-#: The daemon declares the landing at most this long after the land setpoint: the mission's
-#: disarm comes at 63 s (7 s). Measured: 3.0 s before flight.REST_FILTER_S (one run, tick log),
-#: 3.65 s after (docs/autopilots.md "Chain test spread"); the land from 3 m takes ~1.8 s.
-LANDED_LIMIT_S = 7.0
+#: The daemon declares the landing at most this long after the land setpoint. Measured since the
+#: below-ground cue: 3.2–6.89 s (n 17; median 3.4 s, two flights 6.73 and 6.89 s — ArduPilot's
+#: height estimate settling; docs/autopilots.md "Chain test spread"). 7 s, the mission's first
+#: disarm (63 s), left 2 % over the worst; 9 s leaves 30 % and still lets the ground station's
+#: last disarm retry (65.8 s, the fixture) land, 9.8 s after the land setpoint.
+LANDED_LIMIT_S = 9.0
 #: The loop delay through ArduPilot, told to the daemon as a user of this chain sets it
 #: (control.feedback_delay_s / actuation_delay_s; docs/autopilots.md "The loop delay"): the
 #: daemon is not in lockstep with ArduPilot, whose attitude estimate arrives a few ms old and
