@@ -97,12 +97,7 @@ class Mission(GroundStationScript):
 
         class _Server(SimServer):
             def _feedback_period_done(self) -> None:  # called before each feedback goes out
-                if mission.daemon_address is None:
-                    mission.drain_gcs()
-                # the script's actions wait until the daemon's ground-station address is known: under
-                # load its feedback can start before its first HEARTBEAT to us (issue 21, run v5)
-                if mission.daemon_address is not None:
-                    mission._on_period(self.plant)
+                mission._on_period(self.plant)
                 super()._feedback_period_done()
 
         self.server = _Server(
