@@ -11,6 +11,7 @@ exactly that feedback. Simulated time never depends on wall time.
 from __future__ import annotations
 
 import os
+import select
 import socket
 import subprocess
 import sys
@@ -140,15 +141,36 @@ class Mission(GroundStationScript):
     def wait_for_daemon(self) -> None:
         deadline = time.monotonic() + 30.0
         while self.daemon_address is None:
-            if self.proc.poll() is not None:
-                raise RuntimeError(
-                    f"daemon exited with {self.proc.returncode}: {(self.workdir / 'daemon.log').read_text()[-2000:]}"
-                )
+            self._check_daemon_alive()
             if time.monotonic() > deadline:
                 raise RuntimeError("daemon did not send a HEARTBEAT within 30 s")
-            self.server.poll_once(0.02)
+            # the ground-station link first: a feedback period served here runs the script, whose
+            # actions need the daemon's address (issue 21, fresh-clone run v5)
             self.drain_gcs()
+            if self.daemon_address is None:
+                self.server.poll_once(0.02)
         self.send(self.gcs_heartbeat())
+
+    def _check_daemon_alive(self) -> None:
+        if self.proc.poll() is not None:
+            raise RuntimeError(
+                f"daemon exited with {self.proc.returncode}: {(self.workdir / 'daemon.log').read_text()[-2000:]}"
+            )
+
+    def _await_daemon_address(self, timeout_s: float = 30.0) -> None:
+        """Block on the ground-station link alone until the daemon has spoken on it.
+
+        Under load the daemon's vehicle traffic can reach the simulator before its first
+        HEARTBEAT reaches us, so a period's scripted action can come before the address is
+        known. The daemon's HEARTBEAT is on its wall clock, so it arrives without the
+        simulator advancing; the flight waits for it here rather than sending into the void."""
+        deadline = time.monotonic() + timeout_s
+        while self.daemon_address is None:
+            self._check_daemon_alive()
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"the daemon never spoke on the ground-station link within {timeout_s:g} s")
+            select.select([self.gcs.fileno()], [], [], 0.02)
+            self.drain_gcs()
 
     # ------------------------------------------------------------------ ground station
     def drain_gcs(self) -> None:
@@ -181,7 +203,8 @@ class Mission(GroundStationScript):
         raise RuntimeError("the daemon did not answer the mission's sync ping within 10 s")
 
     def send(self, msg) -> None:
-        assert self.daemon_address is not None
+        if self.daemon_address is None:
+            self._await_daemon_address()
         self.gcs.send(self.codec.encode(msg), self.daemon_address)
 
     # ------------------------------------------------------------------ running
