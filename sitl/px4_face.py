@@ -30,9 +30,11 @@ Sensors (all body FRD, from the true state; each with its own seeded Gaussian no
 - gyro: body rates, rad/s;
 - accelerometer: specific force ``Rᵀ(a − g)``, m/s² — ``(0, 0, −g)`` level at rest. ``a`` is the
   plant's own derivative (0 while the ground holds the vehicle);
-- magnetometer: ``Rᵀ·B_ned``, gauss, with a fixed NED field for the home location
-  (:func:`mag_field_ned_gauss`; default declination 3.0°, inclination 63.5°, 0.482 G — the
-  World Magnetic Model near 47.4° N 8.5° E, ≈ (0.215, 0.011, 0.431) G);
+- magnetometer: ``Rᵀ·B_ned``, gauss, with a fixed NED field for the home location: by default
+  the one PX4's own World Magnetic Model tables give there (:mod:`sitl.px4_wmm`; at PX4's SITL
+  home declination 3.406°, inclination 63.157°, 0.4824 G ≈ (0.2176, 0.0130, 0.4305) G), so PX4's
+  estimator finds the field it expects and no heading bias (issue 20: the former fixed
+  3.0°/63.5° left 0.4°);
 - barometer: ISA pressure (hPa) and temperature (°C) at ``home_alt_m − z``; ``pressure_alt``
   is that altitude;
 - GPS: lat/lon (degE7) from the NED position about the home by the azimuthal-equidistant
@@ -66,6 +68,7 @@ from hexlink.link.codec import dialect
 from sitl import physics
 from sitl.physics import State
 from sitl.plant import Plant, StateCsvLog
+from sitl.px4_wmm import MagField, field_at
 
 log = logging.getLogger(__name__)
 
@@ -96,9 +99,11 @@ class Px4FaceConfig:
     home_lat_deg: float = 47.397742
     home_lon_deg: float = 8.545594
     home_alt_m: float = 488.0
-    mag_declination_deg: float = 3.0
-    mag_inclination_deg: float = 63.5
-    mag_strength_gauss: float = 0.482
+    #: the field; None (default): what PX4's own WMM tables give at the home point
+    #: (:mod:`sitl.px4_wmm`: 3.406°, 63.157°, 0.4824 G at the default home)
+    mag_declination_deg: float | None = None
+    mag_inclination_deg: float | None = None
+    mag_strength_gauss: float | None = None
     gps_rate_hz: float = 10.0
     heartbeat_period_s: float = 1.0
     gyro_noise_rad_s: float = 0.002
@@ -121,6 +126,15 @@ class Px4FaceConfig:
     #: ``SessionStats.stalled_periods``). None (default): strict lockstep, wait for ever.
     lockstep_timeout_s: float | None = None
 
+    def mag_field(self) -> MagField:
+        """The field the magnetometer measures: PX4's WMM tables at home, unless set."""
+        wmm = field_at(self.home_lat_deg, self.home_lon_deg)
+        return MagField(
+            wmm.declination_deg if self.mag_declination_deg is None else self.mag_declination_deg,
+            wmm.inclination_deg if self.mag_inclination_deg is None else self.mag_inclination_deg,
+            wmm.strength_gauss if self.mag_strength_gauss is None else self.mag_strength_gauss,
+        )
+
     def without_noise(self) -> Px4FaceConfig:
         """The same, every noise 0."""
         import dataclasses
@@ -137,13 +151,6 @@ class Px4FaceConfig:
 
 
 # -- pure sensor models ---------------------------------------------------------------------------
-
-
-def mag_field_ned_gauss(declination_deg: float, inclination_deg: float, strength_gauss: float) -> Vec3:
-    """Earth's field in NED (gauss) from declination (east of north), inclination (down) and strength."""
-    d, i = math.radians(declination_deg), math.radians(inclination_deg)
-    h = strength_gauss * math.cos(i)
-    return (h * math.cos(d), h * math.sin(d), strength_gauss * math.sin(i))
 
 
 ned_to_body = physics.ned_to_body
@@ -359,9 +366,7 @@ class Px4Session:
         self.heartbeat_every = _whole(
             cfg.sim.feedback_rate_hz * face.heartbeat_period_s, "feedback_rate_hz × heartbeat_period_s", source
         )
-        self.mag_ned_gauss = mag_field_ned_gauss(
-            face.mag_declination_deg, face.mag_inclination_deg, face.mag_strength_gauss
-        )
+        self.mag_ned_gauss = face.mag_field().ned_gauss()
         self._rng = random.Random(f"hexlink-sitl-px4-{cfg.sim.seed}")
         self._mav = dialect.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
         self.stream = MavlinkStream()

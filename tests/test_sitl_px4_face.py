@@ -31,10 +31,22 @@ G = 9.80665
 PERIOD_US = 4000  # 250 Hz sensors (the config's feedback rate)
 ARMED = 129  # PX4: MAV_MODE_FLAG_SAFETY_ARMED | custom mode
 HOME = (47.397742, 8.545594, 488.0)
-# the field model the face states: declination 3.0°, inclination 63.5°, 0.482 G
-B_N = 0.482 * math.cos(math.radians(63.5)) * math.cos(math.radians(3.0))
-B_E = 0.482 * math.cos(math.radians(63.5)) * math.sin(math.radians(3.0))
-B_D = 0.482 * math.sin(math.radians(63.5))
+# the field the face gives by default: PX4's own WMM tables at the home (issue 20), derived here by
+# hand from the four grid points around it (lat 40/50° N, lon 0/10° E: counts read from the PX4
+# SITL build, south-west, south-east, north-west, north-east) and PX4's scales
+FY, FX = (47.397742 - 40) / 10, 8.545594 / 10
+
+
+def _corners(sw, se, nw, ne, scale):
+    return ((sw + FX * (se - sw)) * (1 - FY) + (nw + FX * (ne - nw)) * FY) * scale
+
+
+DEC_DEG = _corners(252, 629, 193, 719, 0.005451435223221779)
+INC_DEG = _corners(20340, 20695, 24176, 24404, 0.002698926953598857)
+F_GAUSS = _corners(22117, 22515, 23819, 24073, 2.041834831237793) * 1e-5
+B_N = F_GAUSS * math.cos(math.radians(INC_DEG)) * math.cos(math.radians(DEC_DEG))
+B_E = F_GAUSS * math.cos(math.radians(INC_DEG)) * math.sin(math.radians(DEC_DEG))
+B_D = F_GAUSS * math.sin(math.radians(INC_DEG))
 #: strict lockstep from t = 0 (the free run before PX4's first output has its own test)
 LOCKSTEP = dataclasses.replace(Px4FaceConfig(), free_run_before_first_actuator=False)
 EXACT = LOCKSTEP.without_noise()
