@@ -225,3 +225,65 @@ def test_the_active_heartbeat_is_timed_on_the_sessions_clock_not_feedback_time()
     m2.takeoff(1, 1, 2.0, now_s=42.6, clock_s=1000.0)
     m2.on_status(mav.MAV_STATE_STANDBY, 1002.0)
     assert m2.target(1, 1, 45000, 45.0, ref, ref, True) is None and m2.target(1, 1, 45600, 45.6, ref, ref, True)
+
+
+def _landed_state(f, codec, state: int):
+    data = codec.encode(mav.MAVLink_extended_sys_state_message(mav.MAV_VTOL_STATE_MC, state))
+    f.session.receive_bytes(VEHICLE, data, f.now_s)
+
+
+def test_the_targets_start_when_ardupilots_land_detector_lets_go():
+    """EXTENDED_SYS_STATE (asked at 25 Hz) leaving ON_GROUND after the take-off command starts the
+    targets at the next tick: not 0.8–1.8 s later at the 1 Hz ACTIVE HEARTBEAT, during which
+    ArduPilot's own take-off target ran ahead and wound its throttle integrator up (issue 20)."""
+    f, out, _, codec = _ardupilot_flight(status=[mav.MAV_STATE_STANDBY])  # the HEARTBEAT never says
+    f.arm(0.5)
+    f.at(0.6, lambda: _bridge_pass(f, codec, 1.0))
+    for k in range(10, 60):  # ON_GROUND at 25 Hz from 0.4 s, IN_AIR from 1.40 s
+        t = k * 0.04
+        f.at(t, lambda t=t: _landed_state(f, codec, mav.MAV_LANDED_STATE_ON_GROUND if t < 1.4 - 1e-9 else 2))
+    f.goto(1.0, 0.0, 0.0, -2.0)
+    f.run_until(3.0)
+    requests = [
+        m
+        for _, m in out.of("COMMAND_LONG")
+        if m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL and int(m.param1) == mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
+    ]
+    assert requests and requests[0].param2 == 40000, "EXTENDED_SYS_STATE asked at 25 Hz (40 000 µs)"
+    t_to = next(t for t, m in out.of("COMMAND_LONG") if m.command == mav.MAV_CMD_NAV_TAKEOFF)
+    assert t_to < 1.4, "ON_GROUND ends after the take-off command in this script"
+    targets = out.of("SET_POSITION_TARGET_LOCAL_NED")
+    assert targets, "no mirrored target"
+    first = targets[0][0]
+    assert 1.4 - 1e-9 <= first <= 1.4 + 0.005, f"first target at {first:.3f} s, IN_AIR came at 1.400 s"
+
+
+def test_the_landed_state_is_not_asked_of_another_autopilot():
+    out = Outbox()
+    f = from_file(PATENT, observer=out)
+    out.f = f
+    with f:
+        f.run_until(1.0)
+    asked = {int(m.param1) for _, m in out.of("COMMAND_LONG") if m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL}
+    assert mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION in asked, asked
+    assert mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE not in asked, asked
+
+
+def test_the_landed_state_before_a_take_off_command_or_on_the_ground_starts_nothing():
+    from hexlink.link.mirror import Mirror
+
+    ref = (0.0, 0.0, -1.0, 0.0, 0.0, 0.0)
+    m = Mirror()
+    m.on_landed_state(mav.MAV_LANDED_STATE_IN_AIR)  # no take-off command yet: not its answer
+    m.takeoff(1, 1, 2.0, now_s=10.0)
+    assert m.target(1, 1, 10100, 10.1, ref, ref, True) is None
+    for state in (mav.MAV_LANDED_STATE_UNDEFINED, mav.MAV_LANDED_STATE_ON_GROUND):
+        m.on_landed_state(state)
+        assert m.target(1, 1, 10200, 10.2, ref, ref, True) is None, state
+    m.on_landed_state(mav.MAV_LANDED_STATE_TAKEOFF)  # ArduCopter: land_complete cleared, still climbing
+    assert m.target(1, 1, 10300, 10.3, ref, ref, True) is not None
+    # a second flight: the new take-off command waits for its own answer
+    m.takeoff(1, 1, 2.0, now_s=60.0)
+    assert m.target(1, 1, 60100, 60.1, ref, ref, True) is None
+    m.on_landed_state(mav.MAV_LANDED_STATE_IN_AIR)
+    assert m.target(1, 1, 60200, 60.2, ref, ref, True) is not None, "the second flight starts early too"

@@ -132,10 +132,13 @@ class Autopilot:
         return back
 
     # -- streams ------------------------------------------------------------------------
-    def want_streams(self, msg_ids: tuple[int, ...], rate_hz: float) -> None:
-        """Forget earlier answers: every stream is asked for (again)."""
+    def want_streams(self, msg_ids: tuple[int, ...], rate_hz: float, extra: dict[int, float] | None = None) -> None:
+        """Forget earlier answers: every stream is asked for (again), ``msg_ids`` at ``rate_hz``
+        (the feedback) and each of ``extra`` at its own rate (Hz)."""
         interval = int(round(1e6 / rate_hz))
         self.requests = {m: StreamRequest(m, interval) for m in msg_ids}
+        for m, hz in (extra or {}).items():
+            self.requests[m] = StreamRequest(m, int(round(1e6 / hz)))
         self._rate_start_ms, self._rate_count, self.measured_rate_hz = None, 0, None
 
     def due_requests(self, now_s: float) -> list:

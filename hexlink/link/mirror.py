@@ -7,11 +7,23 @@ detector, throttle and integrators are those of a vehicle in the air, where hexl
 - at hexlink's take-off, one MAV_CMD_NAV_TAKEOFF to the take-off height above the arming point
   (ArduCopter's GUIDED takes off only on that command: a position target on the ground keeps
   its "landed" state and zero throttle);
-- once hexlink is airborne (the take-off threshold above the ground) and at least
-  :data:`TARGET_AFTER_TAKEOFF_S` (3 s) after that command (ArduPilot's own take-off to the same
-  height flies until then and has cleared its landed flag), hexlink's *reference* — position, velocity and yaw, what its
-  controllers track, not the raw setpoint — as SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED,
-  the same EKF-origin NED frame as the feedback) at :data:`TARGET_RATE_HZ` of feedback time.
+- once hexlink is airborne (the take-off threshold above the ground) and ArduPilot's land
+  detector has let go — its EXTENDED_SYS_STATE ``landed_state`` (asked for at
+  :data:`LANDED_STATE_RATE_HZ`) leaves ON_GROUND after that command; failing that its first
+  ACTIVE HEARTBEAT, or at the latest :data:`TARGET_AFTER_TAKEOFF_S` (3 s) after the command —
+  hexlink's *reference* — position, velocity and yaw, what its controllers track, not the raw
+  setpoint — as SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED, the same EKF-origin NED
+  frame as the feedback) at :data:`TARGET_RATE_HZ` of feedback time.
+
+Why the first target waits for the land detector, and no longer: a target while ArduPilot still
+thinks it is landed takes GUIDED out of its take-off and it stays "landed" all flight (a
+take-over then cuts the throttle). Every moment after, ArduPilot's own take-off target climbs on
+its own profile while the vehicle climbs on hexlink's, and the vertical-acceleration integrator
+of a controller whose output reaches no motor winds up on that difference; nothing unwinds it
+while hexlink flies, and the first take-over after the take-off then starts with that much
+throttle too many (measured in ArduCopter SITL: targets ~0.5 s after the flag cleared, from
+the 1 Hz HEARTBEAT, left its integrator at 330 of 1000 and the first take-over climbed
+0.30–0.44 m). The 25 Hz landed state cuts that window to one of its periods.
 
 Why 20 Hz is enough: ArduCopter's GUIDED position-velocity target is advanced by its velocity in
 every loop of ArduPilot's position controller (400 Hz) between two messages, so the target it
@@ -48,6 +60,9 @@ TARGET_AFTER_TAKEOFF_S = 3.0
 #: (measured: its target 2.87 m while hexlink held 2.00 m, its throttle integrator wound to its
 #: limit, and the first take-over then climbed 1.25 m)
 ACTIVE_AFTER_TAKEOFF_S = 0.8
+#: EXTENDED_SYS_STATE asked of ArduPilot at this rate (Hz): its landed_state starts the targets
+#: within one period of its land detector letting go (see the module doc)
+LANDED_STATE_RATE_HZ = 25.0
 #: SET_POSITION_TARGET_LOCAL_NED type_mask: position, velocity and yaw used; acceleration
 #: (64, 128, 256) and yaw rate (2048) ignored
 POS_VEL_YAW_MASK = 64 | 128 | 256 | 2048
@@ -68,7 +83,7 @@ class Mirror:
     takeoff_clock_s: float | None = None  # the session's clock then (HEARTBEATs are timed on it)
     autopilot_airborne: bool = False  # ArduPilot's first ACTIVE HEARTBEAT since the command
     next_target_s: float = 0.0
-    targets_sent: int = 0
+    targets_sent: int = 0  # this flight's (since the take-off command)
 
     # -- who has the motors ----------------------------------------------------------
     def on_pass(self, value: float) -> str | None:
@@ -114,6 +129,16 @@ class Mirror:
         ):
             self.autopilot_airborne = True
 
+    def on_landed_state(self, landed_state: int) -> None:
+        """ArduPilot's EXTENDED_SYS_STATE landed_state: anything but ON_GROUND (and UNDEFINED)
+        after the take-off command is its land detector letting go — ArduCopter reports
+        ON_GROUND exactly while its ``land_complete`` flag is set — and starts the targets."""
+        if self.takeoff_clock_s is not None and landed_state not in (
+            mav.MAV_LANDED_STATE_UNDEFINED,
+            mav.MAV_LANDED_STATE_ON_GROUND,
+        ):
+            self.autopilot_airborne = True
+
     # -- flying along ----------------------------------------------------------------
     def takeoff(self, system_id: int, component_id: int, height_m: float, now_s: float, clock_s: float | None = None):
         """The MAV_CMD_NAV_TAKEOFF for hexlink's take-off to ``height_m`` above the arming point;
@@ -121,6 +146,7 @@ class Mirror:
         self.takeoff_sent_s, self.next_target_s = now_s, now_s + TARGET_AFTER_TAKEOFF_S
         self.takeoff_clock_s = now_s if clock_s is None else clock_s
         self.autopilot_airborne = False
+        self.targets_sent = 0  # a second flight of the same session starts early too
         return mav.MAVLink_command_long_message(
             system_id, component_id, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, float(height_m)
         )

@@ -53,7 +53,7 @@ from hexlink.link import signing
 from hexlink.link.autopilot import Autopilot, PendingArm
 from hexlink.link.codec import Codec
 from hexlink.link.codec import dialect as mav
-from hexlink.link.mirror import PASS_NAME, Mirror
+from hexlink.link.mirror import LANDED_STATE_RATE_HZ, PASS_NAME, Mirror
 from hexlink.link.setpoints import attitude_target, position_target
 
 log = logging.getLogger("hexlink.daemon")
@@ -637,7 +637,11 @@ class DaemonSession:
         ids = [mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED]
         if self.settings.measured_speeds:
             ids += [mav.MAVLINK_MSG_ID_ESC_TELEMETRY_1_TO_4, mav.MAVLINK_MSG_ID_ESC_TELEMETRY_5_TO_8]
-        self.autopilot.want_streams(tuple(ids), self.settings.feedback_rate_hz)
+        extra = {}
+        if self.autopilot.autopilot_type == mav.MAV_AUTOPILOT_ARDUPILOTMEGA:
+            # its land detector, for the fly-along's first target (hexlink/link/mirror.py)
+            extra[mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE] = LANDED_STATE_RATE_HZ
+        self.autopilot.want_streams(tuple(ids), self.settings.feedback_rate_hz, extra)
         log.info(
             "autopilot %s (type %s): asking for feedback at %g Hz",
             why,
@@ -683,6 +687,9 @@ class DaemonSession:
             if self._flies_along() and msg.get_srcComponent() == self.settings.vehicle_component_id:
                 self._hand_over(self.mirror.on_mode(msg.custom_mode))
                 self.mirror.on_status(msg.system_status, self._now)
+        elif mid == mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            if self._flies_along() and msg.get_srcComponent() == self.settings.vehicle_component_id:
+                self.mirror.on_landed_state(msg.landed_state)
         elif mid == mav.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
             if msg.get_srcComponent() == self.settings.vehicle_component_id and msg.name == PASS_NAME:
                 self._hand_over(self.mirror.on_pass(msg.value))

@@ -45,6 +45,26 @@ EKF_TIMEOUT_WALL_S = 120.0
 MAV_LANDED_STATE_IN_AIR = 2
 
 
+def _hover_throttle() -> float:
+    import tomllib
+
+    from hexlink.config import config_from_dict
+    from hexlink.tools.ardupilot_frame import motor_params
+
+    return float(motor_params(config_from_dict(tomllib.loads(CONFIG.read_text())))["MOT_THST_HOVER"])
+
+
+HOVER_THROTTLE = _hover_throttle()  # the exported MOT_THST_HOVER (MOT_HOVER_LEARN 0 keeps it)
+
+
+def _shadow_throttle(c, since_wall_s: float) -> float:
+    """ArduPilot's own throttle (VFR_HUD, %) in the hover before a take-over, the mean since
+    ``since_wall_s``: what its controller would command while hexlink flies. Above its
+    MOT_THST_HOVER is an integrator wound up in the shadow, and the first take-over climbs."""
+    thr = [r.msg.throttle for r in c.ap.of_type("VFR_HUD", since_s=since_wall_s)]
+    return float(np.mean(thr)) if thr else float("nan")
+
+
 def _window(positions, t0: float, t1: float) -> np.ndarray:
     p = np.array(positions)
     return p[(p[:, 0] >= t0) & (p[:, 0] <= t1)]
@@ -83,6 +103,7 @@ def test_mode_switch_hand_back_then_stall(ardupilot_binary, tmp_path):
         assert c.set_param("HXL_HOLD_S", HOLD_S) == HOLD_S
         assert c.set_param("HXL_ACTION", 3) == 3, "the default"
         c.ap_command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 200_000)
+        c.ap_command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_VFR_HUD, 100_000)
         c.set_mode(COPTER_GUIDED)
         c.arm_through_daemon()
         c.start_mission()
@@ -93,6 +114,7 @@ def test_mode_switch_hand_back_then_stall(ardupilot_binary, tmp_path):
         c.run_until(10.0)
         landed = [r.msg.landed_state for r in c.ap.of_type("EXTENDED_SYS_STATE", since_s=since)]
         report["landed_state_in_hover"] = landed
+        shadow = _shadow_throttle(c, since)
 
         # 2. the pilot's mode switch (here from a ground station on ArduPilot's SERIAL1)
         t_switch = c.sim.t_s
@@ -134,7 +156,8 @@ def test_mode_switch_hand_back_then_stall(ardupilot_binary, tmp_path):
     t_touch = float(s[touch, 0] - t_stop) if touch else float("nan")
     print(
         f"\nhand-over table (speedup {SPEEDUP:g}, FRAME_CLASS 16, HXL_ACTION 3, HXL_HOLD_S {HOLD_S:g}):"
-        f"\n  ArduPilot landed_state in the hexlink hover: {sorted(set(landed))} (2 = IN_AIR)"
+        f"\n  ArduPilot landed_state in the hexlink hover: {sorted(set(landed))} (2 = IN_AIR); its own throttle "
+        f"{shadow:.1f} % (MOT_THST_HOVER {100 * HOVER_THROTTLE:.1f} %)"
         f"\n  mode switch to BRAKE at {z_switch:.2f} m: max |dz| {dz_switch:.3f} m, tilt <= {tilt_switch:.2f} deg (3 s)"
         f"\n  hand-back to GUIDED: max deviation {back_dev * 100:.1f} cm over 3.5 s"
         f"\n  SIGSTOP at {z_stop:.2f} m: bridge {took.msg.text if took else None!r}; max |dz| {dz_stop:.3f} m, "
@@ -148,6 +171,7 @@ def test_mode_switch_hand_back_then_stall(ardupilot_binary, tmp_path):
         "mode switch, hand-back, SIGSTOP",
         {
             "switch dz m": dz_switch,
+            "shadow throttle %": shadow,
             "switch tilt deg": tilt_switch,
             "hand-back m": back_dev,
             "stop dz m": dz_stop,
@@ -205,6 +229,7 @@ def _hover_flight(ardupilot_binary, tmp_path, env: dict | None = None):
         assert c.set_param("HXL_TIMEOUT_MS", HXL_TIMEOUT_MS) == HXL_TIMEOUT_MS
         assert c.set_param("HXL_HOLD_S", HOLD_S) == HOLD_S
         c.ap_command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 200_000)
+        c.ap_command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_VFR_HUD, 100_000)
         c.set_mode(COPTER_GUIDED)
         c.arm_through_daemon()
         c.start_mission()
@@ -222,6 +247,7 @@ def _take_over_and_land(c, trigger, what: str):
     t0 = c.sim.t_s
     since = time.monotonic()
     landed = [r.msg.landed_state for r in c.ap.of_type("EXTENDED_SYS_STATE", since_s=since - 3.0)]
+    shadow = _shadow_throttle(c, since - 1.0)
     trigger()
     took = c.ap.wait_for(
         lambda m: m.get_type() == "STATUSTEXT" and m.text.endswith(f": hold {HOLD_S:g} s"),
@@ -247,14 +273,23 @@ def _take_over_and_land(c, trigger, what: str):
     texts = [t for t in c.ap.texts(since_s=since) if "hexlink" in t or "Land" in t or "Disarm" in t]
     print(
         f"\n{what} at {z0:.2f} m (speedup {SPEEDUP:g}, HXL_ACTION 3, HXL_HOLD_S {HOLD_S:g}): landed_state before "
-        f"{sorted(set(landed))}; take-over {took.msg.text if took else None!r} ~{t_took - t0:.2f} s of physics after "
+        f"{sorted(set(landed))}, ArduPilot's own throttle {shadow:.1f} % (MOT_THST_HOVER "
+        f"{100 * HOVER_THROTTLE:.1f} %); take-over {took.msg.text if took else None!r} ~{t_took - t0:.2f} s of "
+        f"physics after "
         f"(wall-polled); max |dz| {dz:.3f} m, tilt <= {tilt:.2f} deg (3 s); touchdown {t_touch:.2f} s after at "
         f"{v_touch:.2f} m/s; disarmed {disarmed is not None}; modes {sorted(set(modes))}; ArduPilot: {texts}"
     )
     spread.record(
         __file__,
         what,
-        {"dz m": dz, "tilt deg": tilt, "touchdown m/s": v_touch, "touchdown s": t_touch, "take-over s": t_took - t0},
+        {
+            "dz m": dz,
+            "shadow throttle %": shadow,
+            "tilt deg": tilt,
+            "touchdown m/s": v_touch,
+            "touchdown s": t_touch,
+            "take-over s": t_took - t0,
+        },
     )
     return landed, took, dz, tilt, touch, v_touch, disarmed, modes
 
