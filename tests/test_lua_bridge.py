@@ -69,6 +69,7 @@ SIGNATURES: dict[str, list[tuple[str, str]]] = {
     "vehicle:set_mode": [("mode_number", "integer")],
     "vehicle:get_mode": [],
     "vehicle:get_likely_flying": [],
+    "motors:get_throttle": [],
     "ahrs:get_roll_rad": [],
     "ahrs:get_pitch_rad": [],
     "ahrs:get_relative_position_NED_origin": [],
@@ -319,6 +320,7 @@ class FakeArduPilot:
     modes_ok: set | None = None
     mode: int = 4  # GUIDED, the mode hexlink flies in
     likely_flying: bool = True
+    throttle: float = 0.3  # ArduPilot's own throttle (motors:get_throttle), 0..1
     roll_rad: float = 0.0
     pitch_rad: float = 0.0
     position_ned_m: tuple | None = (0.0, 0.0, -2.0)
@@ -410,6 +412,9 @@ class FakeArduPilot:
 
     def b_vehicle_get_likely_flying(self):
         return self.likely_flying
+
+    def b_motors_get_throttle(self):
+        return self.throttle
 
     def b_ahrs_get_roll_rad(self):
         return self.roll_rad
@@ -1090,3 +1095,36 @@ def test_no_integer_constant_beyond_32_bits_but_the_elapsed_mask():
     ]
     assert [b for b, ctx in big if "(now - since) &" not in ctx] == [], big
     assert len(big) == 1, f"the elapsed mask is there: {big}"
+
+
+def test_while_passing_the_throttle_over_hover_goes_to_the_daemon_at_10_hz():
+    """HXL_THX = ArduPilot's own throttle (motors:get_throttle, reaching no motor while hexlink
+    flies) − MOT_THST_HOVER, every 100 ms while passing and never otherwise: the daemon moves its
+    mirrored target until that is ~0, so a take-over starts from a hover's throttle (issue 20)."""
+    f = FakeArduPilot(params={"MAV_SYSID": 1.0, "MOT_PWM_MIN": 1000.0, "MOT_PWM_MAX": 2000.0, "MOT_THST_HOVER": 0.27})
+    f.armed, f.throttle = False, 0.75
+    b = Bridge(f)
+    b.advance(1000, frames=lambda k: HOVER, frame_hz=250)
+    assert not f.named("HXL_THX"), "not while disarmed (not passing)"
+    f.armed = True
+    b.advance(2000, frames=lambda k: HOVER, frame_hz=250)
+    thx = f.named("HXL_THX")
+    assert 19 <= len(thx) <= 21, f"10 Hz over 2 s: {len(thx)}"
+    assert all(abs(c.args[1] - 0.48) < 1e-6 for c in thx), [c.args[1] for c in thx]
+    gaps = [b_.t_ms - a.t_ms for a, b_ in zip(thx, thx[1:])]
+    assert min(gaps) >= 100 and max(gaps) <= 110, gaps
+    f.throttle = 0.20
+    b.advance(300, frames=lambda k: HOVER, frame_hz=250)
+    assert abs(f.named("HXL_THX")[-1].args[1] + 0.07) < 1e-6, "follows the throttle, negative below hover"
+    f.mode = LOITER  # the pilot takes over: ArduPilot flies, no more HXL_THX
+    b.advance(100, frames=lambda k: HOVER, frame_hz=250)
+    n = len(f.named("HXL_THX"))
+    b.advance(1000, frames=lambda k: HOVER, frame_hz=250)
+    assert len(f.named("HXL_THX")) == n, "none while ArduPilot flies"
+
+
+def test_without_mot_thst_hover_there_is_no_throttle_report():
+    f = FakeArduPilot()  # no MOT_THST_HOVER (param:get returns nil)
+    b = Bridge(f)
+    b.advance(1000, frames=lambda k: HOVER, frame_hz=250)
+    assert f.passed() and not f.named("HXL_THX")

@@ -12,6 +12,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from hexlink.core.modes import Mode
 from hexlink.link.codec import Codec
@@ -108,7 +109,7 @@ def test_take_off_command_then_the_reference_mirrored_at_20_hz():
     assert abs(len(targets) - (14.0 - first) * TARGET_RATE_HZ) <= 2, len(targets)
     m0 = targets[0][1]
     assert (m0.target_system, m0.target_component, m0.coordinate_frame) == (1, 1, mav.MAV_FRAME_LOCAL_NED)
-    assert m0.type_mask == 64 | 128 | 256 | 2048, "position, velocity, yaw"
+    assert m0.type_mask == 2048, "position, velocity, acceleration, yaw (yaw rate ignored)"
     x = np.array([m.x for _, m in targets])
     z = np.array([m.z for _, m in targets])
     vx = np.array([m.vx for _, m in targets])
@@ -125,6 +126,14 @@ def test_take_off_command_then_the_reference_mirrored_at_20_hz():
         mid = (vel[1:] + vel[:-1]) / 2
         assert np.max(np.abs(fd - mid)) < 0.02, f"{name}: velocity disagrees with the positions"
     assert max(abs(v) for v in vx) > 0.3, "the x step shows in the mirrored velocity"
+    # and the accelerations: the velocities' finite differences (trapezoid), ArduPilot's feed-forward
+    ax = np.array([m.afx for _, m in targets])
+    az = np.array([m.afz for _, m in targets])
+    for vel, acc, name in ((vx, ax, "x"), (vz, az, "z")):
+        fd = np.diff(vel) / dt
+        mid = (acc[1:] + acc[:-1]) / 2
+        assert np.max(np.abs(fd - mid)) < 0.15 * max(1.0, np.max(np.abs(acc))), f"{name}: acceleration disagrees"
+    assert max(abs(a) for a in ax) > 0.3, "the x step shows in the mirrored acceleration"
     assert all(abs(m.yaw) < 1e-6 for _, m in targets), "yaw setpoint 0"
 
 
@@ -216,15 +225,16 @@ def test_the_active_heartbeat_is_timed_on_the_sessions_clock_not_feedback_time()
     m = Mirror()
     m.takeoff(1, 1, 2.0, now_s=42.6, clock_s=1000.0)  # feedback 42.6 s, wall 1000 s
     ref = (0.0, 0.0, -1.0, 0.0, 0.0, 0.0)
-    assert m.target(1, 1, 43000, 43.0, ref, ref, True) is None, "not before ArduPilot is airborne"
+    assert m.target(1, 1, 43000, 43.0, ref, ref, ref, True) is None, "not before ArduPilot is airborne"
     m.on_status(mav.MAV_STATE_ACTIVE, 1000.5)  # too soon after the command: not its answer
-    assert m.target(1, 1, 43100, 43.1, ref, ref, True) is None
+    assert m.target(1, 1, 43100, 43.1, ref, ref, ref, True) is None
     m.on_status(mav.MAV_STATE_ACTIVE, 1001.0)
-    assert m.target(1, 1, 43600, 43.6, ref, ref, True) is not None, "starts at the next tick"
+    assert m.target(1, 1, 43600, 43.6, ref, ref, ref, True) is not None, "starts at the next tick"
     m2 = Mirror()
     m2.takeoff(1, 1, 2.0, now_s=42.6, clock_s=1000.0)
     m2.on_status(mav.MAV_STATE_STANDBY, 1002.0)
-    assert m2.target(1, 1, 45000, 45.0, ref, ref, True) is None and m2.target(1, 1, 45600, 45.6, ref, ref, True)
+    assert m2.target(1, 1, 45000, 45.0, ref, ref, ref, True) is None
+    assert m2.target(1, 1, 45600, 45.6, ref, ref, ref, True)
 
 
 def _landed_state(f, codec, state: int):
@@ -276,14 +286,71 @@ def test_the_landed_state_before_a_take_off_command_or_on_the_ground_starts_noth
     m = Mirror()
     m.on_landed_state(mav.MAV_LANDED_STATE_IN_AIR)  # no take-off command yet: not its answer
     m.takeoff(1, 1, 2.0, now_s=10.0)
-    assert m.target(1, 1, 10100, 10.1, ref, ref, True) is None
+    assert m.target(1, 1, 10100, 10.1, ref, ref, ref, True) is None
     for state in (mav.MAV_LANDED_STATE_UNDEFINED, mav.MAV_LANDED_STATE_ON_GROUND):
         m.on_landed_state(state)
-        assert m.target(1, 1, 10200, 10.2, ref, ref, True) is None, state
+        assert m.target(1, 1, 10200, 10.2, ref, ref, ref, True) is None, state
     m.on_landed_state(mav.MAV_LANDED_STATE_TAKEOFF)  # ArduCopter: land_complete cleared, still climbing
-    assert m.target(1, 1, 10300, 10.3, ref, ref, True) is not None
+    assert m.target(1, 1, 10300, 10.3, ref, ref, ref, True) is not None
     # a second flight: the new take-off command waits for its own answer
     m.takeoff(1, 1, 2.0, now_s=60.0)
-    assert m.target(1, 1, 60100, 60.1, ref, ref, True) is None
+    assert m.target(1, 1, 60100, 60.1, ref, ref, ref, True) is None
     m.on_landed_state(mav.MAV_LANDED_STATE_IN_AIR)
-    assert m.target(1, 1, 60200, 60.2, ref, ref, True) is not None, "the second flight starts early too"
+    assert m.target(1, 1, 60200, 60.2, ref, ref, ref, True) is not None, "the second flight starts early too"
+
+
+def test_the_throttle_trim_lowers_the_target_while_ardupilots_throttle_is_above_hover():
+    """HXL_THX > 0 (ArduPilot's shadow throttle above its MOT_THST_HOVER): the mirrored target
+    goes below the reference (NED z larger), so ArduPilot wants less throttle and unwinds; < 0
+    raises it; bounded; not while ArduPilot flies; started afresh after a take-over."""
+    from hexlink.link.mirror import TRIM_KI_M_S, TRIM_KP_M, TRIM_MAX_M, Mirror
+
+    ref = (0.0, 0.0, -2.0, 0.0, 0.0, 0.0)
+    zero = (0.0,) * 6
+    m = Mirror()
+    m.takeoff(1, 1, 2.0, now_s=0.0)
+    m.on_landed_state(mav.MAV_LANDED_STATE_IN_AIR)
+    for k in range(6):  # 0.05 excess at 10 Hz over 0.5 s
+        m.on_throttle_excess(0.05, 10.0 + 0.1 * k)
+    expect = TRIM_KP_M * 0.05 + TRIM_KI_M_S * 0.05 * 0.5  # P, plus I over the five 0.1 s gaps
+    t = m.target(1, 1, 10600, 10.6, ref, zero, zero, True)
+    assert t.z == pytest.approx(-2.0 + expect, abs=1e-6) and t.z > -2.0, (t.z, expect)
+    for k in range(6, 100):  # held above hover: the offset saturates
+        m.on_throttle_excess(0.2, 10.0 + 0.1 * k)
+    assert m.target(1, 1, 20000, 20.0, ref, zero, zero, True).z == pytest.approx(-2.0 + TRIM_MAX_M)
+    m.on_throttle_excess(float("nan"), 20.1)  # ignored
+    m.on_throttle_excess(5.0, 20.2)  # not a throttle difference: ignored
+    assert m.trim.offset_m == pytest.approx(TRIM_MAX_M)
+    # below hover, long enough to pull the integral back through zero: the target goes above
+    for k in range(1, 60):
+        m.on_throttle_excess(-0.1, 20.2 + 0.1 * k)
+    assert m.target(1, 1, 26200, 26.2, ref, zero, zero, True).z < -2.0
+    # ArduPilot takes the motors: no targets, and the trim starts from zero at the hand-back
+    assert m.on_pass(1.0) is None and m.on_pass(0.0) == "taken"
+    assert m.trim.offset_m == 0.0 and m.trim.integral_m == 0.0
+    m.on_throttle_excess(0.2, 30.0)
+    assert m.trim.offset_m == 0.0, "not integrated while ArduPilot flies"
+    assert m.on_pass(1.0) == "handed_back"
+    t = m.target(1, 1, 31000, 31.0, ref, zero, zero, True)
+    assert t.z == pytest.approx(-2.0)
+
+
+def test_hxl_thx_from_the_bridge_reaches_the_mirrored_target():
+    f, out, _, codec = _ardupilot_flight()
+    f.arm(0.5)
+    f.at(0.6, lambda: _bridge_pass(f, codec, 1.0))
+    f.goto(1.0, 0.0, 0.0, -2.0)
+
+    def thx():
+        data = codec.encode(mav.MAVLink_named_value_float_message(0, b"HXL_THX", -0.1))
+        f.session.receive_bytes(VEHICLE, data, f.now_s)
+
+    for k in range(50):  # ArduPilot's throttle 10 % under its hover from 6 s, at 10 Hz
+        f.at(6.0 + 0.1 * k, thx)
+    f.run_until(12.0)
+    targets = out.of("SET_POSITION_TARGET_LOCAL_NED")
+    before = [m.z for t, m in targets if 5.0 <= t < 6.0]
+    after = [m.z for t, m in targets if 11.0 <= t < 12.0]
+    assert before and max(abs(z + 2.0) for z in before) < 0.01, "no offset before any HXL_THX"
+    assert after and min(after) < -2.2, f"raised by the trim (throttle under hover): {after[:3]}"
+    assert abs(f.trace.arrays()[1][-1][2] + 2.0) < 0.02, "hexlink itself still holds 2 m"

@@ -29,6 +29,10 @@
 --     envelope's checks failing, it passes again. The daemon is told on every change:
 --     NAMED_VALUE_FLOAT HXL_PASS 1 (passing) / 0 (ArduPilot flies), at once, so it can start its
 --     controllers from the current state before its frames reach the motors again;
+--   * while passing, every THX_MS, tells the daemon how far the own throttle of ArduPilot -- what its
+--     controller would command, reaching no motor -- is above its hover throttle: NAMED_VALUE_FLOAT
+--     HXL_THX = motors:get_throttle() - MOT_THST_HOVER. The daemon moves its mirrored GUIDED
+--     target a little until that is ~0, so a take-over starts with the throttle of a hover;
 --   * tells the ground station (STATUSTEXT) when it starts passing, when and why it stops, and
 --     when it rejects a frame (at most one text per reason per 5 s), and once a second while
 --     frames arrive sends NAMED_VALUE_FLOAT HXL_FPS (accepted frames/s) and HXL_RUNS (runs/s).
@@ -56,6 +60,7 @@ local CONFIG_MS = 1000          -- re-read parameters and the channel map this o
 local REJECT_TEXT_MS = 5000     -- at most one rejection text per reason per this many ms
 local TEXT_MAX = 50             -- STATUSTEXT carries 50 characters; longer ones arrive split
 local STATS_MS = 1000
+local THX_MS = 100              -- HXL_THX this often while passing
 local RELEASE_MS = 1            -- an override this short ends after one ArduPilot loop
 local TARGET_FRESH_MS = 1000    -- the distance check uses a mirrored target at most this old
 local RANGE_TOL = 1e-3          -- a control outside [-tol, 1 + tol] is out of range
@@ -134,6 +139,7 @@ local function read_config(now)
   cfg.own_sysid = math.floor(param:get("MAV_SYSID") or param_or("SYSID_THISMAV", 1))
   cfg.pwm_min = param_or("MOT_PWM_MIN", 0)
   cfg.pwm_max = param_or("MOT_PWM_MAX", 0)
+  cfg.hover = param:get("MOT_THST_HOVER")  -- nil: no HXL_THX
   cfg.problem = nil
   if not (cfg.pwm_min >= 800 and cfg.pwm_max <= 2200 and cfg.pwm_min < cfg.pwm_max) then
     cfg.problem = string.format("MOT_PWM_MIN/MAX %d/%d bad",
@@ -163,6 +169,7 @@ local reject_text_at = {}   -- reason -> millis of its last text
 local rejects_since_text = {}
 local problem_said = nil
 local stats_at = nil
+local thx_at = nil          -- millis of the last HXL_THX
 local frames_in_window, runs_in_window = 0, 0
 
 -- a rejected frame: one text per reason per REJECT_TEXT_MS, "+N" = frames since the last text
@@ -428,6 +435,15 @@ local function update()
 
   if passing and newest ~= nil then
     write_outputs(newest)
+  end
+
+  if passing and cfg.hover ~= nil then
+    if thx_at == nil or elapsed_ms(now, thx_at) >= THX_MS then
+      gcs:send_named_float("HXL_THX", motors:get_throttle() - cfg.hover)
+      thx_at = now
+    end
+  else
+    thx_at = nil
   end
 
   if stats_at == nil then

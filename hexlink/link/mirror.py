@@ -33,6 +33,22 @@ the largest vertical one (15 m/s²), in 50 ms. Its controllers act on errors of 
 land detector on throttle and climb rate over ~1 s. More would only load the link (53-byte
 payload: 1.3 kB/s at 20 Hz beside 250 frames/s); at 5 Hz the vertical lag would be 19 cm.
 
+**ArduPilot's throttle in the shadow.** Its vertical controller still integrates, and nothing
+of its own closes that loop: its output reaches no motor. Two things keep its throttle that of
+a hover, so a take-over starts without a jump. (1) The target carries hexlink's reference
+acceleration as feed-forward: ArduPilot's acceleration target is then what the vehicle does
+and its integrator sees no error in a climb or a stop (measured without it: the stop at the top
+of the take-off wound its throttle to 76 % against a hover of 26.6 %, the first take-over
+climbed 0.64 m). (2) What is left — the integrator ArduPilot starts from when its land detector
+lets go (throttle at that instant minus hover: 12 % against 26.6 % measured, it would drop), a
+slow drift — the bridge reports as NAMED_VALUE_FLOAT ``HXL_THX`` (ArduPilot's throttle minus
+its MOT_THST_HOVER, 10 Hz while passing), and the mirrored target's height is moved by a
+small PI offset until that is ~0 (:class:`ThrottleTrim`). ArduPilot's own position loop does the
+rest: a target below the vehicle makes it want less throttle, and its integrator unwinds. The
+offset never moves the vehicle — hexlink flies it; a take-over re-initialises ArduPilot's
+controllers at the vehicle's position (BRAKE, LAND, LOITER) — and is bounded by
+:data:`TRIM_MAX_M`, well inside the bridge's HXL_DIST_M.
+
 **Who has the motors.** The bridge (fc/ardupilot/hexlink.lua) says so at once with
 NAMED_VALUE_FLOAT ``HXL_PASS`` (1 passing, 0 ArduPilot flies); ArduPilot's HEARTBEAT
 custom_mode leaving the mode passing started in says it too, at 1 Hz, should that message be
@@ -42,7 +58,8 @@ hand-back starts them there, without a jump) and sends no targets.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 
 from hexlink.link.codec import dialect as mav
 
@@ -63,10 +80,48 @@ ACTIVE_AFTER_TAKEOFF_S = 0.8
 #: EXTENDED_SYS_STATE asked of ArduPilot at this rate (Hz): its landed_state starts the targets
 #: within one period of its land detector letting go (see the module doc)
 LANDED_STATE_RATE_HZ = 25.0
-#: SET_POSITION_TARGET_LOCAL_NED type_mask: position, velocity and yaw used; acceleration
-#: (64, 128, 256) and yaw rate (2048) ignored
-POS_VEL_YAW_MASK = 64 | 128 | 256 | 2048
+#: SET_POSITION_TARGET_LOCAL_NED type_mask: position, velocity, acceleration and yaw used; yaw
+#: rate (2048) ignored; bit 512 clear (the acceleration is an acceleration, not a force)
+POS_VEL_ACC_YAW_MASK = 2048
 PASS_NAME = "HXL_PASS"
+THX_NAME = "HXL_THX"
+#: the throttle trim: height offset (m, NED: + lowers the target) per unit of ArduPilot's throttle
+#: excess, and per unit·s of it; with ArduCopter's default vertical gains (PSC_POSZ_P 1,
+#: PSC_VELZ_P 5, PSC_ACCZ_I 1) an offset δ unwinds its throttle by 0.5·δ per second, so these
+#: close the loop with poles at about −0.75 ± 0.4 /s: an excess of 0.15 is gone in ~5 s
+TRIM_KP_M = 3.0
+TRIM_KI_M_S = 1.5
+TRIM_MAX_M = 0.3  #: the largest offset (m)
+TRIM_STALE_S = 0.5  #: an HXL_THX older than this is not integrated (its gap)
+
+
+@dataclass
+class ThrottleTrim:
+    """The PI offset that drives ArduPilot's shadow throttle to its hover throttle (module doc)."""
+
+    offset_m: float = 0.0
+    integral_m: float = 0.0
+    last_s: float | None = None
+    reports: int = 0
+
+    def on_excess(self, excess: float, now_s: float) -> None:
+        """HXL_THX (ArduPilot's throttle − MOT_THST_HOVER) at the session's clock ``now_s``."""
+        if not math.isfinite(excess) or abs(excess) > 1.0:
+            return  # not a throttle difference
+        dt = 0.0 if self.last_s is None else now_s - self.last_s
+        self.last_s = now_s
+        self.reports += 1
+        if 0.0 < dt <= TRIM_STALE_S:
+            self.integral_m = _clamp(self.integral_m + TRIM_KI_M_S * excess * dt, TRIM_MAX_M)
+        self.offset_m = _clamp(TRIM_KP_M * excess + self.integral_m, TRIM_MAX_M)
+
+    def reset(self) -> None:
+        self.offset_m = self.integral_m = 0.0
+        self.last_s = None
+
+
+def _clamp(v: float, limit: float) -> float:
+    return max(-limit, min(limit, v))
 
 
 @dataclass
@@ -84,6 +139,7 @@ class Mirror:
     autopilot_airborne: bool = False  # ArduPilot's first ACTIVE HEARTBEAT since the command
     next_target_s: float = 0.0
     targets_sent: int = 0  # this flight's (since the take-off command)
+    trim: ThrottleTrim = field(default_factory=ThrottleTrim)
 
     # -- who has the motors ----------------------------------------------------------
     def on_pass(self, value: float) -> str | None:
@@ -99,8 +155,14 @@ class Mirror:
             return "handed_back"
         if not passing and not self.autopilot_flies:
             self.autopilot_flies = True
+            self.trim.reset()  # ArduPilot's loop is closed again; a hand-back starts afresh
             return "taken"
         return None
+
+    def on_throttle_excess(self, value: float, now_s: float) -> None:
+        """NAMED_VALUE_FLOAT HXL_THX from the bridge (only while it passes)."""
+        if not self.autopilot_flies:
+            self.trim.on_excess(value, now_s)
 
     def on_mode(self, custom_mode: int) -> str | None:
         """The autopilot's HEARTBEAT custom_mode: ``"taken"`` when it left the passing mode."""
@@ -111,6 +173,7 @@ class Mirror:
             return None
         if custom_mode != self.pass_mode:
             self.autopilot_flies = True
+            self.trim.reset()
             return "taken"
         return None
 
@@ -151,9 +214,11 @@ class Mirror:
             system_id, component_id, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, float(height_m)
         )
 
-    def target(self, system_id: int, component_id: int, t_ms: int, t_s: float, ref_pos, ref_vel, airborne: bool):
-        """The mirrored target due at feedback time ``t_s`` (``ref_pos``/``ref_vel``: the reference,
-        DOF order x, y, z, pitch, roll, yaw), or None when none is due."""
+    def target(
+        self, system_id: int, component_id: int, t_ms: int, t_s: float, ref_pos, ref_vel, ref_acc, airborne: bool
+    ):
+        """The mirrored target due at feedback time ``t_s`` (``ref_pos``/``ref_vel``/``ref_acc``: the
+        reference, DOF order x, y, z, pitch, roll, yaw), or None when none is due."""
         if self.autopilot_flies or not airborne:
             return None
         if self.autopilot_airborne and self.targets_sent == 0:
@@ -169,16 +234,16 @@ class Mirror:
             system_id,
             component_id,
             mav.MAV_FRAME_LOCAL_NED,
-            POS_VEL_YAW_MASK,
+            POS_VEL_ACC_YAW_MASK,
             float(ref_pos[0]),
             float(ref_pos[1]),
-            float(ref_pos[2]),
+            float(ref_pos[2]) + self.trim.offset_m,
             float(ref_vel[0]),
             float(ref_vel[1]),
             float(ref_vel[2]),
-            0.0,
-            0.0,
-            0.0,
+            float(ref_acc[0]),
+            float(ref_acc[1]),
+            float(ref_acc[2]),
             float(ref_pos[5]),
             0.0,
         )

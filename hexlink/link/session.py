@@ -53,7 +53,7 @@ from hexlink.link import signing
 from hexlink.link.autopilot import Autopilot, PendingArm
 from hexlink.link.codec import Codec
 from hexlink.link.codec import dialect as mav
-from hexlink.link.mirror import LANDED_STATE_RATE_HZ, PASS_NAME, Mirror
+from hexlink.link.mirror import LANDED_STATE_RATE_HZ, PASS_NAME, THX_NAME, Mirror
 from hexlink.link.setpoints import attitude_target, position_target
 
 log = logging.getLogger("hexlink.daemon")
@@ -693,6 +693,8 @@ class DaemonSession:
         elif mid == mav.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
             if msg.get_srcComponent() == self.settings.vehicle_component_id and msg.name == PASS_NAME:
                 self._hand_over(self.mirror.on_pass(msg.value))
+            elif msg.get_srcComponent() == self.settings.vehicle_component_id and msg.name == THX_NAME:
+                self.mirror.on_throttle_excess(msg.value, self._now)
         elif mid == mav.MAVLINK_MSG_ID_COMMAND_ACK:
             if msg.get_srcComponent() == self.settings.vehicle_component_id:
                 self._on_autopilot_ack(msg)
@@ -847,7 +849,7 @@ class DaemonSession:
             return
         c, s = self.last_result.control, self.settings
         msg = self.mirror.target(
-            s.vehicle_system_id, s.vehicle_component_id, t_ms, t_s, c.ref_pos, c.ref_vel, self._airborne()
+            s.vehicle_system_id, s.vehicle_component_id, t_ms, t_s, c.ref_pos, c.ref_vel, c.ref_acc, self._airborne()
         )
         if msg is not None:
             self._send(VEHICLE, msg)

@@ -189,10 +189,9 @@ def test_mode_switch_hand_back_then_stall(ardupilot_binary, tmp_path):
     assert touch is not None and 0.0 < v_touch <= MAX_TOUCHDOWN_M_S, f"touchdown {v_touch}"
     assert disarmed is not None, "disarmed on the ground"
     assert tilt_switch <= MAX_TILT_DEG, tilt_switch
-    if dz_switch > MAX_DZ_M:
-        # known and open (docs/autopilots.md § 10): ArduPilot's vertical integrator winds up
-        # during its own take-off and nothing unwinds it while hexlink flies; measured 0.44 m
-        pytest.xfail(f"first take-over after the take-off moved {dz_switch:.2f} m (limit {MAX_DZ_M} m): open")
+    # the first take-over after the take-off: ArduPilot's shadow throttle kept at its hover
+    # (hexlink/link/mirror.py: acceleration feed-forward, HXL_THX trim); 0.30-0.64 m before
+    assert dz_switch <= MAX_DZ_M, f"first take-over moved {dz_switch:.3f} m; ArduPilot's throttle was {shadow:.1f} %"
 
 
 def _hover_flight(ardupilot_binary, tmp_path, env: dict | None = None):
@@ -301,10 +300,7 @@ def _assert_handover(landed, took, dz, tilt, touch, v_touch, disarmed, modes):
     assert tilt <= MAX_TILT_DEG, f"tilt {tilt:.2f} deg"
     assert touch is not None and 0.0 < v_touch <= MAX_TOUCHDOWN_M_S, f"touchdown {v_touch}"
     assert disarmed is not None, "disarmed on the ground"
-    if dz > MAX_DZ_M:
-        # known and open, as the mode switch's above: the first take-over after the take-off;
-        # measured 0.30 m (SIGKILL) and 0.31 m (fault) in a 2 m hover, 17:03 run
-        pytest.xfail(f"first take-over after the take-off moved {dz:.2f} m (limit {MAX_DZ_M} m): open")
+    assert dz <= MAX_DZ_M, f"the take-over moved {dz:.3f} m (limit {MAX_DZ_M} m)"
 
 
 #: CI's time (issue 21: under 20 minutes) folds this flight: to the bridge a killed daemon is a
