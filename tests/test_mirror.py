@@ -309,7 +309,11 @@ def test_the_throttle_trim_lowers_the_target_while_ardupilots_throttle_is_above_
     zero = (0.0,) * 6
     m = Mirror()
     m.takeoff(1, 1, 2.0, now_s=0.0)
+    m.on_throttle_excess(-0.27, 0.5)  # on the ground, ArduPilot's throttle 0: not integrated
     m.on_landed_state(mav.MAV_LANDED_STATE_IN_AIR)
+    m.on_throttle_excess(-0.27, 0.6)  # its land detector let go, but no target has gone out yet
+    assert m.trim.offset_m == 0.0 and m.trim.reports == 0
+    assert m.target(1, 1, 9900, 9.9, ref, zero, zero, True).z == pytest.approx(-2.0)
     for k in range(6):  # 0.05 excess at 10 Hz over 0.5 s
         m.on_throttle_excess(0.05, 10.0 + 0.1 * k)
     expect = TRIM_KP_M * 0.05 + TRIM_KI_M_S * 0.05 * 0.5  # P, plus I over the five 0.1 s gaps
@@ -325,6 +329,14 @@ def test_the_throttle_trim_lowers_the_target_while_ardupilots_throttle_is_above_
     for k in range(1, 60):
         m.on_throttle_excess(-0.1, 20.2 + 0.1 * k)
     assert m.target(1, 1, 26200, 26.2, ref, zero, zero, True).z < -2.0
+    # hexlink's landing (setpoint on the ground): no trim, so ArduPilot's throttle may fall to its
+    # lower limit and its land detector say "landed" (else it refuses the disarm)
+    t = m.target(1, 1, 26300, 26.3, ref, zero, (0.0, 0.0, -3.0, 0.0, 0.0, 0.0), True, landing=True)
+    assert t.z == pytest.approx(-2.0) and m.trim.offset_m == 0.0
+    assert t.type_mask == 64 | 128 | 256 | 2048 and t.afz == 0.0, "no acceleration kept after touchdown"
+    m.on_throttle_excess(-0.2, 26.4)
+    assert m.trim.offset_m == 0.0, "not integrated while landing"
+    m.target(1, 1, 30000, 30.0, ref, zero, zero, True)  # a new setpoint in the air: the trim resumes
     # ArduPilot takes the motors: no targets, and the trim starts from zero at the hand-back
     assert m.on_pass(1.0) is None and m.on_pass(0.0) == "taken"
     assert m.trim.offset_m == 0.0 and m.trim.integral_m == 0.0
@@ -333,6 +345,8 @@ def test_the_throttle_trim_lowers_the_target_while_ardupilots_throttle_is_above_
     assert m.on_pass(1.0) == "handed_back"
     t = m.target(1, 1, 31000, 31.0, ref, zero, zero, True)
     assert t.z == pytest.approx(-2.0)
+    m.on_throttle_excess(0.1, 31.05)
+    assert m.trim.offset_m > 0.0, "live again once targets go out after the hand-back"
 
 
 def test_hxl_thx_from_the_bridge_reaches_the_mirrored_target():

@@ -83,6 +83,13 @@ LANDED_STATE_RATE_HZ = 25.0
 #: SET_POSITION_TARGET_LOCAL_NED type_mask: position, velocity, acceleration and yaw used; yaw
 #: rate (2048) ignored; bit 512 clear (the acceleration is an acceleration, not a force)
 POS_VEL_ACC_YAW_MASK = 2048
+#: ... and in hexlink's landing the acceleration ignored (64, 128, 256): ArduPilot keeps the last
+#: target after touchdown (no more are sent on the ground) and advances it by its velocity, into
+#: the ground, so its throttle falls to its lower limit and its land detector says "landed"; a
+#: kept acceleration — the reference braking onto the ground, upward — would hold its throttle
+#: up instead, and ArduPilot would refuse the disarm (measured in the chain: "Potential Thrust
+#: Loss", no "landed")
+POS_VEL_YAW_MASK = 64 | 128 | 256 | 2048
 PASS_NAME = "HXL_PASS"
 THX_NAME = "HXL_THX"
 #: the throttle trim: height offset (m, NED: + lowers the target) per unit of ArduPilot's throttle
@@ -140,6 +147,8 @@ class Mirror:
     next_target_s: float = 0.0
     targets_sent: int = 0  # this flight's (since the take-off command)
     trim: ThrottleTrim = field(default_factory=ThrottleTrim)
+    #: the trim integrates (targets going out, hexlink not landing): see on_throttle_excess
+    trim_live: bool = False
 
     # -- who has the motors ----------------------------------------------------------
     def on_pass(self, value: float) -> str | None:
@@ -160,8 +169,12 @@ class Mirror:
         return None
 
     def on_throttle_excess(self, value: float, now_s: float) -> None:
-        """NAMED_VALUE_FLOAT HXL_THX from the bridge (only while it passes)."""
-        if not self.autopilot_flies:
+        """NAMED_VALUE_FLOAT HXL_THX from the bridge (it sends it while it passes). Integrated
+        only while targets go out in flight: on the ground and before ArduPilot's land detector
+        lets go its throttle is 0 by design, and in hexlink's landing ArduPilot must be let
+        see its throttle fall to its lower limit, or its land detector never says "landed"
+        (and ArduPilot then refuses the disarm: measured in the chain before this rule)."""
+        if not self.autopilot_flies and self.trim_live:
             self.trim.on_excess(value, now_s)
 
     def on_mode(self, custom_mode: int) -> str | None:
@@ -210,15 +223,31 @@ class Mirror:
         self.takeoff_clock_s = now_s if clock_s is None else clock_s
         self.autopilot_airborne = False
         self.targets_sent = 0  # a second flight of the same session starts early too
+        self.trim.reset()
+        self.trim_live = False
         return mav.MAVLink_command_long_message(
             system_id, component_id, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, float(height_m)
         )
 
     def target(
-        self, system_id: int, component_id: int, t_ms: int, t_s: float, ref_pos, ref_vel, ref_acc, airborne: bool
+        self,
+        system_id: int,
+        component_id: int,
+        t_ms: int,
+        t_s: float,
+        ref_pos,
+        ref_vel,
+        ref_acc,
+        airborne: bool,
+        landing: bool = False,
     ):
         """The mirrored target due at feedback time ``t_s`` (``ref_pos``/``ref_vel``/``ref_acc``: the
-        reference, DOF order x, y, z, pitch, roll, yaw), or None when none is due."""
+        reference, DOF order x, y, z, pitch, roll, yaw), or None when none is due. ``landing``:
+        hexlink's setpoint is on the ground — the throttle trim is off (on_throttle_excess)."""
+        if landing or self.autopilot_flies or not airborne:
+            self.trim_live = False
+            if landing:
+                self.trim.reset()
         if self.autopilot_flies or not airborne:
             return None
         if self.autopilot_airborne and self.targets_sent == 0:
@@ -229,21 +258,22 @@ class Mirror:
         period = 1.0 / TARGET_RATE_HZ
         self.next_target_s = self.next_target_s + period if t_s - self.next_target_s < period else t_s + period
         self.targets_sent += 1
+        self.trim_live = not landing
         return mav.MAVLink_set_position_target_local_ned_message(
             t_ms & 0xFFFFFFFF,
             system_id,
             component_id,
             mav.MAV_FRAME_LOCAL_NED,
-            POS_VEL_ACC_YAW_MASK,
+            POS_VEL_YAW_MASK if landing else POS_VEL_ACC_YAW_MASK,
             float(ref_pos[0]),
             float(ref_pos[1]),
             float(ref_pos[2]) + self.trim.offset_m,
             float(ref_vel[0]),
             float(ref_vel[1]),
             float(ref_vel[2]),
-            float(ref_acc[0]),
-            float(ref_acc[1]),
-            float(ref_acc[2]),
+            0.0 if landing else float(ref_acc[0]),
+            0.0 if landing else float(ref_acc[1]),
+            0.0 if landing else float(ref_acc[2]),
             float(ref_pos[5]),
             0.0,
         )

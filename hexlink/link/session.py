@@ -849,7 +849,15 @@ class DaemonSession:
             return
         c, s = self.last_result.control, self.settings
         msg = self.mirror.target(
-            s.vehicle_system_id, s.vehicle_component_id, t_ms, t_s, c.ref_pos, c.ref_vel, c.ref_acc, self._airborne()
+            s.vehicle_system_id,
+            s.vehicle_component_id,
+            t_ms,
+            t_s,
+            c.ref_pos,
+            c.ref_vel,
+            c.ref_acc,
+            self._airborne(),
+            landing=self.setpoint.position_ned_m[2] >= self.ground_z - s.takeoff_threshold_m,
         )
         if msg is not None:
             self._send(VEHICLE, msg)

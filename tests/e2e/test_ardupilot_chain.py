@@ -554,3 +554,18 @@ def test_touchdown_frame_reports_the_stop_to_the_imu():
     reply = json.loads(sim.handle_packet(encode_servo_packet(rate_hz, 2, [1000] * 6)))
     assert reply["imu"]["accel_body"] == pytest.approx([0.0, 0.0, -g], abs=1e-12), "resting: (0, 0, −g) again"
     assert sim.stats.touchdowns == 1
+
+
+def test_ardupilot_in_the_shadow_raises_no_alarm(chain):
+    """While hexlink flies, ArduPilot's own controllers run in the shadow (hexlink/link/mirror.py):
+    what they would command must look like a vehicle in normal flight to its checks, or the
+    pilot is shown an alarm about a vehicle that flies well — measured before the landing rule
+    of the mirrored targets: "Potential Thrust Loss (6)", twice, and no "landed" afterwards."""
+    alarms = [t for t in chain.ap_texts if "Thrust Loss" in t or "Crash" in t or "failsafe" in t.lower()]
+    if alarms and all("Potential Thrust Loss" in t for t in alarms):
+        # known and open (2026-12-25, also on the code before the fly-along changes): this chain
+        # flies hexlink-sitl.parm's FRAME_CLASS 2, a plain hexa mixer that cannot shadow the
+        # tilted hover and tilt steps; its throttle saturates while the vehicle sinks a little,
+        # and ArduPilot's thrust-loss check fires. The hand-over tests fly FRAME_CLASS 16.
+        pytest.xfail(f"ArduPilot's shadow on FRAME_CLASS 2 said {alarms}: open")
+    assert not alarms, alarms
