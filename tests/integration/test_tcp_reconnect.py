@@ -24,6 +24,12 @@ from sitl.mission import Mission
 
 pytestmark = pytest.mark.integration
 
+
+# The daemon's feedback timeout is wall time: a full collection in this process (the worker
+# holds every earlier test's objects) must not pause the relay and the lockstep past it. The
+# e2e tests' module fixture (autouse, module scope), reused here.
+from e2e.conftest import no_gc_pauses  # noqa: E402, F401
+
 CONFIG = Path(__file__).resolve().parents[2] / "config" / "patent-hex.toml"
 
 
@@ -120,7 +126,7 @@ def _fly_with_a_drop(tmp_path: Path, feedback_timeout_s: float, end_s: float = 1
             m.goto(7.0, 1.0, 0.0, -2.0)
             m.run_until(end_s)
             if end_s <= 5.0:  # a failsafe ("stop") answers nothing: serve the links, do not wait for progress
-                m.idle(2.0)
+                m.idle(hold_s + 2.0)  # the server's absence, then the daemon's reconnect
             m.settle()
     finally:
         relay.stop()
@@ -149,9 +155,12 @@ def test_flight_goes_on_after_a_tcp_reconnect(tmp_path):
 
 
 def test_a_gap_longer_than_the_timeout_is_a_failsafe(tmp_path):
-    # The server stays away 1.5 s, three times the 0.5 s timeout. (It was a 0.05 s timeout against
+    # The server stays away 3 s, three times the 1 s timeout. (It was a 0.05 s timeout against
     # the ~0.1 s of the daemon's first retry: beside the real-autopilot tests a lockstep step
-    # took longer than 0.05 s of wall time, and the failsafe came at 2.1 s, before the drop.)
-    m, relay = _fly_with_a_drop(tmp_path, feedback_timeout_s=0.5, end_s=5.0, hold_s=1.5)
+    # took longer than 0.05 s of wall time, and the failsafe came at 2.1 s, before the drop. Then
+    # 0.5 s: fresh-clone run y2, one core loaded beside a real-autopilot flight, gave a premature
+    # "feedback lost" 0.7 s into the flight, and the lockstep stalled before the drop. The cyclic
+    # GC is off here too (no_gc_pauses), as in the e2e tests.)
+    m, relay = _fly_with_a_drop(tmp_path, feedback_timeout_s=1.0, end_s=5.0, hold_s=3.0)
     assert relay.accepted >= 2
     assert any(t.startswith("FLYING->FAILSAFE: feedback lost") for t in m.statustexts()), m.statustexts()
