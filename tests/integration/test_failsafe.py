@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 import pytest
+from e2e.conftest import no_gc_pauses  # noqa: F401  (the cyclic GC off for this module, as in e2e)
 
 from hexlink.link.codec import dialect as mav
 from sitl.mission import Mission
