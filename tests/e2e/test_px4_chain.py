@@ -154,9 +154,9 @@ TOUCHDOWN_LIMIT_M_S = 1.2  #: PX4's land speed MPC_LAND_SPEED is 0.7 m/s; measur
 #: speed; the old fault fell at 6 m/s
 DESCENT_LIMIT_M_S = 3.0
 #: a touchdown this soon after the kill is the sag reaching the ground from the 2 m hover, before
-#: PX4's land speed: known and open (issue 20 § 3), an xfail naming it; PX4's own landings touch
-#: down 2.8–4.4 s after the kill
-SAG_TOUCHDOWN_S = 2.6
+#: PX4's land speed: known and open (issue 20 § 3), an xfail naming it. Sag touchdowns: 2.16 and
+#: 2.19 s (fresh-clone runs x1, z1); PX4's own landings touch down 3.0–4.4 s after the kill
+SAG_TOUCHDOWN_S = 3.0
 TILT_LIMIT_DEG = 15.0
 CLIMB_LIMIT_M = 0.5
 #: at the hand-over PX4's first outputs are near zero for a few sensor periods (measured 16 ms,
