@@ -11,6 +11,7 @@ the messages in docs/interface.md.
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import signal
 import time
@@ -245,6 +246,26 @@ class Recorder:
             self._next_watchdog = now + self.watchdog_period_s
 
 
+def freeze_startup_heap() -> int:
+    """One full collection, then every object the cyclic GC tracks is frozen; returns how many.
+
+    ``hexlink run`` calls this once the config, the controllers, the session and both links
+    exist, just before the control loop. The start-up heap (the config models, pymavlink's
+    dialect tables, numpy, pydantic: ~49,000 tracked objects) is what a full collection
+    traverses: 12–80 ms on the 2-core development machine, many 4 ms ticks. Frozen
+    (:func:`gc.freeze`), those objects are never scanned again: a full collection then takes
+    µs, and the first gen-1 collection of a flight (2.7–4 ms, start-up leftovers) goes away
+    (bench/bench_gc.py). The collection first frees any start-up garbage in cycles, which
+    frozen would never be freed. Frozen objects are still freed by reference counting; only one
+    that later becomes part of a garbage cycle is never reclaimed (start-up objects live as long
+    as the daemon). The thresholds stay the interpreter's: a larger gen-0 threshold makes fewer
+    but longer pauses (bench/bench_gc.py), and the tick cares about the longest.
+    """
+    gc.collect()
+    gc.freeze()
+    return gc.get_freeze_count()
+
+
 def run_from_args(args: argparse.Namespace, preflight=None) -> int:
     """``hexlink run``: load and validate everything, open the links, then fly until a signal.
 
@@ -306,6 +327,8 @@ def run_from_args(args: argparse.Namespace, preflight=None) -> int:
         except OSError as exc:
             log.error("cannot open links: %s", exc)
             return 1
+        frozen = freeze_startup_heap()  # everything is built: the loop's collections never scan it
+        log.info("gc: %d start-up objects frozen (never scanned by the cyclic collector again)", frozen)
         notifier.ready(f"links open: vehicle {daemon.vehicle_url}, gcs {daemon.gcs_url}")
         rc = daemon.run()
         notifier.stopping(f"stopping: {daemon.stop_requested}")
