@@ -2,7 +2,8 @@
 
 Run from the repository root:
 
-    python bench/bench_gc.py [--quick] [--repeats N] [--seconds K] [--thresholds T,...] [--config FILE]
+    python bench/bench_gc.py [--quick] [--repeats N] [--seconds K] [--thresholds T,...] [--flights inproc,run]
+                             [--config FILE]
 
 Phase 1 (this process): the daemon built as ``hexlink run`` builds it — the same modules
 imported (``hexlink.cli``, the PX4 preflight), :func:`~hexlink.config.load_config`, the real
@@ -11,17 +12,24 @@ hooks, both links open on loopback UDP — then ``gc.collect()`` (a full collect
 generation) timed ``--repeats`` times; then :func:`hexlink.service.daemon.freeze_startup_heap`,
 the function ``hexlink run`` calls before its loop, and the same ``--repeats`` collections again.
 
-Phase 2 (one child process per variant, so no variant inherits another's heap): the standard
-mission (``sitl.demo.script``) flown in process (:class:`sitl.inprocess.InProcessFlight`: the
-daemon's real session against the simulator, no sockets, simulated time, faster than real
-time) for ``--seconds`` of simulated time, every automatic collection timed through
-``gc.callbacks`` (``perf_counter_ns`` at "start" and "stop"): count, median, p99 and max pause
-per generation. Variants: ``none`` (the interpreter as it starts), ``freeze`` (what ``hexlink
-run`` does) and ``freeze+T`` for each gen-0 threshold ``T`` of ``--thresholds`` (``gc.set_threshold(T)``;
-the default is 700). The flight's trace (one row per period, the harness's, not the daemon's)
-is not kept, so the harness does not grow the heap; the simulator's own allocations are in
-the counts — a real daemon does not run the plant, so per simulated second the counts are an
-upper bound on the daemon's.
+Phase 2 (one child process per flight and variant, so none inherits another's heap): the
+standard mission (``sitl.demo.script``) for ``--seconds`` of simulated time, every automatic
+collection timed through ``gc.callbacks`` (``perf_counter_ns`` at "start" and "stop"): count,
+median, p99 and max pause per generation, and the objects the collector still scans at the
+loop's start and end (after one collection). Two flights (``--flights``):
+
+- ``inproc``: :class:`sitl.inprocess.InProcessFlight` — the daemon's real session against the
+  simulator in one process, no sockets. The harness's own records (the per-period trace, every
+  message the daemon sent the ground station) are not kept, so the harness does not grow the
+  heap; the simulator's allocations are in the counts.
+- ``run``: ``hexlink run`` itself, a child of the flight (:class:`sitl.mission.Mission`: UDP
+  lockstep with the simulator in the flight's process). A ``sitecustomize`` on the daemon's path
+  times its collections from the moment ``Daemon.run`` is entered and applies the variant there
+  (``hexlink run``'s own call of ``freeze_startup_heap``, just before READY, is skipped).
+
+Variants: ``none`` (the interpreter as it starts), ``freeze`` (what ``hexlink run`` does) and
+``freeze+T`` for each gen-0 threshold ``T`` of ``--thresholds`` (``gc.set_threshold(T)``; the
+default is 700). Both flights run faster than real time: counts are per simulated second.
 
 Timing only — nothing is asserted (STYLE.md). On the shared 2-core machine a pause includes any
 time the process waited for a core: compare medians, repeat for the tails.
