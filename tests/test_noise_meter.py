@@ -112,3 +112,17 @@ def test_observer_gain_bounds_the_differentiated_noise_as_derived():
     # no noise to speak of (a nominal flight's meter reads ~1e-5 rad/s, even 1e-12): unchanged
     for tiny in (1e-5, 1e-9, 1e-12, 1e-300):
         assert _observer_gain(k0, tiny, dt, authority) == k0, tiny
+
+
+def test_the_meter_imports_nothing_in_flight():
+    """np.median imports numpy.ma on its first call (12-16 ms here, a late tick on the ground
+    before arming); hexlink.core.noise imports it with itself."""
+    import subprocess
+    import sys
+
+    probe = (
+        "import sys; import hexlink.core.noise as n; before = set(sys.modules); import numpy as np;"
+        "np.median(np.arange(5.0)); print(sorted(set(sys.modules) - before))"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], check=True, capture_output=True, text=True, timeout=60)
+    assert out.stdout.strip() == "[]", out.stdout

@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import numpy.ma  # noqa: F401  np.median imports it on first use: 12-16 ms inside the first noise batch's tick
 
 #: Σ of the squared third-difference coefficients (1, −3, 3, −1)
 THIRD_DIFFERENCE_GAIN = 20.0
