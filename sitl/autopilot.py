@@ -8,6 +8,8 @@ flight controller answers them on the vehicle link.
   interval asked); ESC telemetry ids → ACCEPTED (it rides with the feedback); others →
   UNSUPPORTED. param2 = −1 (disable) → DENIED: the feedback pair cannot be switched off.
 - COMMAND_LONG MAV_CMD_DO_SET_MODE → ACCEPTED; param2 goes into the HEARTBEAT's custom_mode.
+- TIMESYNC (tc1 = 0) → TIMESYNC with tc1 = the time since boot in ns, ts1 echoed
+  (:meth:`sitl.vehicle.VehicleProtocol.on_timesync`), as ArduPilot answers.
 - Scenario events at simulated times: ``autopilot_disarm_at_s`` (it disarms itself, as
   ArduPilot does on a failsafe) and ``autopilot_reboot_at_s`` (disarmed, time_boot_ms restarts
   from 0 — the physics goes on).

@@ -141,6 +141,10 @@ class InProcessFlight(GroundStationScript):
                         if reply:
                             self.session.receive_bytes(VEHICLE, reply, self.now_s)
                             replied = True
+                    elif mid == mav.MAVLINK_MSG_ID_TIMESYNC:
+                        reply = self.vehicle.on_timesync(m)  # at once: a round trip of 0
+                        if reply:
+                            self.session.receive_bytes(VEHICLE, reply, self.now_s)
             if not replied:
                 break
         return applied

@@ -18,6 +18,8 @@ In, from anybody:
   (another target, another group) is rejected and counted. ``controls[i−1]·Ω_max`` is rotor i's
   command after clamping controls to [0, 1]; a non-finite control counts as 0 and is counted.
   controls[6], controls[7] are ignored.
+- TIMESYNC requests (tc1 = 0) answered as ArduPilot does: tc1 = simulated time since boot (ns),
+  ts1 echoed (in lockstep simulated time runs at its own rate: a peer sees the clock skewed).
 - Any other valid message only marks its sender as the peer.
 
 The peer is the address of the last datagram that held at least one valid MAVLink frame (so a
@@ -227,6 +229,9 @@ class SimServer:
             if m.get_msgId() == dialect.MAVLINK_MSG_ID_COMMAND_LONG:
                 self.vehicle.now_s = now
                 self._send_bytes(self.vehicle.on_command(m))
+                continue
+            if m.get_msgId() == dialect.MAVLINK_MSG_ID_TIMESYNC:
+                self._send_bytes(self.vehicle.on_timesync(m))  # simulated time: ≠ wall time in lockstep
                 continue
             if m.get_msgId() != dialect.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET:
                 continue

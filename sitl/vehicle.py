@@ -152,6 +152,15 @@ class VehicleProtocol:
         self.stats.commands += 1
         return True
 
+    def on_timesync(self, msg) -> bytes:
+        """A TIMESYNC request (tc1 = 0) answered as ArduPilot does: tc1 = the time since boot
+        when it arrived (ns, the clock of time_boot_ms; never 0, which is a request), ts1
+        echoed. Anything else (an answer): b""."""
+        if msg.tc1 != 0:
+            return b""
+        boot_ns = round((self.plant.t_s * 1000.0 - self.autopilot.boot_offset_ms) * 1e6)
+        return self.codec.encode(dialect.MAVLink_timesync_message(max(1, boot_ns), msg.ts1))
+
     def on_command(self, msg) -> bytes:
         """A COMMAND_LONG: answered as an autopilot would (COMMAND_ACK, and a HEARTBEAT with
         the new state when arming changed it); b"" if it is not for us."""

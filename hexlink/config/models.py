@@ -438,6 +438,11 @@ class ControlConfig(Frozen):
         ge=0.0,
         le=0.2,
     )
+    feedback_delay_source: Literal["configured", "measured"] = F(
+        "configured",
+        "-",
+        "the feedback's age in the loop delay: feedback_delay_s, or (measured) the age measured over MAVLink TIMESYNC (the median of the last 256 samples, bounded to [0, 0.2] s) once the autopilot answers and its clock runs at the daemon's rate, feedback_delay_s until then; MAVLink autopilots only",
+    )
     disturbance_limit_rad_s2: float = F(
         50.0, "rad/s²", "bound on each axis's estimated angular-acceleration disturbance", gt=0.0, le=1000.0
     )

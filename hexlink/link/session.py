@@ -55,6 +55,9 @@ from hexlink.link.codec import Codec
 from hexlink.link.codec import dialect as mav
 from hexlink.link.mirror import LANDED_STATE_RATE_HZ, PASS_NAME, THX_NAME, Mirror
 from hexlink.link.setpoints import attitude_target, position_target
+from hexlink.link.timesync import OK as CLOCK_OK
+from hexlink.link.timesync import SKEWED as CLOCK_SKEWED
+from hexlink.link.timesync import TimeSync
 
 log = logging.getLogger("hexlink.daemon")
 
@@ -77,6 +80,17 @@ HOVER_REPORT_PERIOD_S = 1.0
 #: NAMED_VALUE_FLOAT names of the measured feedback noise (hexlink.core.noise), sent with HOVER_THR:
 #: per-axis σ of body rates (rad/s), attitude (rad), position (m), velocity (m/s)
 NOISE_NAMES = (b"NOISE_RATE", b"NOISE_ATT", b"NOISE_POS", b"NOISE_VEL")
+#: The measured feedback age (TIMESYNC) is reported again, beside the feedback-rate report, at
+#: most this often (s) when it changed by more than AGE_REPORT_CHANGE_S and AGE_REPORT_CHANGE
+#: of itself (or the autopilot's clock rate by more than AGE_REPORT_CHANGE)
+AGE_REPORT_PERIOD_S = 10.0
+AGE_REPORT_CHANGE_S = 0.002
+AGE_REPORT_CHANGE = 0.25
+#: The measured feedback age in place of feedback_delay_s (control.feedback_delay_source =
+#: "measured") is bounded as the config's feedback_delay_s is (s), and changed only by more than
+#: MEASURED_DELAY_STEP_S
+MEASURED_DELAY_MAX_S = 0.2
+MEASURED_DELAY_STEP_S = 0.0005
 
 _REPLY = {
     Reply.ACCEPTED: mav.MAV_RESULT_ACCEPTED,
@@ -173,6 +187,12 @@ class SessionSettings:
     envelope_position_error_m: float = 3.0
     envelope_time_s: float = 0.2
     envelope_action: str = "hold"
+    #: the loop delay's two parts as configured (control.feedback_delay_s, actuation_delay_s),
+    #: and whether the feedback's measured age (TIMESYNC, MAVLink autopilots) replaces the first
+    #: once measured (control.feedback_delay_source = "measured")
+    feedback_delay_s: float = 0.0
+    actuation_delay_s: float = 0.0
+    feedback_delay_measured: bool = False
 
 
 def settings_from_config(cfg: Config) -> SessionSettings:
@@ -206,6 +226,9 @@ def settings_from_config(cfg: Config) -> SessionSettings:
         envelope_position_error_m=fs.envelope_position_error_m,
         envelope_time_s=fs.envelope_time_s,
         envelope_action=fs.envelope_action,
+        feedback_delay_s=cfg.control.feedback_delay_s,
+        actuation_delay_s=cfg.control.actuation_delay_s,
+        feedback_delay_measured=cfg.control.feedback_delay_source == "measured",
     )
 
 
@@ -275,6 +298,11 @@ class DaemonSession:
         self.next_heartbeat_s = 0.0
         self.autopilot = Autopilot(s.vehicle_system_id, s.vehicle_component_id, s.peer_timeout_s)
         self.pending_arm: PendingArm | None = None
+        #: the autopilot's clock (MAVLink TIMESYNC) and the feedback's age on it (not with a back end)
+        self.timesync = TimeSync()
+        self._age_reported: tuple[str, float, float] | None = None  # (state, value, when) last reported
+        #: the measured feedback age in use in control_params.loop_delay_s (None: the configured one)
+        self.measured_delay_s: float | None = None
         self.mirror = Mirror()  # ArduPilot flies along; who has the motors (hexlink/link/mirror.py)
         #: test-only fault on the motor commands (tests/e2e/test_handover_*: the bridge's envelope);
         #: set only by the service's SIGUSR1 handler when $HEXLINK_TEST_FAULT is set, else None
@@ -339,6 +367,10 @@ class DaemonSession:
         if ap.present:
             for cmd in ap.due_requests(now_s):
                 self._send(VEHICLE, cmd)
+            if self.backend is None:
+                req = self.timesync.due(now_s)
+                if req is not None:
+                    self._send(VEHICLE, req)
             if ap.silent(now_s) and self.mode.armed:
                 self._apply(AutopilotDisarmed("autopilot silent"))
             self._heartbeat_liveness(ap.heartbeat_check(now_s))
@@ -353,6 +385,8 @@ class DaemonSession:
         if ap.present:
             deadlines.append(ap.next_request_s())
             deadlines.append(ap.next_liveness_s(now_s))
+            if self.backend is None:
+                deadlines.append(self.timesync.next_due_s())
         if self.pending_arm is not None:
             deadlines.append(self.pending_arm.deadline_s)
         deadlines.extend(deadline for _, deadline in self.relayed.values())
@@ -632,6 +666,9 @@ class DaemonSession:
             self._apply(AutopilotDisarmed("autopilot rebooted"))
 
     def _request_streams(self, why: str) -> None:
+        self.timesync.reset()  # a new or rebooted autopilot: its clock is learnt again
+        self._age_reported = None
+        self._use_measured_delay()
         if self.backend is not None:
             return  # a back end gets its feedback by its own means (e.g. DDS topics)
         ids = [mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED]
@@ -664,6 +701,8 @@ class DaemonSession:
                 self.counters.feedback_rejected += 1
                 return
             _, pos, vel = self.position
+            if self.timesync.state == CLOCK_OK:
+                self.timesync.feedback(msg.time_boot_ms, self._now)
             self._tick(
                 msg.time_boot_ms,
                 pos,
@@ -677,6 +716,8 @@ class DaemonSession:
                 return
             pos, vel = (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)
             self.position = (msg.time_usec // 1000, pos, vel)
+            if self.timesync.state == CLOCK_OK:
+                self.timesync.feedback(msg.time_usec / 1000.0, self._now)
             self._tick(msg.time_usec // 1000, pos, vel, tuple(msg.q), (msg.rollspeed, msg.pitchspeed, msg.yawspeed))
         elif mid == mav.MAVLINK_MSG_ID_ESC_TELEMETRY_1_TO_4:
             self._esc(0, msg.rpm)
@@ -698,6 +739,93 @@ class DaemonSession:
         elif mid == mav.MAVLINK_MSG_ID_COMMAND_ACK:
             if msg.get_srcComponent() == self.settings.vehicle_component_id:
                 self._on_autopilot_ack(msg)
+        elif mid == mav.MAVLINK_MSG_ID_TIMESYNC:
+            if msg.get_srcComponent() == self.settings.vehicle_component_id and self.backend is None:
+                self._on_timesync(msg)
+
+    # ------------------------------------------------------------------ the autopilot's clock
+    def _on_timesync(self, msg) -> None:
+        """A TIMESYNC from the autopilot: its request (tc1 = 0) answered as MAVLink says, its
+        answer to ours taken into the clock fit."""
+        if msg.tc1 == 0:
+            reply = TimeSync.answer(msg, self._now)
+            if reply is not None:
+                self._send(VEHICLE, reply)
+            return
+        ts = self.timesync
+        was = ts.state
+        if not ts.on_answer(msg.tc1, msg.ts1, self._now):
+            return
+        if ts.state != was and ts.state in (CLOCK_OK, CLOCK_SKEWED):
+            log.info(
+                "TIMESYNC: autopilot clock at %.4fx ours, offset %.3f s, round trip %.1f ms",
+                ts.rate,
+                ts.to_autopilot_s(self._now) - self._now,
+                1000.0 * ts.round_trip_s,
+            )
+        self._use_measured_delay()
+        self._report_age(changed_only=True)
+
+    def _age_state(self) -> tuple[str, float] | None:
+        """What the feedback's measured age is: ("ok", age s) or ("skewed", the autopilot's clock
+        rate), or None (not measured)."""
+        if self.backend is not None:
+            age = getattr(self.backend, "sample_age_s", None)
+            return (CLOCK_OK, age) if age is not None and math.isfinite(age) else None
+        ts = self.timesync
+        if ts.state == CLOCK_SKEWED:
+            return CLOCK_SKEWED, ts.rate
+        age = ts.sample_age_s
+        return (CLOCK_OK, age) if age is not None and math.isfinite(age) else None
+
+    def _report_age(self, changed_only: bool) -> None:
+        """STATUSTEXT of the feedback's measured age (beside the feedback rate: ``changed_only``
+        False), or, on a TIMESYNC answer, when it is first known or changed (rate-limited)."""
+        now = self._now
+        state = self._age_state()
+        if state is None:
+            return
+        what, value = state
+        last = self._age_reported
+        if changed_only and last is not None:
+            old_what, old_value, when = last
+            if now - when < AGE_REPORT_PERIOD_S:
+                return
+            if what == old_what:
+                step = abs(value - old_value)
+                if what == CLOCK_OK and (step <= AGE_REPORT_CHANGE_S or step <= AGE_REPORT_CHANGE * abs(old_value)):
+                    return
+                if what == CLOCK_SKEWED and step <= AGE_REPORT_CHANGE * abs(old_value):
+                    return
+        self._age_reported = (what, value, now)
+        if what == CLOCK_SKEWED:
+            rate = f"{value:.2f}x" if value < 1000.0 else ">1000x"
+            self.statustext(mav.MAV_SEVERITY_INFO, f"feedback sample age n/a: autopilot clock {rate}")
+        else:
+            self.statustext(mav.MAV_SEVERITY_INFO, f"feedback sample age {round(1000 * value)} ms (measured)")
+
+    def _use_measured_delay(self) -> None:
+        """control.feedback_delay_source = "measured": the measured age in place of the
+        configured feedback delay while it is measured, the configured one otherwise."""
+        s = self.settings
+        if not s.feedback_delay_measured or self.backend is not None:
+            return
+        age = self.timesync.sample_age_s
+        if age is not None and math.isfinite(age):
+            age = min(max(age, 0.0), MEASURED_DELAY_MAX_S)
+            if self.measured_delay_s is not None and abs(age - self.measured_delay_s) <= MEASURED_DELAY_STEP_S:
+                return
+            if self.measured_delay_s is None:
+                log.info("feedback delay: the measured age %.1f ms in place of the configured one", 1000 * age)
+            self.measured_delay_s = age
+            delay = age + s.actuation_delay_s
+        elif self.measured_delay_s is None:
+            return
+        else:
+            log.info("feedback delay: no measured age, the configured %.1f ms again", 1000 * s.feedback_delay_s)
+            self.measured_delay_s = None
+            delay = s.feedback_delay_s + s.actuation_delay_s
+        self.control_params = replace(self.control_params, loop_delay_s=delay)
 
     def _esc(self, first: int, rpm) -> None:
         if self.measured_omega is None:
@@ -724,14 +852,14 @@ class DaemonSession:
                 self.statustext(
                     mav.MAV_SEVERITY_INFO, f"feedback {rate:.0f} Hz (asked {self.settings.feedback_rate_hz:g})"
                 )
-                # beside it (STATUSTEXT holds 50 characters): the sample age where the autopilot
-                # gives it (PX4: odometry timestamp − timestamp_sample) and the configured delay
-                age = getattr(self.backend, "sample_age_s", None)
-                if age is not None:
-                    self.statustext(mav.MAV_SEVERITY_INFO, f"feedback sample age {1000 * age:.0f} ms (measured)")
+                # beside it (STATUSTEXT holds 50 characters): the sample age where it is measured
+                # (PX4: odometry timestamp − timestamp_sample; MAVLink: TIMESYNC) and the delay
+                # the controller uses
+                self._report_age(changed_only=False)
                 delay = self.control_params.loop_delay_s
                 if delay > 0:
-                    self.statustext(mav.MAV_SEVERITY_INFO, f"feedback loop delay {1000 * delay:.0f} ms (configured)")
+                    how = "configured" if self.measured_delay_s is None else "age measured"
+                    self.statustext(mav.MAV_SEVERITY_INFO, f"feedback loop delay {1000 * delay:.0f} ms ({how})")
         t_s = t_ms / 1000.0
         if self.last_tick_t_s is not None and t_s == self.last_tick_t_s:
             # the same sample again (a lockstep plant resending after a lost answer, a link
