@@ -815,17 +815,17 @@ class DaemonSession:
             age = min(max(age, 0.0), MEASURED_DELAY_MAX_S)
             if self.measured_delay_s is not None and abs(age - self.measured_delay_s) <= MEASURED_DELAY_STEP_S:
                 return
-            if self.measured_delay_s is None:
-                log.info("feedback delay: the measured age %.1f ms in place of the configured one", 1000 * age)
+            first = self.measured_delay_s is None
             self.measured_delay_s = age
             delay = age + s.actuation_delay_s
-        elif self.measured_delay_s is None:
-            return
-        else:
-            log.info("feedback delay: no measured age, the configured %.1f ms again", 1000 * s.feedback_delay_s)
+            self.control_params = replace(self.control_params, loop_delay_s=delay)
+            if first:  # told when it starts and when it stops, not on every change
+                self.statustext(mav.MAV_SEVERITY_INFO, f"feedback loop delay {round(1000 * delay)} ms (age measured)")
+        elif self.measured_delay_s is not None:
             self.measured_delay_s = None
             delay = s.feedback_delay_s + s.actuation_delay_s
-        self.control_params = replace(self.control_params, loop_delay_s=delay)
+            self.control_params = replace(self.control_params, loop_delay_s=delay)
+            self.statustext(mav.MAV_SEVERITY_INFO, f"feedback loop delay {round(1000 * delay)} ms (configured)")
 
     def _esc(self, first: int, rpm) -> None:
         if self.measured_omega is None:

@@ -61,6 +61,7 @@ AGE_SAMPLES = 256
 
 NONE, MEASURING, OK, SKEWED = "none", "measuring", "ok", "skewed"
 
+_EPS_S = 1e-9  # float sums of periods (0.2 + 0.2 + 0.2 ≠ 0.6)
 _WRAP_MS = 2.0**32  # time_boot_ms is a uint32
 _HALF_WRAP_MS = 2.0**31
 
@@ -102,7 +103,7 @@ class TimeSync:
     # ------------------------------------------------------------------ requests
     def due(self, now_s: float):
         """The TIMESYNC request to send now, or None."""
-        if not (math.isfinite(now_s) and now_s >= self._next_s):
+        if not (math.isfinite(now_s) and now_s >= self._next_s - _EPS_S):
             return None
         if self._fast_left > 0:
             self._fast_left -= 1
@@ -163,7 +164,7 @@ class TimeSync:
         self.round_trip_s = shortest
         n = len(env)
         span = env[-1][0] - env[0][0]
-        if n < MIN_SAMPLES or span < MIN_SPAN_S:
+        if n < MIN_SAMPLES or span < MIN_SPAN_S - _EPS_S:
             best = min(samples, key=lambda s: s[2])
             self._map = (best[1], 1.0)  # the offset alone (rate unknown)
             self.rate, self.state = None, MEASURING
