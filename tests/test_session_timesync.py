@@ -222,3 +222,13 @@ def test_feedback_delay_source_is_validated():
     raw.setdefault("control", {})["feedback_delay_source"] = "sometimes"
     with pytest.raises(ConfigError, match="feedback_delay_source"):
         config_from_dict(raw, str(PATENT))
+
+
+def test_a_changed_age_is_reported_again_once_rate_limited():
+    f = _flight(until_s=12.0)
+    assert set(_ages_ms(f.statustexts())) == {0}
+    f._delay_periods = 5  # from now on every sample arrives 5 × 4 = 20 ms late
+    f.run_until(45.0)
+    ages = _ages_ms(f.statustexts())
+    assert ages.count(20) == 1 and set(ages) == {0, 20}, f.statustexts()
+    assert f.session.timesync.sample_age_s == pytest.approx(0.020, abs=1e-6)

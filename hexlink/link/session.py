@@ -80,9 +80,9 @@ HOVER_REPORT_PERIOD_S = 1.0
 #: NAMED_VALUE_FLOAT names of the measured feedback noise (hexlink.core.noise), sent with HOVER_THR:
 #: per-axis σ of body rates (rad/s), attitude (rad), position (m), velocity (m/s)
 NOISE_NAMES = (b"NOISE_RATE", b"NOISE_ATT", b"NOISE_POS", b"NOISE_VEL")
-#: The measured feedback age (TIMESYNC) is reported again, beside the feedback-rate report, at
-#: most this often (s) when it changed by more than AGE_REPORT_CHANGE_S and AGE_REPORT_CHANGE
-#: of itself (or the autopilot's clock rate by more than AGE_REPORT_CHANGE)
+#: The measured feedback age (TIMESYNC) is reported beside the feedback-rate report, and on a
+#: TIMESYNC answer when first known, then at most this often (s) when it changed by more than
+#: AGE_REPORT_CHANGE_S and AGE_REPORT_CHANGE of itself (a skewed clock: once)
 AGE_REPORT_PERIOD_S = 10.0
 AGE_REPORT_CHANGE_S = 0.002
 AGE_REPORT_CHANGE = 0.25
@@ -792,10 +792,10 @@ class DaemonSession:
             if now - when < AGE_REPORT_PERIOD_S:
                 return
             if what == old_what:
-                step = abs(value - old_value)
-                if what == CLOCK_OK and (step <= AGE_REPORT_CHANGE_S or step <= AGE_REPORT_CHANGE * abs(old_value)):
+                if what == CLOCK_SKEWED:  # its rate wanders (a lockstep simulator): said once
                     return
-                if what == CLOCK_SKEWED and step <= AGE_REPORT_CHANGE * abs(old_value):
+                step = abs(value - old_value)
+                if step <= AGE_REPORT_CHANGE_S or step <= AGE_REPORT_CHANGE * abs(old_value):
                     return
         self._age_reported = (what, value, now)
         if what == CLOCK_SKEWED:

@@ -17,8 +17,9 @@ means nothing: the state is then ``SKEWED`` and no age is given.
 
 The age of a feedback sample stamped ``time_boot_ms`` is arrival − that stamp mapped onto the
 daemon's clock; :attr:`TimeSync.sample_age_s` is the median over the last ``AGE_SAMPLES``.
-ArduPilot stamps its feedback (ATTITUDE_QUATERNION, LOCAL_POSITION_NED) with ``millis()`` when
-it sends it, so the age is the transport's (and the whole-ms stamp's 0–1 ms), not its estimator's.
+ArduPilot stamps LOCAL_POSITION_NED with its ``millis()`` when it sends it (its GCS_Common.cpp;
+ATTITUDE_QUATERNION not checked), so the age is the transport's and the daemon's (plus the
+whole-ms stamp's 0–1 ms), not its estimator's.
 
 Times are the session's clock in seconds (``now_s``); nothing here sends: methods return the
 messages to send.
