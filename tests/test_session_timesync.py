@@ -232,3 +232,42 @@ def test_a_changed_age_is_reported_again_once_rate_limited():
     ages = _ages_ms(f.statustexts())
     assert ages.count(20) == 1 and set(ages) == {0, 20}, f.statustexts()
     assert f.session.timesync.sample_age_s == pytest.approx(0.020, abs=1e-6)
+
+
+class _Backend:
+    """A vehicle back end (as PX4 over DDS) that measures its own sample age."""
+
+    sample_age_s = 0.0042
+
+    def command(self, t_ms, controls, armed):
+        pass
+
+    def arm(self, arm):
+        pass
+
+
+@pytest.mark.parametrize("age, expected", [(0.0042, "feedback sample age 4 ms (measured)"), (math.nan, None)])
+def test_a_back_end_s_own_sample_age_is_reported_beside_the_rate_and_no_timesync_is_sent(age, expected):
+    from hexlink.config import load_config
+    from hexlink.config.build import control_params, decoupler
+    from hexlink.link.session import DaemonSession, settings_from_config
+
+    cfg = load_config(PATENT)
+    backend = _Backend()
+    backend.sample_age_s = age
+    s = DaemonSession(settings_from_config(cfg), decoupler(cfg), control_params(cfg), vehicle_backend=backend)
+    frames = []
+    for k in range(700):  # 2.8 s of feedback at 250 Hz: one rate report after 2 s
+        now = k * 0.004
+        if k % 250 == 0:
+            s.autopilot_state(now, armed=False)
+        s.feedback_sample(k * 4 + 1, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), now)
+        s.poll(now)
+        frames += s.outgoing()
+    gcs = Codec(255, 190)
+    texts = [m.text for side, data in frames if side == "gcs" for m in gcs.decode(data) if m.get_type() == "STATUSTEXT"]
+    assert "feedback 250 Hz (asked 250)" in texts, texts
+    assert [t for t in texts if "sample age" in t] == ([expected] if expected else []), texts
+    vehicle = [m for side, data in frames if side == VEHICLE for m in Codec(1, 1).decode(data)]
+    assert vehicle and not [m for m in vehicle if m.get_msgId() == mav.MAVLINK_MSG_ID_TIMESYNC]
+    assert s.timesync.requests_sent == 0
