@@ -80,7 +80,7 @@ from hexlink.config import config_from_dict
 from hexlink.core.frames import DOF_INDEX
 from hexlink.core.metrics import step_metrics
 from hexlink.link.codec import Codec
-from hexlink.link.codec import dialect as mav  # noqa: F401  (pymavlink with MAVLINK20 first)
+from hexlink.link.codec import dialect as mav  # (pymavlink with MAVLINK20 first)
 from hexlink.service.ticklog import read_tick_log
 from hexlink.service.transport import UdpLink
 from hexlink.tools.px4_params import export_params as PX4_PARAMS
@@ -158,6 +158,13 @@ DESCENT_LIMIT_M_S = 3.0
 #: 2.19 s (fresh-clone runs x1, z1); PX4's own landings touch down 3.0–4.4 s after the kill
 SAG_TOUCHDOWN_S = 3.0
 TILT_LIMIT_DEG = 15.0
+#: what PX4 is asked to stream at 50 Hz before the kill (printed by px4_sag_timeline)
+PX4_SAG_STREAMS = (
+    mav.MAVLINK_MSG_ID_ATTITUDE_TARGET,
+    mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED,
+    mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+)
 CLIMB_LIMIT_M = 0.5
 #: at the hand-over PX4's first outputs are near zero for a few sensor periods (measured 16 ms,
 #: once per run); the motors' 30 ms lag makes that a dip, not a fall. Zero for longer is the old
@@ -726,6 +733,37 @@ def _estimator_error(c: Chain, gs: GroundStation, t: np.ndarray, pose: np.ndarra
     return est_t, est, e
 
 
+def px4_sag_timeline(received, wall_kill: float, t_from: float = 0.8, t_to: float = 2.6, step: float = 0.1) -> str:
+    """PX4's hand-over after the kill, a line per ``step`` of PX4's time from ``t_from`` to ``t_to``
+    s after it: its thrust target (ATTITUDE_TARGET), its position controller's vertical velocity
+    and acceleration setpoint (POSITION_TARGET_LOCAL_NED), its vertical velocity estimate
+    (LOCAL_POSITION_NED) and landed state. The kill's PX4 time is that of the last message that
+    arrived before it (within one 20 ms stream period)."""
+    before = [r.msg.time_boot_ms for r in received if r.t_s <= wall_kill and hasattr(r.msg, "time_boot_ms")]
+    if not before:
+        return "  PX4's side of the hand-over: no timed message before the kill"
+    t0_ms = max(before)
+    last: dict[str, object] = {}
+    lines = ["  PX4's side (s after the kill: thrust target, vz setpoint, az setpoint, vz estimate, landed_state):"]
+    t_next = t_from
+    for r in received:
+        m = r.msg
+        kind = m.get_type()
+        if kind in ("ATTITUDE_TARGET", "POSITION_TARGET_LOCAL_NED", "LOCAL_POSITION_NED", "EXTENDED_SYS_STATE"):
+            last[kind] = m
+        t = (getattr(m, "time_boot_ms", t0_ms) - t0_ms) / 1e3 if r.t_s > wall_kill else -1.0
+        if t >= t_next and t <= t_to:
+            at, pt, lp, ext = (last.get(k) for k in ("ATTITUDE_TARGET", "POSITION_TARGET_LOCAL_NED",
+                                                     "LOCAL_POSITION_NED", "EXTENDED_SYS_STATE"))  # fmt: skip
+            lines.append(
+                f"    {t:5.2f}: thrust {at.thrust if at else math.nan:.3f}, vz_sp {pt.vz if pt else math.nan:+.2f}, "
+                f"az_sp {pt.afz if pt else math.nan:+.2f}, vz {lp.vz if lp else math.nan:+.2f}, "
+                f"landed {ext.landed_state if ext else None}"
+            )
+            t_next = t + step
+    return "\n".join(lines)
+
+
 def test_daemon_dies_in_a_hover(chain):
     """SIGKILL the daemon in a 2 m hover: OffboardControlMode stops; PX4 leaves OFFBOARD after
     COM_OF_LOSS_T of its time and runs COM_OBL_RC_ACT (Land, from ``hexlink export px4-params``)
@@ -764,6 +802,10 @@ def test_daemon_dies_in_a_hover(chain):
     ext = [r.msg for r in c.px4_gcs.snapshot(time.monotonic() - 3.0) if r.msg.get_type() == "EXTENDED_SYS_STATE"]
     landed_state = ext[-1].landed_state if ext else None
     print(f"\nPX4's landed_state in the hover before the kill: {landed_state} (1 on ground, 2 in air)")
+    # PX4's own side of the hand-over, for the sag (issue 20 § 3): its thrust and attitude target,
+    # its position controller's setpoint, its velocity estimate and land detector, at 50 Hz
+    for msg_id in PX4_SAG_STREAMS:
+        c.px4_gcs.command_long(c.sitl.system_id, mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 20_000, timeout_s=2.0)
     rec = c.recorder
     rec.rows.clear()
     rec.on = True
@@ -787,6 +829,7 @@ def test_daemon_dies_in_a_hover(chain):
             break
         time.sleep(0.05)
     rec.on = False
+    print(px4_sag_timeline(c.px4_gcs.snapshot(wall_kill - 0.5), wall_kill))
     px4_texts = [r.msg.text for r in c.px4_gcs.snapshot(wall_kill) if r.msg.get_type() == "STATUSTEXT"]
     rows = np.array(rec.rows)
     t_rel, z, vz, tilt, cmd = rows[:, 0] - t_kill, rows[:, 1], rows[:, 2], rows[:, 3], rows[:, 4]
