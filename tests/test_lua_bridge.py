@@ -73,6 +73,7 @@ SIGNATURES: dict[str, list[tuple[str, str]]] = {
     "ahrs:get_roll_rad": [],
     "ahrs:get_pitch_rad": [],
     "ahrs:get_relative_position_NED_origin": [],
+    "attitude_control:set_offset_roll_pitch": [("roll_deg", "number"), ("pitch_deg", "number")],
     "Vector3f_ud:x": [],
     "Vector3f_ud:y": [],
     "Vector3f_ud:z": [],
@@ -158,8 +159,10 @@ def test_fake_bindings_are_ardupilot_bindings_with_their_signatures(docs):
 def strip_lua(src: str) -> str:
     """The script without comments and string literals (for the static scan)."""
     src = re.sub(r"--\[\[.*?\]\]", "", src, flags=re.DOTALL)
-    src = re.sub(r'"(?:\\.|[^"\\])*"', '""', src)
-    src = re.sub(r"'(?:\\.|[^'\\])*'", "''", src)
+    # a Lua quoted string ends on its line: an apostrophe in a comment ("ArduPilot's") must not
+    # pair with one lines further down and swallow the code between
+    src = re.sub(r'"(?:\\.|[^"\\\n])*"', '""', src)
+    src = re.sub(r"'(?:\\.|[^'\\\n])*'", "''", src)
     return re.sub(r"--[^\n]*", "", src)
 
 
@@ -323,6 +326,8 @@ class FakeArduPilot:
     throttle: float = 0.3  # ArduPilot's own throttle (motors:get_throttle), 0..1
     roll_rad: float = 0.0
     pitch_rad: float = 0.0
+    #: attitude_control:set_offset_roll_pitch calls, (roll°, pitch°) each
+    offsets: list = field(default_factory=list)
     position_ned_m: tuple | None = (0.0, 0.0, -2.0)
     now_ms: float = 1000.0
     queue: deque = field(default_factory=deque)
@@ -421,6 +426,9 @@ class FakeArduPilot:
 
     def b_ahrs_get_pitch_rad(self):
         return self.pitch_rad
+
+    def b_attitude_control_set_offset_roll_pitch(self, roll_deg, pitch_deg):
+        self.offsets.append((float(roll_deg), float(pitch_deg)))
 
     def b_ahrs_get_relative_position_NED_origin(self):
         if self.position_ned_m is None:
@@ -1128,3 +1136,44 @@ def test_without_mot_thst_hover_there_is_no_throttle_report():
     b = Bridge(f)
     b.advance(1000, frames=lambda k: HOVER, frame_hz=250)
     assert f.passed() and not f.named("HXL_THX")
+
+
+def test_on_the_6dof_frame_arduPilots_attitude_target_follows_the_vehicle_while_passing():
+    """In a tilted hover ArduPilot's own controller (running, reaching no motor while hexlink
+    flies) saw the tilt as an attitude error and wound up its rate integrators; a take-over then
+    swung the vehicle to 30° (ArduCopter SITL, issue 20). On FRAME_CLASS 16 the bridge keeps the
+    attitude target offset at the vehicle's roll and pitch while it passes, and sets it back to
+    level at the take-over."""
+    params = {"MAV_SYSID": 1.0, "MOT_PWM_MIN": 1000.0, "MOT_PWM_MAX": 2000.0, "FRAME_CLASS": 16.0}
+    f = FakeArduPilot(params=params)
+    f.roll_rad, f.pitch_rad = math.radians(10.0), math.radians(-4.0)
+    f.armed = False
+    b = Bridge(f)
+    b.advance(500, frames=lambda k: HOVER, frame_hz=250)
+    assert not f.offsets, "not while it does not pass"
+    f.armed = True
+    b.advance(1000, frames=lambda k: HOVER, frame_hz=250)
+    assert f.passed() and len(f.offsets) > 100, len(f.offsets)
+    assert all(abs(r - 10.0) < 1e-9 and abs(p + 4.0) < 1e-9 for r, p in f.offsets), f.offsets[:3]
+    f.roll_rad = math.radians(6.0)
+    b.advance(100, frames=lambda k: HOVER, frame_hz=250)
+    assert abs(f.offsets[-1][0] - 6.0) < 1e-9, "follows the vehicle"
+    f.mode = BRAKE  # the pilot's switch: ArduPilot flies, level again
+    b.advance(100, frames=lambda k: HOVER, frame_hz=250)
+    n = len(f.offsets)
+    assert f.offsets[-1] == (0.0, 0.0), f.offsets[-3:]
+    b.advance(500, frames=lambda k: HOVER, frame_hz=250)
+    assert len(f.offsets) == n, "left alone while ArduPilot flies"
+
+
+def test_on_other_frames_the_attitude_target_is_left_alone():
+    """attitude_control is the 6DoF frame's (AC_AttitudeControl_Multi_6DoF): not touched on the
+    plain hexa mixer (FRAME_CLASS 2) the fallback-free set-up flies."""
+    params = {"MAV_SYSID": 1.0, "MOT_PWM_MIN": 1000.0, "MOT_PWM_MAX": 2000.0, "FRAME_CLASS": 2.0}
+    f = FakeArduPilot(params=params)
+    f.roll_rad = math.radians(10.0)
+    b = Bridge(f)
+    b.advance(1000, frames=lambda k: HOVER, frame_hz=250)
+    f.mode = BRAKE
+    b.advance(200, frames=lambda k: HOVER, frame_hz=250)
+    assert f.passed() and not f.offsets

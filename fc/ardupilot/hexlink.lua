@@ -33,6 +33,11 @@
 --     controller would command, reaching no motor -- is above its hover throttle: NAMED_VALUE_FLOAT
 --     HXL_THX = motors:get_throttle() - MOT_THST_HOVER. The daemon moves its mirrored GUIDED
 --     target a little until that is ~0, so a take-over starts with the throttle of a hover;
+--   * while passing on the 6DoF frame (FRAME_CLASS 16), keeps ArduPilot's attitude target at the
+--     vehicle's roll and pitch (attitude_control:set_offset_roll_pitch), and sets it back to
+--     level when ArduPilot takes over: in a tilted hover ArduPilot's own controller -- running,
+--     reaching no motor -- otherwise saw a 10 deg attitude error, its rate integrators wound up
+--     in the shadow, and a take-over from there swung the vehicle to 30 deg (measured);
 --   * tells the ground station (STATUSTEXT) when it starts passing, when and why it stops, and
 --     when it rejects a frame (at most one text per reason per 5 s), and once a second while
 --     frames arrive sends NAMED_VALUE_FLOAT HXL_FPS (accepted frames/s) and HXL_RUNS (runs/s).
@@ -73,6 +78,7 @@ local MAV_SEVERITY_INFO = 6
 local MODE_GUIDED = 4           -- ArduCopter flight modes
 local MODE_LAND = 9
 local MODE_BRAKE = 17
+local FRAME_CLASS_6DOF = 16     -- the 6DoF scripting frame: attitude_control takes roll/pitch offsets
 
 local ACTION_NONE, ACTION_DISARM, ACTION_LAND, ACTION_HOLD = 0, 1, 2, 3
 
@@ -140,6 +146,7 @@ local function read_config(now)
   cfg.pwm_min = param_or("MOT_PWM_MIN", 0)
   cfg.pwm_max = param_or("MOT_PWM_MAX", 0)
   cfg.hover = param:get("MOT_THST_HOVER")  -- nil: no HXL_THX
+  cfg.six_dof = param:get("FRAME_CLASS") == FRAME_CLASS_6DOF
   cfg.problem = nil
   if not (cfg.pwm_min >= 800 and cfg.pwm_max <= 2200 and cfg.pwm_min < cfg.pwm_max) then
     cfg.problem = string.format("MOT_PWM_MIN/MAX %d/%d bad",
@@ -274,6 +281,15 @@ local function write_outputs(controls)
   end
 end
 
+-- ArduPilot's attitude target offset (6DoF frame only): the vehicle's roll and pitch while
+-- passing, so its shadow controller sees no attitude error; level again when it takes over
+-- (its input shaping then levels the vehicle at its own rates)
+local function offset_attitude(roll_deg, pitch_deg)
+  if cfg.six_dof then
+    attitude_control:set_offset_roll_pitch(roll_deg, pitch_deg)
+  end
+end
+
 -- stop passing: the overrides end after one ArduPilot loop (not HXL_TIMEOUT_MS later), with
 -- the last PWM (armed: no step in that loop) or MOT_PWM_MIN (disarmed: an override applies
 -- even disarmed, so none lingers); the daemon is told at once
@@ -288,6 +304,7 @@ local function stop_passing(disarmed)
       SRV_Channels:set_output_pwm_chan_timeout(cfg.chans[i], pwm, RELEASE_MS)
     end
   end
+  offset_attitude(0, 0)
   gcs:send_named_float("HXL_PASS", 0)
 end
 
@@ -435,6 +452,9 @@ local function update()
 
   if passing and newest ~= nil then
     write_outputs(newest)
+  end
+  if passing then
+    offset_attitude(math.deg(ahrs:get_roll_rad()), math.deg(ahrs:get_pitch_rad()))
   end
 
   if passing and cfg.hover ~= nil then
