@@ -17,8 +17,8 @@ PX4 parameters set through PX4_PARAM_*: what ``hexlink export px4-params`` write
 airframe (PX4's allocator geometry, six motor outputs, THR_MDL_FAC, MPC_THR_HOVER, offboard
 loss → Land) — on the none_iris airframe, whose own four rotors they replace — and for the rig:
 UXRCE_DDS_SYNCT 0 (lockstep), EKF2_GPS_DELAY 0 (the face's GPS has no latency), no logger.
-The daemon flies patent-hex with CHAIN_CONTROL (a smoother reference, no disturbance observer:
-the relaxation PX4's loop delay forces).
+The daemon flies patent-hex's bundled config, told the chain's loop delay (CHAIN_DELAY), as a user
+of this chain sets it.
 
 Measured and printed: the odometry rate the daemon received (ticks per simulated second), the
 time from odometry taken to ActuatorMotors written inside the daemon (p50/p99/max), the flight
@@ -28,8 +28,8 @@ COM_OF_LOSS_T / COM_OBL_RC_ACT).
 Experiments (docs/autopilots.md "When the daemon dies"): ``HEXLINK_PX4_CHAIN_AIRFRAME=iris``
 gives PX4 none_iris's own geometry (six outputs) instead of the exported one;
 ``HEXLINK_PX4_CHAIN_SET="NAME=value,…"`` sets more PX4 parameters; ``HEXLINK_PX4_CHAIN_CONTROL``
-(JSON) replaces CHAIN_CONTROL; ``HEXLINK_PX4_CHAIN_CONFIG``
-flies another airframe (CHAIN_CONTROL and the bounds are patent-hex's); ``HEXLINK_PX4_CHAIN_SIM_HZ``
+(JSON) replaces CHAIN_DELAY in ``[control]``; ``HEXLINK_PX4_CHAIN_CONFIG``
+flies another airframe (the bounds are patent-hex's); ``HEXLINK_PX4_CHAIN_SIM_HZ``
 and ``HEXLINK_PX4_CHAIN_STALL_S`` the face's sensor rate and stall timeout.
 
 Skips with the reason when ``HEXLINK_PX4_SITL`` / ``HEXLINK_XRCE_AGENT`` are unset or unusable.
@@ -128,22 +128,17 @@ COUPLING_M, COUPLING_RAD = 0.02, math.radians(0.5)
 OWN_COUPLING_M, OWN_COUPLING_RAD = 0.04, math.radians(1.0)
 
 
-#: The tilt steps (roll +10° is 90 % of patent-hex's static roll envelope) are the ones that feel
-#: the chain's loop delay: their overshoot is asserted against its own bound, not the 10 % of
-#: tests/integration/test_flight.py. Measured with CHAIN_CONTROL at 500 Hz: roll 10.8–23.9 %,
-#: pitch 2.4–6.5 % (fifteen runs, docs/autopilots.md); before (250 Hz sensors, default gains) roll
-#: 11–69 %, pitch 5–16 %. The bundled simulator with no delay: 4 % / 4 %.
-TILT_OVERSHOOT_LIMIT = {"roll +10°": 0.30, "pitch +10°": 0.12}
-DELAY_SENSITIVE = ("roll +10°", "pitch +10°")
-
-#: Relaxed for PX4's loop delay (a chain-specific tuning; the bundled config is unchanged). The
-#: chain's loop delay (odometry sample → its command at the rotors) is ~20 ms, deterministic at
-#: 500 Hz; the bundled simulator with the same delay (InProcessFlight(feedback_delay_periods=2) at
-#: 100 Hz) overshoots roll +10° by 22 % with the defaults, and by 9 % (pitch 4 %) with a smoother
-#: reference (jerk over 24 motor time constants instead of 8) and no disturbance observer, which
-#: reads the delay as a disturbance (11 % / 8 % at 30 ms, 14 % / 15 % at 40 ms). The price:
-#: position steps settle ~0.4 s later, and no observer to reject a weak rotor.
-CHAIN_CONTROL = {"jerk_time_constants": 24.0, "disturbance_observer_s": 0.0}
+#: The chain's loop delay, told to the daemon (control.feedback_delay_s + actuation_delay_s: only
+#: the sum enters the model), as for ArduPilot (test_ardupilot_chain.CHAIN_DELAY; docs/autopilots.md
+#: "The loop delay"): odometry sample → its command at the rotors is p50 9–15 ms, p99 15–19 ms here
+#: (printed per flight; runs come in two kinds, decided at start-up), and PX4's odometry cannot
+#: show it (its sample age at publication is 0 in lockstep). Told too much costs little, too little
+#: a lot (issue 18 § 4, PX4 chain, the bundled control, 2026-12-25): told 12 ms, roll +10° overshot
+#: 3.2–10.3 % (4 runs); told 16 ms (the p99), roll 4.0–11.2 %, pitch 0.7–8.0 % (13 runs); told
+#: 24 ms, roll 0.7–2.0 %, pitch 0.7–3.0 % (the runs in docs/autopilots.md "Chain test spread").
+#: Before, the chain flew CHAIN_CONTROL (a smoother reference, no disturbance observer:
+#: jerk_time_constants 24, disturbance_observer_s 0) against a 30 % roll bound: roll 10.8–25.7 %.
+CHAIN_DELAY = {"feedback_delay_s": 0.004, "actuation_delay_s": 0.020}
 
 #: the daemon-death test: how long PX4 is followed (simulated s), and its bounds
 DEATH_FOLLOW_S = 40.0
@@ -432,7 +427,7 @@ def chain() -> Iterator[Chain]:
     raw.setdefault("sim", {})["feedback_rate_hz"] = SIM_RATE_HZ
     # experiments: HEXLINK_PX4_CHAIN_CONTROL='{"actuation_delay_s": 0.02}' flies that [control] instead
     chain_control = json.loads(os.environ.get("HEXLINK_PX4_CHAIN_CONTROL", "null"))
-    raw["control"] = dict(raw.get("control", {}), **(CHAIN_CONTROL if chain_control is None else chain_control))
+    raw["control"] = dict(raw.get("control", {}), **(CHAIN_DELAY if chain_control is None else chain_control))
     raw.setdefault("link", {}).update(
         vehicle="px4-dds", feedback_rate_hz=ODOMETRY_HZ, peer_timeout_s=10.0, autopilot_arm_timeout_s=10.0
     )
@@ -635,7 +630,7 @@ def test_standard_mission_through_px4(chain):
 def test_step_metrics_through_px4(chain):
     """tests/integration/test_flight.py's thresholds on the true state, each relaxed by PX4's
     estimate error measured over that step (|truth − PX4's odometry|, from the daemon's tick
-    log); the two tilt steps' overshoot against TILT_OVERSHOOT_LIMIT instead of 10 %."""
+    log); the roll and pitch steps too (issue 18 § 4: the daemon is told the loop delay)."""
     c = chain
     if "flight" not in c.results:
         pytest.skip("the mission did not fly")
@@ -649,7 +644,7 @@ def test_step_metrics_through_px4(chain):
     print("  the controller's own view (PX4's odometry against the setpoint, from the tick log):")
     for name, m_ in own.items():
         print(f"  {name:11} {m_.row()}")
-    failures, shortfalls = [], []
+    failures = []
     rec: dict[str, float | None] = {}
     for seg in demo.STEPS:
         m_, j = truth[seg.name], DOF_INDEX[seg.dof]
@@ -675,12 +670,7 @@ def test_step_metrics_through_px4(chain):
             f"→ settled in {relaxed.settling_s:.2f} s"
         )
         out = failures
-        os_limit = TILT_OVERSHOOT_LIMIT.get(seg.name, 0.10) + rel
-        if seg.name in DELAY_SENSITIVE and m_.overshoot >= 0.10 + rel:
-            shortfalls.append(
-                f"{seg.name}: overshoot {100 * m_.overshoot:.1f} % "
-                f"(the flight tests' 10 % + {100 * rel:.1f} % estimator)"
-            )
+        os_limit = 0.10 + rel
         if not m_.overshoot < os_limit:
             out.append(
                 f"{seg.name}: overshoot {100 * m_.overshoot:.1f} % (limit {100 * os_limit:.1f} % incl. "
@@ -712,10 +702,7 @@ def test_step_metrics_through_px4(chain):
     spread.record(__file__, "steps", rec)
     if not err < 0.05 + e_pos:
         failures.append(f"tilted hover: {100 * err:.2f} cm (limit 5 cm + {100 * e_pos:.2f} cm estimator)")
-    c.results["failures"], c.results["shortfalls"] = failures, shortfalls
-    print(
-        "  over the flight tests' 10 %, within TILT_OVERSHOOT_LIMIT (the loop delay):", "; ".join(shortfalls) or "none"
-    )
+    c.results["failures"] = failures
     assert not failures, "\n".join(failures)
 
 
