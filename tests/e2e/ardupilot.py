@@ -187,6 +187,51 @@ class Received:
     mission_s: float | None = None  # ChainFlight's ground-station link: mission time at arrival
 
 
+class SitlRcInput:
+    """A pilot's radio for ArduPilot SITL: RC channels 1–8 as SITL's UDP RC input takes them
+    (UDP 5501 + 10 n for instance ``-I n``; 8 little-endian uint16 PWM values, 0 = keep), sent at
+    ``rate_hz`` of wall time from a thread while entered. Starts at SITL's own defaults (sticks
+    centred, throttle low, CH5 1800), so entering it changes nothing ArduPilot sees; :meth:`set`
+    moves a channel, e.g. the flight-mode switch (FLTMODE_CH, CH5 by default)."""
+
+    SITL_DEFAULTS = (1500, 1500, 1000, 1500, 1800, 1000, 1000, 1800)  # AP_RCProtocol_UDP's
+
+    def __init__(self, instance: int, rate_hz: float = 20.0):
+        self.address = ("127.0.0.1", 5501 + 10 * instance)
+        self.period_s = 1.0 / rate_hz
+        self.pwm = list(self.SITL_DEFAULTS)
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+    def set(self, channel: int, pwm: int) -> None:
+        """Move RC ``channel`` (1-based) to ``pwm`` µs; sent at once and then with every packet."""
+        with self._lock:
+            self.pwm[channel - 1] = int(pwm)
+        self._send()
+
+    def _send(self) -> None:
+        with self._lock:
+            packet = struct.pack("<8H", *self.pwm)
+        self.sock.sendto(packet, self.address)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.period_s):
+            self._send()
+
+    def __enter__(self) -> Self:
+        self._thread = threading.Thread(target=self._run, name="sitl-rc", daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(2.0)
+        self.sock.close()
+
+
 class MavlinkPeer:
     """MAVLink 2 over TCP to SITL as ``sysid``/``compid``; a reader thread keeps what arrives."""
 

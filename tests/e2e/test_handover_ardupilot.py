@@ -28,7 +28,7 @@ import numpy as np
 import pytest
 
 from e2e import spread
-from e2e.ardupilot import BRIDGE, COPTER_GUIDED, ROOT, ChainFlight, mav
+from e2e.ardupilot import BRIDGE, COPTER_GUIDED, ROOT, ChainFlight, SitlRcInput, mav
 
 CONFIG = ROOT / "config" / "patent-hex.toml"
 SPEEDUP = 1.0
@@ -43,6 +43,9 @@ HAND_BACK_M = 0.05
 WALL_BUDGET_S = 420.0
 EKF_TIMEOUT_WALL_S = 120.0
 MAV_LANDED_STATE_IN_AIR = 2
+#: the frame script's forward/lateral thrust (`hexlink export ardupilot-frame --lateral-thrust`):
+#: ArduPilot then moves and brakes the fully-actuated vehicle level; HEXLINK_HANDOVER_LATERAL=0|1
+LATERAL_THRUST = os.environ.get("HEXLINK_HANDOVER_LATERAL", "0") == "1"
 
 
 def _hover_throttle() -> float:
@@ -194,8 +197,9 @@ def test_mode_switch_hand_back_then_stall(ardupilot_binary, tmp_path):
     assert dz_switch <= MAX_DZ_M, f"first take-over moved {dz_switch:.3f} m; ArduPilot's throttle was {shadow:.1f} %"
 
 
-def _hover_flight(ardupilot_binary, tmp_path, env: dict | None = None):
-    """A ChainFlight (not entered) on the exported 6DoF frame, the daemon with ``env`` added."""
+def _hover_flight(ardupilot_binary, tmp_path, env: dict | None = None, params: dict | None = None, overrides=None):
+    """A ChainFlight (entered), hovering at 2 m at mission time 9 s, on the exported 6DoF frame;
+    the daemon with ``env`` added, ArduPilot with ``params`` besides the frame's."""
     import tomllib
 
     from hexlink.config import config_from_dict
@@ -203,7 +207,7 @@ def _hover_flight(ardupilot_binary, tmp_path, env: dict | None = None):
 
     frame = tmp_path / "hexlink-frame.lua"
     cfg = config_from_dict(tomllib.loads(CONFIG.read_text()))
-    frame.write_text(export_frame(cfg, source=str(CONFIG)))
+    frame.write_text(export_frame(cfg, source=str(CONFIG), lateral_thrust=LATERAL_THRUST))
     old = {k: os.environ.get(k) for k in (env or {})}
     os.environ.update(env or {})  # the daemon inherits the test's environment when it starts
     try:
@@ -213,7 +217,8 @@ def _hover_flight(ardupilot_binary, tmp_path, env: dict | None = None):
             binary=ardupilot_binary,
             speedup=SPEEDUP,
             scripts=(BRIDGE, frame),
-            extra_params={"FRAME_CLASS": 16, **motor_params(cfg)},
+            extra_params={"FRAME_CLASS": 16, **motor_params(cfg), **(params or {})},
+            overrides=overrides,
             wall_timeout_s=WALL_BUDGET_S,
         ).__enter__()
     finally:
@@ -331,3 +336,102 @@ def test_envelope_breach_by_a_daemon_fault_hold_then_land(ardupilot_binary, tmp_
         c.__exit__(None, None, None)
     assert r[1] is not None and "bad frames" in r[1].msg.text, r[1]
     _assert_handover(*r)
+
+
+#: the pilot's flight-mode switch: RC channel 5 (FLTMODE_CH's default), low = FLTMODE1, high
+#: (SITL's own 1800) = FLTMODE6; ArduPilot acts on a new position after its 200 ms debounce
+RC_MODE_CHANNEL, RC_LOW_PWM, RC_HIGH_PWM = 5, 1100, 1800
+RC_MODES = {"FLTMODE1": COPTER_BRAKE, "FLTMODE6": COPTER_GUIDED}
+TILTED_DEG = 10.0  #: the tilted hover's roll (patent-hex holds it with its position)
+X_STEP_M = 1.0
+MID_STEP_S = 0.6  #: into the x step when the pilot switches (patent-hex's x step settles in ~1.5 s)
+
+
+def _rc_take_over(c, rc, t_mission: float, commanded_tilt_deg: float, what: str) -> dict:
+    """At ``t_mission`` the pilot flips the mode switch to BRAKE: the bridge's text, then the
+    altitude change and peak tilt over the 3 s after it (physics time, truth)."""
+    c.run_until(t_mission)
+    t0 = c.sim.t_s
+    since = time.monotonic()
+    shadow = _shadow_throttle(c, since - 1.0)
+    rc.set(RC_MODE_CHANNEL, RC_LOW_PWM)
+    took = c.ap.wait_for(
+        lambda m: m.get_type() == "STATUSTEXT" and "mode 17: motors to ArduPilot" in m.text, 10.0, since_s=since
+    )
+    took_s = took.t_s - since if took is not None else float("nan")
+    c.run_until(t_mission + 3.0)
+    dz, tilt, z0 = _handover_metrics(list(c.samples), t0)
+    print(
+        f"\n{what} at {z0:.2f} m, commanded tilt {commanded_tilt_deg:g} deg: bridge "
+        f"{took.msg.text if took else None!r} {took_s:.2f} s (wall) after the switch; ArduPilot's own throttle "
+        f"{shadow:.1f} %; max |dz| {dz:.3f} m, tilt <= {tilt:.2f} deg (3 s)"
+    )
+    spread.record(__file__, what, {"dz m": dz, "tilt deg": tilt, "take-over s": took_s, "shadow throttle %": shadow})
+    return {"took": took, "dz": dz, "tilt": tilt, "commanded": commanded_tilt_deg, "what": what, "t0": t0}
+
+
+def test_rc_switch_from_a_tilted_hover_and_mid_step_then_stall(ardupilot_binary, tmp_path):
+    """A pilot's radio (SITL's RC input, :class:`SitlRcInput`) takes the vehicle twice: from a
+    10° tilted hover, and 0.6 s into a 1 m x step; each time the switch back to GUIDED hands the
+    motors back to hexlink, which holds where it got them. Then the daemon stalls (SIGSTOP) in
+    the middle of a step: BRAKE for HXL_HOLD_S, LAND, touchdown, disarm. Asserted per take-over:
+    altitude change ≤ 0.15 m over 3 s, tilt ≤ the commanded tilt + 10°; each hand-back within
+    5 cm. Printed and recorded: how far BRAKE carried the vehicle past the pilot's switch
+    (ArduPilot's stopping point from its own position gains: ~1.5 m at 0.9 m/s here)."""
+    ticks = tmp_path / "ticks.csv"
+    c = _hover_flight(ardupilot_binary, tmp_path, params=RC_MODES, overrides={"logging": {"tick_log_path": str(ticks)}})
+    try:
+        with SitlRcInput(c.sitl.instance) as rc:
+            # 1. the tilted hover, the pilot takes it
+            c.script.attitude(9.0, TILTED_DEG, 0.0, 0.0)
+            tilted = _rc_take_over(c, rc, 13.0, TILTED_DEG, "RC switch, tilted hover")
+            # 2. hexlink's setpoint level again, the pilot hands back in the hover
+            c.script.attitude(16.0, 0.0, 0.0, 0.0)
+            c.run_until(17.0)
+            t_back = c.sim.t_s
+            rc.set(RC_MODE_CHANNEL, RC_HIGH_PWM)
+            c.run_until(20.5)
+            p = np.array(c.positions)
+            p_back = p[p[:, 0] <= t_back][-1, 1:]
+            after = p[p[:, 0] >= t_back][:, 1:]
+            back_dev = float(np.max(np.linalg.norm(after - p_back, axis=1)))
+            # 3. the x step, the pilot takes it in the middle
+            c.script.goto(20.5, X_STEP_M, 0.0, -HOVER_M)
+            mid = _rc_take_over(c, rc, 20.5 + MID_STEP_S, 0.0, "RC switch, mid x step")
+            # 4. hand back where BRAKE stopped it: hexlink holds there ("motors back: holding here")
+            t_back2 = c.sim.t_s
+            rc.set(RC_MODE_CHANNEL, RC_HIGH_PWM)
+            c.run_until(27.0)
+            p = np.array(c.positions)
+            p_back2 = p[p[:, 0] <= t_back2][-1, 1:]
+            back2_dev = float(np.max(np.linalg.norm(p[p[:, 0] >= t_back2][:, 1:] - p_back2, axis=1)))
+            # how far ArduPilot's BRAKE carried the vehicle past where the pilot switched
+            brake_travel = float(p_back2[0] - p[p[:, 0] <= mid["t0"]][-1, 1])
+            print(
+                f"\nhand-backs: in the hover max deviation {100 * back_dev:.1f} cm over 3.5 s; after the mid-step "
+                f"take-over {100 * back2_dev:.1f} cm over 2.9 s (BRAKE carried the vehicle {brake_travel:.2f} m "
+                f"past the switch, the step's setpoint {X_STEP_M:g} m)"
+            )
+            spread.record(
+                __file__,
+                "RC hand-backs",
+                {"hand-back m": back_dev, "hand-back mid step m": back2_dev, "brake travel m": brake_travel},
+            )
+            # 5. the x step back, the daemon stalls in the middle of it
+            c.script.goto(27.0, 0.0, 0.0, -HOVER_M)
+            c.run_until(27.0 + MID_STEP_S)
+            stall = _take_over_and_land(c, c.stop_daemon, "SIGSTOP, mid x step")
+        ap_texts, gcs_texts = c.ap.texts(), c.gcs_texts()
+    finally:
+        c.continue_daemon()
+        c.__exit__(None, None, None)
+    print(f"\n  ArduPilot said: {ap_texts}\n  daemon said: {gcs_texts}\n  tick log: {ticks}")
+    for r in (tilted, mid):
+        assert r["took"] is not None, f"{r['what']}: no take-over text"
+        assert r["dz"] <= MAX_DZ_M, f"{r['what']}: the take-over moved {r['dz']:.3f} m (limit {MAX_DZ_M} m)"
+        assert r["tilt"] <= r["commanded"] + MAX_TILT_DEG, (
+            f"{r['what']}: tilted {r['tilt']:.2f} deg (commanded {r['commanded']:g} + {MAX_TILT_DEG:g})"
+        )
+    assert back_dev <= HAND_BACK_M, f"hand-back in the hover: {back_dev:.3f} m"
+    assert back2_dev <= HAND_BACK_M, f"hand-back after the mid-step take-over: {back2_dev:.3f} m"
+    _assert_handover(*stall)
