@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import importlib.util
 import math
+import os
 import re
 import struct
 import subprocess
@@ -23,7 +24,12 @@ import pytest
 from hexlink.service.px4 import gen_msgs
 
 ROOT = Path(__file__).resolve().parents[1]
-PX4 = Path("/work/shared/px4")
+#: PX4's sources beside the SITL binary CI points at (bin/px4 → its folder), else ../shared/px4
+PX4 = (
+    Path(os.environ["HEXLINK_PX4_SITL"]).resolve().parents[1]
+    if os.environ.get("HEXLINK_PX4_SITL")
+    else ROOT.parent / "shared" / "px4"
+)
 MSG_DIR = PX4 / "msg"
 TOPICS_YAML = PX4 / "dds_topics.yaml"
 COMMITTED = ROOT / "hexlink" / "service" / "px4" / "msgs.py"
@@ -41,6 +47,7 @@ WANTED = (
     "VehicleCommand",
     "VehicleCommandAck",
     "VehicleThrustSetpoint",
+    "VehicleAttitudeSetpoint",
 )
 
 # -- an independent reading of a .msg file ----------------------------------------------------

@@ -194,6 +194,36 @@ def test_no_thrust_setpoint_outside_offboard():
     assert not [s for k, s in bus.out if k in (bk.THRUST, bk.MOTORS)]
 
 
+def test_attitude_setpoint_holds_the_attitude_and_the_collective_in_offboard():
+    """Issue 20 section 3 (PX4's hand-over sag): PX4's attitude controller starts from the latest
+    vehicle_attitude_setpoint when a failsafe takes the motors; the daemon keeps it at the
+    vehicle's attitude (the latest odometry's q) and the collective it flies."""
+    bk, bus, b = _backend(True)
+    controls = [0.5, 0.6, 0.7, 0.4, 1.4, float("nan")] + [0.0] * 6
+    b.command(10, controls, armed=True)
+    assert not [s for k, s in bus.out if k == bk.ATTITUDE_SP], "no attitude before the first odometry"
+    q = (0.9961946980917455, 0.08715574274765817, 0.0, 0.0)  # 10° of roll: cos 5°, sin 5°
+    odometry = bk.msgs.VehicleOdometry(
+        timestamp=2_000, timestamp_sample=2_000, pose_frame=bk.VO.POSE_FRAME_NED, q=list(q),
+        velocity_frame=bk.VO.VELOCITY_FRAME_NED,
+    )  # fmt: skip
+    b.session.feedback_sample = lambda *a: None
+    b._odometry(odometry, 0.0)
+    assert b.last_q == pytest.approx(q)
+    b.command(20, controls, armed=True)
+    att = [s for k, s in bus.out if k == bk.ATTITUDE_SP]
+    assert len(att) == 1 and att[0].q_d == pytest.approx(q, abs=1e-7)
+    assert att[0].thrust_body == pytest.approx([0.0, 0.0, -(0.5 + 0.6 + 0.7 + 0.4 + 1.0 + 0.0) / 6], abs=1e-6)
+    assert att[0].timestamp == [s for k, s in bus.out if k == bk.MOTORS][-1].timestamp
+    b.last_q = (float("nan"), 0.0, 0.0, 0.0)  # never a NaN attitude to PX4
+    b.command(30, controls, armed=True)
+    assert len([s for k, s in bus.out if k == bk.ATTITUDE_SP]) == 1
+    b.last_q = q
+    b.nav_state = bk.VS.NAVIGATION_STATE_AUTO_LAND  # PX4's own controllers publish it there
+    b.command(40, controls, armed=True)
+    assert len([s for k, s in bus.out if k == bk.ATTITUDE_SP]) == 1
+
+
 def test_a_px4_armed_by_someone_else_gets_nothing_until_it_disarms():
     """A daemon restarted while PX4 lands on its offboard-loss failsafe: OffboardControlMode
     would end that failsafe (PX4 returns to OFFBOARD) and the new daemon's all-NaN

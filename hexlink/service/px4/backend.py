@@ -76,8 +76,9 @@ MOTORS = "/fmu/in/actuator_motors"
 OFFBOARD = "/fmu/in/offboard_control_mode"
 COMMAND = "/fmu/in/vehicle_command"
 THRUST = "/fmu/in/vehicle_thrust_setpoint"
+ATTITUDE_SP = "/fmu/in/vehicle_attitude_setpoint"
 SUBSCRIBED = (ODOMETRY, STATUS, ACK)
-PUBLISHED = (MOTORS, OFFBOARD, COMMAND, THRUST)
+PUBLISHED = (MOTORS, OFFBOARD, COMMAND, THRUST, ATTITUDE_SP)
 
 VS = msgs.VehicleStatus
 VC = msgs.VehicleCommand
@@ -194,7 +195,8 @@ class Px4Backend:
         self.age = LatencyStats()  #: odometry timestamp − timestamp_sample, µs of PX4's time
         self.sample_age_s: float | None = None
         self._t_taken: float | None = None
-        self.sent = {MOTORS: 0, OFFBOARD: 0, COMMAND: 0, THRUST: 0}
+        self.sent = {MOTORS: 0, OFFBOARD: 0, COMMAND: 0, THRUST: 0, ATTITUDE_SP: 0}
+        self.last_q: tuple[float, float, float, float] | None = None  #: the latest odometry's attitude
         self.withheld_not_offboard = 0  #: ticks answered without ActuatorMotors: PX4 not in OFFBOARD
         #: this back end sent the arm PX4 is armed by (reset when PX4 reports disarmed)
         self.armed_by_us = False
@@ -257,6 +259,7 @@ class Px4Backend:
         if self.origin_us is None:
             self.origin_us = self.last_sample_us - 1000  # the first tick at t = 1 ms
         q = tuple(float(c) for c in o.q)
+        self.last_q = q
         vel = tuple(float(c) for c in o.velocity)
         if o.velocity_frame == VO.VELOCITY_FRAME_BODY_FRD:
             vel = rotate_body_to_ned(q, vel)
@@ -403,13 +406,24 @@ class Px4Backend:
         # PX4's land detector judges "landed" on vehicle_thrust_setpoint, which nothing of PX4's
         # publishes in direct-actuator offboard: without this it calls a steady hover landed, and
         # on an offboard loss its position controller starts from "not taken off" with zero thrust
+        thrust = collective_thrust(controls)
         self.bus.publish(
-            THRUST,
-            msgs.VehicleThrustSetpoint(
-                timestamp=now_us, timestamp_sample=sample_us, xyz=[0.0, 0.0, -collective_thrust(controls)]
-            ),
+            THRUST, msgs.VehicleThrustSetpoint(timestamp=now_us, timestamp_sample=sample_us, xyz=[0.0, 0.0, -thrust])
         )
         self.sent[THRUST] += 1
+        # PX4's attitude controller, idle in direct-actuator offboard, starts from the latest
+        # vehicle_attitude_setpoint when a failsafe hands PX4 the motors, until its position
+        # controller's first one (its next local-position update, up to 10 ms later). Nothing of
+        # PX4's publishes one in direct-actuator offboard, so that first output was zero thrust:
+        # every rotor cut for 2-12 ms, and PX4's landing trajectory, started from the acceleration
+        # of that cut, sagged at up to 2.4 m/s (issue 20 section 3). Hold its attitude and hexlink's
+        # collective, so the hand-over starts from the hover.
+        if self.last_q is not None and all(math.isfinite(c) for c in self.last_q):
+            self.bus.publish(
+                ATTITUDE_SP,
+                msgs.VehicleAttitudeSetpoint(timestamp=now_us, q_d=list(self.last_q), thrust_body=[0.0, 0.0, -thrust]),
+            )
+            self.sent[ATTITUDE_SP] += 1
         if self._t_taken is not None:
             self.latency.add((self.clock() - self._t_taken) * 1e6)
 

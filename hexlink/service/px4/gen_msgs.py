@@ -37,6 +37,7 @@ DEFAULT_MESSAGES: tuple[str, ...] = (
     "VehicleCommand",
     "VehicleCommandAck",
     "VehicleThrustSetpoint",
+    "VehicleAttitudeSetpoint",
 )
 
 #: uORB primitive type → (cyclonedds.idl.types name or Python type, default literal)

@@ -6,6 +6,7 @@ PX4's ``msg/``:
 
 - ``versioned/ActuatorMotors.msg``
 - ``OffboardControlMode.msg``
+- ``versioned/VehicleAttitudeSetpoint.msg``
 - ``versioned/VehicleCommand.msg``
 - ``versioned/VehicleCommandAck.msg``
 - ``versioned/VehicleOdometry.msg``
@@ -63,6 +64,21 @@ class OffboardControlMode(IdlStruct, typename="px4_msgs::msg::dds_::OffboardCont
     body_rate: bool = False
     thrust_and_torque: bool = False
     direct_actuator: bool = False
+
+
+@dataclass
+class VehicleAttitudeSetpoint(IdlStruct, typename="px4_msgs::msg::dds_::VehicleAttitudeSetpoint_"):
+    """VehicleAttitudeSetpoint
+
+    (versioned/VehicleAttitudeSetpoint.msg, MESSAGE_VERSION 1)
+    """
+
+    MESSAGE_VERSION = 1
+
+    timestamp: _idl.uint64 = 0  # time since system start (microseconds)
+    yaw_sp_move_rate: _idl.float32 = 0.0  # rad/s (commanded by user)
+    q_d: _idl.array[_idl.float32, 4] = _field(default_factory=lambda: [0.0] * 4)  # Desired quaternion for quaternion control
+    thrust_body: _idl.array[_idl.float32, 3] = _field(default_factory=lambda: [0.0] * 3)  # Normalized thrust command in body FRD frame [-1,1]
 
 
 @dataclass
@@ -457,6 +473,7 @@ TOPICS = {
     "/fmu/out/vehicle_odometry": ("rt/fmu/out/vehicle_odometry", VehicleOdometry, 100.0),
     "/fmu/out/vehicle_status": ("rt/fmu/out/vehicle_status_v2", VehicleStatus, 5.0),
     "/fmu/in/offboard_control_mode": ("rt/fmu/in/offboard_control_mode", OffboardControlMode, None),
+    "/fmu/in/vehicle_attitude_setpoint": ("rt/fmu/in/vehicle_attitude_setpoint_v1", VehicleAttitudeSetpoint, None),
     "/fmu/in/vehicle_mocap_odometry": ("rt/fmu/in/vehicle_mocap_odometry", VehicleOdometry, None),
     "/fmu/in/vehicle_visual_odometry": ("rt/fmu/in/vehicle_visual_odometry", VehicleOdometry, None),
     "/fmu/in/vehicle_command": ("rt/fmu/in/vehicle_command", VehicleCommand, None),
@@ -465,4 +482,4 @@ TOPICS = {
     "/fmu/in/actuator_motors": ("rt/fmu/in/actuator_motors", ActuatorMotors, None),
 }
 
-__all__ = ["TOPICS", "ActuatorMotors", "OffboardControlMode", "VehicleCommand", "VehicleCommandAck", "VehicleOdometry", "VehicleStatus", "VehicleThrustSetpoint"]
+__all__ = ["TOPICS", "ActuatorMotors", "OffboardControlMode", "VehicleAttitudeSetpoint", "VehicleCommand", "VehicleCommandAck", "VehicleOdometry", "VehicleStatus", "VehicleThrustSetpoint"]
