@@ -144,14 +144,12 @@ CHAIN_DELAY = {"feedback_delay_s": 0.004, "actuation_delay_s": 0.020}
 DEATH_FOLLOW_S = 40.0
 GROUND_Z_M = 0.01  #: touchdown: the plant within 1 cm of the ground
 TOUCHDOWN_LIMIT_M_S = 1.2  #: PX4's land speed MPC_LAND_SPEED is 0.7 m/s; measured 0.39–0.76
-#: fastest descent in the air: PX4's hand-over (its first outputs near zero for ~10 ms, then its
-#: position controller catching the sag) gave 0.72–2.04 m/s over six runs, then its 0.7 m/s land
-#: speed; the old fault fell at 6 m/s
-DESCENT_LIMIT_M_S = 3.0
-#: a touchdown this soon after the kill is the sag reaching the ground from the 2 m hover, before
-#: PX4's land speed: known and open (issue 20 § 3), an xfail naming it. Sag touchdowns: 2.16 and
-#: 2.19 s (fresh-clone runs x1, z1); PX4's own landings touch down 3.0–4.4 s after the kill
-SAG_TOUCHDOWN_S = 3.0
+#: fastest descent in the air: with the daemon's vehicle_attitude_setpoint (docs/autopilots.md
+#: "When the daemon dies", item 3) PX4's hand-over starts from the hover: 0.76–0.81 m/s over 15
+#: flights, then its 0.7 m/s land speed. Without it PX4's attitude controller started from zero
+#: thrust, and its landing trajectory sagged at 1.36–2.36 m/s in 3 flights of 10, twice into the
+#: ground (issue 20 § 3); the old fault fell at 6 m/s
+DESCENT_LIMIT_M_S = 1.5
 TILT_LIMIT_DEG = 15.0
 #: what PX4 is asked to stream at 50 Hz before the kill (printed by px4_sag_timeline)
 PX4_SAG_STREAMS = (
@@ -887,8 +885,7 @@ def test_daemon_dies_in_a_hover(chain):
     assert left[0][0] <= 1.0 + 1.0 + 0.5, f"PX4 left OFFBOARD {left[0][0]:.2f} s after the kill (COM_OF_LOSS_T 1 s)"
     assert any(m[1] == "AUTO.LAND" for m in modes), f"COM_OBL_RC_ACT 4: PX4 lands: {modes}"
     assert i_touch is not None, f"PX4 landed the vehicle within {DEATH_FOLLOW_S} s: z last {z[-1]:.2f} m; {modes}"
-    sagged_down = touch_v > TOUCHDOWN_LIMIT_M_S and t_rel[i_touch] < SAG_TOUCHDOWN_S
-    assert touch_v <= TOUCHDOWN_LIMIT_M_S or sagged_down, (
+    assert touch_v <= TOUCHDOWN_LIMIT_M_S, (
         f"touchdown at {touch_v:.2f} m/s (limit {TOUCHDOWN_LIMIT_M_S}: MPC_LAND_SPEED 0.7 + margin)"
     )
     assert max_descent <= DESCENT_LIMIT_M_S, f"descended at up to {max_descent:.2f} m/s (limit {DESCENT_LIMIT_M_S})"
@@ -899,12 +896,3 @@ def test_daemon_dies_in_a_hover(chain):
     )
     assert -z.min() <= -z_before + CLIMB_LIMIT_M, f"PX4 climbed to {-z.min():.2f} m (Land should not climb)"
     assert t_disarm is not None and t_disarm >= t_rel[i_touch], f"PX4 disarmed after touching down: {modes}"
-    if sagged_down:
-        # known and open (issue 20 § 3, PX4's hand-over sag): every other check above holds (no
-        # fall: descent ≤ 3 m/s, no rotor cut, level, Land, disarmed); the sag itself reached the
-        # ground before PX4's land speed took over. Fresh-clone run x1, 2026-12-25: 1.25 m/s
-        # 2.16 s after the kill, fastest descent 2.33 m/s (the 26 flights before: ≤ 0.82 m/s)
-        pytest.xfail(
-            f"touchdown at {touch_v:.2f} m/s {t_rel[i_touch]:.2f} s after the kill, inside PX4's hand-over sag "
-            f"(fastest descent {max_descent:.2f} m/s): open"
-        )
