@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -255,3 +256,50 @@ def test_a_px4_armed_by_someone_else_gets_nothing_until_it_disarms():
     )
     b.command(30, [0.5] * 12, armed=True)
     assert {k for k, _ in bus.out[-3:]} >= {bk.MOTORS, bk.THRUST}
+
+
+def test_a_stalled_daemon_reads_px4s_status_before_answering_its_waiting_odometry():
+    """After a stall (SIGSTOP) the DDS readers hold the odometry PX4 sent meanwhile and the status
+    saying it left OFFBOARD on its offboard-loss failsafe. Answered in arrival order, the first
+    samples would have gone out as ActuatorMotors beside PX4's own allocator: the status is read
+    first, and none goes out."""
+    pytest.importorskip("cyclonedds")
+    from hexlink.config import config_from_dict
+    from hexlink.service.px4 import backend as bk
+
+    odometry = [
+        bk.msgs.VehicleOdometry(
+            timestamp=t, timestamp_sample=t, pose_frame=bk.VO.POSE_FRAME_NED, q=[1.0, 0.0, 0.0, 0.0],
+            velocity_frame=bk.VO.VELOCITY_FRAME_NED,
+        )
+        for t in (2_000_000, 2_010_000, 2_020_000)
+    ]  # fmt: skip
+    landing = bk.msgs.VehicleStatus(
+        timestamp=2_025_000, arming_state=bk.VS.ARMING_STATE_ARMED, nav_state=bk.VS.NAVIGATION_STATE_AUTO_LAND
+    )
+
+    class _WaitingBus(_Bus):
+        def __init__(self, *a, **k):
+            super().__init__()
+            self.waiting = [(bk.ODOMETRY, o, 0) for o in odometry] + [(bk.STATUS, landing, 0)]
+
+        def take(self):
+            waiting, self.waiting = self.waiting, []
+            yield from waiting
+
+    raw = tomllib.loads(AIRFRAMES[0].read_text())
+    raw["link"] = dict(raw.get("link", {}), vehicle="px4-dds")
+    link = bk.Px4Link(config_from_dict(raw), bus_factory=_WaitingBus).__enter__()
+    b = link.backend
+    seen = []
+    b.session = SimpleNamespace(
+        counters=SimpleNamespace(count=lambda name: None),
+        pending_arm=None,
+        autopilot_state=lambda now_s, armed: seen.append(("status", b.nav_state)),
+        feedback_sample=lambda *a: (seen.append(("odometry", b.nav_state)), b.command(a[0], [0.5] * 12, armed=True)),
+    )
+    b.px4_armed, b.armed_by_us, b.nav_state = True, True, bk.VS.NAVIGATION_STATE_OFFBOARD  # before the stall
+    assert link.drain(lambda: 0.0) == 4
+    assert seen[0] == ("status", bk.VS.NAVIGATION_STATE_AUTO_LAND), seen
+    assert [k for k, _ in link.bus.out if k in (bk.MOTORS, bk.THRUST, bk.ATTITUDE_SP)] == []
+    assert b.withheld_not_offboard == 3

@@ -150,6 +150,9 @@ TOUCHDOWN_LIMIT_M_S = 1.2  #: PX4's land speed MPC_LAND_SPEED is 0.7 m/s; measur
 #: thrust, and its landing trajectory sagged at 1.36–2.36 m/s in 3 flights of 10, twice into the
 #: ground (issue 20 § 3); the old fault fell at 6 m/s
 DESCENT_LIMIT_M_S = 1.5
+#: the stalled daemon runs again this long (simulated s) after its SIGSTOP: in PX4's landing
+#: (offboard loss at COM_OF_LOSS_T 1 s, AUTO.LAND by ~2.2 s, touchdown 3.5-4.1 s after)
+STALL_S = 2.5
 TILT_LIMIT_DEG = 15.0
 #: what PX4 is asked to stream at 50 Hz before the kill (printed by px4_sag_timeline)
 PX4_SAG_STREAMS = (
@@ -754,7 +757,25 @@ def test_daemon_dies_in_a_hover(chain):
     COM_OF_LOSS_T of its time and runs COM_OBL_RC_ACT (Land, from ``hexlink export px4-params``)
     with its own controllers on the exported airframe. Followed on every simulated period
     until PX4 disarms: its modes, the descent, the touchdown speed, the largest tilt."""
+    _lose_the_daemon_in_a_hover(chain, stall_s=None)
+
+
+def test_daemon_stalls_in_a_hover_and_runs_again_in_px4s_landing(chain):
+    """SIGSTOP the daemon in a 2 m hover (a hung process or host): PX4's offboard loss and Land as
+    for a kill; SIGCONT STALL_S later, in PX4's landing. The daemon then finds the odometry PX4
+    sent meanwhile and PX4's status waiting, and OffboardControlMode flows again: PX4 must land on
+    (its offboard-loss Land changes the user's mode, so a returning offboard signal does not
+    take the vehicle back) and the daemon must stay off PX4's motors (it reads the status first:
+    hexlink/service/px4/backend.py, Px4Link.drain). Asserted as for the kill, and no OFFBOARD
+    after PX4 left it."""
+    _lose_the_daemon_in_a_hover(chain, stall_s=STALL_S)
+
+
+def _lose_the_daemon_in_a_hover(chain, stall_s: float | None) -> None:
+    """The daemon killed (``stall_s`` None) or stopped for ``stall_s`` of simulated time in a
+    2 m hover, PX4 followed until it disarms (docs/autopilots.md "When the daemon dies")."""
     c = chain
+    what = "kill" if stall_s is None else "stall"
     if c.left_s() < 60.0:
         pytest.skip(f"wall budget: {c.left_s():.0f} s left")
     c.stop_daemon(signal.SIGTERM)  # the mission's, when this test runs alone
@@ -796,10 +817,17 @@ def test_daemon_dies_in_a_hover(chain):
     rec.on = True
     t_kill = c.plant.t_s
     wall_kill = time.monotonic()
-    c.stop_daemon(signal.SIGKILL)
+    stalled = c.daemon
+    if stall_s is None:
+        c.stop_daemon(signal.SIGKILL)
+    else:
+        os.kill(stalled.pid, signal.SIGSTOP)
     # follow PX4's mode over MAVLink until it disarms (and a little after), on simulated time
-    modes, seen, t_disarm = [], 0, None
+    modes, seen, t_disarm, t_resumed = [], 0, None, None
     while c.plant.t_s < t_kill + DEATH_FOLLOW_S and time.monotonic() - wall_kill < 90.0 and c.left_s() > 5.0:
+        if stall_s is not None and t_resumed is None and c.plant.t_s >= t_kill + stall_s:
+            os.kill(stalled.pid, signal.SIGCONT)
+            t_resumed = c.plant.t_s - t_kill
         got = c.px4_gcs.snapshot(wall_kill)
         for r in got[seen:]:
             m = r.msg
@@ -830,7 +858,13 @@ def test_daemon_dies_in_a_hover(chain):
     period_s = 1.0 / c.cfg.sim.feedback_rate_hz
     longest_cut_s = period_s * max((len(r) for r in np.split(cut, np.nonzero(np.diff(cut) > 1)[0] + 1)), default=0)
     np.savez(c.workdir / "death.npz", rows=rows, t_kill=t_kill)  # kept with HEXLINK_KEEP_PX4_DIR
-    print(f"\ndaemon SIGKILLed in a hover at z {z_before:.2f} m (sim t {t_kill:.1f} s)")
+    if stall_s is None:
+        print(f"\ndaemon SIGKILLed in a hover at z {z_before:.2f} m (sim t {t_kill:.1f} s)")
+    else:
+        print(
+            f"\ndaemon SIGSTOPped in a hover at z {z_before:.2f} m (sim t {t_kill:.1f} s), SIGCONT "
+            f"{t_resumed} s after; its texts since: {gs.statustexts()[len(texts) :]}"
+        )
     print(f"  PX4 modes after (sim s since the kill, mode, armed): {modes}")
     print(f"  PX4 said: {px4_texts}")
     touch = (
@@ -851,10 +885,11 @@ def test_daemon_dies_in_a_hover(chain):
         + "; PX4 "
         + (f"disarmed {t_disarm:.2f} s after the kill" if t_disarm is not None else "still armed")
     )
-    c.results["death"] = {
+    c.results[what] = {
         "modes": modes,
         "px4_texts": px4_texts,
         "touchdown_s": None if i_touch is None else float(t_rel[i_touch]),
+        "resumed_s": t_resumed,
         "touchdown_m_s": touch_v,
         "longest_cut_s": longest_cut_s,
         "max_tilt_deg": max_tilt,
@@ -864,10 +899,10 @@ def test_daemon_dies_in_a_hover(chain):
     left = [m for m in modes if m[1] != "OFFBOARD"]
     spread.record(
         __file__,
-        "death",
+        "death" if stall_s is None else "stall",
         {
             "touchdown m/s": touch_v,
-            "touchdown s": c.results["death"]["touchdown_s"],
+            "touchdown s": c.results[what]["touchdown_s"],
             "max descent m/s": max_descent,
             "max tilt deg": max_tilt,
             "longest cut s": longest_cut_s,
@@ -896,3 +931,7 @@ def test_daemon_dies_in_a_hover(chain):
     )
     assert -z.min() <= -z_before + CLIMB_LIMIT_M, f"PX4 climbed to {-z.min():.2f} m (Land should not climb)"
     assert t_disarm is not None and t_disarm >= t_rel[i_touch], f"PX4 disarmed after touching down: {modes}"
+    if stall_s is not None:
+        assert t_resumed is not None and t_resumed < t_rel[i_touch], f"resumed in PX4's landing: {t_resumed}, {modes}"
+        after = modes[modes.index(left[0]) :]
+        assert not [m for m in after if m[1] == "OFFBOARD" and m[2]], f"back in OFFBOARD after the stall: {modes}"

@@ -605,9 +605,16 @@ class Px4Link:
         return iter(())
 
     def drain(self, clock: Callable[[], float]) -> int:
-        """Hand every waiting DDS sample to the back end, with ``clock()`` as the session's time."""
+        """Hand every waiting DDS sample to the back end, with ``clock()`` as the session's time:
+        PX4's status and acks first, then the odometry. Every odometry sample is answered with
+        motor commands, and whether they may go out is the status's (PX4 armed, in OFFBOARD): a
+        daemon that stalled (SIGSTOP, a hung host) while PX4 took over on its offboard loss
+        finds up to 200 odometry samples waiting when it runs again, and answered in arrival
+        order they went out to PX4's actuator_motors, beside PX4's own allocator, before the
+        status that said PX4 had left OFFBOARD."""
         n = 0
-        for key, sample, _src_ns in self.bus.take():
+        waiting = sorted(self.bus.take(), key=lambda item: item[0] == ODOMETRY)  # stable: order kept within each
+        for key, sample, _src_ns in waiting:
             n += 1
             self.counters.chunks_in += 1
             self.backend.receive(key, sample, clock(), taken_s=self.backend.clock())
