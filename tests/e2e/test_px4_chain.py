@@ -135,7 +135,7 @@ OWN_COUPLING_M, OWN_COUPLING_RAD = 0.04, math.radians(1.0)
 #: show it (its sample age at publication is 0 in lockstep). Told too much costs little, too little
 #: a lot (issue 18 § 4, PX4 chain, the bundled control, 2026-12-25): told 12 ms, roll +10° overshot
 #: 3.2–10.3 % (4 runs); told 16 ms (the p99), roll 4.0–11.2 %, pitch 0.7–8.0 % (13 runs); told
-#: 24 ms, roll 0.7–2.0 %, pitch 0.7–3.0 % (the runs in docs/autopilots.md "Chain test spread").
+#: 24 ms, roll 0.2–2.3 %, pitch 0.5–4.2 % over ten (the runs in docs/autopilots.md "Chain test spread").
 #: Before, the chain flew CHAIN_CONTROL (a smoother reference, no disturbance observer:
 #: jerk_time_constants 24, disturbance_observer_s 0) against a 30 % roll bound: roll 10.8–25.7 %.
 CHAIN_DELAY = {"feedback_delay_s": 0.004, "actuation_delay_s": 0.020}
