@@ -345,6 +345,9 @@ RC_MODES = {"FLTMODE1": COPTER_BRAKE, "FLTMODE6": COPTER_GUIDED}
 TILTED_DEG = 10.0  #: the tilted hover's roll (patent-hex holds it with its position)
 X_STEP_M = 1.0
 MID_STEP_S = 0.6  #: into the x step when the pilot switches (patent-hex's x step settles in ~1.5 s)
+#: the pilot hands back this long after the mid-step switch: BRAKE carried the vehicle ~1.5 m on
+#: and came back over ~4 s (ArduCopter SITL); at 3 s it was still moving at ~0.15 m/s
+BRAKE_SETTLE_S = 5.0
 
 
 def _rc_take_over(c, rc, t_mission: float, commanded_tilt_deg: float, what: str) -> dict:
@@ -398,10 +401,12 @@ def test_rc_switch_from_a_tilted_hover_and_mid_step_then_stall(ardupilot_binary,
             # 3. the x step, the pilot takes it in the middle
             c.script.goto(20.5, X_STEP_M, 0.0, -HOVER_M)
             mid = _rc_take_over(c, rc, 20.5 + MID_STEP_S, 0.0, "RC switch, mid x step")
-            # 4. hand back where BRAKE stopped it: hexlink holds there ("motors back: holding here")
+            # 4. hand back once BRAKE has stopped it (it carries the vehicle on, then comes back, for
+            # ~4 s): hexlink holds there ("motors back: holding here")
+            c.run_until(20.5 + MID_STEP_S + BRAKE_SETTLE_S)
             t_back2 = c.sim.t_s
             rc.set(RC_MODE_CHANNEL, RC_HIGH_PWM)
-            c.run_until(27.0)
+            c.run_until(20.5 + MID_STEP_S + BRAKE_SETTLE_S + 3.0)
             p = np.array(c.positions)
             p_back2 = p[p[:, 0] <= t_back2][-1, 1:]
             back2_dev = float(np.max(np.linalg.norm(p[p[:, 0] >= t_back2][:, 1:] - p_back2, axis=1)))
@@ -409,7 +414,7 @@ def test_rc_switch_from_a_tilted_hover_and_mid_step_then_stall(ardupilot_binary,
             brake_travel = float(p_back2[0] - p[p[:, 0] <= mid["t0"]][-1, 1])
             print(
                 f"\nhand-backs: in the hover max deviation {100 * back_dev:.1f} cm over 3.5 s; after the mid-step "
-                f"take-over {100 * back2_dev:.1f} cm over 2.9 s (BRAKE carried the vehicle {brake_travel:.2f} m "
+                f"take-over {100 * back2_dev:.1f} cm over 3 s (BRAKE carried the vehicle {brake_travel:.2f} m "
                 f"past the switch, the step's setpoint {X_STEP_M:g} m)"
             )
             spread.record(
@@ -418,8 +423,9 @@ def test_rc_switch_from_a_tilted_hover_and_mid_step_then_stall(ardupilot_binary,
                 {"hand-back m": back_dev, "hand-back mid step m": back2_dev, "brake travel m": brake_travel},
             )
             # 5. the x step back, the daemon stalls in the middle of it
-            c.script.goto(27.0, 0.0, 0.0, -HOVER_M)
-            c.run_until(27.0 + MID_STEP_S)
+            t_step = 20.5 + MID_STEP_S + BRAKE_SETTLE_S + 3.0
+            c.script.goto(t_step, 0.0, 0.0, -HOVER_M)
+            c.run_until(t_step + MID_STEP_S)
             stall = _take_over_and_land(c, c.stop_daemon, "SIGSTOP, mid x step")
         ap_texts, gcs_texts = c.ap.texts(), c.gcs_texts()
     finally:

@@ -827,7 +827,7 @@ def _lose_the_daemon_in_a_hover(chain, stall_s: float | None) -> None:
     while c.plant.t_s < t_kill + DEATH_FOLLOW_S and time.monotonic() - wall_kill < 90.0 and c.left_s() > 5.0:
         if stall_s is not None and t_resumed is None and c.plant.t_s >= t_kill + stall_s:
             os.kill(stalled.pid, signal.SIGCONT)
-            t_resumed = c.plant.t_s - t_kill
+            t_resumed = round(c.plant.t_s - t_kill, 3)
         got = c.px4_gcs.snapshot(wall_kill)
         for r in got[seen:]:
             m = r.msg
