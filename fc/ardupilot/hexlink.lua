@@ -34,10 +34,12 @@
 --     HXL_THX = motors:get_throttle() - MOT_THST_HOVER. The daemon moves its mirrored GUIDED
 --     target a little until that is ~0, so a take-over starts with the throttle of a hover;
 --   * while passing on the 6DoF frame (FRAME_CLASS 16), keeps ArduPilot's attitude target at the
---     vehicle's roll and pitch (attitude_control:set_offset_roll_pitch), and sets it back to
---     level when ArduPilot takes over: in a tilted hover ArduPilot's own controller -- running,
---     reaching no motor -- otherwise saw a 10 deg attitude error, its rate integrators wound up
---     in the shadow, and a take-over from there swung the vehicle to 30 deg (measured);
+--     vehicle's roll and pitch, low-passed over OFFSET_TAU_MS (attitude_control:
+--     set_offset_roll_pitch), and sets it back to level when ArduPilot takes over: in a tilted
+--     hover ArduPilot's own controller -- running, reaching no motor -- otherwise saw a 10 deg
+--     attitude error, its rate integrators wound up in the shadow, and a take-over from there
+--     swung the vehicle to 30 deg (measured). Low-passed, because a sustained tilt is what winds
+--     it up, and a fault's fast swing must not carry ArduPilot's target along with it;
 --   * tells the ground station (STATUSTEXT) when it starts passing, when and why it stops, and
 --     when it rejects a frame (at most one text per reason per 5 s), and once a second while
 --     frames arrive sends NAMED_VALUE_FLOAT HXL_FPS (accepted frames/s) and HXL_RUNS (runs/s).
@@ -79,6 +81,7 @@ local MODE_GUIDED = 4           -- ArduCopter flight modes
 local MODE_LAND = 9
 local MODE_BRAKE = 17
 local FRAME_CLASS_6DOF = 16     -- the 6DoF scripting frame: attitude_control takes roll/pitch offsets
+local OFFSET_TAU_MS = 500       -- the attitude offset follows the vehicle's roll/pitch this slowly
 
 local ACTION_NONE, ACTION_DISARM, ACTION_LAND, ACTION_HOLD = 0, 1, 2, 3
 
@@ -177,6 +180,7 @@ local rejects_since_text = {}
 local problem_said = nil
 local stats_at = nil
 local thx_at = nil          -- millis of the last HXL_THX
+local offset_roll, offset_pitch, offset_at = 0.0, 0.0, nil  -- the attitude offset (deg), its last update
 local frames_in_window, runs_in_window = 0, 0
 
 -- a rejected frame: one text per reason per REJECT_TEXT_MS, "+N" = frames since the last text
@@ -282,12 +286,23 @@ local function write_outputs(controls)
 end
 
 -- ArduPilot's attitude target offset (6DoF frame only): the vehicle's roll and pitch while
--- passing, so its shadow controller sees no attitude error; level again when it takes over
--- (its input shaping then levels the vehicle at its own rates)
+-- passing, low-passed, so its shadow controller sees no lasting attitude error; level again when
+-- it takes over (its input shaping then levels the vehicle at its own rates)
 local function offset_attitude(roll_deg, pitch_deg)
   if cfg.six_dof then
     attitude_control:set_offset_roll_pitch(roll_deg, pitch_deg)
   end
+end
+
+local function follow_attitude(now)
+  local k = 0.0
+  if offset_at ~= nil then
+    k = math.min(1.0, elapsed_ms(now, offset_at) / OFFSET_TAU_MS)
+  end
+  offset_roll = offset_roll + k * (math.deg(ahrs:get_roll_rad()) - offset_roll)
+  offset_pitch = offset_pitch + k * (math.deg(ahrs:get_pitch_rad()) - offset_pitch)
+  offset_at = now
+  offset_attitude(offset_roll, offset_pitch)
 end
 
 -- stop passing: the overrides end after one ArduPilot loop (not HXL_TIMEOUT_MS later), with
@@ -304,6 +319,7 @@ local function stop_passing(disarmed)
       SRV_Channels:set_output_pwm_chan_timeout(cfg.chans[i], pwm, RELEASE_MS)
     end
   end
+  offset_roll, offset_pitch, offset_at = 0.0, 0.0, nil
   offset_attitude(0, 0)
   gcs:send_named_float("HXL_PASS", 0)
 end
@@ -454,7 +470,7 @@ local function update()
     write_outputs(newest)
   end
   if passing then
-    offset_attitude(math.deg(ahrs:get_roll_rad()), math.deg(ahrs:get_pitch_rad()))
+    follow_attitude(now)
   end
 
   if passing and cfg.hover ~= nil then

@@ -68,6 +68,16 @@ def _shadow_throttle(c, since_wall_s: float) -> float:
     return float(np.mean(thr)) if thr else float("nan")
 
 
+def _target_offset(c, since_wall_s: float) -> float:
+    """ArduPilot's own vertical target above its estimate (m, mean since ``since_wall_s``):
+    POSITION_TARGET_LOCAL_NED z against LOCAL_POSITION_NED z. In the shadow that is the daemon's
+    HXL_THX trim (hexlink/link/mirror.py); BRAKE keeps an active vertical target, so a take-over
+    heads for it."""
+    tz = [r.msg.z for r in c.ap.of_type("POSITION_TARGET_LOCAL_NED", since_s=since_wall_s)]
+    ez = [r.msg.z for r in c.ap.of_type("LOCAL_POSITION_NED", since_s=since_wall_s)]
+    return float(np.mean(ez) - np.mean(tz)) if tz and ez else float("nan")
+
+
 def _window(positions, t0: float, t1: float) -> np.ndarray:
     p = np.array(positions)
     return p[(p[:, 0] >= t0) & (p[:, 0] <= t1)]
@@ -107,6 +117,8 @@ def test_mode_switch_hand_back_then_stall(ardupilot_binary, tmp_path):
         assert c.set_param("HXL_ACTION", 3) == 3, "the default"
         c.ap_command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 200_000)
         c.ap_command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_VFR_HUD, 100_000)
+        c.ap_command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, 100_000)
+        c.ap_command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 100_000)
         c.set_mode(COPTER_GUIDED)
         c.arm_through_daemon()
         c.start_mission()
@@ -234,6 +246,8 @@ def _hover_flight(ardupilot_binary, tmp_path, env: dict | None = None, params: d
         assert c.set_param("HXL_HOLD_S", HOLD_S) == HOLD_S
         c.ap_command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 200_000)
         c.ap_command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_VFR_HUD, 100_000)
+        c.ap_command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, 100_000)
+        c.ap_command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 100_000)
         c.set_mode(COPTER_GUIDED)
         c.arm_through_daemon()
         c.start_mission()
@@ -252,6 +266,7 @@ def _take_over_and_land(c, trigger, what: str):
     since = time.monotonic()
     landed = [r.msg.landed_state for r in c.ap.of_type("EXTENDED_SYS_STATE", since_s=since - 3.0)]
     shadow = _shadow_throttle(c, since - 1.0)
+    target_up = _target_offset(c, since - 0.5)
     trigger()
     took = c.ap.wait_for(
         lambda m: m.get_type() == "STATUSTEXT" and m.text.endswith(f": hold {HOLD_S:g} s"),
@@ -275,9 +290,16 @@ def _take_over_and_land(c, trigger, what: str):
     v_touch = float(s[touch - 1, 2]) if touch else float("nan")
     t_touch = float(s[touch, 0] - t0) if touch else float("nan")
     texts = [t for t in c.ap.texts(since_s=since) if "hexlink" in t or "Land" in t or "Disarm" in t]
+    w = s[(s[:, 0] >= t0) & (s[:, 0] <= t0 + 3.0)]
+    lo, hi = int(np.argmax(w[:, 1])), int(np.argmin(w[:, 1]))  # NED z: largest = lowest
+    print(
+        f"\n{what}: over the 3 s, lowest {-w[lo, 1]:.3f} m at +{w[lo, 0] - t0:.2f} s, highest {-w[hi, 1]:.3f} m at "
+        f"+{w[hi, 0] - t0:.2f} s (from {-z0:.3f} m)"
+    )
     print(
         f"\n{what} at {z0:.2f} m (speedup {SPEEDUP:g}, HXL_ACTION 3, HXL_HOLD_S {HOLD_S:g}): landed_state before "
-        f"{sorted(set(landed))}, ArduPilot's own throttle {shadow:.1f} % (MOT_THST_HOVER "
+        f"{sorted(set(landed))}, ArduPilot's own throttle {shadow:.1f} %, its target "
+        f"{100 * target_up:+.1f} cm above it (MOT_THST_HOVER "
         f"{100 * HOVER_THROTTLE:.1f} %); take-over {took.msg.text if took else None!r} ~{t_took - t0:.2f} s of "
         f"physics after "
         f"(wall-polled); max |dz| {dz:.3f} m, tilt <= {tilt:.2f} deg (3 s); touchdown {t_touch:.2f} s after at "
@@ -293,6 +315,7 @@ def _take_over_and_land(c, trigger, what: str):
             "touchdown m/s": v_touch,
             "touchdown s": t_touch,
             "take-over s": t_took - t0,
+            "target above m": target_up,
         },
     )
     return landed, took, dz, tilt, touch, v_touch, disarmed, modes
@@ -357,6 +380,7 @@ def _rc_take_over(c, rc, t_mission: float, commanded_tilt_deg: float, what: str)
     t0 = c.sim.t_s
     since = time.monotonic()
     shadow = _shadow_throttle(c, since - 1.0)
+    target_up = _target_offset(c, since - 0.5)
     rc.set(RC_MODE_CHANNEL, RC_LOW_PWM)
     took = c.ap.wait_for(
         lambda m: m.get_type() == "STATUSTEXT" and "mode 17: motors to ArduPilot" in m.text, 10.0, since_s=since
@@ -367,7 +391,8 @@ def _rc_take_over(c, rc, t_mission: float, commanded_tilt_deg: float, what: str)
     print(
         f"\n{what} at {z0:.2f} m, commanded tilt {commanded_tilt_deg:g} deg: bridge "
         f"{took.msg.text if took else None!r} {took_s:.2f} s (wall) after the switch; ArduPilot's own throttle "
-        f"{shadow:.1f} %; max |dz| {dz:.3f} m, tilt <= {tilt:.2f} deg (3 s)"
+        f"{shadow:.1f} %, its target {100 * target_up:+.1f} cm above it; max |dz| {dz:.3f} m, "
+        f"tilt <= {tilt:.2f} deg (3 s)"
     )
     spread.record(__file__, what, {"dz m": dz, "tilt deg": tilt, "take-over s": took_s, "shadow throttle %": shadow})
     return {"took": took, "dz": dz, "tilt": tilt, "commanded": commanded_tilt_deg, "what": what, "t0": t0}
