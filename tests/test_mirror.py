@@ -368,3 +368,33 @@ def test_hxl_thx_from_the_bridge_reaches_the_mirrored_target():
     assert before and max(abs(z + 2.0) for z in before) < 0.01, "no offset before any HXL_THX"
     assert after and min(after) < -2.2, f"raised by the trim (throttle under hover): {after[:3]}"
     assert abs(f.trace.arrays()[1][-1][2] + 2.0) < 0.02, "hexlink itself still holds 2 m"
+
+
+def test_the_throttle_trim_holds_while_hexlinks_reference_moves():
+    """In a step ArduPilot's shadow throttle swings with the manoeuvre, and ArduPilot's BRAKE keeps
+    its active vertical target: the trim (in that target) holds while the reference moves, so a
+    take-over mid-step starts from the hover's offset, and acts again once it is at rest."""
+    from hexlink.link.mirror import TRIM_KP_M, Mirror
+
+    ref = (0.0, 0.0, -2.0, 0.0, 0.0, 0.0)
+    zero = (0.0,) * 6
+    m = Mirror()
+    m.takeoff(1, 1, 2.0, now_s=0.0)
+    m.on_landed_state(mav.MAV_LANDED_STATE_IN_AIR)
+    m.target(1, 1, 9900, 9.9, ref, zero, zero, True)
+    m.on_throttle_excess(0.01, 10.0)
+    hover = m.trim.offset_m
+    assert hover == pytest.approx(TRIM_KP_M * 0.01)
+    moving = (0.6, 0.0, 0.0, 0.0, 0.0, 0.0)  # an x step at 0.6 m/s
+    braking = (-1.5, 0.0, 0.0, 0.0, 0.0, 0.0)
+    m.target(1, 1, 10000, 10.0, ref, moving, zero, True)
+    for k in range(5):
+        m.on_throttle_excess(0.1, 10.1 + 0.1 * k)  # the manoeuvre's throttle: held
+    assert m.trim.offset_m == hover
+    m.target(1, 1, 10500, 10.5, ref, (0.05, 0, 0, 0, 0, 0), braking, True)  # slow, but braking: held
+    m.on_throttle_excess(-0.1, 10.6)
+    assert m.trim.offset_m == hover
+    m.target(1, 1, 11000, 11.0, ref, (0.05, 0, 0, 0, 0, 0), (0.2, 0, 0, 0, 0, 0), True)  # at rest
+    m.on_throttle_excess(0.02, 11.1)
+    assert m.trim.offset_m == pytest.approx(TRIM_KP_M * 0.02 + m.trim.integral_m), "acts again at rest"
+    assert m.trim.offset_m != hover

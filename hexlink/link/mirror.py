@@ -100,6 +100,13 @@ TRIM_KP_M = 3.0
 TRIM_KI_M_S = 1.5
 TRIM_MAX_M = 0.3  #: the largest offset (m)
 TRIM_STALE_S = 0.5  #: an HXL_THX older than this is not integrated (its gap)
+#: the trim acts only while hexlink's reference is at rest (translation speed and acceleration
+#: at most these): in a step ArduPilot's shadow throttle swings with the manoeuvre (24.7–36.4 %
+#: against a hover of 26.6 % measured mid-step), the trim's proportional term moved the target by
+#: up to 0.23 m, and ArduPilot's BRAKE keeps its active vertical target: a take-over in the
+#: middle of a step then climbed or dropped by that much (0.19–0.25 m, ArduCopter SITL)
+TRIM_REST_SPEED_M_S = 0.1
+TRIM_REST_ACCEL_M_S2 = 0.3
 
 
 @dataclass
@@ -149,6 +156,8 @@ class Mirror:
     trim: ThrottleTrim = field(default_factory=ThrottleTrim)
     #: the trim integrates (targets going out, hexlink not landing): see on_throttle_excess
     trim_live: bool = False
+    #: hexlink's reference at rest when the last target went out (TRIM_REST_*): else the trim holds
+    trim_at_rest: bool = True
 
     # -- who has the motors ----------------------------------------------------------
     def on_pass(self, value: float) -> str | None:
@@ -173,8 +182,10 @@ class Mirror:
         only while targets go out in flight: on the ground and before ArduPilot's land detector
         lets go its throttle is 0 by design, and in hexlink's landing ArduPilot must be let
         see its throttle fall to its lower limit, or its land detector never says "landed"
-        (and ArduPilot then refuses the disarm: measured in the chain before this rule)."""
-        if not self.autopilot_flies and self.trim_live:
+        (and ArduPilot then refuses the disarm: measured in the chain before this rule). Held
+        while hexlink's reference moves (TRIM_REST_*): a take-over in a step keeps the offset
+        of the hover before it."""
+        if not self.autopilot_flies and self.trim_live and self.trim_at_rest:
             self.trim.on_excess(value, now_s)
 
     def on_mode(self, custom_mode: int) -> str | None:
@@ -259,6 +270,10 @@ class Mirror:
         self.next_target_s = self.next_target_s + period if t_s - self.next_target_s < period else t_s + period
         self.targets_sent += 1
         self.trim_live = not landing
+        self.trim_at_rest = (
+            math.sqrt(sum(float(v) * float(v) for v in ref_vel[:3])) <= TRIM_REST_SPEED_M_S
+            and math.sqrt(sum(float(a) * float(a) for a in ref_acc[:3])) <= TRIM_REST_ACCEL_M_S2
+        )
         return mav.MAVLink_set_position_target_local_ned_message(
             t_ms & 0xFFFFFFFF,
             system_id,
