@@ -1142,8 +1142,8 @@ def test_on_the_6dof_frame_arduPilots_attitude_target_follows_the_vehicle_while_
     """In a tilted hover ArduPilot's own controller (running, reaching no motor while hexlink
     flies) saw the tilt as an attitude error and wound up its rate integrators; a take-over then
     swung the vehicle to 30° (ArduCopter SITL, issue 20). On FRAME_CLASS 16 the bridge keeps the
-    attitude target offset at the vehicle's roll and pitch beyond a 2° deadband, low-passed over
-    0.5 s, while it passes, and sets it back to level at the take-over."""
+    attitude target offset at the vehicle's roll and pitch, low-passed over 0.5 s, while it
+    passes, and sets it back to level at the take-over."""
     params = {"MAV_SYSID": 1.0, "MOT_PWM_MIN": 1000.0, "MOT_PWM_MAX": 2000.0, "FRAME_CLASS": 16.0}
     f = FakeArduPilot(params=params)
     f.roll_rad, f.pitch_rad = math.radians(10.0), math.radians(-4.0)
@@ -1154,11 +1154,11 @@ def test_on_the_6dof_frame_arduPilots_attitude_target_follows_the_vehicle_while_
     f.armed = True
     b.advance(500, frames=lambda k: HOVER, frame_hz=250)
     assert f.passed() and len(f.offsets) > 50, len(f.offsets)
-    # a first-order lag of 0.5 s: 1 − e^−1 = 63 % of the tilt after 0.5 s, less the 2° deadband
+    # a first-order lag of 0.5 s: 1 − e^−1 = 63 % of the tilt after 0.5 s, all of it after a few
     r, p = f.offsets[-1]
-    assert 0.57 * 10.0 - 2.0 < r < 0.69 * 10.0 - 2.0 and 0.57 * 4.0 - 2.0 < -p < 0.69 * 4.0 - 2.0, f.offsets[-1]
+    assert 0.57 * 10.0 < r < 0.69 * 10.0 and 0.57 * 4.0 < -p < 0.69 * 4.0, f.offsets[-1]
     b.advance(2500, frames=lambda k: HOVER, frame_hz=250)
-    assert abs(f.offsets[-1][0] - 8.0) < 0.05 * 10.0 and abs(f.offsets[-1][1] + 2.0) < 0.05 * 4.0, f.offsets[-1]
+    assert abs(f.offsets[-1][0] - 10.0) < 0.05 * 10.0 and abs(f.offsets[-1][1] + 4.0) < 0.05 * 4.0, f.offsets[-1]
     settled = f.offsets[-1][0]
     f.roll_rad = math.radians(20.0)  # a fault's fast swing: 40 ms, then back
     b.advance(40, frames=lambda k: HOVER, frame_hz=250)
@@ -1170,22 +1170,9 @@ def test_on_the_6dof_frame_arduPilots_attitude_target_follows_the_vehicle_while_
     assert f.offsets[-1] == (0.0, 0.0), f.offsets[-3:]
     b.advance(500, frames=lambda k: HOVER, frame_hz=250)
     assert len(f.offsets) == n, "left alone while ArduPilot flies"
-    f.mode = GUIDED  # hand-back: from level again, the offset grows past the deadband
-    b.advance(1000, frames=lambda k: HOVER, frame_hz=250)
-    assert len(f.offsets) > n and 0.0 < f.offsets[n][0] < 1.0, f.offsets[n : n + 3]
-
-
-def test_in_a_hover_within_the_deadband_the_attitude_target_is_left_alone():
-    """Within ±2° (a level hover, its noise, a step's small tilts) the bridge never touches
-    ArduPilot's attitude target: its shadow sees no error worth winding up on."""
-    params = {"MAV_SYSID": 1.0, "MOT_PWM_MIN": 1000.0, "MOT_PWM_MAX": 2000.0, "FRAME_CLASS": 16.0}
-    f = FakeArduPilot(params=params)
-    f.roll_rad, f.pitch_rad = math.radians(1.8), math.radians(-1.5)
-    b = Bridge(f)
-    b.advance(3000, frames=lambda k: HOVER, frame_hz=250)
-    f.mode = BRAKE
-    b.advance(200, frames=lambda k: HOVER, frame_hz=250)
-    assert f.passed() and not f.offsets, f.offsets[:3]
+    f.mode = GUIDED  # hand-back: from level again
+    b.advance(20, frames=lambda k: HOVER, frame_hz=250)
+    assert len(f.offsets) > n and f.offsets[n][0] == 0.0 and f.offsets[-1][0] < 1.0, f.offsets[n:]
 
 
 def test_on_other_frames_the_attitude_target_is_left_alone():

@@ -34,9 +34,8 @@
 --     HXL_THX = motors:get_throttle() - MOT_THST_HOVER. The daemon moves its mirrored GUIDED
 --     target a little until that is ~0, so a take-over starts with the throttle of a hover;
 --   * while passing on the 6DoF frame (FRAME_CLASS 16), keeps ArduPilot's attitude target at the
---     vehicle's roll and pitch beyond OFFSET_DEADBAND_DEG, low-passed over OFFSET_TAU_MS
---     (attitude_control:set_offset_roll_pitch), and sets it back to level when ArduPilot takes
---     over; in a hover within the deadband it never touches it (as before). In a tilted
+--     vehicle's roll and pitch, low-passed over OFFSET_TAU_MS (attitude_control:
+--     set_offset_roll_pitch), and sets it back to level when ArduPilot takes over: in a tilted
 --     hover ArduPilot's own controller -- running, reaching no motor -- otherwise saw a 10 deg
 --     attitude error, its rate integrators wound up in the shadow, and a take-over from there
 --     swung the vehicle to 30 deg (measured). Low-passed, because a sustained tilt is what winds
@@ -83,7 +82,6 @@ local MODE_LAND = 9
 local MODE_BRAKE = 17
 local FRAME_CLASS_6DOF = 16     -- the 6DoF scripting frame: attitude_control takes roll/pitch offsets
 local OFFSET_TAU_MS = 500       -- the attitude offset follows the vehicle's roll/pitch this slowly
-local OFFSET_DEADBAND_DEG = 2   -- ... and only the part of them beyond this
 
 local ACTION_NONE, ACTION_DISARM, ACTION_LAND, ACTION_HOLD = 0, 1, 2, 3
 
@@ -182,8 +180,7 @@ local rejects_since_text = {}
 local problem_said = nil
 local stats_at = nil
 local thx_at = nil          -- millis of the last HXL_THX
-local offset_roll, offset_pitch, offset_at = 0.0, 0.0, nil  -- the low-passed roll/pitch (deg), its last update
-local offset_set = false    -- a non-zero attitude offset is in ArduPilot
+local offset_roll, offset_pitch, offset_at = 0.0, 0.0, nil  -- the attitude offset (deg), its last update
 local frames_in_window, runs_in_window = 0, 0
 
 -- a rejected frame: one text per reason per REJECT_TEXT_MS, "+N" = frames since the last text
@@ -297,15 +294,6 @@ local function offset_attitude(roll_deg, pitch_deg)
   end
 end
 
-local function beyond_deadband(deg)
-  if deg > OFFSET_DEADBAND_DEG then
-    return deg - OFFSET_DEADBAND_DEG
-  elseif deg < -OFFSET_DEADBAND_DEG then
-    return deg + OFFSET_DEADBAND_DEG
-  end
-  return 0.0
-end
-
 local function follow_attitude(now)
   local k = 0.0
   if offset_at ~= nil then
@@ -314,11 +302,7 @@ local function follow_attitude(now)
   offset_roll = offset_roll + k * (math.deg(ahrs:get_roll_rad()) - offset_roll)
   offset_pitch = offset_pitch + k * (math.deg(ahrs:get_pitch_rad()) - offset_pitch)
   offset_at = now
-  local r, p = beyond_deadband(offset_roll), beyond_deadband(offset_pitch)
-  if r ~= 0.0 or p ~= 0.0 or offset_set then
-    offset_attitude(r, p)
-    offset_set = r ~= 0.0 or p ~= 0.0
-  end
+  offset_attitude(offset_roll, offset_pitch)
 end
 
 -- stop passing: the overrides end after one ArduPilot loop (not HXL_TIMEOUT_MS later), with
@@ -336,10 +320,7 @@ local function stop_passing(disarmed)
     end
   end
   offset_roll, offset_pitch, offset_at = 0.0, 0.0, nil
-  if offset_set then
-    offset_attitude(0, 0)
-    offset_set = false
-  end
+  offset_attitude(0, 0)
   gcs:send_named_float("HXL_PASS", 0)
 end
 
