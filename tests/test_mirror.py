@@ -398,3 +398,23 @@ def test_the_throttle_trim_holds_while_hexlinks_reference_moves():
     m.on_throttle_excess(0.02, 11.1)
     assert m.trim.offset_m == pytest.approx(TRIM_KP_M * 0.02 + m.trim.integral_m), "acts again at rest"
     assert m.trim.offset_m != hover
+
+
+def test_the_throttle_trim_acts_on_hxl_thx_low_passed():
+    """ArduPilot's shadow throttle is noisy at HXL_THX's 10 Hz (20-31 % in a steady hover, its
+    dataflash log); the trim acts on it low-passed over TRIM_FILTER_S, so one sample's swing moves
+    the target by a fraction of what the raw P term would: 1 - e^(-0.1/0.3) of it."""
+    from hexlink.link.mirror import TRIM_FILTER_S, TRIM_KI_M_S, TRIM_KP_M, ThrottleTrim
+
+    trim = ThrottleTrim()
+    for k in range(20):
+        trim.on_excess(0.0, 0.1 * k)
+    assert trim.offset_m == 0.0
+    trim.on_excess(0.1, 2.0)
+    step = 0.1 * (1.0 - math.exp(-0.1 / TRIM_FILTER_S))
+    assert trim.excess == pytest.approx(step)
+    assert trim.offset_m == pytest.approx(TRIM_KP_M * step + TRIM_KI_M_S * step * 0.1)
+    assert trim.offset_m < 0.4 * TRIM_KP_M * 0.1, "well under the raw P term's 0.3 m"
+    for k in range(1, 30):  # held: the filter reaches it
+        trim.on_excess(0.1, 2.0 + 0.1 * k)
+    assert trim.excess == pytest.approx(0.1, rel=1e-3)

@@ -100,6 +100,13 @@ TRIM_KP_M = 3.0
 TRIM_KI_M_S = 1.5
 TRIM_MAX_M = 0.3  #: the largest offset (m)
 TRIM_STALE_S = 0.5  #: an HXL_THX older than this is not integrated (its gap)
+#: HXL_THX is low-passed over this (s) before the trim acts on it. Raw, at 10 Hz, ArduPilot's
+#: shadow throttle swung 20–31 % in a steady hover (its dataflash log: ThO) and the P term put
+#: that into the target, ±0.9 m/s² of target acceleration in ArduPilot's shaping (PSCD.TAD); a
+#: take-over starts BRAKE from that instant's target velocity and acceleration, and one that
+#: caught −0.4 m/s² climbed 15 cm (3 of 17 flights climbed 12–19 cm). 0.3 s: four times faster
+#: than the trim's own poles (−0.75 ± 0.4 /s)
+TRIM_FILTER_S = 0.3
 #: the trim acts only while hexlink's reference is at rest (translation speed and acceleration
 #: at most these): in a step ArduPilot's shadow throttle swings with the manoeuvre (24.7–36.4 %
 #: against a hover of 26.6 % measured mid-step), the trim's proportional term moved the target by
@@ -117,6 +124,7 @@ class ThrottleTrim:
     integral_m: float = 0.0
     last_s: float | None = None
     reports: int = 0
+    excess: float | None = None  #: HXL_THX low-passed over TRIM_FILTER_S
 
     def on_excess(self, excess: float, now_s: float) -> None:
         """HXL_THX (ArduPilot's throttle − MOT_THST_HOVER) at the session's clock ``now_s``."""
@@ -125,13 +133,16 @@ class ThrottleTrim:
         dt = 0.0 if self.last_s is None else now_s - self.last_s
         self.last_s = now_s
         self.reports += 1
-        if 0.0 < dt <= TRIM_STALE_S:
-            self.integral_m = _clamp(self.integral_m + TRIM_KI_M_S * excess * dt, TRIM_MAX_M)
-        self.offset_m = _clamp(TRIM_KP_M * excess + self.integral_m, TRIM_MAX_M)
+        if self.excess is None or not 0.0 < dt <= TRIM_STALE_S:
+            self.excess = excess  # the first, or after a gap: start from it
+        else:
+            self.excess += (1.0 - math.exp(-dt / TRIM_FILTER_S)) * (excess - self.excess)
+            self.integral_m = _clamp(self.integral_m + TRIM_KI_M_S * self.excess * dt, TRIM_MAX_M)
+        self.offset_m = _clamp(TRIM_KP_M * self.excess + self.integral_m, TRIM_MAX_M)
 
     def reset(self) -> None:
         self.offset_m = self.integral_m = 0.0
-        self.last_s = None
+        self.last_s = self.excess = None
 
 
 def _clamp(v: float, limit: float) -> float:
