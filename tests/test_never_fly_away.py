@@ -155,3 +155,93 @@ def test_losing_control_in_flight_says_so_and_takes_the_action(action):
     else:
         assert sp.position_ned_m[2] < f.session.ground_z - 0.5, "held in the air, where it was"
     assert f.session.mode.armed, "never a disarm (a vehicle that came down lands: armed idle)"
+
+
+# --- the tilt yields to the position (hexlink.core.control.tilt_yield_step) ---
+
+
+def _yield_params(**kw):
+    import dataclasses
+
+    return dataclasses.replace(control_params(_cfg(PATENT)), **kw)
+
+
+def test_tilt_yield_falls_only_while_the_position_is_being_lost():
+    from hexlink.core.control import TILT_RECOVER_S, TILT_YIELD_SPEED_M_S, tilt_yield_step
+
+    p = _yield_params(tilt_yield_m=0.1, tilt_yield_s=0.5)
+    dt = 0.004
+    fast = TILT_YIELD_SPEED_M_S + 0.01
+    # scaled, 0.2 m off and moving away: falls by dt / 0.5 s = 0.008 per tick
+    assert tilt_yield_step(1.0, 0.2, fast, True, True, dt, p) == pytest.approx(1.0 - 0.008)
+    # 125 such ticks (0.5 s) reach level, and it stops there
+    y = 1.0
+    for _ in range(130):
+        y = tilt_yield_step(y, 0.2, fast, True, True, dt, p)
+    assert y == 0.0
+    # not scaled, or within the bound, or held off but not moving away: it does not fall
+    assert tilt_yield_step(1.0, 0.2, fast, False, False, dt, p) == 1.0
+    assert tilt_yield_step(1.0, 0.09, fast, True, True, dt, p) == 1.0
+    assert tilt_yield_step(0.5, 0.2, TILT_YIELD_SPEED_M_S - 0.01, True, True, dt, p) == 0.5
+    # it comes back at dt / TILT_RECOVER_S once the error is within half the bound, or within
+    # the bound and shrinking, saturated or not
+    assert tilt_yield_step(0.5, 0.04, 0.0, True, True, dt, p) == pytest.approx(0.5 + dt / TILT_RECOVER_S)
+    assert tilt_yield_step(0.5, 0.08, -0.1, True, True, dt, p) == pytest.approx(0.5 + dt / TILT_RECOVER_S)
+    assert tilt_yield_step(0.5, 0.08, 0.01, True, True, dt, p) == 0.5  # within, growing: held
+    assert tilt_yield_step(1.0 - 1e-6, 0.0, 0.0, False, False, dt, p) == 1.0
+    # off (0 m), and no time passed: unchanged
+    assert tilt_yield_step(1.0, 5.0, 1.0, True, True, dt, _yield_params(tilt_yield_m=0.0)) == 1.0
+    assert tilt_yield_step(0.5, 5.0, 1.0, True, True, 0.0, p) == 0.5
+
+
+def test_the_tilt_yield_cuts_the_tilt_target_and_reports_it():
+    """A controller tick with the yield at 0.5: the reference's pitch target is half the asked."""
+    from hexlink.core.control import ControllerState
+
+    cfg = _cfg(PATENT)
+    params = control_params(cfg)
+    fb = _fb(0.0)
+    st = initial_state(fb)._replace(tilt_yield=0.5)
+    sp = Setpoint((0.0, 0.0, -2.0), pitch_rad=math.radians(10.0))
+    # steady: not scaled and on the reference, so the yield comes back by one tick's worth
+    st2, out = controller_step(st, sp, fb, 0.004, params, (False,) * 6)
+    assert isinstance(st2, ControllerState)
+    assert st2.tilt_yield == pytest.approx(0.5 + 0.004 / 4.0)
+    assert out.tilt_scale == pytest.approx(st2.tilt_yield)
+    # run the pitch reference to rest: it settles on half the asked 10°
+    params_off = control_params(_cfg(PATENT, tilt_yield_m=0.0))
+    st = initial_state(fb)._replace(tilt_yield=0.5)
+    for _ in range(1000):
+        st, out = controller_step(st, sp, fb, 0.004, params_off, (False,) * 6)
+    assert out.tilt_scale == 0.5
+    assert st.ref_pos[3] == pytest.approx(math.radians(5.0), abs=1e-6)
+
+
+@pytest.mark.parametrize("path", [PATENT, TILTED], ids=["patent-hex", "tilted-hex"])
+def test_tum_rotor_force_coefficient_minus_50_does_not_fly_away(path):
+    """TUM's k1 −50 % (arXiv 2605.12071) on the standard mission, up to the roll hover: the
+    rotors cannot hold 10° of roll and the position, so the roll yields and the vehicle stays.
+    Without the yield it flew 20+ m away (the second flight shows this test would catch it)."""
+    from hexlink.config import ScenarioConfig
+    from sitl.demo import script
+
+    def fly(**control):
+        ov = {"failsafe": {"feedback_timeout_s": 2.0}, "control": control}
+        with from_file(path, overrides=ov, scenario=ScenarioConfig(mismatch={"thrust_coeff_scale": 0.5})) as f:
+            script(f)
+            f.run_until(33.0)  # the roll hover is 25–29 s; 4 s more to come back
+        t, pose, sp, _ = f.trace.arrays()
+        err = np.linalg.norm(pose[:, :3] - sp[:, :3], axis=1)
+        return t, err, f.gcs_messages
+
+    t, err, gcs = fly()
+    roll_hover = (t >= 25.0) & (t < 33.0)
+    assert err[roll_hover].max() < 1.5, err[roll_hover].max()
+    assert err[t >= 32.0].max() < 0.1, err[t >= 32.0].max()  # back on its position
+    # the ground station is told: a warning when the tilt starts to yield, and TILT_SCALE < 1
+    texts = [m.text for m in gcs if m.get_type() == "STATUSTEXT"]
+    assert "tilt yields: the rotors cannot hold it here" in texts, texts
+    scales = [m.value for m in gcs if m.get_type() == "NAMED_VALUE_FLOAT" and m.name == "TILT_SCALE"]
+    assert scales and min(scales) < 0.5 and max(scales) == 1.0, scales
+    t, err, _ = fly(tilt_yield_m=0.0)
+    assert err[(t >= 25.0)].max() > 3.0, "without the yield the vehicle should be lost here"

@@ -108,5 +108,7 @@ def control_params(cfg: Config, model: DecouplerModel | None = None) -> ControlP
         governor_threshold=c.governor_threshold,
         governor_floor=c.governor_floor,
         governor_tilt_floor=c.governor_tilt_floor,
+        tilt_yield_m=c.tilt_yield_m,
+        tilt_yield_s=c.tilt_yield_s,
         loop_delay_s=c.feedback_delay_s + c.actuation_delay_s,
     )

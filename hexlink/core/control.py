@@ -180,6 +180,11 @@ class ControlParams:
     governor_floor: float = 0.3
     #: the lowest factor the governor applies to the tilt limits (the tilt a user asked for)
     governor_tilt_floor: float = 0.7
+    #: tilt yield (:func:`tilt_yield_step`): the position error (m, 0 = off) beyond which, while
+    #: the decoupler scales the translation, the tilt asked for gives way, and the time (s) it
+    #: takes to give way from all of it to none
+    tilt_yield_m: float = 0.0
+    tilt_yield_s: float = 1.0
     #: the loop's delay (s): the feedback's age when it arrives plus the time a command takes to
     #: reach the rotors (before their lag); > 0: the rotation state is predicted over it and the
     #: observer and the motor-lag fit compare the measurement with the command that drove it
@@ -307,6 +312,8 @@ class ControllerState(NamedTuple):
     observer: RotationObserver = OBSERVER_AT_REST
     #: the reference governor's leaky saturation history h ∈ [0, 1] (:func:`governor_scale`)
     saturation_history: float = 0.0
+    #: the share of the asked tilt the tilt limits let through, y ∈ [0, 1] (:func:`tilt_yield_step`)
+    tilt_yield: float = 1.0
 
 
 class ControlOutput(NamedTuple):
@@ -326,6 +333,9 @@ class ControlOutput(NamedTuple):
     #: the reference governor's factor g on the reference accelerations, jerks and tilt limits
     #: (1 = the configured limits; lower while the decoupler keeps saturating)
     reference_scale: float = 1.0
+    #: the tilt yield this tick (:func:`tilt_yield_step`): the share of the asked pitch and roll
+    #: (within the tilt limits) the reference is given; 1 = all of it
+    tilt_scale: float = 1.0
 
 
 def initial_state(feedback: Feedback, hover_thrust_scale: float = 1.0) -> ControllerState:
@@ -358,6 +368,45 @@ def governor_scale(history: float, params: ControlParams) -> float:
     floor = params.governor_floor
     g = 1.0 - (1.0 - floor) * (history - h0) / (1.0 - h0)
     return g if g > floor else floor
+
+
+#: the tilt yield comes back over this long (s) once the decoupler is free and the position is
+#: within half of ``tilt_yield_m``: slower than it gives way, so it does not cycle
+TILT_RECOVER_S = 4.0
+
+
+#: the position error must also be growing at least this fast (m/s) for the tilt to yield: a
+#: vehicle held off its reference but not moving away is not being lost
+TILT_YIELD_SPEED_M_S = 0.05
+
+
+def tilt_yield_step(
+    y: float, pos_error_m: float, error_rate_m_s: float, translation_scaled: bool, any_scaled: bool, dt: float, params
+) -> float:
+    """One tick of the tilt yield y ∈ [0, 1], the share of the asked pitch and roll (within the
+    tilt limits) given to the reference.
+
+    A fully-actuated vehicle holds a tilt with lateral rotor force; when the rotors cannot give
+    that force and the position too (a weak rotor, k1 below the config's, a steady side load),
+    the prioritized decoupler scales the translation and the vehicle drifts off while it holds the
+    tilt, however small the governor makes the demands (its tilt factor stops at
+    ``governor_tilt_floor``: a tilted hover the airframe can hold must not be cut). So the tilt is
+    the wish that yields, and the position the constraint: while the translation is scaled and the
+    position is more than ``tilt_yield_m`` from its reference and moving away from it (faster
+    than :data:`TILT_YIELD_SPEED_M_S`), y falls at 1/``tilt_yield_s`` per
+    second, down to level; once no channel is scaled and the position is back within half of
+    that, it rises at 1/:data:`TILT_RECOVER_S`. Measured on the TUM scenarios (patent-hex, roll
+    10° with k1 −50 % or a 15 % side load): without it the vehicle flew 20–94 m away."""
+    e0 = params.tilt_yield_m
+    if e0 <= 0.0 or dt <= 0.0:
+        return y
+    if translation_scaled and pos_error_m > e0 and error_rate_m_s > TILT_YIELD_SPEED_M_S:
+        y -= dt / params.tilt_yield_s
+        return y if y > 0.0 else 0.0
+    if y < 1.0 and (pos_error_m < 0.5 * e0 or (pos_error_m < e0 and error_rate_m_s <= 0.0)):
+        y += dt / TILT_RECOVER_S
+        return y if y < 1.0 else 1.0
+    return y
 
 
 def reference_step(
@@ -441,12 +490,37 @@ def controller_step(
         sat = 1.0 if (freeze[0] or freeze[1] or freeze[2] or freeze[3] or freeze[4] or freeze[5]) else 0.0
         history += (sat - history) * dt / (params.governor_time_s + dt)
     g = governor_scale(history, params)
+    gt = 1.0
     if g != 1.0:
         gt = g if g > params.governor_tilt_floor else params.governor_tilt_floor
+    tilt_yield = state.tilt_yield
+    if params.tilt_yield_m > 0.0 and not still:
+        p_now, v_now = fb.position_ned_m, fb.velocity_ned_m_s
+        rv_ = state.ref_vel
+        ex, ey, ez = p_now[0] - rp[0], p_now[1] - rp[1], p_now[2] - rp[2]
+        e_norm = math.sqrt(ex * ex + ey * ey + ez * ez)
+        # d|e|/dt: the velocity error along the error
+        e_rate = (
+            (ex * (v_now[0] - rv_[0]) + ey * (v_now[1] - rv_[1]) + ez * (v_now[2] - rv_[2])) / e_norm
+            if e_norm > 0.0
+            else 0.0
+        )
+        tilt_yield = tilt_yield_step(
+            tilt_yield,
+            e_norm,
+            e_rate,
+            bool(freeze[0] or freeze[1] or freeze[2]),
+            bool(freeze[0] or freeze[1] or freeze[2] or freeze[3] or freeze[4] or freeze[5]),
+            dt,
+            params,
+        )
+    if gt != 1.0:
         nose_up, nose_down, roll_right, roll_left = nose_up * gt, nose_down * gt, roll_right * gt, roll_left * gt
     pitch_t, roll_t = setpoint.pitch_rad, setpoint.roll_rad
     pitch_t = pitch_t if -nose_down <= pitch_t <= nose_up else (nose_up if pitch_t > nose_up else -nose_down)
     roll_t = roll_t if -roll_left <= roll_t <= roll_right else (roll_right if roll_t > roll_right else -roll_left)
+    if tilt_yield != 1.0:  # the share of the (limited) asked tilt let through
+        pitch_t, roll_t = pitch_t * tilt_yield, roll_t * tilt_yield
     targets = (sp_x, sp_y, sp_z, pitch_t, roll_t, setpoint.yaw_rad)
 
     # --- time-optimal reference, per DOF (yaw wraps); at rest on target it returns at once ---
@@ -623,9 +697,18 @@ def controller_step(
     ref_pos_t = tuple(ref_pos)
     ref_vel_t = tuple(ref_vel)
     ref_acc_t = tuple(ref_acc)
-    new_state = ControllerState(ref_pos_t, ref_vel_t, tuple(integral), ref_acc_t, hover, obs, history)
+    new_state = ControllerState(ref_pos_t, ref_vel_t, tuple(integral), ref_acc_t, hover, obs, history, tilt_yield)
     return new_state, ControlOutput(
-        (f_x, f_y, f_z, m_y, m_x, m_z), tuple(accel), tuple(error), ref_pos_t, ref_acc_t, ref_vel_t, s, obs.estimate, g
+        (f_x, f_y, f_z, m_y, m_x, m_z),
+        tuple(accel),
+        tuple(error),
+        ref_pos_t,
+        ref_acc_t,
+        ref_vel_t,
+        s,
+        obs.estimate,
+        g,
+        tilt_yield,
     )
 
 

@@ -74,8 +74,9 @@ VEHICLE, GCS = "vehicle", "gcs"
 #: Ground-station commands passed to the autopilot (target 1/1) with its COMMAND_ACK relayed back:
 #: the flight mode is the autopilot's (ArduPilot arms in GUIDED), so one ground-station link suffices
 RELAYED_COMMANDS = frozenset({mav.MAV_CMD_DO_SET_MODE})
-#: NAMED_VALUE_FLOAT "HOVER_THR" (the hover-thrust estimate) and "REF_SCALE" (the reference
-#: governor's factor) at most once per this much feedback time (s)
+#: NAMED_VALUE_FLOAT "HOVER_THR" (the hover-thrust estimate), "REF_SCALE" (the reference
+#: governor's factor) and "TILT_SCALE" (the tilt yield: the share of the asked tilt flown) at most
+#: once per this much feedback time (s)
 HOVER_REPORT_PERIOD_S = 1.0
 #: NAMED_VALUE_FLOAT names of the measured feedback noise (hexlink.core.noise), sent with HOVER_THR:
 #: per-axis σ of body rates (rad/s), attitude (rad), position (m), velocity (m/s)
@@ -295,6 +296,8 @@ class DaemonSession:
         #: action was taken for this excursion (once; re-armed when it is back inside)
         self.envelope_since: float | None = None
         self.envelope_tripped = False
+        #: the controller's tilt yield is below 1 (control.tilt_yield_m): told once per episode
+        self.tilt_yielding = False
         self.next_heartbeat_s = 0.0
         self.autopilot = Autopilot(s.vehicle_system_id, s.vehicle_component_id, s.peer_timeout_s)
         self.pending_arm: PendingArm | None = None
@@ -942,6 +945,12 @@ class DaemonSession:
                     t_ms & 0xFFFFFFFF, b"REF_SCALE", float(self.last_result.control.reference_scale)
                 ),
             )
+            self._send(
+                GCS,
+                mav.MAVLink_named_value_float_message(
+                    t_ms & 0xFFFFFFFF, b"TILT_SCALE", float(self.last_result.control.tilt_scale)
+                ),
+            )
             sigma = noise.rms(self.noise)
             if sigma is not None:
                 for name, value in zip(NOISE_NAMES, sigma):
@@ -1019,6 +1028,13 @@ class DaemonSession:
         self.flight, result = flight.fly(self.flight, self.model, self.control_params, sp, fb, dt, measured)
         if result.decoupler.saturated:
             self.counters.saturated_ticks += 1
+        yielded = result.control.tilt_scale < 1.0
+        if yielded != self.tilt_yielding:  # the tilt gives way to the position, or is back
+            self.tilt_yielding = yielded
+            if yielded:
+                self.statustext(mav.MAV_SEVERITY_WARNING, "tilt yields: the rotors cannot hold it here")
+            else:
+                self.statustext(mav.MAV_SEVERITY_INFO, "tilt as asked again")
         self.last_result = result
         if self.observer is not None:
             self.observer.tick(self, fb, result)
