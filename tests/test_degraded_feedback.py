@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 import random
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,7 +15,7 @@ from hexlink.config import SimConfig, load_config
 from sitl.degraded import PROFILES, FeedbackProfile, band_for
 from sitl.plant import OrnsteinUhlenbeck, Plant
 
-CONFIG = "config/patent-hex.toml"
+CONFIG = str(Path(__file__).resolve().parents[1] / "config" / "patent-hex.toml")  # from any directory
 
 
 def _series(sigma: float, tc: float, dt: float, n: int, seed: str) -> np.ndarray:
