@@ -164,7 +164,7 @@ def fly_profile(
     ``profile`` (``overrides`` merged over it: a [control] change to judge); deterministic for
     a given ``seed`` (the plant's noise seed). ``tell_delay``: the daemon's config is given the
     profile's delays (``control.feedback_delay_s``, ``actuation_delay_s``), as a user who knows
-    the autopilot's would; False flies it unaware (the compensation off)."""
+    the autopilot's would; False flies it unaware (the compensation off, the measured age unused)."""
     import tomllib
 
     from hexlink.config import ScenarioConfig
@@ -181,6 +181,8 @@ def fly_profile(
             "feedback_delay_s": prof.feedback_delay_ms / 1000.0,
             "actuation_delay_s": prof.actuation_delay_ms / 1000.0,
         }
+    else:  # unaware: neither told nor measured (by default the daemon measures the feedback's age)
+        ov["control"] = {"feedback_delay_source": "configured"}
     ov = _merge(ov, overrides or {})
     with from_file(config, overrides=ov, scenario=scenario if scenario is not None else ScenarioConfig()) as f:
         script(f)

@@ -40,8 +40,13 @@ def test_predictor_matches_the_first_order_lag_in_closed_form():
 
 def _fly(delay_periods: int, compensate: bool):
     ov = {"failsafe": {"feedback_timeout_s": 2.0}, "sim": {"feedback_delay_periods": delay_periods}}
-    if compensate:
-        ov["control"] = {"feedback_delay_s": delay_periods * 0.004}  # 250 Hz feedback
+    # told (250 Hz feedback), or neither told nor measured (by default the daemon would measure
+    # the simulator's delay over TIMESYNC: tests/test_session_timesync.py)
+    ov["control"] = (
+        {"feedback_delay_s": delay_periods * 0.004, "feedback_delay_source": "configured"}
+        if compensate
+        else {"feedback_delay_source": "configured"}
+    )
     with from_file("config/tilted-hex.toml", overrides=ov, scenario=ScenarioConfig()) as f:
         script(f)
         f.run_until(39.0)

@@ -48,7 +48,7 @@ def _ages_ms(texts):
 
 def test_the_measured_age_is_the_simulators_feedback_delay_and_is_reported():
     # 3 periods of 4 ms: each sample arrives 12 ms after its time_boot_ms
-    f = _flight(delay_periods=3)
+    f = _flight(delay_periods=3, control={"feedback_delay_source": "configured"})
     s, texts = f.session, f.statustexts()
     assert s.timesync.state == OK and s.timesync.rate == pytest.approx(1.0, abs=1e-6)
     assert s.timesync.sample_age_s == pytest.approx(0.012, abs=1e-6)
@@ -176,6 +176,17 @@ def test_the_measured_age_replaces_the_configured_feedback_delay_when_asked():
     assert s.measured_delay_s == pytest.approx(0.012, abs=1e-6)
     assert s.control_params.loop_delay_s == pytest.approx(0.016, abs=1e-6)
     assert texts.count("feedback loop delay 16 ms (age measured)") == 1, texts
+
+
+@pytest.mark.parametrize(("configured_s", "used_s"), [(0.0, 0.012), (0.008, 0.012), (0.020, 0.020)])
+def test_by_default_the_larger_of_the_measured_and_the_configured_age_is_used(configured_s, used_s):
+    # "larger" (the default): 12 ms measured; a configured 20 ms is kept (a stamp can only make a
+    # sample look younger than it is), a configured 0 or 8 ms gives way to the 12 measured
+    f = _flight(path=TILTED, delay_periods=3, control={"feedback_delay_s": configured_s, "actuation_delay_s": 0.004})
+    s = f.session
+    assert s.timesync.sample_age_s == pytest.approx(0.012, abs=1e-6)
+    assert s.control_params.loop_delay_s == pytest.approx(used_s + 0.004, abs=1e-6)
+    assert f"feedback loop delay {round(1000 * (used_s + 0.004))} ms (age measured)" in f.statustexts()
 
 
 def test_a_measured_delay_goes_back_to_the_configured_one_when_the_clock_is_lost():

@@ -190,10 +190,12 @@ class SessionSettings:
     envelope_action: str = "hold"
     #: the loop delay's two parts as configured (control.feedback_delay_s, actuation_delay_s),
     #: and whether the feedback's measured age (TIMESYNC, MAVLink autopilots) replaces the first
-    #: once measured (control.feedback_delay_source = "measured")
+    #: once measured (control.feedback_delay_source = "measured"), or only where it is the larger
+    #: ("larger": both are lower bounds of the true age)
     feedback_delay_s: float = 0.0
     actuation_delay_s: float = 0.0
     feedback_delay_measured: bool = False
+    feedback_delay_at_least_configured: bool = False
 
 
 def settings_from_config(cfg: Config) -> SessionSettings:
@@ -229,7 +231,8 @@ def settings_from_config(cfg: Config) -> SessionSettings:
         envelope_action=fs.envelope_action,
         feedback_delay_s=cfg.control.feedback_delay_s,
         actuation_delay_s=cfg.control.actuation_delay_s,
-        feedback_delay_measured=cfg.control.feedback_delay_source == "measured",
+        feedback_delay_measured=cfg.control.feedback_delay_source in ("measured", "larger"),
+        feedback_delay_at_least_configured=cfg.control.feedback_delay_source == "larger",
     )
 
 
@@ -809,13 +812,19 @@ class DaemonSession:
 
     def _use_measured_delay(self) -> None:
         """control.feedback_delay_source = "measured": the measured age in place of the
-        configured feedback delay while it is measured, the configured one otherwise."""
+        configured feedback delay while it is measured, the configured one otherwise; "larger"
+        (the default): the larger of the two. An autopilot's time stamp can only make a sample
+        look younger than it is (ArduPilot stamps LOCAL_POSITION_NED when it sends it, not when
+        its EKF sampled), and a configured age is what the user knows of the rest, so each is a
+        lower bound of the true age, and the larger is the better one."""
         s = self.settings
         if not s.feedback_delay_measured or self.backend is not None:
             return
         age = self.timesync.sample_age_s
         if age is not None and math.isfinite(age):
             age = min(max(age, 0.0), MEASURED_DELAY_MAX_S)
+            if s.feedback_delay_at_least_configured:
+                age = max(age, s.feedback_delay_s)
             if self.measured_delay_s is not None and abs(age - self.measured_delay_s) <= MEASURED_DELAY_STEP_S:
                 return
             first = self.measured_delay_s is None
