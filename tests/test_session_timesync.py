@@ -179,10 +179,11 @@ def test_the_measured_age_replaces_the_configured_feedback_delay_when_asked():
 
 
 @pytest.mark.parametrize(("configured_s", "used_s"), [(0.0, 0.012), (0.008, 0.012), (0.020, 0.020)])
-def test_by_default_the_larger_of_the_measured_and_the_configured_age_is_used(configured_s, used_s):
-    # "larger" (the default): 12 ms measured; a configured 20 ms is kept (a stamp can only make a
-    # sample look younger than it is), a configured 0 or 8 ms gives way to the 12 measured
-    f = _flight(path=TILTED, delay_periods=3, control={"feedback_delay_s": configured_s, "actuation_delay_s": 0.004})
+def test_larger_uses_the_larger_of_the_measured_and_the_configured_age(configured_s, used_s):
+    # "larger": 12 ms measured; a configured 20 ms is kept (a stamp can only make a sample look
+    # younger than it is), a configured 0 or 8 ms gives way to the 12 measured
+    control = {"feedback_delay_source": "larger", "feedback_delay_s": configured_s, "actuation_delay_s": 0.004}
+    f = _flight(path=TILTED, delay_periods=3, control=control)
     s = f.session
     assert s.timesync.sample_age_s == pytest.approx(0.012, abs=1e-6)
     assert s.control_params.loop_delay_s == pytest.approx(used_s + 0.004, abs=1e-6)

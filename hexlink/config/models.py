@@ -439,9 +439,9 @@ class ControlConfig(Frozen):
         le=0.2,
     )
     feedback_delay_source: Literal["configured", "measured", "larger"] = F(
-        "larger",
+        "configured",
         "-",
-        "the feedback's age in the loop delay: feedback_delay_s (configured); the age measured over MAVLink TIMESYNC (measured: the median of the last 256 samples, bounded to [0, 0.2] s) once the autopilot answers and its clock runs at the daemon's rate, feedback_delay_s until then; or (larger, the default) the larger of the two — a time stamp can only make a sample look younger than it is, so both are lower bounds of the true age; MAVLink autopilots only (over PX4's DDS the configured feedback_delay_s is used)",
+        "the feedback's age in the loop delay: feedback_delay_s (configured); the age measured over MAVLink TIMESYNC (measured: the median of the last 256 samples, bounded to [0, 0.2] s) once the autopilot answers and its clock runs at the daemon's rate, feedback_delay_s until then; or (larger) the larger of the two — a time stamp can only make a sample look younger than it is, so both are lower bounds of the true age; MAVLink autopilots only (over PX4's DDS the configured feedback_delay_s is used)",
     )
     disturbance_limit_rad_s2: float = F(
         50.0, "rad/s²", "bound on each axis's estimated angular-acceleration disturbance", gt=0.0, le=1000.0

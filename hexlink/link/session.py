@@ -812,8 +812,8 @@ class DaemonSession:
 
     def _use_measured_delay(self) -> None:
         """control.feedback_delay_source = "measured": the measured age in place of the
-        configured feedback delay while it is measured, the configured one otherwise; "larger"
-        (the default): the larger of the two. An autopilot's time stamp can only make a sample
+        configured feedback delay while it is measured, the configured one otherwise; "larger":
+        the larger of the two. An autopilot's time stamp can only make a sample
         look younger than it is (ArduPilot stamps LOCAL_POSITION_NED when it sends it, not when
         its EKF sampled), and a configured age is what the user knows of the rest, so each is a
         lower bound of the true age, and the larger is the better one."""
