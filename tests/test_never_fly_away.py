@@ -217,10 +217,45 @@ def test_the_tilt_yield_cuts_the_tilt_target_and_reports_it():
     assert st.ref_pos[3] == pytest.approx(math.radians(5.0), abs=1e-6)
 
 
+def test_a_yielded_tilt_gives_way_to_the_lean_that_pushes_where_the_translation_asks():
+    """Yielded fully (y = 0), the attitude target is the lean that makes the collective give the
+    horizontal acceleration the translation asked last tick, as a multirotor flies."""
+    params = control_params(_cfg(PATENT))
+    g = 9.80665
+    # yaw 90° (nose east): 1 m/s² north is to the left of the nose, 2 m/s² east straight ahead
+    fb = Feedback(
+        0.0,
+        (0.0, 0.0, -2.0),
+        (0.0, 0.0, 0.0),
+        (math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)),
+        (0.0, 0.0, 0.0),
+    )
+    st = initial_state(fb)
+    sp = Setpoint((0.0, 0.0, -2.0), roll_rad=math.radians(8.0), yaw_rad=math.pi / 2)
+    # the lean a tick computes: from its own NED acceleration command, here toward the reference
+    st = st._replace(ref_pos=(1.0, 2.0, -2.0, 0.0, 0.0, math.pi / 2))
+    st1, out = controller_step(st, sp, fb, 0.004, params, (False,) * 6)
+    a_n, a_e = out.accel_cmd[0], out.accel_cmd[1]
+    assert a_n > 0.0 and a_e > 0.0
+    # nose east: forward = east, right = south; nose down (pitch < 0) accelerates forward
+    assert st1.lean_rad[0] == pytest.approx(-math.atan2(a_e, g), rel=1e-9)
+    assert st1.lean_rad[1] == pytest.approx(math.atan2(-a_n, g), rel=1e-9)
+    # y = 0 and that lean held: the references run to it, not to the asked 8° of roll
+    params_off = control_params(_cfg(PATENT, tilt_yield_m=0.0))  # y stays where it is put
+    lean = (math.radians(-4.0), math.radians(3.0))
+    st = initial_state(fb)._replace(tilt_yield=0.0, lean_rad=lean)
+    for _ in range(1000):
+        st, out = controller_step(st, sp, fb, 0.004, params_off, (False,) * 6)
+        st = st._replace(lean_rad=lean)
+    assert st.ref_pos[3] == pytest.approx(lean[0], abs=1e-6)
+    assert st.ref_pos[4] == pytest.approx(lean[1], abs=1e-6)
+
+
 @pytest.mark.parametrize("path", [PATENT, TILTED], ids=["patent-hex", "tilted-hex"])
 def test_tum_rotor_force_coefficient_minus_50_does_not_fly_away(path):
     """TUM's k1 −50 % (arXiv 2605.12071) on the standard mission, up to the roll hover: the
-    rotors cannot hold 10° of roll and the position, so the roll yields and the vehicle stays.
+    rotors cannot hold 10° of roll and the position, so the roll yields (to a multirotor's lean)
+    and the vehicle stays.
     Without the yield it flew 20+ m away (the second flight shows this test would catch it)."""
     from hexlink.config import ScenarioConfig
     from sitl.demo import script
@@ -236,7 +271,7 @@ def test_tum_rotor_force_coefficient_minus_50_does_not_fly_away(path):
 
     t, err, gcs = fly()
     roll_hover = (t >= 25.0) & (t < 33.0)
-    assert err[roll_hover].max() < 1.5, err[roll_hover].max()
+    assert err[roll_hover].max() < 1.0, err[roll_hover].max()
     assert err[t >= 32.0].max() < 0.1, err[t >= 32.0].max()  # back on its position
     # the ground station is told: a warning when the tilt starts to yield, and TILT_SCALE < 1
     texts = [m.text for m in gcs if m.get_type() == "STATUSTEXT"]

@@ -314,6 +314,9 @@ class ControllerState(NamedTuple):
     saturation_history: float = 0.0
     #: the share of the asked tilt the tilt limits let through, y ∈ [0, 1] (:func:`tilt_yield_step`)
     tilt_yield: float = 1.0
+    #: the lean (pitch, roll; rad) that would make the collective give last tick's horizontal
+    #: acceleration command, as a multirotor flies: what a yielded tilt gives way to
+    lean_rad: tuple[float, float] = (0.0, 0.0)
 
 
 class ControlOutput(NamedTuple):
@@ -519,8 +522,15 @@ def controller_step(
     pitch_t, roll_t = setpoint.pitch_rad, setpoint.roll_rad
     pitch_t = pitch_t if -nose_down <= pitch_t <= nose_up else (nose_up if pitch_t > nose_up else -nose_down)
     roll_t = roll_t if -roll_left <= roll_t <= roll_right else (roll_right if roll_t > roll_right else -roll_left)
-    if tilt_yield != 1.0:  # the share of the (limited) asked tilt let through
-        pitch_t, roll_t = pitch_t * tilt_yield, roll_t * tilt_yield
+    if tilt_yield != 1.0:
+        # the share y of the (limited) asked tilt, and 1 − y of the lean that makes the collective
+        # push where the translation asks (within the same limits): a vehicle whose rotors cannot
+        # push sideways enough flies as a multirotor does until they can
+        lp, lr = state.lean_rad
+        lp = lp if -nose_down <= lp <= nose_up else (nose_up if lp > nose_up else -nose_down)
+        lr = lr if -roll_left <= lr <= roll_right else (roll_right if lr > roll_right else -roll_left)
+        k = 1.0 - tilt_yield
+        pitch_t, roll_t = pitch_t * tilt_yield + lp * k, roll_t * tilt_yield + lr * k
     targets = (sp_x, sp_y, sp_z, pitch_t, roll_t, setpoint.yaw_rad)
 
     # --- time-optimal reference, per DOF (yaw wraps); at rest on target it returns at once ---
@@ -697,7 +707,14 @@ def controller_step(
     ref_pos_t = tuple(ref_pos)
     ref_vel_t = tuple(ref_vel)
     ref_acc_t = tuple(ref_acc)
-    new_state = ControllerState(ref_pos_t, ref_vel_t, tuple(integral), ref_acc_t, hover, obs, history, tilt_yield)
+    lean = state.lean_rad
+    if params.tilt_yield_m > 0.0:
+        # nose down accelerates forward, right side down to the right (yaw: the reference's)
+        cy, sy = math.cos(ref_pos[5]), math.sin(ref_pos[5])
+        a_fwd = cy * accel[0] + sy * accel[1]
+        a_right = -sy * accel[0] + cy * accel[1]
+        lean = (-math.atan2(a_fwd, GRAVITY_M_S2), math.atan2(a_right, GRAVITY_M_S2))
+    new_state = ControllerState(ref_pos_t, ref_vel_t, tuple(integral), ref_acc_t, hover, obs, history, tilt_yield, lean)
     return new_state, ControlOutput(
         (f_x, f_y, f_z, m_y, m_x, m_z),
         tuple(accel),
