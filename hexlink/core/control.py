@@ -397,9 +397,12 @@ def tilt_yield_step(
     the wish that yields, and the position the constraint: while the translation is scaled and the
     position is more than ``tilt_yield_m`` from its reference and moving away from it (faster
     than :data:`TILT_YIELD_SPEED_M_S`), y falls at 1/``tilt_yield_s`` per
-    second, down to level; once no channel is scaled and the position is back within half of
+    second, down to 0, and the attitude target is y × the asked tilt + (1 − y) × the lean that
+    makes the collective give the translation's horizontal acceleration (``lean_rad``, as a
+    multirotor flies); once no channel is scaled and the position is back within half of
     that, it rises at 1/:data:`TILT_RECOVER_S`. Measured on the TUM scenarios (patent-hex, roll
-    10° with k1 −50 % or a 15 % side load): without it the vehicle flew 20–94 m away."""
+    10° with k1 −50 % or a 15 % side load): without it the vehicle flew 23–94 m away; yielding to
+    level it came back after 0.75–1.5 m, yielding to the lean after 0.49–0.68 m."""
     e0 = params.tilt_yield_m
     if e0 <= 0.0 or dt <= 0.0:
         return y
