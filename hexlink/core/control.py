@@ -395,7 +395,7 @@ def tilt_yield_step(
     tilt, however small the governor makes the demands (its tilt factor stops at
     ``governor_tilt_floor``: a tilted hover the airframe can hold must not be cut). So the tilt is
     the wish that yields, and the position the constraint: while the translation is scaled and the
-    position is more than ``tilt_yield_m`` from its reference and moving away from it (faster
+    horizontal position is more than ``tilt_yield_m`` from its reference and moving away from it (faster
     than :data:`TILT_YIELD_SPEED_M_S`), y falls at 1/``tilt_yield_s`` per
     second, down to 0, and the attitude target is y × the asked tilt + (1 − y) × the lean that
     makes the collective give the translation's horizontal acceleration (``lean_rad``, as a
@@ -503,14 +503,13 @@ def controller_step(
     if params.tilt_yield_m > 0.0 and not still:
         p_now, v_now = fb.position_ned_m, fb.velocity_ned_m_s
         rv_ = state.ref_vel
-        ex, ey, ez = p_now[0] - rp[0], p_now[1] - rp[1], p_now[2] - rp[2]
-        e_norm = math.sqrt(ex * ex + ey * ey + ez * ez)
+        # the horizontal error only: a tilt or a lean trades lateral force, never vertical (a
+        # heavy vehicle lagging its take-off is not helped by leaning: campaign run 805, 20 ms
+        # late, slow motors, tipped over at 4.9 s when its climb lag counted)
+        ex, ey = p_now[0] - rp[0], p_now[1] - rp[1]
+        e_norm = math.sqrt(ex * ex + ey * ey)
         # d|e|/dt: the velocity error along the error
-        e_rate = (
-            (ex * (v_now[0] - rv_[0]) + ey * (v_now[1] - rv_[1]) + ez * (v_now[2] - rv_[2])) / e_norm
-            if e_norm > 0.0
-            else 0.0
-        )
+        e_rate = (ex * (v_now[0] - rv_[0]) + ey * (v_now[1] - rv_[1])) / e_norm if e_norm > 0.0 else 0.0
         tilt_yield = tilt_yield_step(
             tilt_yield,
             e_norm,
