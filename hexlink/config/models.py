@@ -473,7 +473,7 @@ class ControlConfig(Frozen):
     tilt_yield_m: float = F(
         0.1,
         "m",
-        "position error beyond which, while the decoupler scales the translation, and the position is moving away, the pitch and roll asked for give way to the lean that makes the collective push where the translation asks, as a multirotor flies (the vehicle stays where it is rather than hold a tilt it cannot hold there); they come back, four times slower, once the error is within half of this, or within it and shrinking; 0 = off",
+        "horizontal position error beyond which, while the decoupler scales the translation, and the position is moving away, the pitch and roll asked for give way to the lean that makes the collective push where the translation asks, as a multirotor flies (the vehicle stays where it is rather than hold a tilt it cannot hold there); they come back, four times slower, once the error is within half of this, or within it and shrinking; 0 = off",
         ge=0.0,
         le=100.0,
     )

@@ -402,7 +402,7 @@ def tilt_yield_step(
     multirotor flies); once no channel is scaled and the position is back within half of
     that, it rises at 1/:data:`TILT_RECOVER_S`. Measured on the TUM scenarios (patent-hex, roll
     10° with k1 −50 % or a 15 % side load): without it the vehicle flew 23–94 m away; yielding to
-    level it came back after 0.75–1.5 m, yielding to the lean after 0.49–0.68 m."""
+    level it came back after 0.75–1.5 m, yielding to the lean after 0.50–0.69 m."""
     e0 = params.tilt_yield_m
     if e0 <= 0.0 or dt <= 0.0:
         return y
