@@ -173,25 +173,25 @@ def test_tilt_yield_falls_only_while_the_position_is_being_lost():
     dt = 0.004
     fast = TILT_YIELD_SPEED_M_S + 0.01
     # scaled, 0.2 m off and moving away: falls by dt / 0.5 s = 0.008 per tick
-    assert tilt_yield_step(1.0, 0.2, fast, True, True, dt, p) == pytest.approx(1.0 - 0.008)
+    assert tilt_yield_step(1.0, 0.2, fast, True, dt, p) == pytest.approx(1.0 - 0.008)
     # 125 such ticks (0.5 s) reach level, and it stops there
     y = 1.0
     for _ in range(130):
-        y = tilt_yield_step(y, 0.2, fast, True, True, dt, p)
+        y = tilt_yield_step(y, 0.2, fast, True, dt, p)
     assert y == 0.0
     # not scaled, or within the bound, or held off but not moving away: it does not fall
-    assert tilt_yield_step(1.0, 0.2, fast, False, False, dt, p) == 1.0
-    assert tilt_yield_step(1.0, 0.09, fast, True, True, dt, p) == 1.0
-    assert tilt_yield_step(0.5, 0.2, TILT_YIELD_SPEED_M_S - 0.01, True, True, dt, p) == 0.5
+    assert tilt_yield_step(1.0, 0.2, fast, False, dt, p) == 1.0
+    assert tilt_yield_step(1.0, 0.09, fast, True, dt, p) == 1.0
+    assert tilt_yield_step(0.5, 0.2, TILT_YIELD_SPEED_M_S - 0.01, True, dt, p) == 0.5
     # it comes back at dt / TILT_RECOVER_S once the error is within half the bound, or within
     # the bound and shrinking, saturated or not
-    assert tilt_yield_step(0.5, 0.04, 0.0, True, True, dt, p) == pytest.approx(0.5 + dt / TILT_RECOVER_S)
-    assert tilt_yield_step(0.5, 0.08, -0.1, True, True, dt, p) == pytest.approx(0.5 + dt / TILT_RECOVER_S)
-    assert tilt_yield_step(0.5, 0.08, 0.01, True, True, dt, p) == 0.5  # within, growing: held
-    assert tilt_yield_step(1.0 - 1e-6, 0.0, 0.0, False, False, dt, p) == 1.0
+    assert tilt_yield_step(0.5, 0.04, 0.0, True, dt, p) == pytest.approx(0.5 + dt / TILT_RECOVER_S)
+    assert tilt_yield_step(0.5, 0.08, -0.1, True, dt, p) == pytest.approx(0.5 + dt / TILT_RECOVER_S)
+    assert tilt_yield_step(0.5, 0.08, 0.01, True, dt, p) == 0.5  # within, growing: held
+    assert tilt_yield_step(1.0 - 1e-6, 0.0, 0.0, False, dt, p) == 1.0
     # off (0 m), and no time passed: unchanged
-    assert tilt_yield_step(1.0, 5.0, 1.0, True, True, dt, _yield_params(tilt_yield_m=0.0)) == 1.0
-    assert tilt_yield_step(0.5, 5.0, 1.0, True, True, 0.0, p) == 0.5
+    assert tilt_yield_step(1.0, 5.0, 1.0, True, dt, _yield_params(tilt_yield_m=0.0)) == 1.0
+    assert tilt_yield_step(0.5, 5.0, 1.0, True, 0.0, p) == 0.5
 
 
 def test_the_tilt_yield_cuts_the_tilt_target_and_reports_it():

@@ -373,8 +373,9 @@ def governor_scale(history: float, params: ControlParams) -> float:
     return g if g > floor else floor
 
 
-#: the tilt yield comes back over this long (s) once the decoupler is free and the position is
-#: within half of ``tilt_yield_m``: slower than it gives way, so it does not cycle
+#: the tilt yield comes back over this long (s) once the horizontal position is within half of
+#: ``tilt_yield_m``, or within it and closing: slower than it gives way, so it settles instead of
+#: cycling
 TILT_RECOVER_S = 4.0
 
 
@@ -384,7 +385,7 @@ TILT_YIELD_SPEED_M_S = 0.05
 
 
 def tilt_yield_step(
-    y: float, pos_error_m: float, error_rate_m_s: float, translation_scaled: bool, any_scaled: bool, dt: float, params
+    y: float, pos_error_m: float, error_rate_m_s: float, translation_scaled: bool, dt: float, params
 ) -> float:
     """One tick of the tilt yield y ∈ [0, 1], the share of the asked pitch and roll (within the
     tilt limits) given to the reference.
@@ -399,8 +400,9 @@ def tilt_yield_step(
     than :data:`TILT_YIELD_SPEED_M_S`), y falls at 1/``tilt_yield_s`` per
     second, down to 0, and the attitude target is y × the asked tilt + (1 − y) × the lean that
     makes the collective give the translation's horizontal acceleration (``lean_rad``, as a
-    multirotor flies); once no channel is scaled and the position is back within half of
-    that, it rises at 1/:data:`TILT_RECOVER_S`. Measured on the TUM scenarios (patent-hex, roll
+    multirotor flies); once the error is back within half of ``tilt_yield_m``, or within it and
+    closing (saturated or not: a tilt the rotors can nearly hold is found again), it rises at
+    1/:data:`TILT_RECOVER_S`. Measured on the TUM scenarios (patent-hex, roll
     10° with k1 −50 % or a 15 % side load): without it the vehicle flew 23–94 m away; yielding to
     level it came back after 0.75–1.5 m, yielding to the lean after 0.50–0.69 m."""
     e0 = params.tilt_yield_m
@@ -515,7 +517,6 @@ def controller_step(
             e_norm,
             e_rate,
             bool(freeze[0] or freeze[1] or freeze[2]),
-            bool(freeze[0] or freeze[1] or freeze[2] or freeze[3] or freeze[4] or freeze[5]),
             dt,
             params,
         )
