@@ -532,6 +532,14 @@ def controller_step(
         lp, lr = state.lean_rad
         lp = lp if -nose_down <= lp <= nose_up else (nose_up if lp > nose_up else -nose_down)
         lr = lr if -roll_left <= lr <= roll_right else (roll_right if lr > roll_right else -roll_left)
+        # never more lean than the tilt asked: a level demand stays level (a saturated lateral
+        # step must not cost altitude, tests/integration/test_saturation.py: 11-18 cm with an
+        # unbounded lean), a tilted one may swap its tilt for a lean as large
+        asked = math.sqrt(pitch_t * pitch_t + roll_t * roll_t)
+        mag = math.sqrt(lp * lp + lr * lr)
+        if mag > asked:
+            c = asked / mag
+            lp, lr = lp * c, lr * c
         k = 1.0 - tilt_yield
         pitch_t, roll_t = pitch_t * tilt_yield + lp * k, roll_t * tilt_yield + lr * k
     targets = (sp_x, sp_y, sp_z, pitch_t, roll_t, setpoint.yaw_rad)
